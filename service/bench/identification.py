@@ -1,0 +1,79 @@
+"""Benchmarks of the grey-box core on 7 days of 15-min data from the example house."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import numpy as np
+
+from service.bench import Record, record, timings
+from service.core.identify import PredictionError, identify
+from service.core.kalman import kalman_step
+from service.sim.rc_plant import EXAMPLE_HOUSE, example_series
+
+
+def bench_objective(runs: int) -> Iterator[Record]:
+    """One evaluation of the one-step objective over a week, against the step-by-step loop.
+
+    The baseline runs the service's own one-step predictor, :func:`kalman_step`,
+    over the same week in a Python loop: the same numbers, one slot at a time.
+    """
+    series = example_series(7.0, seed=1)
+    theta = np.r_[EXAMPLE_HOUSE.vector(), EXAMPLE_HOUSE.gain, 15.0]
+    errors = PredictionError(series)
+    model = EXAMPLE_HOUSE.discretise()
+    y, u = series.y, series.u
+
+    def loop() -> float:
+        x = np.array([y[0], 15.0])
+        total = 0.0
+        for k in range(y.shape[0]):
+            x, e = kalman_step(x, y[k], u[k], model)
+            total += e * e
+        return float(np.sqrt(total / y.shape[0]))
+
+    ours = errors.rmse(theta, "one_step")
+    reference = loop()
+    yield record(
+        "objective_one_step_7d",
+        timings(lambda: errors.rmse(theta, "one_step"), runs * 20),
+        timings(loop, max(runs, 3)),
+        slots=len(series),
+        agreement_c=abs(ours - reference),
+    )
+    yield record(
+        "objective_multi_step_7d",
+        timings(lambda: errors.rmse(theta, "multi_step"), runs * 20),
+        slots=len(series),
+        horizon=errors.horizon,
+        windows=int(errors.starts.size),
+    )
+
+
+def bench_identify(runs: int) -> Iterator[Record]:
+    """Full two-stage identification, and the partially adaptive ``Ai``-only update."""
+    series = example_series(7.0, seed=1)
+    fits = []
+
+    def full() -> None:
+        fits.append(identify(series, seed=0))
+
+    yield record(
+        "identify_full_7d",
+        timings(full, runs, warmup=0),
+        rmse_one_step_c=fits[-1].fit.rmse_one_step_c,
+        rmse_24h_c=fits[-1].fit.rmse_24h_c,
+        evaluations=fits[-1].fit.pso_evaluations + fits[-1].fit.polish_evaluations,
+    )
+    start = EXAMPLE_HOUSE.with_values(Ai=2.0 * EXAMPLE_HOUSE.Ai)
+    partial = []
+    yield record(
+        "identify_ai_only_7d",
+        timings(lambda: partial.append(identify(series, only=["Ai"], init=start)), runs, warmup=0),
+        true_ai_m2=EXAMPLE_HOUSE.Ai,
+        init_ai_m2=start.Ai,
+        fitted_ai_m2=partial[-1].params.Ai,
+    )
+
+
+BENCHES = {"objective": bench_objective, "identify": bench_identify}

@@ -1,0 +1,451 @@
+"""Two-stage identification of the 3R2C model, as the paper's routine.
+
+The unknowns are the seven physical parameters, the noise model that gives
+the Kalman gain, and the unmeasured envelope temperature ``Te0`` at the first
+sample. The predictor is evaluated at::
+
+    θ = [Ci, Ce, UAie, UAea, UAinf, Ai, Ae, K1, K2, Te0]
+
+``K`` is not searched freely: it is the steady-state Kalman gain of the
+model under process noise of variances ``q_Ti``, ``q_Te`` per step relative
+to the sensor's, as in the stochastic grey-box models of Kristensen et al.
+(2004). A free ``K`` lets a one-step fit lean on the gain (a large or
+sign-flipped ``K2`` turns the envelope into a memory of past errors) and the
+model then predicts badly a day ahead; a gain that comes from a noise model
+is always a proper filter for the model it belongs to.
+
+Stage one is a particle swarm over a bounded box (capacities and
+conductances searched on a log scale, the rest linearly, all mapped to
+``[0, 1]``); stage two polishes its best particle with a trust-region
+least-squares fit of the prediction errors (``scipy.optimize.least_squares``).
+Both minimise the RMSE of paper eq. 1, ``f(θ) = sqrt(Σ ||y_k − ŷ_k(θ)||² / N)``,
+of one of two predictions:
+
+``one_step``
+    ``ŷ_k = Ti[k|k−1]``, the innovation-form predictor's one-step prediction
+    (what MATLAB's ``greyest`` minimises).
+``multi_step``
+    open-loop predictions over the MPC's horizon: from the filtered state
+    ``x[s|s]`` at start points ``s`` every ``stride`` slots, the model runs
+    with the recorded inputs and no correction for ``horizon`` steps.
+
+Both figures are reported for every fit. The open-loop predictions of all
+start points come from one simulation: with ``xd`` the deterministic response
+from a zero state, ``x̂[s+h] = xd[s+h] + Fʰ (x[s|s] − xd[s])``, so that the
+``S × H`` errors are one gather and one small matrix product.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from typing import Final, Literal
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.optimize import least_squares, minimize_scalar
+
+from service.core.kalman import SeriesFilter, filtered_states
+from service.core.lsim import lsim2
+from service.core.model import (
+    C_OUT,
+    DEFAULT_MEASUREMENT_STD_C,
+    DT_H,
+    PHYSICAL,
+    DiscreteModel,
+    ParameterError,
+    Params3R2C,
+    discretise_batch,
+    output_powers_batch,
+    process_noise_cov,
+    steady_state_gain_batch,
+)
+from service.core.pso import particle_swarm
+from service.core.series import Series
+
+FloatArray = NDArray[np.float64]
+Objective = Literal["one_step", "multi_step"]
+OBJECTIVES: Final = ("one_step", "multi_step")
+
+THETA: Final = (*PHYSICAL, "K1", "K2", "Te0")
+"""The layout of θ."""
+NOISE: Final = ("q_Ti", "q_Te")
+"""Process-noise variances per step relative to the sensor's: the gain's unknowns."""
+
+HORIZON: Final = 96
+STRIDE: Final = 4
+MIN_DAYS: Final = 2.0
+PENALTY_C: Final = 1e3
+"""The RMSE given to a parameter vector whose predictor is unstable."""
+
+# The search box: (low, high, log scale). Inside the plausible ranges of
+# model.PLAUSIBLE, narrowed to where houses are, so that the swarm spends
+# its evaluations well.
+SEARCH_BOX: Final[dict[str, tuple[float, float, bool]]] = {
+    "Ci": (0.05, 20.0, True),
+    "Ce": (0.5, 500.0, True),
+    "UAie": (0.005, 10.0, True),
+    "UAea": (0.005, 5.0, True),
+    "UAinf": (5e-4, 1.0, True),
+    "Ai": (0.0, 30.0, False),
+    "Ae": (0.0, 30.0, False),
+    "q_Ti": (1e-3, 1e2, True),
+    "q_Te": (1e-6, 1e1, True),
+}
+TE0_MARGIN_C: Final = 3.0
+
+
+class IdentificationError(ValueError):
+    """The data or the options cannot give a parameter set."""
+
+
+@dataclass(frozen=True, slots=True)
+class FitRecord:
+    """How a parameter set was obtained and how well it predicts its training data."""
+
+    objective: str
+    rmse_one_step_c: float
+    rmse_24h_c: float
+    samples: int
+    estimated: tuple[str, ...]
+    at_bounds: tuple[str, ...]
+    te0_c: float
+    noise_ratios: tuple[float, float] | None
+    pso_iterations: int
+    pso_evaluations: int
+    polish_evaluations: int
+    time_s: float
+    seed: int
+
+    def as_dict(self) -> dict[str, object]:
+        out = {
+            k: (None if isinstance(v, float) and not np.isfinite(v) else v)
+            for k, v in asdict(self).items()
+        }
+        out["estimated"] = list(self.estimated)
+        out["at_bounds"] = list(self.at_bounds)
+        out["noise_ratios"] = None if self.noise_ratios is None else list(self.noise_ratios)
+        return out
+
+
+@dataclass(frozen=True, slots=True)
+class Identification:
+    params: Params3R2C
+    fit: FitRecord
+
+
+class PredictionError:
+    """The prediction errors of parameter vectors θ (see the module doc) on one series."""
+
+    def __init__(
+        self,
+        series: Series,
+        *,
+        horizon: int = HORIZON,
+        stride: int = STRIDE,
+        dt_h: float = DT_H,
+        score_from: int = 0,
+    ):
+        self.y = series.y
+        self.u = series.u
+        self.dt_h = dt_h
+        self.horizon = horizon
+        observed = np.isfinite(self.y)
+        if not observed.any():
+            raise IdentificationError("t_in_c: the data has no indoor measurement")
+        self.ti0 = float(self.y[np.flatnonzero(observed)[0]])
+        # Errors are scored from ``score_from`` on; the rows before only bring the state there.
+        self.observed_index = np.flatnonzero(observed[score_from:]) + score_from
+        n = self.y.shape[0]
+        self.starts = np.arange(score_from, max(n - horizon, score_from), stride)
+        self.window_index = self.starts[:, None] + np.arange(1, horizon + 1)
+        self.window_mask = observed[self.window_index]
+        self.y_windows = self.y[self.window_index]
+        self.filter = SeriesFilter(self.y, self.u)
+
+    @property
+    def has_horizon(self) -> bool:
+        return bool(self.window_mask.any())
+
+    def errors(self, theta: FloatArray, kind: Objective) -> FloatArray:
+        """The error vector of one θ (10,): one-step innovations or open-loop window errors.
+
+        An unstable predictor gets errors of :data:`PENALTY_C` throughout.
+        """
+        F, G, K, stable, powers = self._prepare(theta[None, :], kind)
+        if not stable[0]:
+            size = self.observed_index.size if kind == "one_step" else int(self.window_mask.sum())
+            return np.full(size, PENALTY_C)
+        return self._errors(F[0], G[0], K[0], float(theta[9]), powers, 0, kind)
+
+    def rmse(self, theta: FloatArray, kind: Objective) -> float:
+        return float(np.sqrt(np.mean(np.square(self.errors(theta, kind)))))
+
+    def rmse_batch(self, thetas: FloatArray, kind: Objective) -> FloatArray:
+        """RMSE of every row of ``thetas`` (P, 10), shape (P,); discretised all at once."""
+        F, G, K, stable, powers = self._prepare(thetas, kind)
+        out = np.full(thetas.shape[0], PENALTY_C)
+        for p in np.flatnonzero(stable):
+            e = self._errors(F[p], G[p], K[p], float(thetas[p, 9]), powers, int(p), kind)
+            out[p] = np.sqrt(np.mean(np.square(e)))
+        return out
+
+    def _prepare(
+        self, thetas: FloatArray, kind: Objective
+    ) -> tuple[FloatArray, FloatArray, FloatArray, NDArray[np.bool_], FloatArray | None]:
+        F, G = discretise_batch(thetas[:, :7], self.dt_h)
+        K = thetas[:, 7:9]
+        stable = _spectral_radius(F - K[:, :, None] * C_OUT) < 1.0
+        powers = (
+            output_powers_batch(thetas[:, :7], self.dt_h, self.horizon)
+            if kind == "multi_step"
+            else None
+        )
+        return F, G, K, stable, powers
+
+    def _errors(
+        self,
+        F: FloatArray,
+        G: FloatArray,
+        K: FloatArray,
+        te0: float,
+        powers: FloatArray | None,
+        row: int,
+        kind: Objective,
+    ) -> FloatArray:
+        model = DiscreteModel(F=F, G=G, K=K, dt_h=self.dt_h)
+        result = self.filter.run(model, np.array([self.ti0, te0]))
+        if kind == "one_step":
+            return result.innovations[self.observed_index]
+        assert powers is not None
+        x_start = filtered_states(model, result)[self.starts]
+        xd = lsim2(F, G, np.zeros(2), self.u)
+        predicted = xd[self.window_index, 0] + (x_start - xd[self.starts]) @ powers[row].T
+        errors: FloatArray = (self.y_windows - predicted)[self.window_mask]
+        return errors
+
+
+def _spectral_radius(M: FloatArray) -> FloatArray:
+    return np.asarray(np.abs(np.linalg.eigvals(M)).max(axis=-1))
+
+
+class _Box:
+    """The map between the unit box and the free unknowns, by name."""
+
+    def __init__(
+        self, names: Sequence[str], low: FloatArray, high: FloatArray, log: NDArray[np.bool_]
+    ):
+        self.names = tuple(names)
+        self.log = log
+        self.low = np.where(log, np.log(np.where(log, low, 1.0)), low)
+        self.span = np.where(log, np.log(np.where(log, high, 1.0)), high) - self.low
+
+    def decode(self, z: FloatArray) -> FloatArray:
+        w = self.low + z * self.span
+        return np.asarray(np.where(self.log, np.exp(w), w))
+
+    def encode(self, values: FloatArray) -> FloatArray:
+        w = np.where(self.log, np.log(np.maximum(values, 1e-300)), values)
+        return np.asarray(np.clip((w - self.low) / self.span, 0.0, 1.0))
+
+
+class _Unknowns:
+    """Builds θ rows from the free unknowns, the held values filling the rest."""
+
+    def __init__(
+        self, free: Sequence[str], base_theta: FloatArray, base_noise: FloatArray, dt_h: float
+    ):
+        self.free = tuple(free)
+        self.base_theta = base_theta
+        self.base_noise = base_noise
+        self.dt_h = dt_h
+        self.theta_slots = [(i, THETA.index(n)) for i, n in enumerate(free) if n in THETA]
+        self.noise_slots = [(i, NOISE.index(n)) for i, n in enumerate(free) if n in NOISE]
+
+    @property
+    def fits_gain(self) -> bool:
+        return bool(self.noise_slots)
+
+    def noise(self, values: FloatArray) -> FloatArray:
+        noise = np.tile(self.base_noise, (values.shape[0], 1))
+        for i, j in self.noise_slots:
+            noise[:, j] = values[:, i]
+        return noise
+
+    def thetas(self, values: FloatArray) -> FloatArray:
+        """θ rows (P, 10) for rows of free values (P, d)."""
+        thetas = np.tile(self.base_theta, (values.shape[0], 1))
+        for i, j in self.theta_slots:
+            thetas[:, j] = values[:, i]
+        if self.fits_gain:
+            F, _ = discretise_batch(thetas[:, :7], self.dt_h)
+            noise = self.noise(values)
+            Q = np.zeros((values.shape[0], 2, 2))
+            Q[:, 0, 0] = noise[:, 0]
+            Q[:, 1, 1] = noise[:, 1]
+            thetas[:, 7:9] = steady_state_gain_batch(F, Q)
+        return thetas
+
+
+def identify(
+    series: Series,
+    *,
+    objective: Objective = "one_step",
+    only: Sequence[str] | None = None,
+    init: Params3R2C | None = None,
+    seed: int = 0,
+    horizon: int = HORIZON,
+    stride: int = STRIDE,
+    particles: int | None = None,
+    iterations: int | None = None,
+) -> Identification:
+    """Fit a 3R2C parameter set to ``series`` (at least two days of 15-min slots).
+
+    ``only`` names the parameters to fit (any of the seven, and ``K`` for the
+    gain's noise model), the rest held at ``init``'s values; ``Te0`` is always
+    estimated. ``init`` also seeds the swarm with a particle at its values.
+    The same ``seed`` and data give the same result, bit for bit.
+    """
+    started = time.perf_counter()
+    if objective not in OBJECTIVES:
+        raise IdentificationError(f"objective: expected one of {OBJECTIVES}, got {objective!r}")
+    if len(series) * DT_H < MIN_DAYS * 24:
+        raise IdentificationError(
+            f"identification needs at least {MIN_DAYS:g} days of 15-min data, "
+            f"got {len(series)} rows"
+        )
+    errors = PredictionError(series, horizon=horizon, stride=stride)
+    free = _free_names(only, init)
+    base_theta = np.empty(len(THETA))
+    if init is not None:
+        base_theta[:7] = init.vector()
+        base_theta[7:9] = init.gain
+    base_theta[9] = errors.ti0
+    if init is not None:
+        base_noise = np.diag(process_noise_cov(init)) / DEFAULT_MEASUREMENT_STD_C**2
+    else:
+        base_noise = np.ones(2)  # unused: with no starting set every unknown is free
+    unknowns = _Unknowns(free, base_theta, base_noise, DT_H)
+
+    te0_box = (
+        float(series.t_out_c.min()) - TE0_MARGIN_C,
+        float(np.nanmax(series.y)) + TE0_MARGIN_C,
+        False,
+    )
+    limits = [SEARCH_BOX[n] if n != "Te0" else te0_box for n in free]
+    box = _Box(
+        free,
+        np.array([lim[0] for lim in limits]),
+        np.array([lim[1] for lim in limits]),
+        np.array([lim[2] for lim in limits]),
+    )
+
+    def start_values() -> FloatArray:
+        by_name = dict(zip(THETA, base_theta, strict=True)) | dict(
+            zip(NOISE, base_noise, strict=True)
+        )
+        return np.array([by_name[n] for n in free])
+
+    dim = len(free)
+    rng = np.random.default_rng(seed)
+    swarm = particle_swarm(
+        lambda z: errors.rmse_batch(unknowns.thetas(box.decode(z)), objective),
+        dim,
+        rng,
+        particles=particles or min(30, 10 + 2 * dim),
+        iterations=iterations or (50 if dim > 3 else 25),
+        seeds=box.encode(start_values())[None, :] if init is not None else None,
+    )
+
+    def residuals(z: FloatArray) -> FloatArray:
+        return errors.errors(unknowns.thetas(box.decode(z[None, :]))[0], objective)
+
+    polish = least_squares(
+        residuals, swarm.z, bounds=(0.0, 1.0), method="trf", diff_step=1e-5, x_scale=1.0
+    )
+    polished_rmse = float(np.sqrt(2.0 * polish.cost / max(polish.fun.size, 1)))
+    z_best = polish.x if polished_rmse <= swarm.value else swarm.z
+    values = box.decode(z_best[None, :])
+    theta = unknowns.thetas(values)[0]
+    try:
+        params = Params3R2C.from_vector(theta[:7], K=(float(theta[7]), float(theta[8])))
+    except ParameterError as err:
+        raise IdentificationError(f"the fit is not a usable parameter set: {err}") from err
+    at_bounds = tuple(
+        name
+        for name, z in zip(free, z_best, strict=True)
+        if name != "Te0" and (z < 1e-3 or z > 1 - 1e-3)
+    )
+    fit = FitRecord(
+        objective=objective,
+        rmse_one_step_c=errors.rmse(theta, "one_step"),
+        rmse_24h_c=errors.rmse(theta, "multi_step") if errors.has_horizon else float("nan"),
+        samples=int(errors.observed_index.size),
+        estimated=tuple(free),
+        at_bounds=at_bounds,
+        te0_c=float(theta[9]),
+        noise_ratios=_pair(unknowns.noise(values)[0]) if unknowns.fits_gain else None,
+        pso_iterations=swarm.iterations,
+        pso_evaluations=swarm.evaluations,
+        polish_evaluations=int(polish.nfev),
+        time_s=time.perf_counter() - started,
+        seed=seed,
+    )
+    return Identification(params=params, fit=fit)
+
+
+def _pair(values: FloatArray) -> tuple[float, float]:
+    return (float(values[0]), float(values[1]))
+
+
+def _free_names(only: Sequence[str] | None, init: Params3R2C | None) -> list[str]:
+    if only is None:
+        return [*PHYSICAL, *NOISE, "Te0"]
+    if init is None:
+        raise IdentificationError(
+            "only: fitting a subset needs a starting set (init) for the held parameters"
+        )
+    allowed = (*PHYSICAL, "K")
+    unknown = [n for n in only if n not in allowed]
+    if unknown:
+        raise IdentificationError(
+            f"only: unknown parameter(s) {', '.join(unknown)}; choose among {', '.join(allowed)}"
+        )
+    if not only:
+        raise IdentificationError("only: name at least one parameter to fit")
+    free = [n for n in PHYSICAL if n in only]
+    if "K" in only:
+        free += list(NOISE)
+    return [*free, "Te0"]
+
+
+def evaluate(
+    params: Params3R2C, series: Series, *, te0_c: float | None = None, score_from: int = 0
+) -> dict[str, float]:
+    """One-step and 24 h-ahead RMSE of a parameter set on ``series``, scored from a row on.
+
+    The predictor starts at the first row with the envelope at ``te0_c`` and
+    runs through the series, as the service's would; errors count from row
+    ``score_from``, so that the rows before (the training data, say) only
+    bring the state estimate to where the service would have it. Without
+    ``te0_c`` it is estimated for this set, as the ``Te0`` that minimises
+    the one-step RMSE of the rows before ``score_from`` (of all rows if 0).
+    """
+    errors = PredictionError(series, score_from=score_from)
+    theta = np.r_[params.vector(), params.gain, errors.ti0]
+    if te0_c is None:
+        warmup = PredictionError(series.slice(0, score_from) if score_from else series)
+        low = float(series.t_out_c.min()) - TE0_MARGIN_C
+        high = float(np.nanmax(series.y)) + TE0_MARGIN_C
+
+        def one_step(te0: float) -> float:
+            theta[9] = te0
+            return warmup.rmse(theta, "one_step")
+
+        te0_c = float(minimize_scalar(one_step, bounds=(low, high), method="bounded").x)
+    theta[9] = te0_c
+    return {
+        "rmse_one_step_c": errors.rmse(theta, "one_step"),
+        "rmse_24h_c": errors.rmse(theta, "multi_step") if errors.has_horizon else float("nan"),
+    }

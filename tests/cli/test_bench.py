@@ -1,0 +1,20 @@
+import json
+
+
+def test_bench_prints_one_json_object_per_line_with_its_baseline(heatmpc):
+    done = heatmpc("bench", "objective", "--runs", "1")
+    assert done.returncode == 0, done.stderr
+    records = [json.loads(line) for line in done.stdout.splitlines()]
+    names = [r["bench"] for r in records]
+    assert names == ["objective_one_step_7d", "objective_multi_step_7d"]
+    one_step = records[0]
+    assert one_step["median_s"] > 0 and one_step["runs"] == 20
+    assert one_step["ratio"] == one_step["median_s"] / one_step["baseline_median_s"]
+    # Both ways of running the predictor give the same figure.
+    assert one_step["agreement_c"] < 1e-9
+
+
+def test_unknown_bench_exits_2(heatmpc):
+    done = heatmpc("bench", "nonsense")
+    assert done.returncode == 2
+    assert "unknown benchmark(s) nonsense" in done.stderr
