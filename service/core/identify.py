@@ -76,6 +76,8 @@ NOISE: Final = ("q_Ti", "q_Te")
 HORIZON: Final = 96
 STRIDE: Final = 4
 MIN_DAYS: Final = 2.0
+DIFF_STEP: Final = 1e-5
+"""Finite-difference step of the polish's Jacobian, in the unit box."""
 PENALTY_C: Final = 1e3
 """The RMSE given to a parameter vector whose predictor is unstable."""
 
@@ -168,28 +170,31 @@ class PredictionError:
     def has_horizon(self) -> bool:
         return bool(self.window_mask.any())
 
+    def size(self, kind: Objective) -> int:
+        """The number of errors an evaluation yields."""
+        return int(self.observed_index.size if kind == "one_step" else self.window_mask.sum())
+
     def errors(self, theta: FloatArray, kind: Objective) -> FloatArray:
-        """The error vector of one θ (10,): one-step innovations or open-loop window errors.
+        """The error vector of one θ (10,): one-step innovations or open-loop window errors."""
+        return np.asarray(self.errors_batch(theta[None, :], kind)[0])
+
+    def errors_batch(self, thetas: FloatArray, kind: Objective) -> FloatArray:
+        """Error vectors of every row of ``thetas`` (P, 10), shape (P, n); discretised at once.
 
         An unstable predictor gets errors of :data:`PENALTY_C` throughout.
         """
-        F, G, K, stable, powers = self._prepare(theta[None, :], kind)
-        if not stable[0]:
-            size = self.observed_index.size if kind == "one_step" else int(self.window_mask.sum())
-            return np.full(size, PENALTY_C)
-        return self._errors(F[0], G[0], K[0], float(theta[9]), powers, 0, kind)
+        F, G, K, stable, powers = self._prepare(thetas, kind)
+        out = np.full((thetas.shape[0], self.size(kind)), PENALTY_C)
+        for p in np.flatnonzero(stable):
+            out[p] = self._errors(F[p], G[p], K[p], float(thetas[p, 9]), powers, int(p), kind)
+        return out
 
     def rmse(self, theta: FloatArray, kind: Objective) -> float:
-        return float(np.sqrt(np.mean(np.square(self.errors(theta, kind)))))
+        return float(self.rmse_batch(theta[None, :], kind)[0])
 
     def rmse_batch(self, thetas: FloatArray, kind: Objective) -> FloatArray:
-        """RMSE of every row of ``thetas`` (P, 10), shape (P,); discretised all at once."""
-        F, G, K, stable, powers = self._prepare(thetas, kind)
-        out = np.full(thetas.shape[0], PENALTY_C)
-        for p in np.flatnonzero(stable):
-            e = self._errors(F[p], G[p], K[p], float(thetas[p, 9]), powers, int(p), kind)
-            out[p] = np.sqrt(np.mean(np.square(e)))
-        return out
+        """RMSE of every row of ``thetas`` (P, 10), shape (P,)."""
+        return np.asarray(np.sqrt(np.mean(np.square(self.errors_batch(thetas, kind)), axis=1)))
 
     def _prepare(
         self, thetas: FloatArray, kind: Objective
@@ -361,8 +366,16 @@ def identify(
     def residuals(z: FloatArray) -> FloatArray:
         return errors.errors(unknowns.thetas(box.decode(z[None, :]))[0], objective)
 
+    def jacobian(z: FloatArray) -> FloatArray:
+        # Forward differences, all d points in one batch (one discretisation
+        # and one Riccati solve for all), stepping inward at the upper wall.
+        step = np.where(z + DIFF_STEP <= 1.0, DIFF_STEP, -DIFF_STEP)
+        points = np.vstack([z[None, :], z[None, :] + np.diag(step)])
+        e = errors.errors_batch(unknowns.thetas(box.decode(points)), objective)
+        return np.asarray(((e[1:] - e[0]) / step[:, None]).T)
+
     polish = least_squares(
-        residuals, swarm.z, bounds=(0.0, 1.0), method="trf", diff_step=1e-5, x_scale=1.0
+        residuals, swarm.z, jac=jacobian, bounds=(0.0, 1.0), method="trf", x_scale=1.0
     )
     polished_rmse = float(np.sqrt(2.0 * polish.cost / max(polish.fun.size, 1)))
     z_best = polish.x if polished_rmse <= swarm.value else swarm.z
@@ -388,7 +401,7 @@ def identify(
         noise_ratios=_pair(unknowns.noise(values)[0]) if unknowns.fits_gain else None,
         pso_iterations=swarm.iterations,
         pso_evaluations=swarm.evaluations,
-        polish_evaluations=int(polish.nfev),
+        polish_evaluations=int(polish.nfev + polish.njev * dim),
         time_s=time.perf_counter() - started,
         seed=seed,
     )
