@@ -10,11 +10,11 @@ clock. The house's own clock decides the hours, daylight saving included.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from datetime import datetime
-from zoneinfo import ZoneInfo
 
 import numpy as np
 from numpy.typing import NDArray
+
+from service.core.localtime import utc_offsets_s
 
 FloatArray = NDArray[np.float64]
 
@@ -38,8 +38,5 @@ class GainsProfile:
 
 def local_hours(time_s: NDArray[np.int64], time_zone: str) -> FloatArray:
     """Local clock time in hours (0 ≤ h < 24) of UTC seconds, in ``time_zone``."""
-    zone = ZoneInfo(time_zone)
-    offsets = np.array(
-        [datetime.fromtimestamp(int(t), zone).utcoffset().total_seconds() for t in time_s]  # type: ignore[union-attr]
-    )
-    return np.asarray(((np.asarray(time_s) + offsets) % 86400) / 3600.0)
+    local = np.asarray(time_s, dtype=np.int64) + utc_offsets_s(time_s, time_zone)
+    return np.asarray((local % 86400) / 3600.0)

@@ -433,6 +433,26 @@ def _free_names(only: Sequence[str] | None, init: Params3R2C | None) -> list[str
     return [*free, "Te0"]
 
 
+def estimate_te0(params: Params3R2C, series: Series) -> float:
+    """The envelope temperature at the first row that best explains ``series`` for ``params``.
+
+    The ``Te0`` that minimises the one-step RMSE (a bounded scalar search
+    between the coldest outdoor and the warmest indoor temperature, with a
+    margin): the state the predictor should start from on data it was not
+    fitted to.
+    """
+    errors = PredictionError(series)
+    theta = np.r_[params.vector(), params.gain, errors.ti0]
+    low = float(series.t_out_c.min()) - TE0_MARGIN_C
+    high = float(np.nanmax(series.y)) + TE0_MARGIN_C
+
+    def one_step(te0: float) -> float:
+        theta[9] = te0
+        return errors.rmse(theta, "one_step")
+
+    return float(minimize_scalar(one_step, bounds=(low, high), method="bounded").x)
+
+
 def evaluate(
     params: Params3R2C, series: Series, *, te0_c: float | None = None, score_from: int = 0
 ) -> dict[str, float]:
@@ -442,22 +462,13 @@ def evaluate(
     runs through the series, as the service's would; errors count from row
     ``score_from``, so that the rows before (the training data, say) only
     bring the state estimate to where the service would have it. Without
-    ``te0_c`` it is estimated for this set, as the ``Te0`` that minimises
-    the one-step RMSE of the rows before ``score_from`` (of all rows if 0).
+    ``te0_c`` it is estimated by :func:`estimate_te0` on the rows before
+    ``score_from`` (on all rows if 0).
     """
     errors = PredictionError(series, score_from=score_from)
-    theta = np.r_[params.vector(), params.gain, errors.ti0]
     if te0_c is None:
-        warmup = PredictionError(series.slice(0, score_from) if score_from else series)
-        low = float(series.t_out_c.min()) - TE0_MARGIN_C
-        high = float(np.nanmax(series.y)) + TE0_MARGIN_C
-
-        def one_step(te0: float) -> float:
-            theta[9] = te0
-            return warmup.rmse(theta, "one_step")
-
-        te0_c = float(minimize_scalar(one_step, bounds=(low, high), method="bounded").x)
-    theta[9] = te0_c
+        te0_c = estimate_te0(params, series.slice(0, score_from) if score_from else series)
+    theta = np.r_[params.vector(), params.gain, te0_c]
     return {
         "rmse_one_step_c": errors.rmse(theta, "one_step"),
         "rmse_24h_c": errors.rmse(theta, "multi_step") if errors.has_horizon else float("nan"),

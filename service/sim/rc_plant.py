@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from service.core.gains import GainsProfile
+from service.core.horizon import Forecast
 from service.core.model import (
     DEFAULT_DISTURBANCE_KW,
     DEFAULT_MEASUREMENT_STD_C,
@@ -24,6 +25,7 @@ from service.core.model import (
     Params3R2C,
     process_noise_cov,
 )
+from service.core.plant import Measurement
 from service.core.series import SLOT_S, Series
 from service.sim.prbs import prbs
 from service.sim.weather import Weather, synthetic_weather
@@ -79,17 +81,23 @@ class RCPlant:
     def time_s(self) -> int:
         return int(self.weather.time_s[self.k])
 
-    @property
-    def t_in_true_c(self) -> float:
-        return float(self.x[0])
-
-    def measure(self) -> float:
-        """The indoor sensor's reading at the start of the current slot (°C)."""
-        return float(self.x[0] + self.rng.normal(0.0, self.measurement_std_c))
-
-    def inputs(self, q_heat_w: float) -> np.ndarray:
+    def measure(self) -> Measurement:
+        """The readings at the start of the current slot; the indoor one is noisy."""
         k = self.k
-        return np.array(
+        return Measurement(
+            time_s=self.time_s,
+            t_in_c=float(self.x[0] + self.rng.normal(0.0, self.measurement_std_c)),
+            t_out_c=float(self.weather.t_out_c[k]),
+            ghi_wm2=float(self.weather.ghi_wm2[k]),
+            q_int_w=float(self.q_int_w[k]),
+        )
+
+    def apply(self, q_heat_w: float) -> float:
+        """Heat with ``q_heat_w`` over the current slot and move to the next."""
+        while self._schedule and self._schedule[0][0] <= self.time_s:
+            self._follow(self._schedule.pop(0)[1])
+        k = self.k
+        u = np.array(
             [
                 self.weather.t_out_c[k],
                 q_heat_w / 1000.0,
@@ -97,14 +105,21 @@ class RCPlant:
                 self.weather.ghi_wm2[k],
             ]
         )
-
-    def apply(self, q_heat_w: float) -> None:
-        """Heat with ``q_heat_w`` over the current slot and move to the next."""
-        while self._schedule and self._schedule[0][0] <= self.time_s:
-            self._follow(self._schedule.pop(0)[1])
         w = self.rng.normal(0.0, 1.0, 2) * self._process_std_c
-        self.x = self._model.F @ self.x + self._model.G @ self.inputs(q_heat_w) + w
+        self.x = self._model.F @ self.x + self._model.G @ u + w
         self.k += 1
+        return q_heat_w
+
+    def forecast(self, start_s: int, slots: int) -> Forecast:
+        """A perfect forecast from the plant's own weather and internal gains."""
+        k = (start_s - int(self.weather.time_s[0])) // SLOT_S
+        stop = min(k + slots, self.weather.time_s.shape[0])
+        return Forecast(
+            time_s=self.weather.time_s[k:stop],
+            t_out_c=self.weather.t_out_c[k:stop],
+            ghi_wm2=self.weather.ghi_wm2[k:stop],
+            q_int_w=self.q_int_w[k:stop],
+        )
 
 
 def example_series(
@@ -131,7 +146,7 @@ def example_series(
     t_in = np.empty(n)
     q_heat = np.empty(n)
     for k in range(n):
-        t_in[k] = plant.measure()
+        t_in[k] = plant.measure().t_in_c
         high = bool(excitation[k])
         if t_in[k] > SAFETY_HIGH_C:
             high = False

@@ -18,7 +18,7 @@ def test_a_noiseless_plant_is_the_model():
     )
     expected = EXAMPLE_HOUSE.discretise().simulate(np.array([20.0, 15.0]), u)
     for k in range(199):
-        assert plant.measure() == pytest.approx(expected[k, 0], abs=1e-9)
+        assert plant.measure().t_in_c == pytest.approx(expected[k, 0], abs=1e-9)
         plant.apply(power[k])
 
 

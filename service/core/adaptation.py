@@ -1,0 +1,202 @@
+"""The adaptation rule of the paper (Algorithms 1 and 2): ErrorS and re-identification.
+
+ErrorS at step k is the sum of absolute prediction errors of the indoor
+temperature over the last ``window`` steps (12, i.e. 3 h); above
+``threshold`` (5 K) it asks for a re-identification. Two predictions, as
+DESIGN.md offers:
+
+``one_step``
+    ``|y_j − Ti[j|j−1]|``: each sample against the prediction made one step
+    before it, with the innovation of that step taken in.
+``open_loop``
+    the model runs from the filtered state ``x[k−w|k−w]`` through the applied
+    inputs, without correction, and each of the next ``w`` samples is
+    compared with that run: the error of a 3-hour forecast.
+
+Strategies: ``lti`` never re-fits; ``partial`` re-fits ``Ai`` alone
+(Algorithm 1); ``full`` re-fits all seven parameters and the gain's noise
+model (Algorithm 2). No update before ``min_history_days`` of operation; one
+job at a time; the job trains on the last ``training_days``.
+
+Acceptance. A candidate is accepted only if it is physical (a
+:class:`~service.core.model.Params3R2C` exists) and predicts better than the
+active set both on the days it was fitted to and on the last day of the
+training window, which the fit does not see (held out). "Predicts" is the
+RMSE of the open-loop predictions over the ErrorS window from every slot,
+the state carried through the whole window by each set's own predictor.
+Otherwise it is kept as a rejected version with the reason.
+
+After a job ends, accepted or rejected, the ErrorS window restarts empty:
+the errors it held were made by a model that is no longer the one in force
+(accepted), or they are the same data that just failed to give a better
+model (rejected), so a new request needs ``window`` fresh steps of evidence.
+A partially adaptive controller whose error stays high therefore re-fits at
+most every 3 hours, as the paper's did "continuously".
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from itertools import pairwise
+from typing import Final, Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+from service.core.identify import (
+    Identification,
+    IdentificationError,
+    PredictionError,
+    estimate_te0,
+    identify,
+)
+from service.core.model import DiscreteModel, Params3R2C
+from service.core.series import Series
+
+FloatArray = NDArray[np.float64]
+Strategy = Literal["lti", "partial", "full"]
+ErrorMode = Literal["one_step", "open_loop"]
+STRATEGIES: Final = ("lti", "partial", "full")
+ERROR_MODES: Final = ("one_step", "open_loop")
+SLOTS_PER_DAY: Final = 96
+
+
+@dataclass(frozen=True, slots=True)
+class AdaptationSettings:
+    strategy: Strategy = "lti"
+    error_mode: ErrorMode = "one_step"
+    window: int = 12
+    threshold_k: float = 5.0
+    min_history_days: float = 7.0
+    training_days: float = 7.0
+    holdout_days: float = 1.0
+
+    def __post_init__(self) -> None:
+        if self.strategy not in STRATEGIES:
+            raise ValueError(f"strategy: expected one of {STRATEGIES}, got {self.strategy!r}")
+        if self.error_mode not in ERROR_MODES:
+            raise ValueError(f"error_mode: expected one of {ERROR_MODES}, got {self.error_mode!r}")
+        if self.window < 1 or self.threshold_k <= 0:
+            raise ValueError("window must be at least 1 and threshold_k positive")
+        if not 0 < self.holdout_days < self.training_days:
+            raise ValueError("holdout_days must be positive and shorter than training_days")
+
+
+@dataclass(frozen=True, slots=True)
+class StepRecord:
+    """What the monitor keeps of a control step: ``y[k]``, ``x[k|k]`` and ``u[k]``."""
+
+    y: float
+    x_filt: tuple[float, float]
+    u: tuple[float, float, float, float]
+
+
+@dataclass(frozen=True, slots=True)
+class Monitor:
+    """The ErrorS window: the last ``window + 1`` control steps, oldest first."""
+
+    records: tuple[StepRecord, ...] = ()
+
+    def push(self, record: StepRecord, window: int) -> Monitor:
+        return Monitor(records=(*self.records, record)[-(window + 1) :])
+
+    def error_s(self, model: DiscreteModel, mode: ErrorMode, window: int) -> float | None:
+        """ErrorS over the last ``window`` steps (K), or ``None`` until the window is full.
+
+        Steps without a measurement add nothing.
+        """
+        if len(self.records) < window + 1:
+            return None
+        records = self.records[-(window + 1) :]
+        x = np.array(records[0].x_filt)
+        total = 0.0
+        for before, now in pairwise(records):
+            start = x if mode == "open_loop" else np.array(before.x_filt)
+            x = model.F @ start + model.G @ np.array(before.u)
+            if np.isfinite(now.y):
+                total += abs(now.y - float(x[0]))
+        return total
+
+
+def wants_update(
+    settings: AdaptationSettings,
+    error_s: float | None,
+    history_slots: int,
+    job_running: bool,
+) -> bool:
+    """Algorithms 1 and 2: ask for a re-identification now?"""
+    if settings.strategy == "lti" or job_running or error_s is None:
+        return False
+    if history_slots < settings.min_history_days * SLOTS_PER_DAY:
+        return False
+    return error_s > settings.threshold_k
+
+
+@dataclass(frozen=True, slots=True)
+class Verdict:
+    accepted: bool
+    reason: str
+    active_scores_c: tuple[float, float] | None = None
+    candidate_scores_c: tuple[float, float] | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class Reidentification:
+    """A job's outcome: the candidate (if a fit came out) and the verdict on it."""
+
+    candidate: Identification | None
+    verdict: Verdict
+    training_start_s: int
+    training_end_s: int
+
+
+def reidentify(
+    settings: AdaptationSettings, active: Params3R2C, data: Series, *, seed: int = 0
+) -> Reidentification:
+    """Fit a candidate on ``data`` (the training window) and judge it against ``active``."""
+    holdout = round(settings.holdout_days * SLOTS_PER_DAY)
+    fit_part = data.slice(0, len(data) - holdout)
+    window = (int(data.time_s[0]), int(data.time_s[-1]) + 900)
+    only = ["Ai"] if settings.strategy == "partial" else None
+    try:
+        candidate = identify(fit_part, only=only, init=active, seed=seed)
+    except IdentificationError as err:
+        return Reidentification(None, Verdict(False, f"rejected: no fit ({err})"), *window)
+    verdict = judge(active, candidate, data, len(fit_part), settings.window)
+    return Reidentification(candidate, verdict, *window)
+
+
+def judge(
+    active: Params3R2C, candidate: Identification, data: Series, split: int, window: int
+) -> Verdict:
+    """Accept ``candidate`` only if it beats ``active`` on ``data[:split]`` and on the rest.
+
+    The score on each part is the RMSE of ``window``-step open-loop
+    predictions from every slot (see the module doc).
+    """
+    scorer = _Scorer(data, split, window)
+    active_scores = scorer.scores(active, estimate_te0(active, data.slice(0, split)))
+    candidate_scores = scorer.scores(candidate.params, candidate.fit.te0_c)
+    names = ("on the fitted days", "on the held-out day")
+    pairs = list(zip(names, active_scores, candidate_scores, strict=True))
+    worse = [f"{name} ({a:.3f} -> {c:.3f} K)" for name, a, c in pairs if not c < a]
+    if worse:
+        reason = f"rejected: not better {' and '.join(worse)}"
+        return Verdict(False, reason, active_scores, candidate_scores)
+    detail = ", ".join(f"{a:.3f} -> {c:.3f} K {name}" for name, a, c in pairs)
+    return Verdict(True, f"accepted: 3-h RMSE {detail}", active_scores, candidate_scores)
+
+
+class _Scorer:
+    """RMSE of ``window``-step open-loop predictions on the fitted and held-out parts."""
+
+    def __init__(self, data: Series, split: int, window: int):
+        self.fitted = PredictionError(data.slice(0, split), horizon=window, stride=1)
+        self.held_out = PredictionError(data, horizon=window, stride=1, score_from=split)
+
+    def scores(self, params: Params3R2C, te0_c: float) -> tuple[float, float]:
+        theta = np.r_[params.vector(), params.gain, te0_c]
+        return (
+            self.fitted.rmse(theta, "multi_step"),
+            self.held_out.rmse(theta, "multi_step"),
+        )

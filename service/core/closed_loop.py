@@ -1,0 +1,232 @@
+"""The whole controller against a plant, in process: predictor, MPC, ErrorS, re-fits.
+
+Each 15-min slot k, in the order of the service's control step::
+
+    measure y[k] → x[k|k] (Kalman) → ErrorS → plan (MPC) → apply Qh[k] → x[k+1|k]
+
+with a local on-off thermostat instead of the MPC for the first
+``warmup_h`` hours (the paper's initialisation). When the adaptation rule
+asks, a re-identification runs on the last ``training_days`` of the loop's
+own records; an accepted set becomes the active version from the next
+slot, its state re-estimated by running its predictor over the training
+window from its own fitted ``Te0``.
+
+Key performance indicators, over the whole run and from the measured
+indoor temperature, as a household would see them: energy (kWh), discomfort
+(Kh outside the band at each slot start, each slot standing for 15 min),
+parameter updates (accepted versions), re-identifications asked for, and the
+median MPC solve time.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from service.core.adaptation import (
+    AdaptationSettings,
+    Monitor,
+    StepRecord,
+    reidentify,
+    wants_update,
+)
+from service.core.comfort import ComfortSchedule
+from service.core.horizon import build_inputs
+from service.core.kalman import SeriesFilter, correct, predict
+from service.core.local_control import OnOffThermostat
+from service.core.model import Params3R2C
+from service.core.mpc import MPC, MPCSettings, discomfort_kh
+from service.core.plant import Plant
+from service.core.series import SLOT_S, Series
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True, slots=True)
+class LoopSettings:
+    days: float = 61.0
+    warmup_h: float = 12.0
+    time_zone: str = "Europe/Oslo"
+    mpc: MPCSettings = field(default_factory=MPCSettings)
+    adaptation: AdaptationSettings = field(default_factory=AdaptationSettings)
+    schedule: ComfortSchedule = field(default_factory=ComfortSchedule)
+    thermostat: OnOffThermostat = field(default_factory=OnOffThermostat)
+    seed: int = 0
+
+
+@dataclass(frozen=True, slots=True)
+class Update:
+    """A finished re-identification: when, what came out, and the verdict."""
+
+    time_s: int
+    accepted: bool
+    reason: str
+    params: Params3R2C | None
+    version: int | None
+
+
+@dataclass(frozen=True, slots=True)
+class LoopResult:
+    time_s: NDArray[np.int64]
+    t_in_c: FloatArray
+    t_out_c: FloatArray
+    q_heat_w: FloatArray
+    t_low_c: FloatArray
+    t_up_c: FloatArray
+    error_s: FloatArray
+    innovation_c: FloatArray
+    version: NDArray[np.int64]
+    solve_time_s: FloatArray
+    plan_status: tuple[str, ...]
+    updates: tuple[Update, ...]
+    wall_time_s: float
+
+    @property
+    def versions(self) -> list[Params3R2C]:
+        return [u.params for u in self.updates if u.accepted and u.params is not None]
+
+    def kpis(self) -> dict[str, Any]:
+        solved = self.solve_time_s[np.isfinite(self.solve_time_s)]
+        return {
+            "energy_kwh": float(self.q_heat_w.sum() * SLOT_S / 3600 / 1000),
+            "discomfort_kh": discomfort_kh(self.t_in_c, self.t_low_c, self.t_up_c, SLOT_S / 3600),
+            "parameter_updates": sum(u.accepted for u in self.updates),
+            "reidentifications": len(self.updates),
+            "mpc_solve_ms_median": float(np.median(solved) * 1000) if solved.size else None,
+            "mpc_steps": int(solved.size),
+            "not_optimal_steps": sum(s not in ("optimal", "warmup") for s in self.plan_status),
+            "wall_time_s": self.wall_time_s,
+        }
+
+
+def run_closed_loop(plant: Plant, params: Params3R2C, settings: LoopSettings) -> LoopResult:
+    """Run the controller against ``plant`` from its current slot for ``settings.days``."""
+    started = time.perf_counter()
+    n = round(settings.days * 86400 / SLOT_S)
+    warmup = round(settings.warmup_h * 3600 / SLOT_S)
+    adapt = settings.adaptation
+    horizon = settings.mpc.horizon
+
+    rec = {
+        name: np.full(n, np.nan)
+        for name in ("t_in_c", "t_out_c", "ghi_wm2", "q_int_w", "q_heat_w", "error_s", "innov")
+    }
+    rec_low, rec_high = np.full(n, np.nan), np.full(n, np.nan)
+    solve_time = np.full(n, np.nan)
+    version_at = np.zeros(n, dtype=np.int64)
+    times = np.zeros(n, dtype=np.int64)
+    statuses: list[str] = []
+    updates: list[Update] = []
+
+    version = 0
+    mpc = MPC(params, settings.mpc, version="v0")
+    model = params.discretise()
+    monitor = Monitor()
+    heating = False
+    x_pred: FloatArray | None = None
+
+    for k in range(n):
+        m = plant.measure()
+        times[k] = m.time_s
+        rec["t_in_c"][k], rec["t_out_c"][k] = m.t_in_c, m.t_out_c
+        rec["ghi_wm2"][k], rec["q_int_w"][k] = m.ghi_wm2, m.q_int_w
+        if x_pred is None:
+            x_pred = np.array([m.t_in_c, _envelope_at_rest(params, m.t_in_c, m.t_out_c)])
+        x_filt, rec["innov"][k] = correct(x_pred, m.t_in_c, model)
+        inputs = build_inputs(
+            m.time_s,
+            horizon,
+            time_zone=settings.time_zone,
+            schedule=settings.schedule,
+            forecast=plant.forecast(m.time_s, horizon),
+        )
+        low_now, high_now = settings.schedule.band(np.array([m.time_s]), settings.time_zone)
+        rec_low[k], rec_high[k] = low_now[0], high_now[0]
+        if k < warmup:
+            heating = settings.thermostat.step(heating, m.t_in_c, float(rec_low[k]))
+            command = settings.mpc.q_max_w if heating else 0.0
+            statuses.append("warmup")
+        else:
+            plan = mpc.solve(x_filt, inputs)
+            command = plan.command_w
+            solve_time[k] = plan.solve_time_s
+            statuses.append(plan.status)
+        applied = plant.apply(command)
+        rec["q_heat_w"][k] = applied
+        u = np.array([m.t_out_c, applied / 1000.0, m.q_int_w / 1000.0, m.ghi_wm2])
+        x_pred = predict(x_filt, u, model)
+        monitor = monitor.push(
+            StepRecord(m.t_in_c, (float(x_filt[0]), float(x_filt[1])), _quad(u)), adapt.window
+        )
+        error_s = monitor.error_s(model, adapt.error_mode, adapt.window)
+        rec["error_s"][k] = np.nan if error_s is None else error_s
+        version_at[k] = version
+        if wants_update(adapt, error_s, k + 1, job_running=False):
+            training = _records_as_series(times, rec, k + 1, adapt.training_days)
+            job = reidentify(adapt, params, training, seed=settings.seed + len(updates))
+            monitor = Monitor()
+            if job.verdict.accepted and job.candidate is not None:
+                version += 1
+                params = job.candidate.params
+                model = params.discretise()
+                mpc = MPC(params, settings.mpc, version=f"v{version}")
+                x_pred = _state_after(params, job.candidate.fit.te0_c, training)
+            updates.append(
+                Update(
+                    time_s=int(m.time_s),
+                    accepted=job.verdict.accepted,
+                    reason=job.verdict.reason,
+                    params=job.candidate.params if job.candidate else None,
+                    version=version if job.verdict.accepted else None,
+                )
+            )
+
+    return LoopResult(
+        time_s=times,
+        t_in_c=rec["t_in_c"],
+        t_out_c=rec["t_out_c"],
+        q_heat_w=rec["q_heat_w"],
+        t_low_c=rec_low,
+        t_up_c=rec_high,
+        error_s=rec["error_s"],
+        innovation_c=rec["innov"],
+        version=version_at,
+        solve_time_s=solve_time,
+        plan_status=tuple(statuses),
+        updates=tuple(updates),
+        wall_time_s=time.perf_counter() - started,
+    )
+
+
+def _quad(u: FloatArray) -> tuple[float, float, float, float]:
+    return (float(u[0]), float(u[1]), float(u[2]), float(u[3]))
+
+
+def _envelope_at_rest(params: Params3R2C, t_in_c: float, t_out_c: float) -> float:
+    """The envelope temperature between indoors and outdoors at steady state, sun aside."""
+    return (params.UAie * t_in_c + params.UAea * t_out_c) / (params.UAie + params.UAea)
+
+
+def _records_as_series(
+    times: NDArray[np.int64], rec: dict[str, FloatArray], stop: int, days: float
+) -> Series:
+    start = max(0, stop - round(days * 86400 / SLOT_S))
+    return Series(
+        time_s=times[start:stop],
+        t_in_c=rec["t_in_c"][start:stop],
+        t_out_c=rec["t_out_c"][start:stop],
+        ghi_wm2=rec["ghi_wm2"][start:stop],
+        q_heat_w=rec["q_heat_w"][start:stop],
+        q_int_w=rec["q_int_w"][start:stop],
+    )
+
+
+def _state_after(params: Params3R2C, te0_c: float, data: Series) -> FloatArray:
+    """``x[k+1|k]`` at the end of ``data`` for ``params``, from ``Te0`` at its start."""
+    y0 = data.y[np.flatnonzero(np.isfinite(data.y))[0]]
+    result = SeriesFilter(data.y, data.u).run(params.discretise(), np.array([y0, te0_c]))
+    return np.asarray(result.x_pred[-1])

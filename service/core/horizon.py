@@ -1,0 +1,146 @@
+"""What the MPC needs over its horizon: weather, internal gains and the band.
+
+Forecasts come at whatever times their source gives and are resampled
+linearly to the starts of the horizon's slots (a slot's input holds over
+the slot, as in the model). Where no forecast covers a slot, the documented
+fallback is persistence: the weather recorded 24 h before that slot, from
+the house's own history; where the history does not reach back either, the
+last value known is held. A plan built on either says so in its fallbacks.
+Internal gains come from the forecast when it carries them, else from the
+residential profile.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from service.core.comfort import ComfortSchedule, Override
+from service.core.gains import GainsProfile
+from service.core.series import SLOT_S, Series
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+PERSISTENCE = "forecast_persistence"
+HELD_LAST_VALUE = "forecast_last_value_held"
+
+
+@dataclass(frozen=True, slots=True)
+class Forecast:
+    """Weather forecast samples; ``q_int_w`` is optional."""
+
+    time_s: IntArray
+    t_out_c: FloatArray
+    ghi_wm2: FloatArray
+    q_int_w: FloatArray | None = None
+
+    def __post_init__(self) -> None:
+        n = self.time_s.shape[0]
+        if n and np.any(np.diff(self.time_s) <= 0):
+            raise ValueError("forecast: times must increase")
+        for name in ("t_out_c", "ghi_wm2", "q_int_w"):
+            value = getattr(self, name)
+            if value is not None and value.shape != (n,):
+                raise ValueError(f"forecast {name}: expected shape ({n},), got {value.shape}")
+            if value is not None and not np.isfinite(value).all():
+                raise ValueError(f"forecast {name}: values must be finite")
+
+
+@dataclass(frozen=True, slots=True)
+class HorizonInputs:
+    """Inputs over N slots from ``start_s``; the band is at the end of each slot."""
+
+    start_s: int
+    t_out_c: FloatArray
+    ghi_wm2: FloatArray
+    q_int_w: FloatArray
+    t_low_c: FloatArray
+    t_up_c: FloatArray
+    fallbacks: tuple[str, ...] = ()
+
+    @property
+    def slots(self) -> int:
+        return int(self.t_out_c.shape[0])
+
+    def disturbances(self) -> FloatArray:
+        """Model inputs other than heating, ``[Ta, Qint kW, Isol]``, shape (N, 3)."""
+        return np.column_stack([self.t_out_c, self.q_int_w / 1000.0, self.ghi_wm2])
+
+
+def slot_starts(start_s: int, slots: int) -> IntArray:
+    return start_s + SLOT_S * np.arange(slots, dtype=np.int64)
+
+
+def build_inputs(
+    start_s: int,
+    slots: int,
+    *,
+    time_zone: str,
+    schedule: ComfortSchedule,
+    overrides: Sequence[Override] = (),
+    forecast: Forecast | None = None,
+    history: Series | None = None,
+    gains: GainsProfile | None = None,
+) -> HorizonInputs:
+    """Assemble the horizon from ``start_s`` (a slot start) over ``slots`` slots."""
+    if start_s % SLOT_S:
+        raise ValueError(f"start_s: {start_s} is not on the 15-min grid")
+    starts = slot_starts(start_s, slots)
+    fallbacks: list[str] = []
+    t_out = np.full(slots, np.nan)
+    ghi = np.full(slots, np.nan)
+    q_int = None
+    if forecast is not None and forecast.time_s.shape[0] >= 1:
+        covered = (starts >= forecast.time_s[0]) & (starts <= forecast.time_s[-1])
+        t_out[covered] = np.interp(starts[covered], forecast.time_s, forecast.t_out_c)
+        ghi[covered] = np.interp(starts[covered], forecast.time_s, forecast.ghi_wm2)
+        if forecast.q_int_w is not None and covered.all():
+            q_int = np.interp(starts, forecast.time_s, forecast.q_int_w)
+    missing = np.isnan(t_out)
+    if missing.any():
+        fallbacks.append(PERSISTENCE)
+        held = _persist(starts[missing], history)
+        if held is None:
+            fallbacks.append(HELD_LAST_VALUE)
+            t_out[missing], ghi[missing] = _last_known(forecast, history)
+        else:
+            t_out[missing], ghi[missing] = held
+    if q_int is None:
+        q_int = (gains or GainsProfile()).q_int_w(starts, time_zone)
+    low, high = schedule.band(starts + SLOT_S, time_zone, overrides)
+    return HorizonInputs(
+        start_s=start_s,
+        t_out_c=t_out,
+        ghi_wm2=ghi,
+        q_int_w=q_int,
+        t_low_c=low,
+        t_up_c=high,
+        fallbacks=tuple(fallbacks),
+    )
+
+
+def _persist(times: IntArray, history: Series | None) -> tuple[FloatArray, FloatArray] | None:
+    """The weather a day (or whole days) before ``times``, from ``history``."""
+    if history is None or len(history) < 96:
+        return None
+    day = 96 * SLOT_S
+    last = int(history.time_s[-1])
+    # Go back whole days until the instant lies within the recorded day.
+    back = np.maximum(1, -(-(times - last) // day))
+    source = times - back * day
+    index = (source - int(history.time_s[0])) // SLOT_S
+    if np.any(index < 0):
+        return None
+    return history.t_out_c[index], history.ghi_wm2[index]
+
+
+def _last_known(forecast: Forecast | None, history: Series | None) -> tuple[float, float]:
+    if forecast is not None and forecast.time_s.shape[0]:
+        return float(forecast.t_out_c[-1]), 0.0
+    if history is not None and len(history):
+        return float(history.t_out_c[-1]), 0.0
+    return 0.0, 0.0
