@@ -42,6 +42,6 @@ def record(
 
 
 def registry() -> dict[str, Bench]:
-    from service.bench import identification
+    from service.bench import control, identification
 
-    return dict(identification.BENCHES)
+    return {**identification.BENCHES, **control.BENCHES}

@@ -20,7 +20,7 @@ class CommandError(Exception):
         self.status = status
 
 
-def write_atomically(path: str | Path, write: Callable[[Path], None]) -> None:
+def write_atomically(path: str | Path, write: Callable[[Path], object]) -> None:
     """Let ``write`` fill a temporary file beside ``path``, then move it into place.
 
     A failure half-way leaves ``path`` as it was: nothing is written. Missing

@@ -7,10 +7,10 @@ import logging
 import sys
 from collections.abc import Sequence
 
-from service.cli import bench, example, identify
+from service.cli import bench, example, identify, plan
 from service.cli.common import CommandError
 
-COMMANDS = (identify, example, bench)
+COMMANDS = (identify, plan, example, bench)
 
 
 def build_parser() -> argparse.ArgumentParser:

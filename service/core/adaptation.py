@@ -20,11 +20,16 @@ job at a time; the job trains on the last ``training_days``.
 
 Acceptance. A candidate is accepted only if it is physical (a
 :class:`~service.core.model.Params3R2C` exists) and predicts better than the
-active set both on the days it was fitted to and on the last day of the
-training window, which the fit does not see (held out). "Predicts" is the
-RMSE of the open-loop predictions over the ErrorS window from every slot,
-the state carried through the whole window by each set's own predictor.
-Otherwise it is kept as a rejected version with the reason.
+active set on the days it was fitted to, and no worse on the last day of the
+training window, which the fit does not see (held out), than
+``holdout_tolerance`` (10 %) above the active set. "Predicts" is the RMSE of
+the open-loop predictions over the ErrorS window from every slot, the state
+carried through the whole window by each set's own predictor. The tolerance
+is the noise of a one-day score: on the example house, the true parameters
+scored up to 17 % worse than a wrong set on a cloudy held-out day, while
+two equally good sets differed by up to 6 %; a strict "better on the day"
+rejected true improvements as often as it kept out bad fits. Otherwise the
+candidate is kept as a rejected version with the reason.
 
 After a job ends, accepted or rejected, the ErrorS window restarts empty:
 the errors it held were made by a model that is no longer the one in force
@@ -70,6 +75,7 @@ class AdaptationSettings:
     min_history_days: float = 7.0
     training_days: float = 7.0
     holdout_days: float = 1.0
+    holdout_tolerance: float = 0.10
 
     def __post_init__(self) -> None:
         if self.strategy not in STRATEGIES:
@@ -162,29 +168,47 @@ def reidentify(
         candidate = identify(fit_part, only=only, init=active, seed=seed)
     except IdentificationError as err:
         return Reidentification(None, Verdict(False, f"rejected: no fit ({err})"), *window)
-    verdict = judge(active, candidate, data, len(fit_part), settings.window)
+    verdict = judge(
+        active, candidate, data, len(fit_part), settings.window, settings.holdout_tolerance
+    )
     return Reidentification(candidate, verdict, *window)
 
 
 def judge(
-    active: Params3R2C, candidate: Identification, data: Series, split: int, window: int
+    active: Params3R2C,
+    candidate: Identification,
+    data: Series,
+    split: int,
+    window: int,
+    tolerance: float = 0.10,
 ) -> Verdict:
-    """Accept ``candidate`` only if it beats ``active`` on ``data[:split]`` and on the rest.
+    """Accept ``candidate`` if it beats ``active`` on ``data[:split]`` and holds up on the rest.
 
     The score on each part is the RMSE of ``window``-step open-loop
-    predictions from every slot (see the module doc).
+    predictions from every slot; on the held-out part the candidate may be
+    worse by ``tolerance`` (a fraction) at most (see the module doc).
     """
     scorer = _Scorer(data, split, window)
     active_scores = scorer.scores(active, estimate_te0(active, data.slice(0, split)))
     candidate_scores = scorer.scores(candidate.params, candidate.fit.te0_c)
-    names = ("on the fitted days", "on the held-out day")
-    pairs = list(zip(names, active_scores, candidate_scores, strict=True))
-    worse = [f"{name} ({a:.3f} -> {c:.3f} K)" for name, a, c in pairs if not c < a]
-    if worse:
-        reason = f"rejected: not better {' and '.join(worse)}"
-        return Verdict(False, reason, active_scores, candidate_scores)
-    detail = ", ".join(f"{a:.3f} -> {c:.3f} K {name}" for name, a, c in pairs)
-    return Verdict(True, f"accepted: 3-h RMSE {detail}", active_scores, candidate_scores)
+    (a_fit, a_held), (c_fit, c_held) = active_scores, candidate_scores
+    problems = []
+    if not c_fit < a_fit:
+        problems.append(f"not better on the fitted days ({a_fit:.3f} -> {c_fit:.3f} K)")
+    if not c_held <= a_held * (1.0 + tolerance):
+        problems.append(
+            f"worse on the held-out day ({a_held:.3f} -> {c_held:.3f} K, "
+            f"more than {tolerance:.0%} above)"
+        )
+    if problems:
+        return Verdict(
+            False, "rejected: " + " and ".join(problems), active_scores, candidate_scores
+        )
+    reason = (
+        f"accepted: 3-h RMSE {a_fit:.3f} -> {c_fit:.3f} K on the fitted days, "
+        f"{a_held:.3f} -> {c_held:.3f} K on the held-out day"
+    )
+    return Verdict(True, reason, active_scores, candidate_scores)
 
 
 class _Scorer:

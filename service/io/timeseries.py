@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from service.core.horizon import Forecast
 from service.core.series import COLUMNS, SLOT_S, Series
 
 REQUIRED = ("time", "t_in_c", "t_out_c", "q_heat_w")
@@ -171,3 +172,54 @@ def write_series_csv(path: str | Path, series: Series) -> None:
                     f"{series.q_int_w[k]:.2f}",
                 ]
             )
+
+
+FORECAST_REQUIRED = ("time", "t_out_c", "ghi_wm2")
+
+
+def read_forecast_csv(path: str | Path) -> Forecast:
+    """Read a forecast CSV, ``time,t_out_c,ghi_wm2[,q_int_w]``, times increasing.
+
+    Times need not be on the slot grid (the MPC resamples); an empty or
+    non-finite value is an error that names the line and the column.
+    """
+    with open(path, newline="", encoding="utf-8") as handle:
+        rows = csv.reader(handle)
+        try:
+            header = [name.strip() for name in next(rows)]
+        except StopIteration:
+            raise SeriesFormatError("the file is empty; expected a header line", 1) from None
+        missing = [name for name in FORECAST_REQUIRED if name not in header]
+        if missing:
+            raise SeriesFormatError(f"missing required column(s) {', '.join(missing)}", 1)
+        columns = [c for c in ("t_out_c", "ghi_wm2", "q_int_w") if c in header]
+        index = {name: header.index(name) for name in ("time", *columns)}
+        times: list[int] = []
+        values: dict[str, list[float]] = {name: [] for name in columns}
+        for line, row in enumerate(rows, start=2):
+            if not row or all(not cell.strip() for cell in row):
+                continue
+            if len(row) < len(header):
+                raise SeriesFormatError(
+                    f"has {len(row)} fields, the header has {len(header)}", line, header[len(row)]
+                )
+            try:
+                moment = parse_time(row[index["time"]])
+            except ValueError as err:
+                raise SeriesFormatError(str(err), line, "time") from None
+            if times and moment <= times[-1]:
+                raise SeriesFormatError("times must increase", line, "time")
+            times.append(moment)
+            for name in columns:
+                cell = row[index[name]].strip()
+                if cell == "":
+                    raise SeriesFormatError("is empty", line, name)
+                values[name].append(_number(cell, line, name))
+    if not times:
+        raise SeriesFormatError("the file has a header but no rows", 2)
+    return Forecast(
+        time_s=np.array(times, dtype=np.int64),
+        t_out_c=np.array(values["t_out_c"]),
+        ghi_wm2=np.array(values["ghi_wm2"]),
+        q_int_w=np.array(values["q_int_w"]) if "q_int_w" in values else None,
+    )

@@ -18,3 +18,15 @@ def test_unknown_bench_exits_2(heatmpc):
     done = heatmpc("bench", "nonsense")
     assert done.returncode == 2
     assert "unknown benchmark(s) nonsense" in done.stderr
+
+
+def test_mpc_bench_compares_with_clarabel_on_the_same_instances(heatmpc):
+    done = heatmpc("bench", "mpc", "--runs", "1")
+    assert done.returncode == 0, done.stderr
+    records = {r["bench"]: r for r in map(json.loads, done.stdout.splitlines())}
+    assert set(records) == {"mpc_resolve", "mpc_resolve_cold_start"}
+    for rec in records.values():
+        assert rec["runs"] == 40
+        assert rec["optimal_fraction"] == 1.0
+        assert rec["max_energy_gap_kwh"] < 1e-3
+        assert rec["ratio"] > 0 and rec["cvxpy_ratio"] > 0

@@ -1,0 +1,113 @@
+"""``heatmpc plan``: one MPC solve, offline, from files."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from service.cli.common import EXIT_OK, CommandError, write_atomically
+from service.core.comfort import ComfortSchedule
+from service.core.horizon import build_inputs
+from service.core.identify import estimate_te0
+from service.core.kalman import SeriesFilter, correct
+from service.core.mpc import MPC, MPCSettings
+from service.core.series import SLOT_S
+from service.io.params_json import ParamsFileError, read_params
+from service.io.timeseries import (
+    SeriesFormatError,
+    format_time,
+    parse_time,
+    read_forecast_csv,
+    read_series_csv,
+)
+
+
+def register(sub: Any) -> None:
+    parser = sub.add_parser(
+        "plan",
+        help="plan the heating 24 h ahead from a parameter set, recent data and a forecast",
+        description=(
+            "Filters RECENT.csv with the Kalman predictor to the state at TIME (the row at TIME "
+            "carries its measurement; its q_heat_w is what the plan decides), then solves the MPC."
+        ),
+    )
+    parser.add_argument("--params", type=Path, required=True, help="parameter-set JSON")
+    parser.add_argument("--data", type=Path, required=True, help="recent time-series CSV")
+    parser.add_argument(
+        "--forecast", type=Path, help="forecast CSV (time,t_out_c,ghi_wm2[,q_int_w]) from TIME on"
+    )
+    parser.add_argument("--at", help="the slot to plan from (ISO 8601); default: the last row")
+    parser.add_argument("--out", type=Path, required=True, help="plan JSON to write")
+    parser.add_argument("--time-zone", default="Europe/Oslo", help="the house's time zone")
+    parser.add_argument("--q-max-w", type=float, default=3220.0, help="heating power limit (W)")
+    parser.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        params, _ = read_params(args.params)
+    except (OSError, ParamsFileError) as err:
+        raise CommandError(f"{args.params}: {err}") from err
+    try:
+        recent = read_series_csv(args.data)
+    except (OSError, SeriesFormatError) as err:
+        raise CommandError(f"{args.data}: {err}") from err
+    forecast = None
+    if args.forecast is not None:
+        try:
+            forecast = read_forecast_csv(args.forecast)
+        except (OSError, SeriesFormatError, ValueError) as err:
+            raise CommandError(f"{args.forecast}: {err}") from err
+    if not args.q_max_w > 0:
+        raise CommandError(f"--q-max-w: must be positive, got {args.q_max_w}")
+
+    at_s = int(recent.time_s[-1])
+    if args.at is not None:
+        try:
+            at_s = parse_time(args.at)
+        except ValueError as err:
+            raise CommandError(f"--at: {err}") from err
+    k = (at_s - int(recent.time_s[0])) // SLOT_S
+    if at_s % SLOT_S or not 0 <= k < len(recent):
+        raise CommandError(
+            f"--at: {format_time(at_s)} must be a slot of {args.data} "
+            f"({format_time(int(recent.time_s[0]))} to {format_time(int(recent.time_s[-1]))})"
+        )
+    history = recent.slice(0, k + 1)
+    measured = np.flatnonzero(np.isfinite(history.y[:k]))
+    if measured.size == 0:
+        raise CommandError(f"{args.data}: no t_in_c measurement before {format_time(at_s)}")
+    model = params.discretise()
+    te0 = estimate_te0(params, history.slice(0, k))
+    y0 = float(history.y[measured[0]])
+    before = SeriesFilter(history.y[:k], history.u[:k]).run(model, np.array([y0, te0]))
+    x_filt, _ = correct(before.x_pred[-1], float(history.y[k]), model)
+
+    settings = MPCSettings(q_max_w=args.q_max_w)
+    inputs = build_inputs(
+        at_s,
+        settings.horizon,
+        time_zone=args.time_zone,
+        schedule=ComfortSchedule(),
+        forecast=forecast,
+        history=history,
+    )
+    plan = MPC(params, settings, version=args.params.stem).solve(x_filt, inputs)
+    fields = plan.as_dict().items()
+    text = (
+        "{\n"
+        + ",\n".join(f"  {json.dumps(k)}: {json.dumps(v, allow_nan=False)}" for k, v in fields)
+        + "\n}"
+    )
+    write_atomically(args.out, lambda path: path.write_text(text + "\n", encoding="utf-8"))
+    print(
+        f"{plan.status}: {plan.command_w:.0f} W now; {plan.energy_kwh:.2f} kWh and "
+        f"{plan.discomfort_kh:.3f} Kh planned over 24 h from {format_time(at_s)}"
+        + (f" (fallbacks: {', '.join(plan.fallbacks)})" if plan.fallbacks else "")
+    )
+    print(f"wrote {args.out}")
+    return EXIT_OK
