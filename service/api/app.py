@@ -1,0 +1,122 @@
+"""The composition root: ``create_app(settings)`` builds everything the service runs."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+from collections.abc import AsyncIterator
+from typing import Any
+
+from fastapi import APIRouter, FastAPI, Request
+
+from service.api import errors
+from service.api.routes import data, houses, models
+from service.control.jobs import JobRunner
+from service.control.service import ControlService, StepResult
+from service.schemas import HealthOut
+from service.settings import Settings
+from service.store import repo
+from service.store.db import make_engine, make_sessions, upgrade
+
+log = logging.getLogger(__name__)
+API_PREFIX = "/api/v1"
+
+
+def create_app(settings: Settings, *, start_services: bool = True) -> FastAPI:
+    """The FastAPI application; with ``start_services`` its lifespan runs the loop, jobs and bus."""
+
+    @contextlib.asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        if not start_services:
+            yield
+            return
+        await asyncio.to_thread(upgrade, settings.db_url)
+        engine = make_engine(settings.db_url)
+        sessions = make_sessions(engine)
+        jobs = JobRunner(sessions, settings.job_workers)
+        requeued = await asyncio.to_thread(jobs.requeue_interrupted)
+        if requeued:
+            log.info("re-queued %d interrupted job(s)", requeued)
+        bus: Any = None
+
+        async def publish(result: StepResult) -> None:
+            if bus is not None:
+                bus.publish_step(result)
+
+        control = ControlService(sessions, settings, publish=publish, job_queued=jobs.wake)
+        app.state.settings, app.state.sessions = settings, sessions
+        app.state.control, app.state.jobs = control, jobs
+        if settings.zenoh_enabled:
+            from service.bus.zenoh_bus import ZenohBus
+
+            bus = ZenohBus(settings, sessions, control, asyncio.get_running_loop())
+            await asyncio.to_thread(bus.open)
+        app.state.bus = bus
+        tasks = [asyncio.create_task(jobs.run(), name="jobs")]
+        if bus is not None:
+            tasks.append(asyncio.create_task(bus.consume(), name="zenoh"))
+        if settings.clock == "wall":
+            tasks.append(asyncio.create_task(control.wall_clock(), name="wall-clock"))
+        # Sim clock: slots whose samples arrived while the service was down.
+        if settings.clock == "sim":
+            with sessions() as db:
+                ids = [h.id for h in repo.houses(db)]
+            for house_id in ids:
+                await control.run_newest(house_id)
+        log.info("heatmpc serving (clock %s, zenoh %s)", settings.clock, bus is not None)
+        try:
+            yield
+        finally:
+            for task in tasks:
+                task.cancel()
+            await asyncio.gather(*tasks, return_exceptions=True)
+            if bus is not None:
+                bus.close()
+            jobs.close()
+            engine.dispose()
+
+    app = FastAPI(
+        title="heatmpc",
+        version="0.1.0",
+        description="Supervisory MPC of home heating with adaptive 3R2C grey-box models.",
+        lifespan=lifespan,
+    )
+    app.state.settings = settings
+    errors.install(app)
+    api = APIRouter(prefix=API_PREFIX)
+    api.include_router(houses.router)
+    api.include_router(data.router)
+    api.include_router(models.router)
+    app.include_router(api)
+
+    @app.get("/health", operation_id="health", tags=["health"])
+    def health(request: Request) -> HealthOut:
+        """Whether the database answers, the bus is open, and what needs attention."""
+        sessions = request.app.state.sessions
+        alarms: list[str] = []
+        try:
+            with sessions() as db:
+                count = len(repo.houses(db))
+                queued = repo.count_jobs(db, "queued")
+            database = True
+        except Exception:  # the database itself is what failed: say so, don't raise
+            database, count, queued = False, 0, 0
+            alarms.append("database unavailable")
+        control = request.app.state.control
+        if control.failures:
+            alarms.append(f"{control.failures} control step(s) failed")
+        bus = request.app.state.bus
+        zenoh = None if bus is None else bus.is_open
+        healthy = database and not alarms and zenoh is not False
+        return HealthOut(
+            status="ok" if healthy else "degraded",
+            database=database,
+            zenoh=zenoh,
+            clock=settings.clock,
+            houses=count,
+            jobs_queued=queued,
+            alarms=alarms,
+        )
+
+    return app

@@ -1,0 +1,106 @@
+"""Samples and forecasts: a refused batch stores nothing."""
+
+from __future__ import annotations
+
+from datetime import datetime
+
+from fastapi import APIRouter
+
+from service.api.deps import ControlDep, SettingsDep, StoreDep, Writer
+from service.api.errors import InvalidError
+from service.api.routes.houses import ERRORS, house_or_404
+from service.control.ingest import store_forecast, store_samples
+from service.schemas import (
+    ForecastIn,
+    ForecastPointIn,
+    IngestResult,
+    SampleBatch,
+    SampleOut,
+    from_s,
+    to_s,
+)
+from service.store import repo
+
+router = APIRouter(prefix="/houses/{house_id}", tags=["data"])
+
+
+@router.post(
+    "/samples",
+    operation_id="post_samples",
+    dependencies=[Writer],
+    responses={**ERRORS, 422: {"description": "a sample is invalid: the row and field are named"}},
+)
+async def post_samples(
+    house_id: str, body: SampleBatch, store: StoreDep, control: ControlDep, settings: SettingsDep
+) -> IngestResult:
+    """Store a batch of samples (idempotent on house and time); on disk when this returns."""
+    if len(body.samples) > settings.max_batch:
+        raise InvalidError(
+            f"samples: at most {settings.max_batch} per batch, got {len(body.samples)}"
+        )
+
+    def write() -> tuple[int, int]:
+        with store.begin() as db:
+            house_or_404(db, house_id)
+            return store_samples(db, house_id, body.samples)
+
+    import asyncio
+
+    first, last = await asyncio.to_thread(write)
+    await control.samples_arrived(house_id, last)
+    return IngestResult(
+        house=house_id, stored=len(body.samples), first=from_s(first), last=from_s(last)
+    )
+
+
+@router.get("/samples", operation_id="list_samples", responses=ERRORS)
+def list_samples(
+    house_id: str, store: StoreDep, start: datetime | None = None, end: datetime | None = None
+) -> list[SampleOut]:
+    with store() as db:
+        house_or_404(db, house_id)
+        rows = repo.samples_between(
+            db, house_id, to_s(start) if start else 0, to_s(end) if end else 2**62
+        )
+        return [
+            SampleOut(
+                time=from_s(r.time_s),
+                t_in_c=r.t_in_c,
+                t_out_c=r.t_out_c,
+                ghi_wm2=r.ghi_wm2,
+                q_heat_w=r.q_heat_w,
+                q_int_w=r.q_int_w,
+            )
+            for r in rows
+        ]
+
+
+@router.post("/forecasts", operation_id="post_forecast", dependencies=[Writer], responses=ERRORS)
+def post_forecast(house_id: str, body: ForecastIn, store: StoreDep) -> IngestResult:
+    """Store a weather forecast; newer values replace older ones for the same time."""
+    with store.begin() as db:
+        house_or_404(db, house_id)
+        store_forecast(db, house_id, body.forecast)
+    return IngestResult(
+        house=house_id,
+        stored=len(body.forecast),
+        first=body.forecast[0].time,
+        last=body.forecast[-1].time,
+    )
+
+
+@router.get("/forecasts", operation_id="list_forecast", responses=ERRORS)
+def list_forecast(
+    house_id: str, store: StoreDep, start: datetime | None = None, end: datetime | None = None
+) -> list[ForecastPointIn]:
+    with store() as db:
+        house_or_404(db, house_id)
+        rows = repo.forecast_from(
+            db, house_id, to_s(start) if start else 0, to_s(end) if end else 2**62
+        )
+        return [
+            ForecastPointIn(
+                time=from_s(r.time_s), t_out_c=r.t_out_c, ghi_wm2=r.ghi_wm2, q_int_w=r.q_int_w
+            )
+            for r in rows
+        ]

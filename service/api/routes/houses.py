@@ -1,0 +1,239 @@
+"""Houses, their comfort schedule and overrides, their plan and control steps."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Any
+
+from fastapi import APIRouter, Query
+from sqlalchemy.orm import Session
+
+from service.api.deps import StoreDep, Writer
+from service.api.errors import ConflictError, InvalidError, NotFoundError
+from service.control.data import comfort_schedule
+from service.core.comfort import ComfortError
+from service.core.comfort import Override as CoreOverride
+from service.io.params_json import params_to_dict
+from service.schemas import (
+    ComfortIn,
+    HouseCreate,
+    HouseOut,
+    HouseUpdate,
+    OverrideIn,
+    OverrideOut,
+    PlanOut,
+    StepOut,
+    from_s,
+    to_s,
+)
+from service.sim.rc_plant import EXAMPLE_HOUSE
+from service.store import repo
+from service.store.models import House, Override, ParameterSet
+
+router = APIRouter(prefix="/houses", tags=["houses"])
+ERRORS: dict[int | str, dict[str, Any]] = {404: {"description": "no such house"}}
+
+
+def house_or_404(db: Session, house_id: str) -> House:
+    house = db.get(House, house_id)
+    if house is None:
+        raise NotFoundError(f"house {house_id!r} does not exist")
+    return house
+
+
+def house_out(house: House) -> HouseOut:
+    return HouseOut(
+        id=house.id,
+        time_zone=house.time_zone,
+        latitude_deg=house.latitude_deg,
+        longitude_deg=house.longitude_deg,
+        floor_area_m2=house.floor_area_m2,
+        q_max_w=house.q_max_w,
+        mode=house.mode,
+        manual_setpoint_c=house.manual_setpoint_c,
+        strategy=house.strategy,
+        error_mode=house.error_mode,
+        error_window=house.error_window,
+        error_threshold_k=house.error_threshold_k,
+        active_version=house.active_version,
+    )
+
+
+@router.post(
+    "",
+    status_code=201,
+    operation_id="create_house",
+    dependencies=[Writer],
+    responses={409: {"description": "the id is taken"}},
+)
+def create_house(body: HouseCreate, store: StoreDep) -> HouseOut:
+    """A new house; what is not given is the paper's house in Oslo.
+
+    Its first parameter set (version 1, trigger ``default``) is the
+    project's example passive house of 160 m², until an upload or an
+    identification replaces it.
+    """
+    with store.begin() as db:
+        if db.get(House, body.id) is not None:
+            raise ConflictError(f"house {body.id!r} already exists")
+        house = House(
+            **body.model_dump(),
+            comfort=ComfortIn().model_dump(),
+            active_version=1,
+            window_start_s=0,
+            created_s=repo.now_s(),
+        )
+        db.add(house)
+        db.add(
+            ParameterSet(
+                house_id=body.id,
+                version=1,
+                params=params_to_dict(EXAMPLE_HOUSE),
+                status="accepted",
+                parent_version=None,
+                trigger="default",
+                reason="the default model of a new house",
+                created_s=repo.now_s(),
+            )
+        )
+        db.flush()
+        return house_out(house)
+
+
+@router.get("", operation_id="list_houses")
+def list_houses(store: StoreDep) -> list[HouseOut]:
+    with store() as db:
+        return [house_out(h) for h in repo.houses(db)]
+
+
+@router.get("/{house_id}", operation_id="get_house", responses=ERRORS)
+def get_house(house_id: str, store: StoreDep) -> HouseOut:
+    with store() as db:
+        return house_out(house_or_404(db, house_id))
+
+
+@router.patch("/{house_id}", operation_id="update_house", dependencies=[Writer], responses=ERRORS)
+def update_house(house_id: str, body: HouseUpdate, store: StoreDep) -> HouseOut:
+    """Change settings; ``mode`` switches between ``mpc``, ``shadow`` and ``manual``."""
+    with store.begin() as db:
+        house = house_or_404(db, house_id)
+        for key, value in body.model_dump(exclude_none=True).items():
+            setattr(house, key, value)
+        return house_out(house)
+
+
+@router.put(
+    "/{house_id}/comfort", operation_id="put_comfort", dependencies=[Writer], responses=ERRORS
+)
+def put_comfort(house_id: str, body: ComfortIn, store: StoreDep) -> ComfortIn:
+    """The weekly comfort band in the house's local time."""
+    doc = body.model_dump()
+    try:
+        comfort_schedule(doc)
+    except ComfortError as err:
+        raise InvalidError(f"comfort: {err}") from err
+    with store.begin() as db:
+        house_or_404(db, house_id).comfort = doc
+    return body
+
+
+@router.get("/{house_id}/comfort", operation_id="get_comfort", responses=ERRORS)
+def get_comfort(house_id: str, store: StoreDep) -> ComfortIn:
+    with store() as db:
+        return ComfortIn.model_validate(house_or_404(db, house_id).comfort)
+
+
+@router.post(
+    "/{house_id}/overrides",
+    status_code=201,
+    operation_id="create_override",
+    dependencies=[Writer],
+    responses=ERRORS,
+)
+def create_override(house_id: str, body: OverrideIn, store: StoreDep) -> OverrideOut:
+    """A temporary band from ``start`` until ``end``, over the schedule."""
+    try:
+        CoreOverride(to_s(body.start), to_s(body.end), body.low_c, body.high_c)
+    except ComfortError as err:
+        raise InvalidError(str(err)) from err
+    with store.begin() as db:
+        house_or_404(db, house_id)
+        row = Override(
+            house_id=house_id,
+            start_s=to_s(body.start),
+            end_s=to_s(body.end),
+            low_c=body.low_c,
+            high_c=body.high_c,
+        )
+        db.add(row)
+        db.flush()
+        return OverrideOut(id=row.id, **body.model_dump())
+
+
+@router.get("/{house_id}/overrides", operation_id="list_overrides", responses=ERRORS)
+def list_overrides(house_id: str, store: StoreDep) -> list[OverrideOut]:
+    with store() as db:
+        house_or_404(db, house_id)
+        rows = repo.overrides_over(db, house_id, 0, 2**62)
+        return [
+            OverrideOut(
+                id=r.id,
+                start=from_s(r.start_s),
+                end=from_s(r.end_s),
+                low_c=r.low_c,
+                high_c=r.high_c,
+            )
+            for r in rows
+        ]
+
+
+@router.get(
+    "/{house_id}/plan",
+    operation_id="get_plan",
+    responses={404: {"description": "no such house, or no plan yet"}},
+)
+def get_plan(house_id: str, store: StoreDep) -> PlanOut:
+    """The latest plan of the house."""
+    with store() as db:
+        house_or_404(db, house_id)
+        step = repo.last_step(db, house_id)
+        while step is not None and step.plan is None:
+            step = repo.last_step(db, house_id, before_s=step.slot_s)
+        if step is None or step.plan is None:
+            raise NotFoundError(f"house {house_id!r} has no plan yet")
+        return PlanOut(house=house_id, **step.plan)
+
+
+@router.get("/{house_id}/steps", operation_id="list_steps", responses=ERRORS)
+def list_steps(
+    house_id: str,
+    store: StoreDep,
+    start: datetime | None = None,
+    end: datetime | None = None,
+    limit: int = Query(500, ge=1, le=10000),
+) -> list[StepOut]:
+    """Control-step history, the newest ``limit`` in ``[start, end)``, oldest first."""
+    with store() as db:
+        house_or_404(db, house_id)
+        steps = repo.steps_between(
+            db,
+            house_id,
+            to_s(start) if start else 0,
+            to_s(end) if end else 2**62,
+            limit=limit,
+        )
+        return [
+            StepOut(
+                slot=from_s(s.slot_s),
+                t_in_c=s.t_in_c,
+                predicted_c=s.predicted_c,
+                error_c=s.error_c,
+                error_s=s.error_s,
+                command_w=s.command_w,
+                mode=s.mode,
+                status=s.status,
+                version=s.version,
+                solve_time_s=s.solve_time_s,
+            )
+            for s in steps
+        ]

@@ -1,0 +1,173 @@
+"""Parameter-set versions and re-identification jobs."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter, Request
+
+from service.api.deps import StoreDep, Writer
+from service.api.errors import InvalidError, NotFoundError
+from service.api.routes.houses import ERRORS, house_or_404
+from service.control.service import queue_job
+from service.io.params_json import ParamsFileError, params_from_dict, params_to_dict
+from service.schemas import JobOut, JobRequest, ParameterSetIn, ParameterSetOut, from_s
+from service.store import repo
+from service.store.models import House, Job, ParameterSet
+
+router = APIRouter(tags=["models"])
+
+
+def set_out(row: ParameterSet, house: House) -> ParameterSetOut:
+    return ParameterSetOut(
+        version=row.version,
+        status=row.status,
+        active=house.active_version == row.version,
+        parent_version=row.parent_version,
+        trigger=row.trigger,
+        reason=row.reason,
+        training_start=from_s(row.training_start_s) if row.training_start_s is not None else None,
+        training_end=from_s(row.training_end_s) if row.training_end_s is not None else None,
+        params=row.params,
+        fit=row.fit,
+        created=from_s(row.created_s),
+    )
+
+
+def job_out(job: Job) -> JobOut:
+    return JobOut(
+        id=job.id,
+        house=job.house_id,
+        kind=job.kind,
+        trigger=job.trigger,
+        strategy=job.strategy,
+        status=job.status,
+        training_start=from_s(job.training_start_s),
+        training_end=from_s(job.training_end_s),
+        result_version=job.result_version,
+        error=job.error,
+        requested=from_s(job.requested_s),
+        started=from_s(job.started_s) if job.started_s else None,
+        finished=from_s(job.finished_s) if job.finished_s else None,
+    )
+
+
+@router.get(
+    "/houses/{house_id}/parameter-sets", operation_id="list_parameter_sets", responses=ERRORS
+)
+def list_parameter_sets(house_id: str, store: StoreDep) -> list[ParameterSetOut]:
+    with store() as db:
+        house = house_or_404(db, house_id)
+        return [set_out(row, house) for row in repo.parameter_sets(db, house_id)]
+
+
+@router.get(
+    "/houses/{house_id}/parameter-sets/{version}",
+    operation_id="get_parameter_set",
+    responses={404: {"description": "no such house or version"}},
+)
+def get_parameter_set(house_id: str, version: int, store: StoreDep) -> ParameterSetOut:
+    with store() as db:
+        house = house_or_404(db, house_id)
+        row = repo.parameter_set(db, house_id, version)
+        if row is None:
+            raise NotFoundError(f"house {house_id!r} has no parameter set {version}")
+        return set_out(row, house)
+
+
+@router.post(
+    "/houses/{house_id}/parameter-sets",
+    status_code=201,
+    operation_id="upload_parameter_set",
+    dependencies=[Writer],
+    responses={**ERRORS, 422: {"description": "not physical: the parameter and the reason"}},
+)
+def upload_parameter_set(
+    house_id: str, body: ParameterSetIn, store: StoreDep, activate: bool = True
+) -> ParameterSetOut:
+    """A parameter set from elsewhere (an energy audit, an offline fit), as a new version."""
+    try:
+        params, metadata = params_from_dict(body.model_dump(exclude_none=True))
+    except ParamsFileError as err:
+        raise InvalidError(f"parameter set: {err}") from err
+    with store.begin() as db:
+        house = house_or_404(db, house_id)
+        row = ParameterSet(
+            house_id=house_id,
+            version=repo.next_version(db, house_id),
+            params=params_to_dict(params, metadata),
+            status="accepted",
+            parent_version=house.active_version,
+            trigger="upload",
+            reason="uploaded",
+            fit=metadata.get("fit") if isinstance(metadata.get("fit"), dict) else None,
+            created_s=repo.now_s(),
+        )
+        db.add(row)
+        db.flush()
+        if activate:
+            house.active_version = row.version
+        return set_out(row, house)
+
+
+@router.post(
+    "/houses/{house_id}/parameter-sets/{version}/activate",
+    operation_id="activate_parameter_set",
+    dependencies=[Writer],
+    responses={404: {"description": "no such house or version"}, 409: {"description": "rejected"}},
+)
+def activate_parameter_set(house_id: str, version: int, store: StoreDep) -> ParameterSetOut:
+    """Make a version the active one (a roll-back), from the next control step on."""
+    with store.begin() as db:
+        house = house_or_404(db, house_id)
+        row = repo.parameter_set(db, house_id, version)
+        if row is None:
+            raise NotFoundError(f"house {house_id!r} has no parameter set {version}")
+        if row.status != "accepted":
+            from service.api.errors import ConflictError
+
+            raise ConflictError(f"version {version} was rejected: {row.reason}")
+        house.active_version = version
+        last = repo.last_step(db, house_id)
+        house.window_start_s = last.slot_s if last else 0
+        return set_out(row, house)
+
+
+@router.get("/houses/{house_id}/jobs", operation_id="list_jobs", responses=ERRORS)
+def list_jobs(house_id: str, store: StoreDep) -> list[JobOut]:
+    with store() as db:
+        house_or_404(db, house_id)
+        return [job_out(j) for j in repo.jobs_of(db, house_id)]
+
+
+@router.post(
+    "/houses/{house_id}/jobs",
+    status_code=202,
+    operation_id="request_job",
+    dependencies=[Writer],
+    responses={**ERRORS, 409: {"description": "a job of this house is queued or running"}},
+)
+def request_job(house_id: str, body: JobRequest, store: StoreDep, request: Request) -> JobOut:
+    """Ask for a re-identification on the last 7 days now."""
+    from service.api.errors import ConflictError
+
+    with store.begin() as db:
+        house = house_or_404(db, house_id)
+        if repo.open_job(db, house_id) is not None:
+            raise ConflictError(f"house {house_id!r} has a job queued or running")
+        last = repo.last_step(db, house_id)
+        end = (last.slot_s + 900) if last else repo.now_s() // 900 * 900
+        strategy = body.strategy or (house.strategy if house.strategy != "lti" else "full")
+        job = queue_job(db, house, end, trigger="request", strategy=strategy)
+        out = job_out(job)
+    request.app.state.jobs.wake()
+    return out
+
+
+@router.get(
+    "/jobs/{job_id}", operation_id="get_job", responses={404: {"description": "no such job"}}
+)
+def get_job(job_id: int, store: StoreDep) -> JobOut:
+    with store() as db:
+        job = db.get(Job, job_id)
+        if job is None:
+            raise NotFoundError(f"job {job_id} does not exist")
+        return job_out(job)

@@ -1,0 +1,175 @@
+"""Zenoh: measurements and forecasts in, commands and plans out, status on request.
+
+Keys under the prefix (default ``heatmpc``), per house:
+``{prefix}/{house}/measurements`` and ``…/forecast`` (subscribed),
+``…/command`` and ``…/plan`` (published each step), ``…/status`` (a
+queryable). Payloads are JSON of the models in :mod:`service.schemas`.
+
+Zenoh calls the callbacks on its own threads, where blocking work is
+forbidden: they only hand the sample (or the query) to the service's queue.
+A malformed payload, or one whose house does not match its key, is counted,
+logged once per kind, and dropped.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+from collections import Counter
+from typing import Any
+
+import zenoh
+from pydantic import ValidationError
+from sqlalchemy.orm import Session, sessionmaker
+
+from service.control.ingest import store_forecast, store_samples
+from service.control.service import ControlService, StepResult
+from service.schemas import ForecastMessage, MeasurementMessage, from_s
+from service.settings import Settings
+from service.store import repo
+from service.store.models import House
+
+log = logging.getLogger(__name__)
+
+
+def zenoh_config(settings: Settings) -> zenoh.Config:
+    """The one place the Zenoh configuration is built."""
+    config = zenoh.Config()
+    config.insert_json5("mode", json.dumps(settings.zenoh_mode))
+    config.insert_json5("scouting/multicast/enabled", json.dumps(settings.zenoh_multicast_scouting))
+    if settings.zenoh_listen:
+        config.insert_json5("listen/endpoints", json.dumps(settings.zenoh_listen))
+    if settings.zenoh_connect:
+        config.insert_json5("connect/endpoints", json.dumps(settings.zenoh_connect))
+    return config
+
+
+class ZenohBus:
+    def __init__(
+        self,
+        settings: Settings,
+        sessions: sessionmaker[Session],
+        control: ControlService,
+        loop: asyncio.AbstractEventLoop,
+    ):
+        self.settings = settings
+        self.sessions = sessions
+        self.control = control
+        self.loop = loop
+        self.prefix = settings.zenoh_prefix
+        self.queue: asyncio.Queue[tuple[str, str, Any]] = asyncio.Queue()
+        self.dropped: Counter[str] = Counter()
+        self.received = 0
+        self.session: zenoh.Session | None = None
+        self._declared: list[Any] = []
+
+    @property
+    def is_open(self) -> bool:
+        return self.session is not None and not self.session.is_closed()
+
+    def open(self) -> None:
+        self.session = zenoh.open(zenoh_config(self.settings))
+        for kind in ("measurements", "forecast"):
+            self._declared.append(
+                self.session.declare_subscriber(f"{self.prefix}/*/{kind}", self._handler(kind))
+            )
+        self._declared.append(
+            self.session.declare_queryable(f"{self.prefix}/*/status", self._hand_on_query)
+        )
+
+    def close(self) -> None:
+        if self.session is not None:
+            self.session.close()  # type: ignore[no-untyped-call]
+            self.session = None
+
+    def _handler(self, kind: str) -> Any:
+        def hand_on(sample: zenoh.Sample) -> None:
+            self._hand_on(kind, sample)
+
+        return hand_on
+
+    # Zenoh threads: hand on, nothing else.
+    def _hand_on(self, kind: str, sample: zenoh.Sample) -> None:
+        item = (kind, str(sample.key_expr), sample.payload.to_bytes())
+        self.loop.call_soon_threadsafe(self.queue.put_nowait, item)
+
+    def _hand_on_query(self, query: zenoh.Query) -> None:
+        self.loop.call_soon_threadsafe(
+            self.queue.put_nowait, ("status", str(query.key_expr), query)
+        )
+
+    def _drop(self, kind: str, key: str, why: str) -> None:
+        self.dropped[kind] += 1
+        if self.dropped[kind] == 1:
+            log.warning("dropped a %s payload on %s: %s (counted from now on)", kind, key, why)
+
+    async def consume(self) -> None:
+        while True:
+            kind, key, payload = await self.queue.get()
+            try:
+                if kind == "status":
+                    await asyncio.to_thread(self._answer_status, key, payload)
+                else:
+                    await self._ingest(kind, key, payload)
+            except Exception:
+                log.exception("handling a %s message on %s failed", kind, key)
+
+    async def _ingest(self, kind: str, key: str, payload: bytes) -> None:
+        house_id = key.split("/")[-2]
+        try:
+            message: MeasurementMessage | ForecastMessage = (
+                MeasurementMessage if kind == "measurements" else ForecastMessage
+            ).model_validate_json(payload)
+        except ValidationError as err:
+            self._drop(f"malformed {kind}", key, str(err.errors()[0]))
+            return
+        if message.house != house_id:
+            self._drop(f"{kind} of another house", key, f"payload says {message.house!r}")
+            return
+        newest = await asyncio.to_thread(self._store, house_id, message)
+        if newest is None:
+            self._drop(f"{kind} of an unknown house", key, f"no house {house_id!r}")
+            return
+        self.received += 1
+        if isinstance(message, MeasurementMessage):
+            await self.control.samples_arrived(house_id, newest)
+
+    def _store(self, house_id: str, message: MeasurementMessage | ForecastMessage) -> int | None:
+        with self.sessions.begin() as db:
+            if db.get(House, house_id) is None:
+                return None
+            if isinstance(message, MeasurementMessage):
+                return store_samples(db, house_id, message.samples)[1]
+            store_forecast(db, house_id, message.forecast)
+            return 0
+
+    def _answer_status(self, key: str, query: zenoh.Query) -> None:
+        house_id = key.split("/")[-2]
+        with self.sessions() as db:
+            house = db.get(House, house_id)
+            if house is None:
+                query.reply_err(json.dumps({"error": f"no house {house_id!r}"}))
+                return
+            last = repo.last_step(db, house_id)
+            job = repo.open_job(db, house_id)
+            status = {
+                "schema_version": 1,
+                "house": house_id,
+                "mode": house.mode,
+                "active_version": house.active_version,
+                "last_slot": from_s(last.slot_s).isoformat() if last else None,
+                "last_status": last.status if last else None,
+                "error_s": last.error_s if last else None,
+                "job": job.status if job else None,
+            }
+        query.reply(key, json.dumps(status))
+
+    def publish_step(self, result: StepResult) -> None:
+        if self.session is None:
+            return
+        base = f"{self.prefix}/{result.house_id}"
+        if result.command is not None:
+            self.session.put(f"{base}/command", result.command.model_dump_json())
+        if result.plan is not None:
+            self.session.put(f"{base}/plan", json.dumps(result.plan))

@@ -1,0 +1,89 @@
+"""``heatmpc serve`` and ``heatmpc db upgrade``: the service and its database."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any
+
+from pydantic import ValidationError
+
+from service.cli.common import EXIT_OK, CommandError
+
+
+def register(sub: Any) -> None:
+    serve = sub.add_parser("serve", help="run the service: REST API, Zenoh, control loop, jobs")
+    serve.add_argument("--config", type=Path, help="settings file (JSON)")
+    serve.add_argument("--db", dest="db_url", help="database URL (default sqlite:///heatmpc.db)")
+    serve.add_argument("--host")
+    serve.add_argument("--port", type=int)
+    serve.add_argument("--clock", choices=("wall", "sim"))
+    serve.add_argument("--no-zenoh", dest="zenoh_enabled", action="store_false", default=None)
+    serve.add_argument("--zenoh-mode", choices=("peer", "client", "router"))
+    serve.add_argument("--zenoh-listen", action="append", help="endpoint, e.g. tcp/127.0.0.1:7447")
+    serve.add_argument("--zenoh-connect", action="append", help="endpoint to connect to")
+    serve.set_defaults(run=run_serve)
+
+    db = sub.add_parser("db", help="database maintenance")
+    db_sub = db.add_subparsers(dest="db_command", required=True)
+    upgrade = db_sub.add_parser("upgrade", help="apply the migrations")
+    upgrade.add_argument("--db", dest="db_url", help="database URL")
+    upgrade.add_argument("--config", type=Path)
+    upgrade.set_defaults(run=run_upgrade)
+
+    openapi = sub.add_parser("openapi", help="print the OpenAPI document of the REST API")
+    openapi.set_defaults(run=run_openapi)
+
+
+def _settings(args: argparse.Namespace) -> Any:
+    from service.settings import load_settings
+
+    keys = (
+        "db_url",
+        "host",
+        "port",
+        "clock",
+        "zenoh_enabled",
+        "zenoh_mode",
+        "zenoh_listen",
+        "zenoh_connect",
+    )
+    overrides = {k: getattr(args, k, None) for k in keys}
+    try:
+        return load_settings(args.config, **overrides)
+    except ValidationError as err:
+        first = err.errors()[0]
+        field = ".".join(str(p) for p in first["loc"])
+        raise CommandError(f"setting {field}: {first['msg']}") from err
+    except (OSError, ValueError) as err:
+        raise CommandError(str(err)) from err
+
+
+def run_serve(args: argparse.Namespace) -> int:
+    import uvicorn
+
+    from service.api.app import create_app
+
+    settings = _settings(args)
+    uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level="info")
+    return EXIT_OK
+
+
+def run_upgrade(args: argparse.Namespace) -> int:
+    from service.store.db import upgrade
+
+    settings = _settings(args)
+    upgrade(settings.db_url)
+    print(f"{settings.db_url}: at the latest schema")
+    return EXIT_OK
+
+
+def run_openapi(args: argparse.Namespace) -> int:
+    import json
+
+    from service.api.app import create_app
+    from service.settings import Settings
+
+    app = create_app(Settings(zenoh_enabled=False), start_services=False)
+    print(json.dumps(app.openapi(), indent=2, sort_keys=True))
+    return EXIT_OK

@@ -1,0 +1,78 @@
+"""From stored rows to the core's values: series on the slot grid, inputs, parameter sets."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from service.core.comfort import ComfortSchedule, Period
+from service.core.gains import GainsProfile
+from service.core.series import SLOT_S, Series
+from service.store.models import ControlStep, House, Sample
+
+
+def comfort_schedule(doc: dict[str, Any]) -> ComfortSchedule:
+    """The stored comfort document (the REST body of ``PUT …/comfort``) as a schedule."""
+    return ComfortSchedule(
+        low_c=float(doc["low_c"]),
+        high_c=float(doc["high_c"]),
+        periods=tuple(
+            Period(p["start"], p["end"], float(p["low_c"]), float(p["high_c"]), tuple(p["days"]))
+            for p in doc["periods"]
+        ),
+    )
+
+
+def gains_profile(house: House) -> GainsProfile:
+    return GainsProfile(floor_area_m2=house.floor_area_m2)
+
+
+def series_from_rows(
+    house: House,
+    samples: Sequence[Sample],
+    steps: Sequence[ControlStep],
+    start_s: int,
+    end_s: int,
+) -> Series:
+    """The house's record on the grid ``[start_s, end_s)``.
+
+    ``q_heat_w`` is what the gateway reported as applied, else the command
+    of that slot's control step, else 0. Slots without a sample have no
+    measurement and hold the last weather seen (the first one seen before
+    any); internal gains not reported come from the residential profile.
+    """
+    n = (end_s - start_s) // SLOT_S
+    time_s = start_s + SLOT_S * np.arange(n, dtype=np.int64)
+    t_in = np.full(n, np.nan)
+    t_out = np.full(n, np.nan)
+    ghi = np.full(n, np.nan)
+    q_heat = np.zeros(n)
+    q_int = gains_profile(house).q_int_w(time_s, house.time_zone)
+    for step in steps:
+        k = (step.slot_s - start_s) // SLOT_S
+        if 0 <= k < n and step.command_w is not None:
+            q_heat[k] = step.command_w
+    for sample in samples:
+        k = (sample.time_s - start_s) // SLOT_S
+        if not 0 <= k < n:
+            continue
+        if sample.t_in_c is not None:
+            t_in[k] = sample.t_in_c
+        t_out[k], ghi[k] = sample.t_out_c, sample.ghi_wm2
+        if sample.q_heat_w is not None:
+            q_heat[k] = sample.q_heat_w
+        if sample.q_int_w is not None:
+            q_int[k] = sample.q_int_w
+    known = np.flatnonzero(np.isfinite(t_out))
+    if known.size == 0:
+        t_out[:], ghi[:] = 0.0, 0.0
+    else:
+        # Hold the last value seen; before the first, the first.
+        index = np.maximum.accumulate(np.where(np.isfinite(t_out), np.arange(n), -1))
+        index[index < 0] = known[0]
+        t_out, ghi = t_out[index], ghi[index]
+    return Series(
+        time_s=time_s, t_in_c=t_in, t_out_c=t_out, ghi_wm2=ghi, q_heat_w=q_heat, q_int_w=q_int
+    )

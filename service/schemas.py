@@ -1,0 +1,310 @@
+"""The messages of the service: REST bodies and Zenoh payloads share these models.
+
+Physically possible readings (anything else is refused with the field):
+indoor −30…60 °C, outdoor −60…60 °C, global horizontal irradiance 0…1500
+W/m², heating 0…100 kW, internal gains 0…50 kW. Times are ISO 8601 with an
+offset (converted to UTC), on the 15-min grid for samples.
+"""
+
+from __future__ import annotations
+
+import math
+from datetime import UTC, datetime
+from typing import Annotated, Any, Literal
+from zoneinfo import ZoneInfo, ZoneInfoNotFoundError
+
+from pydantic import AfterValidator, AwareDatetime, BaseModel, ConfigDict, Field, field_validator
+
+SCHEMA_VERSION = 1
+SLOT_S = 900
+
+HouseId = Annotated[str, Field(pattern=r"^[a-z0-9][a-z0-9_-]{0,63}$", examples=["house-1"])]
+Strategy = Literal["lti", "partial", "full"]
+ErrorMode = Literal["one_step", "open_loop"]
+Mode = Literal["mpc", "shadow", "manual"]
+
+
+def _finite(value: float | None) -> float | None:
+    if value is not None and not math.isfinite(value):
+        raise ValueError("must be a finite number")
+    return value
+
+
+def _on_grid(moment: datetime) -> datetime:
+    utc = moment.astimezone(UTC)
+    if utc.second or utc.microsecond or utc.minute % 15:
+        raise ValueError("must be on the 15-min grid (:00, :15, :30, :45)")
+    return utc
+
+
+def to_s(moment: datetime) -> int:
+    return int(moment.astimezone(UTC).timestamp())
+
+
+def from_s(seconds: int) -> datetime:
+    return datetime.fromtimestamp(int(seconds), tz=UTC)
+
+
+Finite = Annotated[float, AfterValidator(_finite)]
+SlotTime = Annotated[AwareDatetime, AfterValidator(_on_grid)]
+
+
+class Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+
+class SampleIn(Strict):
+    """One slot's readings; ``q_heat_w`` is the power applied over the slot from ``time``."""
+
+    time: SlotTime
+    t_in_c: Annotated[float | None, Field(ge=-30.0, le=60.0)] = None
+    t_out_c: Annotated[float, Field(ge=-60.0, le=60.0)]
+    ghi_wm2: Annotated[float, Field(ge=0.0, le=1500.0)] = 0.0
+    q_heat_w: Annotated[float | None, Field(ge=0.0, le=100_000.0)] = None
+    q_int_w: Annotated[float | None, Field(ge=0.0, le=50_000.0)] = None
+
+
+class SampleBatch(Strict):
+    samples: list[SampleIn] = Field(min_length=1)
+
+    @field_validator("samples")
+    @classmethod
+    def _unique_times(cls, samples: list[SampleIn]) -> list[SampleIn]:
+        seen: set[datetime] = set()
+        for index, sample in enumerate(samples):
+            if sample.time in seen:
+                raise ValueError(f"samples[{index}]: time {sample.time.isoformat()} repeats")
+            seen.add(sample.time)
+        return samples
+
+
+class SampleOut(SampleIn):
+    pass
+
+
+class IngestResult(BaseModel):
+    house: str
+    stored: int
+    first: datetime
+    last: datetime
+
+
+class ForecastPointIn(Strict):
+    time: AwareDatetime
+    t_out_c: Annotated[float, Field(ge=-60.0, le=60.0)]
+    ghi_wm2: Annotated[float, Field(ge=0.0, le=1500.0)] = 0.0
+    q_int_w: Annotated[float | None, Field(ge=0.0, le=50_000.0)] = None
+
+
+class ForecastIn(Strict):
+    forecast: list[ForecastPointIn] = Field(min_length=1)
+
+    @field_validator("forecast")
+    @classmethod
+    def _increasing(cls, points: list[ForecastPointIn]) -> list[ForecastPointIn]:
+        for index in range(1, len(points)):
+            if points[index].time <= points[index - 1].time:
+                raise ValueError(f"forecast[{index}]: times must increase")
+        return points
+
+
+class MeasurementMessage(Strict):
+    """Zenoh ``{prefix}/{house}/measurements``: one or more samples of one house."""
+
+    schema_version: Literal[1] = 1
+    house: HouseId
+    samples: list[SampleIn] = Field(min_length=1)
+
+
+class ForecastMessage(Strict):
+    """Zenoh ``{prefix}/{house}/forecast``."""
+
+    schema_version: Literal[1] = 1
+    house: HouseId
+    forecast: list[ForecastPointIn] = Field(min_length=1)
+
+
+def _time_zone(value: str) -> str:
+    try:
+        ZoneInfo(value)
+    except (ZoneInfoNotFoundError, ValueError):
+        raise ValueError(f"{value!r} is not an IANA time zone such as Europe/Oslo") from None
+    return value
+
+
+TimeZone = Annotated[str, AfterValidator(_time_zone)]
+
+
+class HouseSettings(Strict):
+    """Everything a house can set; the defaults are the paper's house in Oslo."""
+
+    time_zone: TimeZone = "Europe/Oslo"
+    latitude_deg: Annotated[float, Field(ge=-90, le=90)] = 59.94
+    longitude_deg: Annotated[float, Field(ge=-180, le=180)] = 10.72
+    floor_area_m2: Annotated[float, Field(gt=0, le=10_000)] = 160.0
+    q_max_w: Annotated[float, Field(gt=0, le=100_000)] = 3220.0
+    mode: Mode = "mpc"
+    manual_setpoint_c: Annotated[float, Field(ge=5, le=30)] = 21.0
+    strategy: Strategy = "lti"
+    error_mode: ErrorMode = "one_step"
+    error_window: Annotated[int, Field(ge=1, le=96)] = 12
+    error_threshold_k: Annotated[float, Field(gt=0)] = 5.0
+
+
+class HouseCreate(HouseSettings):
+    id: HouseId
+
+
+class HouseUpdate(Strict):
+    time_zone: TimeZone | None = None
+    latitude_deg: Annotated[float | None, Field(ge=-90, le=90)] = None
+    longitude_deg: Annotated[float | None, Field(ge=-180, le=180)] = None
+    floor_area_m2: Annotated[float | None, Field(gt=0, le=10_000)] = None
+    q_max_w: Annotated[float | None, Field(gt=0, le=100_000)] = None
+    mode: Mode | None = None
+    manual_setpoint_c: Annotated[float | None, Field(ge=5, le=30)] = None
+    strategy: Strategy | None = None
+    error_mode: ErrorMode | None = None
+    error_window: Annotated[int | None, Field(ge=1, le=96)] = None
+    error_threshold_k: Annotated[float | None, Field(gt=0)] = None
+
+
+class HouseOut(HouseCreate):
+    active_version: int | None
+
+
+class PeriodIn(Strict):
+    start: str = Field(examples=["23:00"])
+    end: str = Field(examples=["07:00"])
+    low_c: Finite
+    high_c: Finite
+    days: list[Annotated[int, Field(ge=0, le=6)]] = Field(default=[0, 1, 2, 3, 4, 5, 6])
+
+
+class ComfortIn(Strict):
+    """The weekly band in the house's local time; periods replace the base band."""
+
+    low_c: Finite = 20.0
+    high_c: Finite = 24.0
+    periods: list[PeriodIn] = Field(
+        default_factory=lambda: [PeriodIn(start="23:00", end="07:00", low_c=16.0, high_c=24.0)]
+    )
+
+
+class OverrideIn(Strict):
+    start: AwareDatetime
+    end: AwareDatetime
+    low_c: Finite
+    high_c: Finite
+
+
+class OverrideOut(OverrideIn):
+    id: int
+
+
+class ParameterSetIn(Strict):
+    """A parameter set in the JSON of DESIGN.md; ``K`` may be left out."""
+
+    model_config = ConfigDict(extra="allow", allow_inf_nan=False)
+
+    Ci: float
+    Ce: float
+    UAie: float
+    UAea: float
+    UAinf: float
+    Ai: float
+    Ae: float
+    K: list[float] | None = Field(default=None, min_length=2, max_length=2)
+
+
+class ParameterSetOut(BaseModel):
+    version: int
+    status: Literal["accepted", "rejected"]
+    active: bool
+    parent_version: int | None
+    trigger: str
+    reason: str
+    training_start: datetime | None
+    training_end: datetime | None
+    params: dict[str, Any]
+    fit: dict[str, Any] | None
+    created: datetime
+
+
+class JobRequest(Strict):
+    strategy: Strategy | None = Field(
+        default=None, description="what to re-fit; default: the house's (full for an lti house)"
+    )
+
+
+class JobOut(BaseModel):
+    id: int
+    house: str
+    kind: str
+    trigger: str
+    strategy: str
+    status: Literal["queued", "running", "done", "failed"]
+    training_start: datetime
+    training_end: datetime
+    result_version: int | None
+    error: str
+    requested: datetime
+    started: datetime | None
+    finished: datetime | None
+
+
+class StepOut(BaseModel):
+    slot: datetime
+    t_in_c: float | None
+    predicted_c: float | None
+    error_c: float | None
+    error_s: float | None
+    command_w: float | None
+    mode: str
+    status: str
+    version: int
+    solve_time_s: float | None
+
+
+class PlanOut(BaseModel):
+    house: str
+    start: datetime
+    x0: list[float]
+    q_heat_w: list[float]
+    t_in_c: list[float]
+    t_low_c: list[float]
+    t_up_c: list[float]
+    status: str
+    solve_time_s: float
+    energy_kwh: float
+    discomfort_kh: float
+    parameter_version: str | None
+    fallbacks: list[str]
+
+
+class CommandMessage(BaseModel):
+    """Zenoh ``{prefix}/{house}/command``: what the radiators do over one slot."""
+
+    schema_version: int = SCHEMA_VERSION
+    house: str
+    slot: datetime
+    valid_until: datetime
+    mode: Mode
+    q_heat_w: float | None
+    setpoint_c: float | None
+    status: str
+    parameter_version: int
+
+
+class HealthOut(BaseModel):
+    status: Literal["ok", "degraded"]
+    database: bool
+    zenoh: bool | None
+    clock: str
+    houses: int
+    jobs_queued: int
+    alarms: list[str]
+
+
+class ErrorOut(BaseModel):
+    detail: Any

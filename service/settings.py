@@ -1,0 +1,72 @@
+"""The service's settings: command line, ``HEATMPC_…`` environment, config file.
+
+One pydantic-settings class refuses bad configuration at start-up, with the
+field and the reason. Precedence: explicit values (the command line) over
+the environment over the config file (JSON, ``HEATMPC_CONFIG`` or
+``--config``) over the defaults.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import Field, SecretStr, field_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+class Settings(BaseSettings):
+    model_config = SettingsConfigDict(env_prefix="HEATMPC_", extra="forbid")
+
+    db_url: str = "sqlite:///heatmpc.db"
+    host: str = "127.0.0.1"
+    port: int = Field(8000, ge=0, le=65535)
+    clock: Literal["wall", "sim"] = "wall"
+    grace_s: float = Field(60.0, ge=0.0, le=600.0, description="wall clock: wait for a late sample")
+    api_token: SecretStr | None = None
+    zenoh_enabled: bool = True
+    zenoh_mode: Literal["peer", "client", "router"] = "peer"
+    zenoh_listen: list[str] = Field(default_factory=list)
+    zenoh_connect: list[str] = Field(default_factory=list)
+    zenoh_prefix: str = "heatmpc"
+    zenoh_multicast_scouting: bool = False
+    job_workers: int = Field(1, ge=1, le=32)
+    max_batch: int = Field(20000, ge=1, description="samples per REST batch")
+
+    @field_validator("zenoh_prefix")
+    @classmethod
+    def _prefix(cls, value: str) -> str:
+        if (
+            not value
+            or any(c in value for c in "*$#?")
+            or value.startswith("/")
+            or value.endswith("/")
+        ):
+            raise ValueError("a key prefix without wildcards or leading/trailing '/'")
+        return value
+
+    @field_validator("db_url")
+    @classmethod
+    def _db_url(cls, value: str) -> str:
+        if "://" not in value:
+            raise ValueError("a SQLAlchemy URL such as sqlite:///heatmpc.db")
+        return value
+
+
+def load_settings(config_file: Path | None = None, **overrides: Any) -> Settings:
+    """Settings from ``config_file`` (JSON), the environment and ``overrides`` (highest)."""
+    import os
+
+    path = config_file or (
+        Path(os.environ["HEATMPC_CONFIG"]) if "HEATMPC_CONFIG" in os.environ else None
+    )
+    file_values: dict[str, Any] = {}
+    if path is not None:
+        file_values = json.loads(Path(path).read_text(encoding="utf-8"))
+        if not isinstance(file_values, dict):
+            raise ValueError(f"{path}: expected a JSON object of settings")
+    env = Settings()  # the environment over defaults
+    merged = {**file_values, **{k: getattr(env, k) for k in env.model_fields_set}}
+    merged.update({k: v for k, v in overrides.items() if v is not None})
+    return Settings(**merged)

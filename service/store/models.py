@@ -1,0 +1,136 @@
+"""The database schema (SQLAlchemy 2 ORM); Alembic migrations in ``migrations/`` own it.
+
+Times are UTC seconds since the epoch (``*_s``), slots aligned to 15 min.
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+from sqlalchemy import JSON, Float, ForeignKey, Index, Integer, String, Text, UniqueConstraint
+from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
+
+
+class Base(DeclarativeBase):
+    type_annotation_map: ClassVar[dict[Any, Any]] = {dict[str, Any]: JSON, list[Any]: JSON}
+
+
+class House(Base):
+    __tablename__ = "houses"
+
+    id: Mapped[str] = mapped_column(String(64), primary_key=True)
+    time_zone: Mapped[str] = mapped_column(String(64))
+    latitude_deg: Mapped[float] = mapped_column(Float)
+    longitude_deg: Mapped[float] = mapped_column(Float)
+    floor_area_m2: Mapped[float] = mapped_column(Float)
+    q_max_w: Mapped[float] = mapped_column(Float)
+    mode: Mapped[str] = mapped_column(String(16))
+    manual_setpoint_c: Mapped[float] = mapped_column(Float)
+    strategy: Mapped[str] = mapped_column(String(16))
+    error_mode: Mapped[str] = mapped_column(String(16))
+    error_window: Mapped[int] = mapped_column(Integer)
+    error_threshold_k: Mapped[float] = mapped_column(Float)
+    comfort: Mapped[dict[str, Any]] = mapped_column(JSON)
+    active_version: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    # ErrorS counts control steps after this slot only (set when a job ends).
+    window_start_s: Mapped[int] = mapped_column(Integer, default=0)
+    created_s: Mapped[int] = mapped_column(Integer)
+
+
+class Sample(Base):
+    __tablename__ = "samples"
+
+    house_id: Mapped[str] = mapped_column(
+        ForeignKey("houses.id", ondelete="CASCADE"), primary_key=True
+    )
+    time_s: Mapped[int] = mapped_column(Integer, primary_key=True)
+    t_in_c: Mapped[float | None] = mapped_column(Float, nullable=True)
+    t_out_c: Mapped[float] = mapped_column(Float)
+    ghi_wm2: Mapped[float] = mapped_column(Float)
+    q_heat_w: Mapped[float | None] = mapped_column(Float, nullable=True)
+    q_int_w: Mapped[float | None] = mapped_column(Float, nullable=True)
+    received_s: Mapped[int] = mapped_column(Integer)
+
+
+class ForecastPoint(Base):
+    __tablename__ = "forecasts"
+
+    house_id: Mapped[str] = mapped_column(
+        ForeignKey("houses.id", ondelete="CASCADE"), primary_key=True
+    )
+    time_s: Mapped[int] = mapped_column(Integer, primary_key=True)
+    t_out_c: Mapped[float] = mapped_column(Float)
+    ghi_wm2: Mapped[float] = mapped_column(Float)
+    q_int_w: Mapped[float | None] = mapped_column(Float, nullable=True)
+    issued_s: Mapped[int] = mapped_column(Integer)
+
+
+class Override(Base):
+    __tablename__ = "overrides"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    house_id: Mapped[str] = mapped_column(ForeignKey("houses.id", ondelete="CASCADE"), index=True)
+    start_s: Mapped[int] = mapped_column(Integer)
+    end_s: Mapped[int] = mapped_column(Integer)
+    low_c: Mapped[float] = mapped_column(Float)
+    high_c: Mapped[float] = mapped_column(Float)
+
+
+class ParameterSet(Base):
+    __tablename__ = "parameter_sets"
+    __table_args__ = (UniqueConstraint("house_id", "version"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    house_id: Mapped[str] = mapped_column(ForeignKey("houses.id", ondelete="CASCADE"), index=True)
+    version: Mapped[int] = mapped_column(Integer)
+    params: Mapped[dict[str, Any]] = mapped_column(JSON)
+    status: Mapped[str] = mapped_column(String(16))  # accepted | rejected
+    parent_version: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    trigger: Mapped[str] = mapped_column(String(32))  # default | upload | error_s | request
+    reason: Mapped[str] = mapped_column(Text, default="")
+    training_start_s: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    training_end_s: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    fit: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
+    created_s: Mapped[int] = mapped_column(Integer)
+
+
+class ControlStep(Base):
+    __tablename__ = "control_steps"
+
+    house_id: Mapped[str] = mapped_column(
+        ForeignKey("houses.id", ondelete="CASCADE"), primary_key=True
+    )
+    slot_s: Mapped[int] = mapped_column(Integer, primary_key=True)
+    t_in_c: Mapped[float | None] = mapped_column(Float, nullable=True)
+    predicted_c: Mapped[float | None] = mapped_column(Float, nullable=True)
+    error_c: Mapped[float | None] = mapped_column(Float, nullable=True)
+    error_s: Mapped[float | None] = mapped_column(Float, nullable=True)
+    ti_filt_c: Mapped[float] = mapped_column(Float)
+    te_filt_c: Mapped[float] = mapped_column(Float)
+    command_w: Mapped[float | None] = mapped_column(Float, nullable=True)
+    mode: Mapped[str] = mapped_column(String(16))
+    status: Mapped[str] = mapped_column(String(32))
+    plan: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
+    version: Mapped[int] = mapped_column(Integer)
+    solve_time_s: Mapped[float | None] = mapped_column(Float, nullable=True)
+    created_s: Mapped[int] = mapped_column(Integer)
+
+
+class Job(Base):
+    __tablename__ = "jobs"
+    __table_args__ = (Index("ix_jobs_status", "status"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
+    house_id: Mapped[str] = mapped_column(ForeignKey("houses.id", ondelete="CASCADE"), index=True)
+    kind: Mapped[str] = mapped_column(String(16))  # identify
+    trigger: Mapped[str] = mapped_column(String(32))  # error_s | request
+    strategy: Mapped[str] = mapped_column(String(16))
+    status: Mapped[str] = mapped_column(String(16))  # queued | running | done | failed
+    training_start_s: Mapped[int] = mapped_column(Integer)
+    training_end_s: Mapped[int] = mapped_column(Integer)
+    result_version: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    error: Mapped[str] = mapped_column(Text, default="")
+    attempts: Mapped[int] = mapped_column(Integer, default=0)
+    requested_s: Mapped[int] = mapped_column(Integer)
+    started_s: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    finished_s: Mapped[int | None] = mapped_column(Integer, nullable=True)

@@ -1,0 +1,121 @@
+"""``heatmpc serve`` as a user starts it: a real process, killed without warning."""
+
+import os
+import signal
+import socket
+import subprocess
+import time
+
+import httpx
+import pytest
+
+from service.schemas import from_s
+from tests.conftest import heatmpc_executable
+
+START = 1763856000
+TOKEN = "t0ken"
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class Service:
+    def __init__(self, tmp_path):
+        self.db = f"sqlite:///{tmp_path / 'heatmpc.db'}"
+        self.port = free_port()
+        self.log = open(tmp_path / "serve.log", "ab")  # noqa: SIM115 - kept across restarts
+        self.process: subprocess.Popen[bytes] | None = None
+        self.url = f"http://127.0.0.1:{self.port}"
+
+    def start(self) -> httpx.Client:
+        env = {**os.environ, "HEATMPC_API_TOKEN": TOKEN}
+        self.process = subprocess.Popen(
+            [
+                heatmpc_executable(),
+                "serve",
+                "--clock",
+                "sim",
+                "--no-zenoh",
+                "--db",
+                self.db,
+                "--port",
+                str(self.port),
+            ],
+            stdout=self.log,
+            stderr=self.log,
+            env=env,
+        )
+        client = httpx.Client(base_url=self.url, headers={"Authorization": f"Bearer {TOKEN}"})
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:
+            try:
+                if client.get("/health").status_code == 200:
+                    return client
+            except httpx.TransportError:
+                time.sleep(0.1)
+        raise AssertionError("the service did not come up")
+
+    def kill(self) -> None:
+        assert self.process is not None
+        self.process.send_signal(signal.SIGKILL)
+        self.process.wait(10)
+
+    def stop(self) -> None:
+        if self.process and self.process.poll() is None:
+            self.process.terminate()
+            self.process.wait(10)
+        self.log.close()
+
+
+@pytest.fixture
+def service(tmp_path):
+    svc = Service(tmp_path)
+    yield svc
+    svc.stop()
+
+
+def sample(k):
+    return {
+        "time": from_s(START + 900 * k).isoformat(),
+        "t_in_c": 20.0 + 0.01 * (k % 50),
+        "t_out_c": 1.0,
+        "ghi_wm2": 0.0,
+        "q_heat_w": 500.0,
+    }
+
+
+def test_sigkill_right_after_a_2xx_loses_no_acknowledged_sample(service):
+    client = service.start()
+    assert client.post("/api/v1/houses", json={"id": "h1"}).status_code == 201
+    acknowledged = []
+    for round_ in range(3):
+        for k in range(round_ * 40, round_ * 40 + 40, 10):
+            batch = [sample(j) for j in range(k, k + 10)]
+            r = client.post("/api/v1/houses/h1/samples", json={"samples": batch})
+            assert r.status_code == 200
+            acknowledged += [s["time"] for s in batch]
+        service.kill()  # right after the last 2xx
+        client = service.start()
+    stored = client.get("/api/v1/houses/h1/samples").json()
+    assert len(stored) == len(acknowledged) == 120
+    steps = client.get("/api/v1/houses/h1/steps").json()
+    slots = [s["slot"] for s in steps]
+    assert len(slots) == len(set(slots))  # no slot commanded twice
+    assert steps[-1]["slot"][:19] == from_s(START + 900 * 119).isoformat()[:19]
+    # After the restart the loop goes on, with the same version.
+    r = client.post("/api/v1/houses/h1/samples", json={"samples": [sample(120)]})
+    assert r.status_code == 200
+    after = client.get("/api/v1/houses/h1/steps").json()
+    assert after[-1]["slot"][:19] == from_s(START + 900 * 120).isoformat()[:19]
+    assert after[-1]["version"] == steps[-1]["version"] == 1
+    assert abs(after[-1]["error_c"]) < 0.5  # the state was carried, not restarted
+
+
+def test_writes_without_the_token_are_refused(service):
+    client = service.start()
+    anonymous = httpx.post(f"{service.url}/api/v1/houses", json={"id": "h9"})
+    assert anonymous.status_code == 401
+    assert client.get("/api/v1/houses").json() == []
