@@ -29,12 +29,16 @@ def timings(fn: Callable[[], object], runs: int, warmup: int = 1) -> list[float]
 
 
 def record(
-    name: str, samples: list[float], baseline: list[float] | None = None, **extra: Any
+    bench_name: str,
+    timings_s: list[float],
+    baseline_timings_s: list[float] | None = None,
+    **extra: Any,
 ) -> Record:
-    median = statistics.median(samples)
-    out: Record = {"bench": name, "median_s": median, "runs": len(samples)}
-    if baseline:
-        base = statistics.median(baseline)
+    """The JSON record of one benchmark: medians of wall-clock timings, and their ratio."""
+    median = statistics.median(timings_s)
+    out: Record = {"bench": bench_name, "median_s": median, "runs": len(timings_s)}
+    if baseline_timings_s:
+        base = statistics.median(baseline_timings_s)
         out["baseline_median_s"] = base
         out["ratio"] = median / base
     out.update(extra)
@@ -42,6 +46,6 @@ def record(
 
 
 def registry() -> dict[str, Bench]:
-    from service.bench import control, identification
+    from service.bench import control, identification, service
 
-    return {**identification.BENCHES, **control.BENCHES}
+    return {**identification.BENCHES, **control.BENCHES, **service.BENCHES}

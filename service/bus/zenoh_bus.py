@@ -31,6 +31,12 @@ from service.store import repo
 from service.store.models import House
 
 log = logging.getLogger(__name__)
+MAX_COALESCED = 200
+"""Messages stored in one transaction at most, when they pile up."""
+
+
+def _kind(message: MeasurementMessage | ForecastMessage) -> str:
+    return "measurements" if isinstance(message, MeasurementMessage) else "forecast"
 
 
 def zenoh_config(settings: Settings) -> zenoh.Config:
@@ -105,17 +111,35 @@ class ZenohBus:
             log.warning("dropped a %s payload on %s: %s (counted from now on)", kind, key, why)
 
     async def consume(self) -> None:
+        """Take what the callbacks handed on; what has piled up is stored in one transaction."""
         while True:
-            kind, key, payload = await self.queue.get()
+            items = [await self.queue.get()]
+            while len(items) < MAX_COALESCED and not self.queue.empty():
+                items.append(self.queue.get_nowait())
+            messages: list[tuple[str, MeasurementMessage | ForecastMessage]] = []
+            for kind, key, payload in items:
+                try:
+                    if kind == "status":
+                        await asyncio.to_thread(self._answer_status, key, payload)
+                    else:
+                        message = self._decode(kind, key, payload)
+                        if message is not None:
+                            messages.append((key, message))
+                except Exception:
+                    log.exception("handling a %s message on %s failed", kind, key)
+            if not messages:
+                continue
             try:
-                if kind == "status":
-                    await asyncio.to_thread(self._answer_status, key, payload)
-                else:
-                    await self._ingest(kind, key, payload)
+                newest = await asyncio.to_thread(self._store, messages)
             except Exception:
-                log.exception("handling a %s message on %s failed", kind, key)
+                log.exception("storing %d Zenoh message(s) failed", len(messages))
+                continue
+            for house_id, slot_s in newest.items():
+                await self.control.samples_arrived(house_id, slot_s)
 
-    async def _ingest(self, kind: str, key: str, payload: bytes) -> None:
+    def _decode(
+        self, kind: str, key: str, payload: bytes
+    ) -> MeasurementMessage | ForecastMessage | None:
         house_id = key.split("/")[-2]
         try:
             message: MeasurementMessage | ForecastMessage = (
@@ -123,26 +147,35 @@ class ZenohBus:
             ).model_validate_json(payload)
         except ValidationError as err:
             self._drop(f"malformed {kind}", key, str(err.errors()[0]))
-            return
+            return None
         if message.house != house_id:
             self._drop(f"{kind} of another house", key, f"payload says {message.house!r}")
-            return
-        newest = await asyncio.to_thread(self._store, house_id, message)
-        if newest is None:
-            self._drop(f"{kind} of an unknown house", key, f"no house {house_id!r}")
-            return
-        self.received += 1
-        if isinstance(message, MeasurementMessage):
-            await self.control.samples_arrived(house_id, newest)
+            return None
+        return message
 
-    def _store(self, house_id: str, message: MeasurementMessage | ForecastMessage) -> int | None:
+    def _store(
+        self, messages: list[tuple[str, MeasurementMessage | ForecastMessage]]
+    ) -> dict[str, int]:
+        """Store decoded messages in one transaction; the newest measured slot per house."""
+        newest: dict[str, int] = {}
         with self.sessions.begin() as db:
-            if db.get(House, house_id) is None:
-                return None
-            if isinstance(message, MeasurementMessage):
-                return store_samples(db, house_id, message.samples)[1]
-            store_forecast(db, house_id, message.forecast)
-            return 0
+            known: dict[str, bool] = {}
+            for key, message in messages:
+                house_id = message.house
+                if house_id not in known:
+                    known[house_id] = db.get(House, house_id) is not None
+                if not known[house_id]:
+                    self._drop(
+                        f"{_kind(message)} of an unknown house", key, f"no house {house_id!r}"
+                    )
+                    continue
+                self.received += 1
+                if isinstance(message, MeasurementMessage):
+                    last = store_samples(db, house_id, message.samples)[1]
+                    newest[house_id] = max(last, newest.get(house_id, last))
+                else:
+                    store_forecast(db, house_id, message.forecast)
+        return newest
 
     def _answer_status(self, key: str, query: zenoh.Query) -> None:
         house_id = key.split("/")[-2]
@@ -169,7 +202,12 @@ class ZenohBus:
         if self.session is None:
             return
         base = f"{self.prefix}/{result.house_id}"
+        # A command is never dropped for congestion: the publisher waits instead.
         if result.command is not None:
-            self.session.put(f"{base}/command", result.command.model_dump_json())
+            self.session.put(
+                f"{base}/command",
+                result.command.model_dump_json(),
+                congestion_control=zenoh.CongestionControl.BLOCK,
+            )
         if result.plan is not None:
             self.session.put(f"{base}/plan", json.dumps(result.plan))
