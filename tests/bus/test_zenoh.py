@@ -92,3 +92,24 @@ def test_bad_payloads_are_counted_and_dropped(service):
     assert dropped["malformed measurements"] == 2
     assert dropped["measurements of another house"] == 1
     assert dropped["measurements of an unknown house"] == 1
+
+
+def test_shadow_plans_without_commanding_and_manual_commands_a_setpoint(service):
+    client, session, _ = service
+    commands, plans = queue.Queue(), queue.Queue()
+    session.declare_subscriber("heatmpc/h1/command", lambda s: commands.put(s.payload.to_bytes()))
+    session.declare_subscriber("heatmpc/h1/plan", lambda s: plans.put(s.payload.to_bytes()))
+    time.sleep(0.2)
+    client.patch("/api/v1/houses/h1", json={"mode": "shadow"})
+    session.put("heatmpc/h1/measurements", measurement(0))
+    assert len(json.loads(wait_for(plans))["q_heat_w"]) == 96
+    with pytest.raises(queue.Empty):
+        commands.get(timeout=1.0)
+    client.patch("/api/v1/houses/h1", json={"mode": "manual", "manual_setpoint_c": 19.5})
+    session.put("heatmpc/h1/measurements", measurement(1))
+    command = json.loads(wait_for(commands))
+    assert command["mode"] == "manual"
+    assert command["setpoint_c"] == 19.5 and command["q_heat_w"] is None
+    steps = client.get("/api/v1/houses/h1/steps").json()
+    assert [s["mode"] for s in steps] == ["shadow", "manual"]
+    assert steps[0]["command_w"] is None

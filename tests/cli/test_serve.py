@@ -119,3 +119,17 @@ def test_writes_without_the_token_are_refused(service):
     anonymous = httpx.post(f"{service.url}/api/v1/houses", json={"id": "h9"})
     assert anonymous.status_code == 401
     assert client.get("/api/v1/houses").json() == []
+
+
+def test_bad_settings_stop_the_service_at_start_up_with_the_field(heatmpc, tmp_path):
+    config = tmp_path / "heatmpc.json"
+    config.write_text('{"zenoh_prefix": "a/*"}')
+    done = heatmpc("serve", "--config", str(config), "--no-zenoh")
+    assert done.returncode == 2
+    assert "setting zenoh_prefix" in done.stderr
+
+
+def test_db_upgrade_migrates_a_fresh_file(heatmpc, tmp_path):
+    done = heatmpc("db", "upgrade", "--db", f"sqlite:///{tmp_path / 'new.db'}")
+    assert done.returncode == 0, done.stderr
+    assert (tmp_path / "new.db").exists()
