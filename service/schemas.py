@@ -115,6 +115,11 @@ class MeasurementMessage(Strict):
     house: HouseId
     samples: list[SampleIn] = Field(min_length=1)
 
+    @field_validator("samples")
+    @classmethod
+    def _unique_times(cls, samples: list[SampleIn]) -> list[SampleIn]:
+        return SampleBatch._unique_times(samples)
+
 
 class ForecastMessage(Strict):
     """Zenoh ``{prefix}/{house}/forecast``."""

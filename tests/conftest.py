@@ -7,6 +7,7 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared"
+OSLO_EPW = SHARED / "weather" / "NOR_OS_Oslo.Blindern.014920_TMYx.epw"
 
 
 def heatmpc_executable() -> str:

@@ -35,16 +35,18 @@ def create_app(settings: Settings, *, start_services: bool = True) -> FastAPI:
         engine = make_engine(settings.db_url)
         sessions = make_sessions(engine)
         jobs = JobRunner(sessions, settings.job_workers)
+        tasks: list[asyncio.Task[None]] = []
         requeued = await asyncio.to_thread(jobs.requeue_interrupted)
         if requeued:
             log.info("re-queued %d interrupted job(s)", requeued)
         bus: Any = None
 
         async def publish(result: StepResult) -> None:
-            if bus is not None:
-                bus.publish_step(result)
+            if bus is not None:  # a blocking put must not hold up the event loop
+                await asyncio.to_thread(bus.publish_step, result)
 
         control = ControlService(sessions, settings, publish=publish, job_queued=jobs.wake)
+        jobs.house_lock = control.lock
         app.state.settings, app.state.sessions = settings, sessions
         app.state.control, app.state.jobs = control, jobs
         if settings.zenoh_enabled:
@@ -53,7 +55,8 @@ def create_app(settings: Settings, *, start_services: bool = True) -> FastAPI:
             bus = ZenohBus(settings, sessions, control, asyncio.get_running_loop())
             await asyncio.to_thread(bus.open)
         app.state.bus = bus
-        tasks = [asyncio.create_task(jobs.run(), name="jobs")]
+        tasks.append(asyncio.create_task(jobs.run(), name="jobs"))
+        app.state.tasks = tasks
         if bus is not None:
             tasks.append(asyncio.create_task(bus.consume(), name="zenoh"))
         if settings.clock == "wall":
@@ -103,6 +106,9 @@ def create_app(settings: Settings, *, start_services: bool = True) -> FastAPI:
         except Exception:  # the database itself is what failed: say so, don't raise
             database, count, queued = False, 0, 0
             alarms.append("database unavailable")
+        for task in getattr(request.app.state, "tasks", []):
+            if task.done() and not task.cancelled():
+                alarms.append(f"the {task.get_name()} task has stopped")
         control = request.app.state.control
         if control.failures:
             alarms.append(f"{control.failures} control step(s) failed")

@@ -46,6 +46,6 @@ def record(
 
 
 def registry() -> dict[str, Bench]:
-    from service.bench import control, identification, service
+    from service.bench import control, emulator, identification, service
 
-    return {**identification.BENCHES, **control.BENCHES, **service.BENCHES}
+    return {**identification.BENCHES, **control.BENCHES, **service.BENCHES, **emulator.BENCHES}

@@ -169,15 +169,26 @@ class ZenohBus:
                         f"{_kind(message)} of an unknown house", key, f"no house {house_id!r}"
                     )
                     continue
+                try:
+                    with db.begin_nested():  # one bad message does not take the others down
+                        if isinstance(message, MeasurementMessage):
+                            last = store_samples(db, house_id, message.samples)[1]
+                            newest[house_id] = max(last, newest.get(house_id, last))
+                        else:
+                            store_forecast(db, house_id, message.forecast)
+                except Exception as err:
+                    self._drop(f"unstorable {_kind(message)}", key, str(err))
+                    continue
                 self.received += 1
-                if isinstance(message, MeasurementMessage):
-                    last = store_samples(db, house_id, message.samples)[1]
-                    newest[house_id] = max(last, newest.get(house_id, last))
-                else:
-                    store_forecast(db, house_id, message.forecast)
         return newest
 
     def _answer_status(self, key: str, query: zenoh.Query) -> None:
+        try:
+            self._reply_status(key, query)
+        finally:
+            query.drop()  # type: ignore[no-untyped-call]  # the final reply: no waiting for a time-out
+
+    def _reply_status(self, key: str, query: zenoh.Query) -> None:
         house_id = key.split("/")[-2]
         with self.sessions() as db:
             house = db.get(House, house_id)

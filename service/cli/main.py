@@ -7,10 +7,10 @@ import logging
 import sys
 from collections.abc import Sequence
 
-from service.cli import bench, example, identify, plan, serve
+from service.cli import bench, emulate, example, identify, plan, serve
 from service.cli.common import CommandError
 
-COMMANDS = (serve, identify, plan, example, bench)
+COMMANDS = (serve, identify, plan, emulate, example, bench)
 
 
 def build_parser() -> argparse.ArgumentParser:

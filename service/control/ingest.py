@@ -27,7 +27,13 @@ def store_samples(db: Session, house_id: str, samples: Sequence[SampleIn]) -> tu
         }
         for s in samples
     ]
-    repo.upsert(db, Sample, rows, keys=("house_id", "time_s"))
+    repo.upsert(
+        db,
+        Sample,
+        rows,
+        keys=("house_id", "time_s"),
+        keep_if_null=("t_in_c", "q_heat_w", "q_int_w"),
+    )
     times = [to_s(s.time) for s in samples]
     return min(times), max(times)
 

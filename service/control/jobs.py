@@ -15,7 +15,9 @@ import asyncio
 import contextlib
 import logging
 import multiprocessing
+from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
 import numpy as np
@@ -49,14 +51,34 @@ def run_reidentification(payload: dict[str, Any]) -> dict[str, Any]:
 
 
 class JobRunner:
-    def __init__(self, sessions: sessionmaker[Session], workers: int = 1):
+    """Runs queued jobs one after another; a job's result is written under the house's lock.
+
+    ``house_lock`` is the control service's per-house lock, so that a result
+    never lands in the middle of a control step of the same house.
+    """
+
+    def __init__(
+        self,
+        sessions: sessionmaker[Session],
+        workers: int = 1,
+        house_lock: Callable[[str], asyncio.Lock] | None = None,
+    ):
         self.sessions = sessions
-        self.pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"))
+        self.workers = workers
+        self.pool = self._new_pool()
+        self.house_lock = house_lock
         self._wake = asyncio.Event()
+        self._loop: asyncio.AbstractEventLoop | None = None
         self.finished = 0
+        self.failures = 0
+
+    def _new_pool(self) -> ProcessPoolExecutor:
+        return ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"))
 
     def wake(self) -> None:
-        self._wake.set()
+        """Safe from any thread: the runner looks at the queue now."""
+        if self._loop is not None:
+            self._loop.call_soon_threadsafe(self._wake.set)
 
     def requeue_interrupted(self) -> int:
         """Jobs left ``running`` by a stopped service go back to the queue."""
@@ -68,25 +90,45 @@ class JobRunner:
             return len(jobs)
 
     async def run(self) -> None:
+        """Forever: claim, run, record. A failure ends the job, never the runner."""
+        self._loop = asyncio.get_running_loop()
         while True:
-            job_id = await asyncio.to_thread(self._claim)
-            if job_id is None:
-                self._wake.clear()
-                with contextlib.suppress(TimeoutError):
-                    await asyncio.wait_for(self._wake.wait(), timeout=5.0)
-                continue
-            await self._run_one(job_id)
+            job_id = None
+            try:
+                job_id = await asyncio.to_thread(self._claim)
+                if job_id is None:
+                    self._wake.clear()
+                    with contextlib.suppress(TimeoutError):
+                        await asyncio.wait_for(self._wake.wait(), timeout=5.0)
+                    continue
+                await self._run_one(job_id)
+            except asyncio.CancelledError:
+                raise
+            except Exception as err:
+                self.failures += 1
+                log.exception("job %s could not be run or recorded", job_id)
+                if job_id is not None:
+                    with contextlib.suppress(Exception):
+                        await asyncio.to_thread(self._fail, job_id, f"{type(err).__name__}: {err}")
+                await asyncio.sleep(1.0)
 
     async def _run_one(self, job_id: int) -> None:
         payload = await asyncio.to_thread(self._payload, job_id)
         try:
             loop = asyncio.get_running_loop()
             result = await loop.run_in_executor(self.pool, run_reidentification, payload)
+        except BrokenProcessPool as err:  # a worker died: a new pool for the next job
+            self.pool.shutdown(wait=False, cancel_futures=True)
+            self.pool = self._new_pool()
+            await asyncio.to_thread(self._fail, job_id, f"the worker process died: {err}")
+            return
         except Exception as err:  # the fit itself failed: the job says why
             log.exception("job %s failed", job_id)
             await asyncio.to_thread(self._fail, job_id, f"{type(err).__name__}: {err}")
             return
-        await asyncio.to_thread(self._finish, job_id, result)
+        lock = self.house_lock(payload["house"]) if self.house_lock else contextlib.nullcontext()
+        async with lock:
+            await asyncio.to_thread(self._finish, job_id, result, payload["parent"])
         self.finished += 1
 
     def _claim(self) -> int | None:
@@ -112,6 +154,7 @@ class JobRunner:
             steps = repo.steps_between(db, house.id, job.training_start_s, job.training_end_s)
             series = series_from_rows(house, rows, steps, job.training_start_s, job.training_end_s)
             return {
+                "house": house.id,
                 "params": active.params,
                 "parent": house.active_version,
                 "strategy": job.strategy,
@@ -126,7 +169,7 @@ class JobRunner:
                 },
             }
 
-    def _finish(self, job_id: int, result: dict[str, Any]) -> None:
+    def _finish(self, job_id: int, result: dict[str, Any], parent: int) -> None:
         with self.sessions.begin() as db:
             job = db.get(Job, job_id)
             assert job is not None
@@ -140,22 +183,30 @@ class JobRunner:
                 job.error = result["reason"]
                 return
             version = repo.next_version(db, house.id)
+            accepted = bool(result["accepted"])
+            reason = result["reason"]
+            if accepted and house.active_version != parent:
+                accepted = False
+                reason = (
+                    f"superseded: version {house.active_version} was activated while the job "
+                    f"judged against version {parent} ({reason})"
+                )
             db.add(
                 ParameterSet(
                     house_id=house.id,
                     version=version,
                     params=result["params"],
-                    status="accepted" if result["accepted"] else "rejected",
-                    parent_version=house.active_version,
+                    status="accepted" if accepted else "rejected",
+                    parent_version=parent,
                     trigger=job.trigger,
-                    reason=result["reason"],
+                    reason=reason,
                     training_start_s=job.training_start_s,
                     training_end_s=job.training_end_s,
                     fit=result["fit"],
                     created_s=repo.now_s(),
                 )
             )
-            if result["accepted"]:
+            if accepted:
                 house.active_version = version
             job.status = "done"
             job.result_version = version

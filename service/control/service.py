@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import threading
 import time
 from collections import defaultdict
 from collections.abc import Awaitable, Callable
@@ -88,17 +89,26 @@ class ControlService:
         self.job_queued = job_queued
         self._locks: defaultdict[str, asyncio.Lock] = defaultdict(asyncio.Lock)
         self._mpc: dict[tuple[str, int], MPC] = {}
+        self._mpc_guard = threading.Lock()  # steps of different houses run in parallel threads
         self._waiting: dict[str, int] = {}  # wall clock: house → slot awaiting its sample
         self.failures = 0
 
     # --- triggers ---------------------------------------------------------
 
+    def lock(self, house_id: str) -> asyncio.Lock:
+        """The house's lock: its steps, and the recording of its job results, one at a time."""
+        return self._locks[house_id]
+
     async def samples_arrived(self, house_id: str, newest_s: int) -> None:
-        """Called after a batch of samples is committed."""
-        if self.settings.clock == "sim":
-            await self.run_newest(house_id)
-        elif self._waiting.get(house_id) == newest_s:
-            await self.step(house_id, newest_s)
+        """Called after a batch of samples is committed; never raises."""
+        try:
+            if self.settings.clock == "sim":
+                await self.run_newest(house_id)
+            elif self._waiting.get(house_id) == newest_s:
+                await self.step(house_id, newest_s)
+        except Exception:
+            self.failures += 1
+            log.exception("control of %s after new samples failed", house_id)
 
     async def run_newest(self, house_id: str) -> StepResult | None:
         """Step the newest measured slot not yet stepped (sim clock)."""
@@ -121,7 +131,11 @@ class ControlService:
             log.exception("control step of %s at %s failed", house_id, from_s(slot_s))
             return None
         if result is not None and self.publish is not None:
-            await self.publish(result)
+            try:
+                await self.publish(result)
+            except Exception:  # the step is stored; the bus will carry the next one
+                self.failures += 1
+                log.exception("publishing the step of %s at %s failed", house_id, from_s(slot_s))
         if result is not None and result.job_id is not None and self.job_queued is not None:
             self.job_queued()
         return result
@@ -132,15 +146,21 @@ class ControlService:
             now = time.time()
             boundary = int(now // SLOT_S + 1) * SLOT_S
             await asyncio.sleep(boundary - now)
-            houses = await asyncio.to_thread(self._house_ids)
-            for house_id in houses:
-                self._waiting[house_id] = boundary
-                if await asyncio.to_thread(self._has_measurement, house_id, boundary):
-                    await self.step(house_id, boundary)
-            await asyncio.sleep(self.settings.grace_s)
-            for house_id, slot in list(self._waiting.items()):
-                if slot == boundary:
-                    await self.step(house_id, boundary)
+            try:
+                houses = await asyncio.to_thread(self._house_ids)
+                for house_id in houses:
+                    self._waiting[house_id] = boundary
+                    if await asyncio.to_thread(self._has_measurement, house_id, boundary):
+                        await self.step(house_id, boundary)
+                await asyncio.sleep(self.settings.grace_s)
+                for house_id, slot in list(self._waiting.items()):
+                    if slot == boundary:
+                        await self.step(house_id, boundary)
+            except asyncio.CancelledError:
+                raise
+            except Exception:
+                self.failures += 1
+                log.exception("the slot at %s failed", from_s(boundary))
 
     # --- the step, in a worker thread -------------------------------------
 
@@ -161,11 +181,14 @@ class ControlService:
 
     def mpc_for(self, house: House, version: int, params: Params3R2C) -> MPC:
         key = (house.id, version)
-        mpc = self._mpc.get(key)
+        with self._mpc_guard:
+            mpc = self._mpc.get(key)
         if mpc is None or mpc.settings.q_max_w != house.q_max_w:
             mpc = MPC(params, MPCSettings(q_max_w=house.q_max_w), version=str(version))
-            self._mpc = {k: v for k, v in self._mpc.items() if k[0] != house.id}
-            self._mpc[key] = mpc
+            with self._mpc_guard:
+                for stale in [k for k in self._mpc if k[0] == house.id]:
+                    del self._mpc[stale]
+                self._mpc[key] = mpc
         return mpc
 
     def _step(self, house_id: str, slot_s: int) -> StepResult | None:
@@ -187,11 +210,12 @@ class ControlService:
             x_pred = self._state_at(db, house, params, model, previous, slot_s, version)
             x_filt, error = correct(x_pred, y, model)
             error_s = self._error_s(db, house, model, slot_s, y, x_filt)
+            first_sample = repo.first_sample_s(db, house_id)
 
             plan_doc, status, command_w, solve_time = None, "manual", None, None
             if house.mode != "manual":
                 plan = self.mpc_for(house, version, params).solve(
-                    x_filt, self._inputs(db, house, slot_s)
+                    x_filt, self._inputs(db, house, slot_s, first_sample is not None)
                 )
                 plan_doc = plan.as_dict()
                 if not np.isfinite(y):
@@ -217,7 +241,7 @@ class ControlService:
                     created_s=repo.now_s(),
                 )
             )
-            job_id = self._maybe_queue_job(db, house, slot_s, error_s)
+            job_id = self._maybe_queue_job(db, house, slot_s, error_s, first_sample)
             command = None
             if house.mode in ("mpc", "manual"):
                 command = CommandMessage(
@@ -231,7 +255,7 @@ class ControlService:
                     parameter_version=version,
                 )
         if plan_doc is not None:
-            plan_doc = {"house": house_id, **plan_doc}
+            plan_doc = {"schema_version": 1, "house": house_id, **plan_doc}
         return StepResult(
             house_id, slot_s, command, plan_doc, job_id, time.perf_counter() - started
         )
@@ -255,7 +279,11 @@ class ControlService:
             rows = repo.samples_between(db, house.id, previous.slot_s, slot_s)
             steps = repo.steps_between(db, house.id, previous.slot_s, slot_s)
             record = series_from_rows(house, rows, steps, previous.slot_s, slot_s)
-            x = predict(np.array([previous.ti_filt_c, previous.te_filt_c]), record.u[0], model)
+            x = np.array([previous.ti_filt_c, previous.te_filt_c])
+            if previous.t_in_c is None and np.isfinite(record.y[0]):
+                # The sample came after its step ran open loop: take it in now.
+                x, _ = correct(x, float(record.y[0]), model)
+            x = predict(x, record.u[0], model)
             for k in range(1, len(record)):
                 x, _ = correct(x, float(record.y[k]), model)
                 x = predict(x, record.u[k], model)
@@ -312,7 +340,7 @@ class ControlService:
             model, "open_loop" if house.error_mode == "open_loop" else "one_step", window
         )
 
-    def _inputs(self, db: Session, house: House, slot_s: int) -> Any:
+    def _inputs(self, db: Session, house: House, slot_s: int, has_history: bool) -> Any:
         horizon_end = slot_s + 96 * SLOT_S
         points = repo.forecast_from(db, house.id, slot_s - SLOT_S, horizon_end)
         forecast = None
@@ -342,12 +370,12 @@ class ControlService:
             schedule=comfort_schedule(house.comfort),
             overrides=overrides,
             forecast=forecast,
-            history=history if repo.first_sample_s(db, house.id) is not None else None,
+            history=history if has_history else None,
             gains=gains_profile(house),
         )
 
     def _maybe_queue_job(
-        self, db: Session, house: House, slot_s: int, error_s: float | None
+        self, db: Session, house: House, slot_s: int, error_s: float | None, first: int | None
     ) -> int | None:
         settings = AdaptationSettings(
             strategy=cast(Strategy, house.strategy),
@@ -355,7 +383,6 @@ class ControlService:
             window=house.error_window,
             threshold_k=house.error_threshold_k,
         )
-        first = repo.first_sample_s(db, house.id)
         history_slots = 0 if first is None else (slot_s - first) // SLOT_S + 1
         running = repo.open_job(db, house.id) is not None
         if not wants_update(settings, error_s, history_slots, running):

@@ -4,8 +4,8 @@ Each 15-min slot k, in the order of the service's control step::
 
     measure y[k] → x[k|k] (Kalman) → ErrorS → plan (MPC) → apply Qh[k] → x[k+1|k]
 
-with a local on-off thermostat instead of the MPC for the first
-``warmup_h`` hours (the paper's initialisation). When the adaptation rule
+with a local PI thermostat instead of the MPC for the first ``warmup_h``
+hours (the paper's initialisation). When the adaptation rule
 asks, a re-identification runs on the last ``training_days`` of the loop's
 own records; an accepted set becomes the active version from the next
 slot, its state re-estimated by running its predictor over the training
@@ -37,7 +37,7 @@ from service.core.adaptation import (
 from service.core.comfort import ComfortSchedule
 from service.core.horizon import build_inputs
 from service.core.kalman import SeriesFilter, correct, predict
-from service.core.local_control import OnOffThermostat
+from service.core.local_control import PIController
 from service.core.model import Params3R2C
 from service.core.mpc import MPC, MPCSettings, discomfort_kh
 from service.core.plant import Plant
@@ -54,7 +54,7 @@ class LoopSettings:
     mpc: MPCSettings = field(default_factory=MPCSettings)
     adaptation: AdaptationSettings = field(default_factory=AdaptationSettings)
     schedule: ComfortSchedule = field(default_factory=ComfortSchedule)
-    thermostat: OnOffThermostat = field(default_factory=OnOffThermostat)
+    warmup: PIController = field(default_factory=PIController)
     seed: int = 0
 
 
@@ -126,7 +126,7 @@ def run_closed_loop(plant: Plant, params: Params3R2C, settings: LoopSettings) ->
     mpc = MPC(params, settings.mpc, version="v0")
     model = params.discretise()
     monitor = Monitor()
-    heating = False
+    integral_kh = 0.0
     x_pred: FloatArray | None = None
 
     for k in range(n):
@@ -147,8 +147,9 @@ def run_closed_loop(plant: Plant, params: Params3R2C, settings: LoopSettings) ->
         low_now, high_now = settings.schedule.band(np.array([m.time_s]), settings.time_zone)
         rec_low[k], rec_high[k] = low_now[0], high_now[0]
         if k < warmup:
-            heating = settings.thermostat.step(heating, m.t_in_c, float(rec_low[k]))
-            command = settings.mpc.q_max_w if heating else 0.0
+            command, integral_kh = settings.warmup.step(
+                integral_kh, m.t_in_c, float(rec_low[k]), SLOT_S / 3600
+            )
             statuses.append("warmup")
         else:
             plan = mpc.solve(x_filt, inputs)

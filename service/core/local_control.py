@@ -24,3 +24,27 @@ class OnOffThermostat:
         if t_in_c > setpoint + self.deadband_k / 2:
             return False
         return heating
+
+
+@dataclass(frozen=True, slots=True)
+class PIController:
+    """A PI thermostat on the lower comfort limit plus an offset, its output in watts.
+
+    ``q = kp e + ki ∫e dt`` with ``e = setpoint − T``, clipped to ``[0, q_max]``,
+    the integral frozen while the output saturates (no wind-up).
+    """
+
+    q_max_w: float = 3220.0
+    kp_w_per_k: float = 1500.0
+    ki_w_per_kh: float = 300.0
+    offset_k: float = 0.5
+
+    def step(
+        self, integral_kh: float, t_in_c: float, t_low_c: float, dt_h: float
+    ) -> tuple[float, float]:
+        """``(power W, new integral K·h)`` for this slot."""
+        error = t_low_c + self.offset_k - t_in_c
+        raw = self.kp_w_per_k * error + self.ki_w_per_kh * (integral_kh + error * dt_h)
+        if 0.0 < raw < self.q_max_w:
+            integral_kh += error * dt_h
+        return min(max(raw, 0.0), self.q_max_w), integral_kh

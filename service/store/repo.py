@@ -26,9 +26,18 @@ def now_s() -> int:
 
 
 def upsert(
-    session: Session, model: Any, rows: Sequence[dict[str, Any]], keys: Sequence[str]
+    session: Session,
+    model: Any,
+    rows: Sequence[dict[str, Any]],
+    keys: Sequence[str],
+    keep_if_null: Sequence[str] = (),
 ) -> None:
-    """Insert ``rows``, replacing those with the same key: a resent row is not a duplicate."""
+    """Insert ``rows``, replacing those with the same key: a resent row is not a duplicate.
+
+    A column in ``keep_if_null`` keeps its stored value when the new row
+    leaves it out (a gateway reporting the applied power after the fact does
+    not erase the reading).
+    """
     if not rows:
         return
     dialect = session.get_bind().dialect.name
@@ -44,21 +53,40 @@ def upsert(
             session.merge(model(**row))
         return
     columns = [c for c in rows[0] if c not in keys]
+    table = model.__table__
     stmt = stmt.on_conflict_do_update(
-        index_elements=list(keys), set_={c: getattr(stmt.excluded, c) for c in columns}
+        index_elements=list(keys),
+        set_={
+            c: (
+                func.coalesce(getattr(stmt.excluded, c), table.c[c])
+                if c in keep_if_null
+                else getattr(stmt.excluded, c)
+            )
+            for c in columns
+        },
     )
     session.execute(stmt, list(rows))
 
 
-def samples_between(session: Session, house_id: str, start_s: int, end_s: int) -> list[Sample]:
-    """Samples with ``start_s <= time_s < end_s``, in time order."""
-    return list(
-        session.scalars(
-            select(Sample)
-            .where(Sample.house_id == house_id, Sample.time_s >= start_s, Sample.time_s < end_s)
-            .order_by(Sample.time_s)
-        )
+def samples_between(
+    session: Session, house_id: str, start_s: int, end_s: int, limit: int | None = None
+) -> list[Sample]:
+    """Samples with ``start_s <= time_s < end_s``, in time order (the first ``limit``)."""
+    query = (
+        select(Sample)
+        .where(Sample.house_id == house_id, Sample.time_s >= start_s, Sample.time_s < end_s)
+        .order_by(Sample.time_s)
     )
+    return list(session.scalars(query if limit is None else query.limit(limit)))
+
+
+def last_plan_step(session: Session, house_id: str) -> ControlStep | None:
+    return session.scalars(
+        select(ControlStep)
+        .where(ControlStep.house_id == house_id, ControlStep.plan.is_not(None))
+        .order_by(ControlStep.slot_s.desc())
+        .limit(1)
+    ).first()
 
 
 def first_sample_s(session: Session, house_id: str) -> int | None:
@@ -67,8 +95,7 @@ def first_sample_s(session: Session, house_id: str) -> int | None:
 
 
 def pending_slots(session: Session, house_id: str, after_s: int) -> list[int]:
-    """Slots after ``after_s`` with an indoor measurement and no control step yet."""
-    stepped = select(ControlStep.slot_s).where(ControlStep.house_id == house_id)
+    """Slots after ``after_s`` (the last step's) with an indoor measurement."""
     return list(
         session.scalars(
             select(Sample.time_s)
@@ -76,7 +103,6 @@ def pending_slots(session: Session, house_id: str, after_s: int) -> list[int]:
                 Sample.house_id == house_id,
                 Sample.time_s > after_s,
                 Sample.t_in_c.is_not(None),
-                Sample.time_s.not_in(stepped),
             )
             .order_by(Sample.time_s)
         )

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from datetime import datetime
 
-from fastapi import APIRouter
+from fastapi import APIRouter, Query
 
 from service.api.deps import ControlDep, SettingsDep, StoreDep, Writer
 from service.api.errors import InvalidError
@@ -55,12 +55,17 @@ async def post_samples(
 
 @router.get("/samples", operation_id="list_samples", responses=ERRORS)
 def list_samples(
-    house_id: str, store: StoreDep, start: datetime | None = None, end: datetime | None = None
+    house_id: str,
+    store: StoreDep,
+    start: datetime | None = None,
+    end: datetime | None = None,
+    limit: int = Query(100_000, ge=1, le=100_000),
 ) -> list[SampleOut]:
+    """Samples in ``[start, end)``, oldest first, at most ``limit``."""
     with store() as db:
         house_or_404(db, house_id)
         rows = repo.samples_between(
-            db, house_id, to_s(start) if start else 0, to_s(end) if end else 2**62
+            db, house_id, to_s(start) if start else 0, to_s(end) if end else 2**62, limit=limit
         )
         return [
             SampleOut(
@@ -84,8 +89,8 @@ def post_forecast(house_id: str, body: ForecastIn, store: StoreDep) -> IngestRes
     return IngestResult(
         house=house_id,
         stored=len(body.forecast),
-        first=body.forecast[0].time,
-        last=body.forecast[-1].time,
+        first=from_s(to_s(body.forecast[0].time)),
+        last=from_s(to_s(body.forecast[-1].time)),
     )
 
 

@@ -167,7 +167,13 @@ def create_override(house_id: str, body: OverrideIn, store: StoreDep) -> Overrid
         )
         db.add(row)
         db.flush()
-        return OverrideOut(id=row.id, **body.model_dump())
+        return OverrideOut(
+            id=row.id,
+            start=from_s(row.start_s),
+            end=from_s(row.end_s),
+            low_c=row.low_c,
+            high_c=row.high_c,
+        )
 
 
 @router.get("/{house_id}/overrides", operation_id="list_overrides", responses=ERRORS)
@@ -196,9 +202,7 @@ def get_plan(house_id: str, store: StoreDep) -> PlanOut:
     """The latest plan of the house."""
     with store() as db:
         house_or_404(db, house_id)
-        step = repo.last_step(db, house_id)
-        while step is not None and step.plan is None:
-            step = repo.last_step(db, house_id, before_s=step.slot_s)
+        step = repo.last_plan_step(db, house_id)
         if step is None or step.plan is None:
             raise NotFoundError(f"house {house_id!r} has no plan yet")
         return PlanOut(house=house_id, **step.plan)

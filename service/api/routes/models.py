@@ -105,6 +105,8 @@ def upload_parameter_set(
         db.flush()
         if activate:
             house.active_version = row.version
+            last = repo.last_step(db, house_id)
+            house.window_start_s = last.slot_s if last else 0
         return set_out(row, house)
 
 

@@ -1,0 +1,115 @@
+"""``heatmpc emulate`` and ``heatmpc experiment paper``: the EnergyPlus house at work."""
+
+from __future__ import annotations
+
+import argparse
+from datetime import date
+from pathlib import Path
+from typing import Any
+
+from service.cli.common import EXIT_OK, CommandError, write_atomically
+
+
+def register(sub: Any) -> None:
+    emulate = sub.add_parser(
+        "emulate",
+        help="run the EnergyPlus house under a local controller and write its CSV",
+        description="Training data from the emulated house: the local thermostat or a PRBS.",
+    )
+    emulate.add_argument("--mode", choices=("thermostat", "prbs"), required=True)
+    emulate.add_argument(
+        "--start", type=date.fromisoformat, required=True, help="first day, YYYY-MM-DD"
+    )
+    emulate.add_argument(
+        "--end", type=date.fromisoformat, required=True, help="last day, inclusive"
+    )
+    emulate.add_argument(
+        "--epw", type=Path, help="weather file (EPW); default: a generated Oslo-like year"
+    )
+    emulate.add_argument("--out", type=Path, required=True, help="time-series CSV to write")
+    emulate.add_argument("--seed", type=int, default=1, help="PRBS seed")
+    emulate.set_defaults(run=run_emulate)
+
+    experiment = sub.add_parser("experiment", help="the paper's virtual experiment")
+    which = experiment.add_subparsers(dest="experiment", required=True)
+    paper = which.add_parser("paper", help="four controllers and the thermostat over Nov-Dec")
+    paper.add_argument(
+        "--out", type=Path, required=True, help="folder for results, report, figures"
+    )
+    paper.add_argument(
+        "--epw", type=Path, help="weather file (EPW); default: a generated Oslo-like year"
+    )
+    paper.add_argument("--jobs", type=int, default=2, help="controllers run in parallel processes")
+    paper.add_argument("--days", type=int, default=61, help="length of the experiment (days)")
+    paper.set_defaults(run=run_experiment)
+
+
+def _weather(path: Path | None, folder: Path) -> Path:
+    from service.emulator.epw import WeatherFileError, generated_oslo_epw, read_epw
+
+    if path is None:
+        target = folder / "generated_oslo.epw"
+        generated_oslo_epw(target)
+        return target
+    try:
+        read_epw(path)
+    except (OSError, WeatherFileError) as err:
+        raise CommandError(f"--epw: {err}") from err
+    return path
+
+
+def run_emulate(args: argparse.Namespace) -> int:
+    from service.core.comfort import ComfortSchedule
+    from service.emulator.plant import (
+        EnergyPlusPlant,
+        emulate,
+        prbs_controller,
+        thermostat_controller,
+    )
+    from service.io.timeseries import write_series_csv
+
+    if args.end < args.start:
+        raise CommandError("--end: must not be before --start")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    epw = _weather(args.epw, args.out.parent)
+    plant = EnergyPlusPlant(epw, args.start, args.end)
+    try:
+        if args.mode == "thermostat":
+            controller = thermostat_controller(
+                ComfortSchedule(), plant.time_zone, pi_hours=12, start_s=plant.start_s
+            )
+        else:
+            controller = prbs_controller(plant.start_s, seed=args.seed)
+        series = emulate(plant, controller)
+    finally:
+        plant.close()
+    write_atomically(args.out, lambda path: write_series_csv(path, series))
+    print(
+        f"wrote {len(series)} slots to {args.out} "
+        f"({series.q_heat_w.sum() / 4000:.1f} kWh of heating)"
+    )
+    return EXIT_OK
+
+
+def run_experiment(args: argparse.Namespace) -> int:
+    from service.experiment.paper import ExperimentSettings, run_paper_experiment
+
+    if not 2 <= args.days <= 61:
+        raise CommandError(f"--days: between 2 and 61, got {args.days}")
+    if args.jobs < 1:
+        raise CommandError(f"--jobs: at least 1, got {args.jobs}")
+    args.out.mkdir(parents=True, exist_ok=True)
+    epw = _weather(args.epw, args.out)
+    results = run_paper_experiment(
+        args.out, ExperimentSettings(epw=epw, days=args.days, jobs=args.jobs)
+    )
+    print(f"{'controller':<20}{'energy kWh':>12}{'discomfort Kh':>15}{'updates':>9}")
+    for name, kpis in results["controllers"].items():
+        print(
+            f"{name:<20}{kpis['energy_kwh']:>12.1f}{kpis['discomfort_kh']:>15.1f}{kpis['parameter_updates']:>9}"
+        )
+    print(
+        f"wrote {args.out / 'results.json'} and {args.out / 'report.md'} "
+        f"({results['wall_time_s']:.0f} s)"
+    )
+    return EXIT_OK

@@ -1,0 +1,200 @@
+"""The EnergyPlus house as a :class:`~service.core.plant.Plant`, and its local controllers."""
+
+from __future__ import annotations
+
+import shutil
+import tempfile
+from collections.abc import Callable
+from datetime import UTC, date, datetime, timedelta
+from pathlib import Path
+
+import numpy as np
+
+from service.core.comfort import ComfortSchedule
+from service.core.horizon import Forecast
+from service.core.local_control import OnOffThermostat, PIController
+from service.core.plant import Measurement
+from service.core.series import SLOT_S, Series
+from service.emulator.eplus import LockStep, Observation
+from service.emulator.epw import Epw, read_epw
+from service.emulator.house import FLOOR_AREA_M2, HouseSpec, house_idf
+from service.sim.prbs import prbs
+
+TIMESTEPS_PER_HOUR = 12
+
+
+class EmulationEndedError(RuntimeError):
+    """The run period is over: the plant has no next slot."""
+
+
+class EnergyPlusPlant:
+    """The emulated house from ``start`` (local standard midnight) to ``end`` (inclusive).
+
+    The indoor reading is the volume-averaged air temperature of the zones,
+    rounded to the sensor's resolution (0.1 K); outdoor temperature and
+    irradiance are what the engine applies at the slot's start.
+    """
+
+    def __init__(
+        self,
+        epw_path: Path,
+        start: date,
+        end: date,
+        *,
+        spec: HouseSpec | None = None,
+        folder: Path | None = None,
+        time_zone: str = "Europe/Oslo",
+        sensor_resolution_c: float = 0.1,
+    ):
+        self.sensor_resolution_c = sensor_resolution_c
+        self.spec = spec or HouseSpec()
+        self.epw: Epw = read_epw(epw_path)
+        self.time_zone = time_zone
+        self._own_folder = folder is None
+        self.folder = Path(tempfile.mkdtemp(prefix="heatmpc-eplus-")) if folder is None else folder
+        self.folder.mkdir(parents=True, exist_ok=True)
+        idf = self.folder / "house.idf"
+        idf.write_text(house_idf(self.spec, start, end, TIMESTEPS_PER_HOUR), encoding="utf-8")
+        local_midnight = datetime(start.year, start.month, start.day, tzinfo=UTC)
+        self.start_s = int(local_midnight.timestamp() - self.spec.utc_offset_h * 3600)
+        self.end_s = self.start_s + ((end - start).days + 1) * 86400
+        self._run = LockStep(
+            idf, epw_path, self.folder, self.spec.radiator_share, q_max_w=self.spec.q_max_w
+        )
+        self._observation: Observation | None = self._run.start()
+        self.applied_kwh = 0.0
+
+    @property
+    def time_s(self) -> int:
+        if self._observation is None:
+            raise EmulationEndedError("the emulated period is over")
+        return self.start_s + self._observation.step * 3600 // TIMESTEPS_PER_HOUR
+
+    def q_int_w(self, time_s: np.ndarray) -> np.ndarray:
+        """The internal gains the model applies (its schedule runs in local standard time)."""
+        local_h = ((np.asarray(time_s) + self.spec.utc_offset_h * 3600) % 86400) / 3600
+        day = (local_h >= 7) & (local_h < 23)
+        per_m2 = self.spec.occupants_w_m2 + day * (
+            self.spec.lighting_w_m2 + self.spec.appliances_w_m2
+        )
+        return np.asarray(per_m2 * FLOOR_AREA_M2, dtype=float)
+
+    def measure(self) -> Measurement:
+        if self._observation is None:
+            raise EmulationEndedError("the emulated period is over")
+        t = self.time_s
+        t_in = self._observation.t_in_c
+        if self.sensor_resolution_c > 0:  # a room sensor reports in steps of its resolution
+            t_in = round(t_in / self.sensor_resolution_c) * self.sensor_resolution_c
+        return Measurement(
+            time_s=t,
+            t_in_c=t_in,
+            t_out_c=self._observation.t_out_c,
+            ghi_wm2=self._observation.ghi_wm2,
+            q_int_w=float(self.q_int_w(np.array([t]))[0]),
+        )
+
+    def zones(self) -> dict[str, float]:
+        assert self._observation is not None
+        return dict(self._observation.t_zones_c)
+
+    def apply(self, q_heat_w: float) -> float:
+        applied = float(min(max(q_heat_w, 0.0), self.spec.q_max_w))
+        self._observation = self._run.advance(applied)
+        self.applied_kwh += applied * SLOT_S / 3.6e6
+        return applied
+
+    def forecast(self, start_s: int, slots: int) -> Forecast:
+        """A perfect forecast from the same weather file, as the engine applies it."""
+        times = start_s + SLOT_S * np.arange(slots, dtype=np.int64)
+        t_out, ghi = self.epw.at(times)
+        return Forecast(time_s=times, t_out_c=t_out, ghi_wm2=ghi, q_int_w=self.q_int_w(times))
+
+    def close(self) -> None:
+        self._run.close()
+        if self._own_folder:
+            shutil.rmtree(self.folder, ignore_errors=True)
+
+
+Controller = Callable[[Measurement], float]
+
+
+def thermostat_controller(
+    schedule: ComfortSchedule,
+    time_zone: str,
+    *,
+    q_max_w: float = 3220.0,
+    pi_hours: float = 0.0,
+    start_s: int = 0,
+) -> Controller:
+    """The paper's local control: intermittent heating, on-off with the night setback.
+
+    The setpoint follows the band's lower limit (+1 K, 0.5 K deadband);
+    for the first ``pi_hours`` a PI thermostat settles the house instead.
+    """
+    on_off, pi = OnOffThermostat(), PIController(q_max_w=q_max_w)
+    state = {"on": False, "integral": 0.0}
+
+    def control(m: Measurement) -> float:
+        low = float(schedule.band(np.array([m.time_s]), time_zone)[0][0])
+        if m.time_s < start_s + pi_hours * 3600:
+            power, state["integral"] = pi.step(state["integral"], m.t_in_c, low, SLOT_S / 3600)
+            return power
+        state["on"] = on_off.step(bool(state["on"]), m.t_in_c, low)
+        return q_max_w if state["on"] else 0.0
+
+    return control
+
+
+def prbs_controller(
+    start_s: int,
+    *,
+    high_w: float = 1600.0,
+    low_c: float = 17.0,
+    high_c: float = 25.0,
+    seed: int = 1,
+) -> Controller:
+    """A PRBS (order 8, clocked hourly) on the radiators, safety-limited to ``low_c``–``high_c``.
+
+    Full power against zero overheats a well-insulated house, so the high
+    level is half the radiators' power and a thermostat overrides it outside
+    the safety band, as a PRBS week in an occupied house would be run.
+    """
+    bits = prbs(400 * 96, order=8, clock=4, state=1 + seed % 255)
+
+    def control(m: Measurement) -> float:
+        k = (m.time_s - start_s) // SLOT_S
+        high = bool(bits[k % bits.shape[0]])
+        if m.t_in_c > high_c:
+            high = False
+        elif m.t_in_c < low_c:
+            high = True
+        return high_w if high else 0.0
+
+    return control
+
+
+def emulate(plant: EnergyPlusPlant, controller: Controller, slots: int | None = None) -> Series:
+    """Run ``controller`` on ``plant`` slot by slot; the record in the CSV's columns."""
+    rows: list[tuple[int, float, float, float, float, float]] = []
+    limit = slots if slots is not None else (plant.end_s - plant.start_s) // SLOT_S
+    while len(rows) < limit:
+        try:
+            m = plant.measure()
+        except EmulationEndedError:
+            break
+        applied = plant.apply(controller(m))
+        rows.append((m.time_s, m.t_in_c, m.t_out_c, m.ghi_wm2, applied, m.q_int_w))
+    data = np.array(rows, dtype=float)
+    return Series(
+        time_s=data[:, 0].astype(np.int64),
+        t_in_c=data[:, 1],
+        t_out_c=data[:, 2],
+        ghi_wm2=data[:, 3],
+        q_heat_w=data[:, 4],
+        q_int_w=data[:, 5],
+    )
+
+
+def slots_between(start: date, end: date) -> int:
+    return ((end - start) + timedelta(days=1)).days * 96

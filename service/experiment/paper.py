@@ -1,0 +1,236 @@
+"""The paper's virtual experiment, reproduced against the EnergyPlus house.
+
+1. Training data from the emulator: FullWinter (Nov 1 – Mar 31 under the
+   local on-off thermostat with the night setback) and PRBSNOV (a
+   safety-limited PRBS week from Nov 23).
+2. Both models identified with the core (two stages, one-step objective).
+3. Nov 1 – Dec 31 (61 days, the first 12 h under a PI thermostat), each
+   controller against its own run of the emulator, in parallel processes:
+   FullWinter MPC, PRBSNOV MPC, partially and fully adaptive MPC (starting
+   from FullWinter, in both ErrorS modes), and the local thermostat, the
+   baseline a household has today.
+4. ``results.json``, ``report.md`` and figures in the output folder.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from datetime import date, timedelta
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from service.core.adaptation import AdaptationSettings
+from service.core.closed_loop import LoopSettings, run_closed_loop
+from service.core.comfort import ComfortSchedule
+from service.core.identify import identify
+from service.core.mpc import discomfort_kh
+from service.core.series import SLOT_S
+from service.emulator.plant import EnergyPlusPlant, emulate, prbs_controller, thermostat_controller
+from service.io.params_json import params_from_dict, params_to_dict, write_params
+from service.io.timeseries import write_series_csv
+
+PAPER_TABLE_2 = {
+    "FullWinter": {"energy_kwh": 803.73, "discomfort_kh": 534.39},
+    "PRBSNOV": {"energy_kwh": 855.18, "discomfort_kh": 194.37},
+    "PartiallyAdaptive": {"energy_kwh": 804.06, "discomfort_kh": 528.87},
+    "FullyAdaptive": {"energy_kwh": 893.62, "discomfort_kh": 72.04},
+}
+YEAR = 2025  # the run periods' calendar: Nov 2025 – Mar 2026
+TIME_ZONE = "Europe/Oslo"
+
+
+@dataclass(frozen=True, slots=True)
+class ExperimentSettings:
+    epw: Path
+    days: int = 61
+    jobs: int = 2
+    error_modes: tuple[str, ...] = ("one_step", "open_loop")
+    primary_error_mode: str = "open_loop"
+
+
+def run_controller(task: dict[str, Any]) -> dict[str, Any]:
+    """In a worker process: one controller over the experiment period."""
+    started = time.perf_counter()
+    begin = date(YEAR, 11, 1)
+    end = begin + timedelta(days=task["days"] - 1)
+    plant = EnergyPlusPlant(Path(task["epw"]), begin, end)
+    schedule = ComfortSchedule()
+    try:
+        if task["kind"] == "thermostat":
+            control = thermostat_controller(schedule, TIME_ZONE, pi_hours=12, start_s=plant.start_s)
+            series = emulate(plant, control)
+            low, high = schedule.band(series.time_s, TIME_ZONE)
+            return {
+                "name": task["name"],
+                "time_s": series.time_s.tolist(),
+                "t_in_c": series.t_in_c.tolist(),
+                "q_heat_w": series.q_heat_w.tolist(),
+                "t_low_c": low.tolist(),
+                "t_up_c": high.tolist(),
+                "kpis": {
+                    "energy_kwh": float(series.q_heat_w.sum() * SLOT_S / 3.6e6),
+                    "discomfort_kh": discomfort_kh(series.t_in_c, low, high, SLOT_S / 3600),
+                    "parameter_updates": 0,
+                    "mpc_solve_ms_median": None,
+                },
+                "wall_s": time.perf_counter() - started,
+            }
+        params, _ = params_from_dict(task["params"])
+        settings = LoopSettings(
+            days=task["days"],
+            time_zone=TIME_ZONE,
+            adaptation=AdaptationSettings(strategy=task["strategy"], error_mode=task["error_mode"]),
+        )
+        result = run_closed_loop(plant, params, settings)
+    finally:
+        plant.close()
+    kpis = result.kpis()
+    kpis.pop("wall_time_s", None)
+    return {
+        "name": task["name"],
+        "time_s": result.time_s.tolist(),
+        "t_in_c": result.t_in_c.tolist(),
+        "q_heat_w": result.q_heat_w.tolist(),
+        "t_low_c": result.t_low_c.tolist(),
+        "t_up_c": result.t_up_c.tolist(),
+        "error_s": [None if not np.isfinite(v) else float(v) for v in result.error_s],
+        "updates": [
+            {
+                "time_s": u.time_s,
+                "accepted": u.accepted,
+                "reason": u.reason,
+                "Ai": None if u.params is None else u.params.Ai,
+            }
+            for u in result.updates
+        ],
+        "kpis": kpis,
+        "wall_s": time.perf_counter() - started,
+    }
+
+
+def _progress(message: str) -> None:
+    if sys.stderr.isatty():
+        print(message, file=sys.stderr, flush=True)
+
+
+def run_paper_experiment(out: Path, settings: ExperimentSettings) -> dict[str, Any]:
+    started = time.perf_counter()
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "training").mkdir(exist_ok=True)
+    (out / "models").mkdir(exist_ok=True)
+    schedule = ComfortSchedule()
+
+    _progress("training data: FullWinter (Nov 1 - Mar 31, local thermostat) ...")
+    plant = EnergyPlusPlant(settings.epw, date(YEAR, 11, 1), date(YEAR + 1, 3, 31))
+    try:
+        full_winter = emulate(
+            plant, thermostat_controller(schedule, TIME_ZONE, pi_hours=12, start_s=plant.start_s)
+        )
+    finally:
+        plant.close()
+    _progress("training data: PRBSNOV (PRBS week from Nov 23) ...")
+    plant = EnergyPlusPlant(settings.epw, date(YEAR, 11, 23), date(YEAR, 11, 29))
+    try:
+        prbs_week = emulate(plant, prbs_controller(plant.start_s))
+    finally:
+        plant.close()
+    models: dict[str, Any] = {}
+    for name, series in (("FullWinter", full_winter), ("PRBSNOV", prbs_week)):
+        write_series_csv(out / "training" / f"{name}.csv", series)
+        fit = identify(series, seed=0)
+        write_params(out / "models" / f"{name}.json", fit.params, {"fit": fit.fit.as_dict()})
+        models[name] = {"params": params_to_dict(fit.params), "fit": fit.fit.as_dict()}
+        _progress(
+            f"identified {name}: one-step {fit.fit.rmse_one_step_c:.3f} K, "
+            f"24 h {fit.fit.rmse_24h_c:.3f} K"
+        )
+
+    base = {"epw": str(settings.epw), "days": settings.days}
+    tasks = [
+        {**base, "name": "Thermostat", "kind": "thermostat"},
+        {
+            **base,
+            "name": "FullWinter",
+            "kind": "mpc",
+            "params": models["FullWinter"]["params"],
+            "strategy": "lti",
+            "error_mode": settings.primary_error_mode,
+        },
+        {
+            **base,
+            "name": "PRBSNOV",
+            "kind": "mpc",
+            "params": models["PRBSNOV"]["params"],
+            "strategy": "lti",
+            "error_mode": settings.primary_error_mode,
+        },
+    ]
+    for mode in settings.error_modes:
+        for name, strategy in (("PartiallyAdaptive", "partial"), ("FullyAdaptive", "full")):
+            tasks.append(
+                {
+                    **base,
+                    "name": f"{name}:{mode}",
+                    "kind": "mpc",
+                    "params": models["FullWinter"]["params"],
+                    "strategy": strategy,
+                    "error_mode": mode,
+                }
+            )
+    runs: dict[str, dict[str, Any]] = {}
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(settings.jobs, mp_context=context) as pool:
+        futures = [pool.submit(run_controller, task) for task in tasks]
+        for done, future in enumerate(as_completed(futures), start=1):
+            run = future.result()
+            runs[run["name"]] = run
+            _progress(
+                f"[{done}/{len(tasks)}] {run['name']} in {run['wall_s']:.0f} s: "
+                f"{run['kpis']['energy_kwh']:.0f} kWh, {run['kpis']['discomfort_kh']:.1f} Kh"
+            )
+
+    controllers: dict[str, Any] = {}
+    for name in ("FullWinter", "PRBSNOV"):
+        controllers[name] = runs[name]["kpis"]
+    for name in ("PartiallyAdaptive", "FullyAdaptive"):
+        controllers[name] = runs[f"{name}:{settings.primary_error_mode}"]["kpis"]
+    controllers["Thermostat"] = runs["Thermostat"]["kpis"]
+    results = {
+        "controllers": controllers,
+        "error_modes": {
+            mode: {
+                name: runs[f"{name}:{mode}"]["kpis"]
+                for name in ("PartiallyAdaptive", "FullyAdaptive")
+            }
+            for mode in settings.error_modes
+        },
+        "paper_table_2": PAPER_TABLE_2,
+        "models": models,
+        "settings": {
+            "period": f"{YEAR}-11-01 to {YEAR}-12-31 ({settings.days} days)",
+            "weather": Path(settings.epw).name,
+            "primary_error_mode": settings.primary_error_mode,
+            "comfort": "20-24 C, 16 C lower limit 23:00-07:00 Europe/Oslo",
+            "q_max_w": 3220,
+            "penalty_l": 1e8,
+            "horizon_slots": 96,
+            "error_window": 12,
+            "error_threshold_k": 5.0,
+            "training_days": 7,
+            "warmup_h": 12,
+        },
+        "wall_time_s": time.perf_counter() - started,
+    }
+    (out / "results.json").write_text(json.dumps(results, indent=2) + "\n", encoding="utf-8")
+    (out / "runs.json").write_text(json.dumps(runs) + "\n", encoding="utf-8")
+    from service.experiment.report import write_report
+
+    write_report(out, results, runs)
+    return results

@@ -1,0 +1,308 @@
+"""The experiment's report: the table beside the paper's Table 2, figures, findings."""
+
+from __future__ import annotations
+
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ORDER = ("FullWinter", "PRBSNOV", "PartiallyAdaptive", "FullyAdaptive")
+COLOURS = {
+    "FullWinter": "tab:blue",
+    "PRBSNOV": "tab:orange",
+    "PartiallyAdaptive": "tab:green",
+    "FullyAdaptive": "tab:red",
+    "Thermostat": "tab:gray",
+}
+
+
+def _dates(time_s: list[int]) -> list[datetime]:
+    return [datetime.fromtimestamp(t, tz=UTC) for t in time_s]
+
+
+def write_figures(
+    out: Path, runs: dict[str, Any], primary: str, modes: tuple[str, ...]
+) -> list[str]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.dates as mdates
+    import matplotlib.pyplot as plt
+
+    def run_of(name: str) -> dict[str, Any]:
+        run: dict[str, Any] = runs[name] if name in runs else runs[f"{name}:{primary}"]
+        return run
+
+    files = []
+    # Fig. 4: the indoor temperature of the four MPCs with the comfort band.
+    fig, axes = plt.subplots(len(ORDER), 1, figsize=(12, 9), sharex=True, sharey=True)
+    for ax, name in zip(axes, ORDER, strict=True):
+        run = run_of(name)
+        when = _dates(run["time_s"])
+        ax.fill_between(
+            when, run["t_low_c"], run["t_up_c"], color="0.9", step="post", label="comfort band"
+        )
+        ax.plot(when, run["t_in_c"], color=COLOURS[name], lw=0.7, label=f"{name} MPC")
+        ax.set_ylabel("indoor (°C)")
+        ax.set_ylim(14, 26)
+        ax.legend(loc="upper right", fontsize=8)
+    axes[-1].xaxis.set_major_formatter(mdates.DateFormatter("%d %b"))
+    fig.suptitle(
+        "Volume-averaged indoor temperature under the four MPC controllers (EnergyPlus house, Oslo)"
+    )
+    fig.tight_layout()
+    fig.savefig(out / "fig4_indoor_temperature.png", dpi=110)
+    plt.close(fig)
+    files.append("fig4_indoor_temperature.png")
+
+    # Fig. 5: a close-up of four days, temperatures and heating power.
+    first = run_of("FullWinter")["time_s"][0]
+    window = (first + 40 * 86400, first + 44 * 86400)
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(12, 7), sharex=True)
+    for name in (*ORDER, "Thermostat"):
+        run = run_of(name)
+        t = np.array(run["time_s"])
+        inside = (t >= window[0]) & (t < window[1])
+        when = _dates(list(t[inside]))
+        top.plot(when, np.array(run["t_in_c"])[inside], color=COLOURS[name], lw=1, label=name)
+        bottom.step(
+            when,
+            np.array(run["q_heat_w"])[inside] / 1000,
+            where="post",
+            color=COLOURS[name],
+            lw=0.8,
+            label=name,
+        )
+    ref = run_of("FullWinter")
+    t = np.array(ref["time_s"])
+    inside = (t >= window[0]) & (t < window[1])
+    top.step(
+        _dates(list(t[inside])),
+        np.array(ref["t_low_c"])[inside],
+        where="post",
+        color="k",
+        ls="--",
+        lw=0.8,
+        label="lower limit",
+    )
+    top.set_ylabel("indoor (°C)")
+    bottom.set_ylabel("heating (kW)")
+    top.legend(loc="upper right", fontsize=8, ncol=3)
+    bottom.xaxis.set_major_formatter(mdates.DateFormatter("%d %b %H:%M"))
+    fig.suptitle("Close-up: indoor temperature and heating power over four days")
+    fig.tight_layout()
+    fig.savefig(out / "fig5_closeup.png", dpi=110)
+    plt.close(fig)
+    files.append("fig5_closeup.png")
+
+    # Fig. 6: the history of Ai, and ErrorS with the update markers.
+    fig, axes = plt.subplots(2, 1, figsize=(12, 7), sharex=True)
+    for mode, style in zip(modes, ("-", "--"), strict=False):
+        for name in ("PartiallyAdaptive", "FullyAdaptive"):
+            run = runs[f"{name}:{mode}"]
+            accepted = [u for u in run["updates"] if u["accepted"]]
+            times = [run["time_s"][0]] + [u["time_s"] for u in accepted] + [run["time_s"][-1]]
+            values = [run["initial_ai"]] + [u["Ai"] for u in accepted]
+            values.append(values[-1])
+            axes[0].step(
+                _dates(times),
+                values,
+                where="post",
+                ls=style,
+                color=COLOURS[name],
+                label=f"{name} ({mode})",
+            )
+            error_s = np.array([np.nan if v is None else v for v in run["error_s"]])
+            axes[1].plot(
+                _dates(run["time_s"]),
+                error_s,
+                ls=style,
+                color=COLOURS[name],
+                lw=0.6,
+                label=f"{name} ({mode})",
+            )
+            marks = [u["time_s"] for u in accepted]
+            axes[1].plot(_dates(marks), [5.5] * len(marks), "v", color=COLOURS[name], ms=5)
+    axes[0].set_ylabel("Ai (m²)")
+    axes[0].legend(fontsize=8)
+    axes[1].axhline(5.0, color="k", lw=0.8, ls=":", label="threshold")
+    axes[1].set_ylabel("ErrorS (K)")
+    axes[1].set_ylim(0, 15)
+    axes[1].legend(fontsize=8, loc="upper right")
+    axes[1].xaxis.set_major_formatter(mdates.DateFormatter("%d %b"))
+    fig.suptitle("Adaptive controllers: effective window area Ai and ErrorS (▼ accepted updates)")
+    fig.tight_layout()
+    fig.savefig(out / "fig6_ai_and_errors.png", dpi=110)
+    plt.close(fig)
+    files.append("fig6_ai_and_errors.png")
+    return files
+
+
+def write_report(out: Path, results: dict[str, Any], runs: dict[str, Any]) -> None:
+    controllers = results["controllers"]
+    paper = results["paper_table_2"]
+    primary = results["settings"]["primary_error_mode"]
+    modes = tuple(results["error_modes"])
+    for name in ("PartiallyAdaptive", "FullyAdaptive"):
+        for mode in modes:
+            runs[f"{name}:{mode}"]["initial_ai"] = results["models"]["FullWinter"]["params"]["Ai"]
+    figures = write_figures(out, runs, primary, modes)
+    lines = [
+        "# The paper's virtual experiment, against an EnergyPlus house",
+        "",
+        f"Period {results['settings']['period']}, weather {results['settings']['weather']}, "
+        f"ErrorS mode of the adaptive rows: `{primary}`. Wall time {results['wall_time_s']:.0f} s.",
+        "",
+        "| controller | energy (kWh) | discomfort (Kh) | updates | paper energy (kWh) | paper discomfort (Kh) |",
+        "| --- | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for name in (*ORDER, "Thermostat"):
+        k = controllers[name]
+        p = paper.get(name, {})
+        lines.append(
+            f"| {name} | {k['energy_kwh']:.1f} | {k['discomfort_kh']:.1f} | {k['parameter_updates']} | "
+            f"{p.get('energy_kwh', '–')} | {p.get('discomfort_kh', '–')} |"
+        )
+    lines += [
+        "",
+        "Both ErrorS modes for the adaptive controllers:",
+        "",
+        "| controller | ErrorS mode | energy (kWh) | discomfort (Kh) | updates | re-identifications |",
+        "| --- | --- | ---: | ---: | ---: | ---: |",
+    ]
+    for mode, table in results["error_modes"].items():
+        for name, k in table.items():
+            lines.append(
+                f"| {name} | {mode} | {k['energy_kwh']:.1f} | {k['discomfort_kh']:.1f} | "
+                f"{k['parameter_updates']} | {k['reidentifications']} |"
+            )
+    lines += ["", "## Which findings of the paper hold here", ""]
+    fw, pr = controllers["FullWinter"], controllers["PRBSNOV"]
+    pa, fa = controllers["PartiallyAdaptive"], controllers["FullyAdaptive"]
+    th = controllers["Thermostat"]
+    four = (fw, pr, pa, fa)
+
+    def claim(text: str, holds: bool, a: float, b: float, unit: str) -> str:
+        gap = a - b
+        small = abs(gap) < (0.02 * abs(b) if unit == "kWh" else 2.0)
+        note = (
+            f" — but the difference, {gap:+.1f} {unit}, is too small to mean much" if small else ""
+        )
+        return f"- {text}: **{'holds' if holds else 'does not hold'}** ({a:.1f} vs {b:.1f} {unit}){note}."
+
+    lines.append(
+        claim(
+            "PRBSNOV gives less discomfort than FullWinter",
+            pr["discomfort_kh"] < fw["discomfort_kh"],
+            pr["discomfort_kh"],
+            fw["discomfort_kh"],
+            "Kh",
+        )
+    )
+    lines.append(
+        claim(
+            "PRBSNOV uses more energy than FullWinter",
+            pr["energy_kwh"] > fw["energy_kwh"],
+            pr["energy_kwh"],
+            fw["energy_kwh"],
+            "kWh",
+        )
+    )
+    lines.append(
+        claim(
+            "partial adaptation does not improve much on FullWinter",
+            pa["discomfort_kh"] > 0.75 * fw["discomfort_kh"],
+            pa["discomfort_kh"],
+            fw["discomfort_kh"],
+            "Kh",
+        )
+    )
+    best_other = min(fw["discomfort_kh"], pr["discomfort_kh"], pa["discomfort_kh"])
+    lines.append(
+        claim(
+            "full adaptation gives the least discomfort of the four",
+            fa["discomfort_kh"] <= best_other,
+            fa["discomfort_kh"],
+            best_other,
+            "Kh",
+        )
+    )
+    most_other = max(fw["energy_kwh"], pr["energy_kwh"], pa["energy_kwh"])
+    lines.append(
+        claim(
+            "full adaptation uses the most energy of the four",
+            fa["energy_kwh"] >= most_other,
+            fa["energy_kwh"],
+            most_other,
+            "kWh",
+        )
+    )
+    lines.append(
+        claim(
+            "FullWinter's discomfort is large (the paper: 534 Kh over the period)",
+            fw["discomfort_kh"] > 100.0,
+            fw["discomfort_kh"],
+            100.0,
+            "Kh",
+        )
+    )
+    energies = [k["energy_kwh"] for k in four]
+    discomforts = [k["discomfort_kh"] for k in four]
+    if th["energy_kwh"] > 0:
+        saving = 100 * (1 - min(energies) / th["energy_kwh"])
+        lines.append(
+            f"- Beside the paper: the household's own thermostat used {th['energy_kwh']:.0f} kWh "
+            f"with {th['discomfort_kh']:.1f} Kh; the MPCs used {saving:.0f} % less at best."
+        )
+    one_step = results["error_modes"].get("one_step", {})
+    updates_one_step = sum(k["reidentifications"] for k in one_step.values())
+    fits = {name: m["fit"] for name, m in results["models"].items()}
+    lines += [
+        "",
+        "## Why the numbers differ from the paper's",
+        "",
+        f"Measured here: the four MPCs lie within {max(energies) - min(energies):.1f} kWh "
+        f"({100 * (max(energies) - min(energies)) / min(energies):.1f} %) and "
+        f"{max(discomforts) - min(discomforts):.1f} Kh of each other; the paper's spread was 90 kWh and "
+        "462 Kh. Energy use is close to the paper's (its 804–894 kWh against "
+        f"{min(energies):.0f}–{max(energies):.0f} kWh here), but the large discomfort of the FullWinter and "
+        "partially adaptive MPCs is not reproduced. What remains comes from the morning recovery at "
+        "07:00 (Fig. 5): the plan heats just in time and the house arrives a few tenths of a kelvin short.",
+        "",
+        "What explains it, as far as these runs show:",
+        "",
+        f"- The identified LTI models predict this house well: 24 h-ahead RMSE on their training data "
+        f"{fits['FullWinter']['rmse_24h_c']:.2f} K (FullWinter) and {fits['PRBSNOV']['rmse_24h_c']:.2f} K "
+        "(PRBSNOV). The emulated house (four zones with open doors, light timber frame on a concrete "
+        "slab) is closer to a two-capacity network than the paper's nine-zone IDA ICE house, so the "
+        "model error a season-long fit carries is small here.",
+        "- The controller's knowledge is better than a real one's: perfect weather forecasts computed "
+        "as the engine applies them, and the internal gains' schedule known exactly (the SN/TS 3031 "
+        "profile that both the emulator and the MPC use). The paper does not say what its MPC knew of "
+        "the gains; gains it did not know would bias a FullWinter model.",
+        "- The state is corrected every 15 minutes by a Kalman gain that comes from an identified noise "
+        "model, from a 0.1 K sensor; model error then costs little more than the 15-minute prediction.",
+        f"- ErrorS: in `one_step` mode (the prediction of each sample from the step before, corrected by "
+        f"the filter) it stayed under the threshold of 5 K, so the adaptive controllers never re-fitted "
+        f"({updates_one_step} re-identifications). In `open_loop` mode (3-hour predictions without "
+        "correction) it crossed the threshold a few times. The paper's partially adaptive MPC "
+        "re-fitted continuously, so its ErrorS must have compared less corrected predictions, or its "
+        "model erred far more, than here.",
+        "",
+        "So the paper's ranking of the controllers is only weakly visible in this house: the adaptive "
+        "machinery works (it re-fits when the error grows and keeps a version only when it predicts "
+        "better), but a good LTI model with a Kalman filter leaves it little to correct.",
+    ]
+    lines += ["", "## Figures", ""] + [f"![{f}]({f})" for f in figures]
+    lines += ["", "## Models", ""]
+    for name, model in results["models"].items():
+        p = model["params"]
+        fit = model["fit"]
+        lines.append(
+            f"- {name}: Ci {p['Ci']:.3g} kWh/K, Ce {p['Ce']:.3g} kWh/K, UAie {p['UAie']:.3g}, UAea {p['UAea']:.3g}, "
+            f"UAinf {p['UAinf']:.3g} kW/K, Ai {p['Ai']:.3g}, Ae {p['Ae']:.3g} m²; RMSE one step "
+            f"{fit['rmse_one_step_c']:.3f} K, 24 h {fit['rmse_24h_c']:.3f} K; at a bound: {', '.join(fit['at_bounds']) or 'none'}."
+        )
+    (out / "report.md").write_text("\n".join(lines) + "\n", encoding="utf-8")

@@ -1,0 +1,101 @@
+import json
+
+import numpy as np
+
+from service.io.timeseries import read_series_csv
+from tests.conftest import OSLO_EPW
+
+
+def test_emulate_writes_training_data_in_the_csv_of_design_md(heatmpc, tmp_path):
+    out = tmp_path / "prbs.csv"
+    done = heatmpc(
+        "emulate",
+        "--mode",
+        "prbs",
+        "--start",
+        "2025-11-23",
+        "--end",
+        "2025-11-24",
+        "--epw",
+        str(OSLO_EPW),
+        "--out",
+        str(out),
+    )
+    assert done.returncode == 0, done.stderr
+    series = read_series_csv(out)
+    assert len(series) == 192
+    assert set(np.unique(series.q_heat_w)) <= {0.0, 1600.0}
+
+
+def test_without_a_weather_file_a_generated_oslo_year_is_used(heatmpc, tmp_path):
+    out = tmp_path / "thermostat.csv"
+    done = heatmpc(
+        "emulate",
+        "--mode",
+        "thermostat",
+        "--start",
+        "2025-12-01",
+        "--end",
+        "2025-12-01",
+        "--out",
+        str(out),
+    )
+    assert done.returncode == 0, done.stderr
+    assert (tmp_path / "generated_oslo.epw").exists()
+    series = read_series_csv(out)
+    assert len(series) == 96 and series.t_in_c.min() > 15.0
+
+
+def test_bad_emulate_options_exit_2(heatmpc, tmp_path):
+    done = heatmpc(
+        "emulate",
+        "--mode",
+        "prbs",
+        "--start",
+        "2025-11-23",
+        "--end",
+        "2025-11-20",
+        "--out",
+        str(tmp_path / "x.csv"),
+    )
+    assert done.returncode == 2 and "--end" in done.stderr
+    bad = tmp_path / "bad.epw"
+    bad.write_text("nonsense\n")
+    done = heatmpc(
+        "emulate",
+        "--mode",
+        "prbs",
+        "--start",
+        "2025-11-23",
+        "--end",
+        "2025-11-23",
+        "--epw",
+        str(bad),
+        "--out",
+        str(tmp_path / "x.csv"),
+    )
+    assert done.returncode == 2 and "--epw" in done.stderr
+
+
+def test_the_paper_experiment_runs_end_to_end(heatmpc, tmp_path):
+    out = tmp_path / "paper"
+    done = heatmpc(
+        "experiment", "paper", "--days", "2", "--epw", str(OSLO_EPW), "--out", str(out), timeout=600
+    )
+    assert done.returncode == 0, done.stderr
+    results = json.loads((out / "results.json").read_text())
+    assert set(results["controllers"]) == {
+        "FullWinter",
+        "PRBSNOV",
+        "PartiallyAdaptive",
+        "FullyAdaptive",
+        "Thermostat",
+    }
+    for kpis in results["controllers"].values():
+        assert kpis["energy_kwh"] >= 0 and kpis["discomfort_kh"] >= 0
+    assert set(results["error_modes"]) == {"one_step", "open_loop"}
+    report = (out / "report.md").read_text()
+    assert "| FullWinter |" in report and "803.73" in report
+    for figure in ("fig4_indoor_temperature.png", "fig5_closeup.png", "fig6_ai_and_errors.png"):
+        assert (out / figure).stat().st_size > 10_000
+    assert (out / "models" / "FullWinter.json").exists()
