@@ -267,6 +267,7 @@ def test_a_fit_that_predicts_worse_becomes_a_rejected_version(client, house):
 def test_a_later_report_of_the_applied_power_keeps_the_reading(client, house):
     client.post(f"/api/v1/houses/{house}/samples", json={"samples": [sample(0)]})
     later = {"time": sample(0)["time"], "t_out_c": 2.0, "q_heat_w": 1200.0}
-    assert client.post(f"/api/v1/houses/{house}/samples", json={"samples": [later]}).status_code == 200
+    r = client.post(f"/api/v1/houses/{house}/samples", json={"samples": [later]})
+    assert r.status_code == 200
     stored = client.get(f"/api/v1/houses/{house}/samples").json()
     assert stored[0]["t_in_c"] == 20.5 and stored[0]["q_heat_w"] == 1200.0
