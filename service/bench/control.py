@@ -19,10 +19,9 @@ from service.bench.clarabel_direct import DirectClarabelMPC
 from service.core.adaptation import AdaptationSettings
 from service.core.closed_loop import LoopSettings, run_closed_loop
 from service.core.comfort import ComfortSchedule
-from service.core.gains import GainsProfile
 from service.core.horizon import Forecast, HorizonInputs, build_inputs
 from service.core.mpc import MPC, OPTIMAL
-from service.sim.rc_plant import EXAMPLE_HOUSE, Change, RCPlant
+from service.sim.rc_plant import EXAMPLE_HOUSE, drifting_example_plant
 from service.sim.weather import synthetic_weather
 
 START = 1761955200  # 2025-11-01T00:00Z
@@ -101,18 +100,10 @@ def bench_mpc(runs: int) -> Iterator[Record]:
 def bench_closed_loop(runs: int) -> Iterator[Record]:
     """61 days of the fully adaptive controller against a 3R2C house that drifts on day 20."""
     days = 61
-    times = START + 900 * np.arange((days + 2) * 96, dtype=np.int64)
     walls: list[float] = []
     kpis: dict[str, Any] = {}
     for _ in range(max(1, runs // 5)):
-        rng = np.random.default_rng(3)
-        plant = RCPlant(
-            EXAMPLE_HOUSE,
-            synthetic_weather(times, rng),
-            GainsProfile().q_int_w(times, "Europe/Oslo"),
-            rng,
-            changes=[Change(START + 20 * 86400, EXAMPLE_HOUSE.with_values(Ai=7.0, UAinf=0.045))],
-        )
+        plant = drifting_example_plant(START, days, drift_after_days=20)
         settings = LoopSettings(
             days=days, adaptation=AdaptationSettings(strategy="full", error_mode="open_loop")
         )

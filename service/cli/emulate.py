@@ -41,6 +41,11 @@ def register(sub: Any) -> None:
     )
     paper.add_argument("--jobs", type=int, default=2, help="controllers run in parallel processes")
     paper.add_argument("--days", type=int, default=61, help="length of the experiment (days)")
+    paper.add_argument(
+        "--forecast-error",
+        action="store_true",
+        help="forecasts with errors growing with the lead time instead of perfect ones",
+    )
     paper.set_defaults(run=run_experiment)
 
 
@@ -100,9 +105,10 @@ def run_experiment(args: argparse.Namespace) -> int:
         raise CommandError(f"--jobs: at least 1, got {args.jobs}")
     args.out.mkdir(parents=True, exist_ok=True)
     epw = _weather(args.epw, args.out)
-    results = run_paper_experiment(
-        args.out, ExperimentSettings(epw=epw, days=args.days, jobs=args.jobs)
+    settings = ExperimentSettings(
+        epw=epw, days=args.days, jobs=args.jobs, forecast_error=args.forecast_error
     )
+    results = run_paper_experiment(args.out, settings)
     print(f"{'controller':<20}{'energy kWh':>12}{'discomfort Kh':>15}{'updates':>9}")
     for name, kpis in results["controllers"].items():
         print(

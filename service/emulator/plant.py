@@ -5,6 +5,7 @@ from __future__ import annotations
 import shutil
 import tempfile
 from collections.abc import Callable
+from dataclasses import dataclass
 from datetime import UTC, date, datetime, timedelta
 from pathlib import Path
 
@@ -21,6 +22,34 @@ from service.emulator.house import FLOOR_AREA_M2, HouseSpec, house_idf
 from service.sim.prbs import prbs
 
 TIMESTEPS_PER_HOUR = 12
+
+
+@dataclass(frozen=True, slots=True)
+class ForecastError:
+    """Errors of a day-ahead weather forecast, growing with the lead time.
+
+    The outdoor temperature is off by a random walk whose standard deviation
+    reaches ``t_out_std_24h_c`` a day ahead; the irradiance by a factor
+    ``exp(w)`` whose ``w`` does the same with ``ghi_log_std_24h``; the first
+    slot is exact (it is being measured). Each forecast (each issue time)
+    draws its own errors from ``seed`` and the issue time, so runs repeat.
+    """
+
+    t_out_std_24h_c: float = 1.5
+    ghi_log_std_24h: float = 0.5
+    seed: int = 0
+
+    def apply(
+        self, t_out_c: np.ndarray, ghi_wm2: np.ndarray, issued_s: int
+    ) -> tuple[np.ndarray, np.ndarray]:
+        rng = np.random.default_rng([self.seed, issued_s // SLOT_S])
+        n = t_out_c.shape[0]
+        growth = np.sqrt(np.arange(n) / 96.0)
+        walk = np.cumsum(rng.normal(0.0, 1.0, (2, n)), axis=1) / np.sqrt(np.arange(1, n + 1))
+        walk[:, 0] = 0.0
+        t_err = self.t_out_std_24h_c * growth * walk[0]
+        g_err = np.exp(self.ghi_log_std_24h * growth * walk[1])
+        return t_out_c + t_err, ghi_wm2 * g_err
 
 
 class EmulationEndedError(RuntimeError):
@@ -45,8 +74,10 @@ class EnergyPlusPlant:
         folder: Path | None = None,
         time_zone: str = "Europe/Oslo",
         sensor_resolution_c: float = 0.1,
+        forecast_error: ForecastError | None = None,
     ):
         self.sensor_resolution_c = sensor_resolution_c
+        self.forecast_error = forecast_error
         self.spec = spec or HouseSpec()
         self.epw: Epw = read_epw(epw_path)
         self.time_zone = time_zone
@@ -105,9 +136,15 @@ class EnergyPlusPlant:
         return applied
 
     def forecast(self, start_s: int, slots: int) -> Forecast:
-        """A perfect forecast from the same weather file, as the engine applies it."""
+        """The forecast from the same weather file, as the engine applies it.
+
+        Perfect unless the plant was given a :class:`ForecastError`, whose
+        errors grow with the lead time as a forecaster's do.
+        """
         times = start_s + SLOT_S * np.arange(slots, dtype=np.int64)
         t_out, ghi = self.epw.at(times)
+        if self.forecast_error is not None:
+            t_out, ghi = self.forecast_error.apply(t_out, ghi, start_s)
         return Forecast(time_s=times, t_out_c=t_out, ghi_wm2=ghi, q_int_w=self.q_int_w(times))
 
     def close(self) -> None:

@@ -32,7 +32,13 @@ from service.core.comfort import ComfortSchedule
 from service.core.identify import identify
 from service.core.mpc import discomfort_kh
 from service.core.series import SLOT_S
-from service.emulator.plant import EnergyPlusPlant, emulate, prbs_controller, thermostat_controller
+from service.emulator.plant import (
+    EnergyPlusPlant,
+    ForecastError,
+    emulate,
+    prbs_controller,
+    thermostat_controller,
+)
 from service.io.params_json import params_from_dict, params_to_dict, write_params
 from service.io.timeseries import write_series_csv
 
@@ -53,6 +59,7 @@ class ExperimentSettings:
     jobs: int = 2
     error_modes: tuple[str, ...] = ("one_step", "open_loop")
     primary_error_mode: str = "open_loop"
+    forecast_error: bool = False
 
 
 def run_controller(task: dict[str, Any]) -> dict[str, Any]:
@@ -60,7 +67,8 @@ def run_controller(task: dict[str, Any]) -> dict[str, Any]:
     started = time.perf_counter()
     begin = date(YEAR, 11, 1)
     end = begin + timedelta(days=task["days"] - 1)
-    plant = EnergyPlusPlant(Path(task["epw"]), begin, end)
+    error = ForecastError(seed=1) if task.get("forecast_error") else None
+    plant = EnergyPlusPlant(Path(task["epw"]), begin, end, forecast_error=error)
     schedule = ComfortSchedule()
     try:
         if task["kind"] == "thermostat":
@@ -152,7 +160,11 @@ def run_paper_experiment(out: Path, settings: ExperimentSettings) -> dict[str, A
             f"24 h {fit.fit.rmse_24h_c:.3f} K"
         )
 
-    base = {"epw": str(settings.epw), "days": settings.days}
+    base = {
+        "epw": str(settings.epw),
+        "days": settings.days,
+        "forecast_error": settings.forecast_error,
+    }
     tasks = [
         {**base, "name": "Thermostat", "kind": "thermostat"},
         {
@@ -225,6 +237,9 @@ def run_paper_experiment(out: Path, settings: ExperimentSettings) -> dict[str, A
             "error_threshold_k": 5.0,
             "training_days": 7,
             "warmup_h": 12,
+            "forecasts": "with errors growing to 1.5 K and x/e^0.5 a day ahead"
+            if settings.forecast_error
+            else "perfect, from the same weather file",
         },
         "wall_time_s": time.perf_counter() - started,
     }

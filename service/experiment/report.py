@@ -153,7 +153,8 @@ def write_report(out: Path, results: dict[str, Any], runs: dict[str, Any]) -> No
         "# The paper's virtual experiment, against an EnergyPlus house",
         "",
         f"Period {results['settings']['period']}, weather {results['settings']['weather']}, "
-        f"ErrorS mode of the adaptive rows: `{primary}`. Wall time {results['wall_time_s']:.0f} s.",
+        f"ErrorS mode of the adaptive rows: `{primary}`; forecasts {results['settings']['forecasts']}. "
+        f"Wall time {results['wall_time_s']:.0f} s.",
         "",
         "| controller | energy (kWh) | discomfort (Kh) | updates | paper energy (kWh) | paper discomfort (Kh) |",
         "| --- | ---: | ---: | ---: | ---: | ---: |",

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import csv
 import math
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator, Sequence
 from datetime import UTC, datetime
 from pathlib import Path
 
@@ -79,22 +79,27 @@ def read_series_csv(path: str | Path) -> Series:
         return parse_series_rows(csv.reader(handle))
 
 
-def parse_series_rows(rows: Iterable[list[str]]) -> Series:
-    """Parse CSV rows (the header first) into a :class:`Series`."""
+def _timed_rows(
+    rows: Iterable[list[str]], required: Sequence[str], columns: Sequence[str]
+) -> Iterator[tuple[int, int, list[str], dict[str, int]]]:
+    """``(line, UTC seconds, row, column index)`` of each non-empty row, times increasing.
+
+    Checks the header for ``required`` columns and each row's field count and
+    time; ``columns`` are the value columns the caller may read.
+    """
     iterator = iter(rows)
     try:
         header = [name.strip() for name in next(iterator)]
     except StopIteration:
         raise SeriesFormatError("the file is empty; expected a header line", 1) from None
-    missing = [name for name in REQUIRED if name not in header]
+    missing = [name for name in required if name not in header]
     if missing:
         raise SeriesFormatError(
             f"missing required column(s) {', '.join(missing)}; the header has {', '.join(header)}",
             1,
         )
-    index = {name: header.index(name) for name in ("time", *COLUMNS) if name in header}
-    times: list[int] = []
-    values: dict[str, list[float]] = {name: [] for name in COLUMNS}
+    index = {name: header.index(name) for name in ("time", *columns) if name in header}
+    previous: int | None = None
     for line, row in enumerate(iterator, start=2):
         if not row or all(not cell.strip() for cell in row):
             continue
@@ -106,16 +111,25 @@ def parse_series_rows(rows: Iterable[list[str]]) -> Series:
             moment = parse_time(row[index["time"]])
         except ValueError as err:
             raise SeriesFormatError(str(err), line, "time") from None
-        if moment % SLOT_S:
+        if previous is not None and moment <= previous:
             raise SeriesFormatError(
-                f"{row[index['time']]!r} is not on the 15-min grid (:00, :15, :30, :45)",
+                f"{row[index['time']]!r} does not come after the previous row's "
+                f"{format_time(previous)}: times must increase",
                 line,
                 "time",
             )
-        if times and moment <= times[-1]:
+        previous = moment
+        yield line, moment, row, index
+
+
+def parse_series_rows(rows: Iterable[list[str]]) -> Series:
+    """Parse CSV rows (the header first) into a :class:`Series`."""
+    times: list[int] = []
+    values: dict[str, list[float]] = {name: [] for name in COLUMNS}
+    for line, moment, row, index in _timed_rows(rows, REQUIRED, COLUMNS):
+        if moment % SLOT_S:
             raise SeriesFormatError(
-                f"{row[index['time']]!r} does not come after the previous row's "
-                f"{format_time(times[-1])}: times must increase",
+                f"{row[index['time']]!r} is not on the 15-min grid (:00, :15, :30, :45)",
                 line,
                 "time",
             )
@@ -183,38 +197,20 @@ def read_forecast_csv(path: str | Path) -> Forecast:
     Times need not be on the slot grid (the MPC resamples); an empty or
     non-finite value is an error that names the line and the column.
     """
+    optional = ("q_int_w",)
+    times: list[int] = []
+    values: dict[str, list[float]] = {}
     with open(path, newline="", encoding="utf-8") as handle:
-        rows = csv.reader(handle)
-        try:
-            header = [name.strip() for name in next(rows)]
-        except StopIteration:
-            raise SeriesFormatError("the file is empty; expected a header line", 1) from None
-        missing = [name for name in FORECAST_REQUIRED if name not in header]
-        if missing:
-            raise SeriesFormatError(f"missing required column(s) {', '.join(missing)}", 1)
-        columns = [c for c in ("t_out_c", "ghi_wm2", "q_int_w") if c in header]
-        index = {name: header.index(name) for name in ("time", *columns)}
-        times: list[int] = []
-        values: dict[str, list[float]] = {name: [] for name in columns}
-        for line, row in enumerate(rows, start=2):
-            if not row or all(not cell.strip() for cell in row):
-                continue
-            if len(row) < len(header):
-                raise SeriesFormatError(
-                    f"has {len(row)} fields, the header has {len(header)}", line, header[len(row)]
-                )
-            try:
-                moment = parse_time(row[index["time"]])
-            except ValueError as err:
-                raise SeriesFormatError(str(err), line, "time") from None
-            if times and moment <= times[-1]:
-                raise SeriesFormatError("times must increase", line, "time")
+        rows = _timed_rows(csv.reader(handle), FORECAST_REQUIRED, ("t_out_c", "ghi_wm2", *optional))
+        for line, moment, row, index in rows:
             times.append(moment)
-            for name in columns:
+            for name in index:
+                if name == "time":
+                    continue
                 cell = row[index[name]].strip()
                 if cell == "":
                     raise SeriesFormatError("is empty", line, name)
-                values[name].append(_number(cell, line, name))
+                values.setdefault(name, []).append(_number(cell, line, name))
     if not times:
         raise SeriesFormatError("the file has a header but no rows", 2)
     return Forecast(

@@ -122,6 +122,28 @@ class RCPlant:
         )
 
 
+DRIFTED_HOUSE = EXAMPLE_HOUSE.with_values(Ai=7.0, UAinf=0.045)
+"""The example house with more sun through its windows and a leakier envelope."""
+
+
+def drifting_example_plant(
+    start_s: int, days: float, drift_after_days: float, *, seed: int = 3
+) -> RCPlant:
+    """The example house under synthetic weather, turning into :data:`DRIFTED_HOUSE`.
+
+    Weather and gains cover ``days`` plus two, so that forecasts reach past the end.
+    """
+    times = start_s + SLOT_S * np.arange(round((days + 2) * 96), dtype=np.int64)
+    rng = np.random.default_rng(seed)
+    return RCPlant(
+        EXAMPLE_HOUSE,
+        synthetic_weather(times, rng),
+        GainsProfile().q_int_w(times, "Europe/Oslo"),
+        rng,
+        changes=[Change(start_s + round(drift_after_days * 86400), DRIFTED_HOUSE)],
+    )
+
+
 def example_series(
     days: float = 14.0,
     seed: int = 1,

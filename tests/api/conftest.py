@@ -24,3 +24,22 @@ def client(tmp_path):
 def house(client):
     assert client.post("/api/v1/houses", json={"id": "h1"}).status_code == 201
     return "h1"
+
+
+def sample_rows(series, *, with_gains=True):
+    """A series as the REST body's sample rows."""
+    from service.schemas import from_s
+
+    rows = []
+    for k in range(len(series)):
+        row = {
+            "time": from_s(int(series.time_s[k])).isoformat(),
+            "t_in_c": float(series.t_in_c[k]),
+            "t_out_c": float(series.t_out_c[k]),
+            "ghi_wm2": float(series.ghi_wm2[k]),
+            "q_heat_w": float(series.q_heat_w[k]),
+        }
+        if with_gains:
+            row["q_int_w"] = float(series.q_int_w[k])
+        rows.append(row)
+    return rows

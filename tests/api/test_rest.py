@@ -5,6 +5,7 @@ import pytest
 
 from service.schemas import from_s
 from service.sim.rc_plant import example_series
+from tests.api.conftest import sample_rows
 
 START = 1763856000  # 2025-11-23T00:00Z
 
@@ -97,23 +98,7 @@ def test_writes_need_the_token_and_change_nothing_without_it(client, house):
 
 def test_in_sim_clock_a_measured_sample_gets_a_control_step_and_a_plan(client, house):
     history = example_series(2.0, seed=3, start_s=START)
-    rows = [
-        {
-            "time": from_s(int(t)).isoformat(),
-            "t_in_c": float(y),
-            "t_out_c": float(a),
-            "ghi_wm2": float(g),
-            "q_heat_w": float(q),
-        }
-        for t, y, a, g, q in zip(
-            history.time_s,
-            history.t_in_c,
-            history.t_out_c,
-            history.ghi_wm2,
-            history.q_heat_w,
-            strict=True,
-        )
-    ]
+    rows = sample_rows(history, with_gains=False)
     assert client.post(f"/api/v1/houses/{house}/samples", json={"samples": rows}).status_code == 200
     steps = client.get(f"/api/v1/houses/{house}/steps").json()
     assert len(steps) == 1  # a batch of history steps its newest slot only
@@ -166,25 +151,7 @@ def test_parameter_sets_upload_roll_back_and_refuse_unphysical(client, house):
 
 def test_a_requested_job_runs_in_the_pool_and_leaves_a_version(client, house):
     data = example_series(7.0, seed=4, start_s=START)
-    rows = [
-        {
-            "time": from_s(int(t)).isoformat(),
-            "t_in_c": float(y),
-            "t_out_c": float(a),
-            "ghi_wm2": float(g),
-            "q_heat_w": float(q),
-            "q_int_w": float(i),
-        }
-        for t, y, a, g, q, i in zip(
-            data.time_s,
-            data.t_in_c,
-            data.t_out_c,
-            data.ghi_wm2,
-            data.q_heat_w,
-            data.q_int_w,
-            strict=True,
-        )
-    ]
+    rows = sample_rows(data)
     client.post(f"/api/v1/houses/{house}/samples", json={"samples": rows})
     r = client.post(f"/api/v1/houses/{house}/jobs", json={"strategy": "partial"})
     assert r.status_code == 202
@@ -233,25 +200,7 @@ def test_a_fit_that_predicts_worse_becomes_a_rejected_version(client, house):
     # Seeded: on this week the re-fit beats the true parameters on the days it
     # saw and loses on the held-out day by more than the tolerance.
     data = example_series(7.0, seed=7, start_s=START)
-    rows = [
-        {
-            "time": from_s(int(t)).isoformat(),
-            "t_in_c": float(y),
-            "t_out_c": float(a),
-            "ghi_wm2": float(g),
-            "q_heat_w": float(q),
-            "q_int_w": float(i),
-        }
-        for t, y, a, g, q, i in zip(
-            data.time_s,
-            data.t_in_c,
-            data.t_out_c,
-            data.ghi_wm2,
-            data.q_heat_w,
-            data.q_int_w,
-            strict=True,
-        )
-    ]
+    rows = sample_rows(data)
     client.post(f"/api/v1/houses/{house}/samples", json={"samples": rows})
     job = client.post(f"/api/v1/houses/{house}/jobs", json={"strategy": "full"}).json()
     assert wait_job(client, job["id"])["result_version"] == 2

@@ -1,29 +1,18 @@
 from fastapi.testclient import TestClient
 
 from service.api.app import create_app
-from service.schemas import from_s
 from service.settings import Settings
 from service.sim.rc_plant import example_series
 from service.store.db import make_engine, make_sessions
 from service.store.models import Job
+from tests.api.conftest import sample_rows
 from tests.api.test_rest import START, wait_job
 
 
 def test_a_job_interrupted_by_a_crash_is_queued_again_and_finishes(tmp_path):
     settings = Settings(db_url=f"sqlite:///{tmp_path / 'h.db'}", zenoh_enabled=False, clock="sim")
     data = example_series(7.0, seed=4, start_s=START)
-    rows = [
-        {
-            "time": from_s(int(t)).isoformat(),
-            "t_in_c": float(y),
-            "t_out_c": float(a),
-            "ghi_wm2": float(g),
-            "q_heat_w": float(q),
-        }
-        for t, y, a, g, q in zip(
-            data.time_s, data.t_in_c, data.t_out_c, data.ghi_wm2, data.q_heat_w, strict=True
-        )
-    ]
+    rows = sample_rows(data, with_gains=False)
     with TestClient(create_app(settings)) as client:
         client.post("/api/v1/houses", json={"id": "h1"})
         client.post("/api/v1/houses/h1/samples", json={"samples": rows})

@@ -5,26 +5,14 @@ import pytest
 
 from service.core.adaptation import AdaptationSettings
 from service.core.closed_loop import LoopSettings, run_closed_loop
-from service.core.gains import GainsProfile
-from service.sim.rc_plant import EXAMPLE_HOUSE, Change, RCPlant
-from service.sim.weather import synthetic_weather
+from service.sim.rc_plant import EXAMPLE_HOUSE, drifting_example_plant
 
 START = 1761955200  # 2025-11-01T00:00Z
 DAYS, DRIFT_DAY = 18, 8
-# More sun through the windows and a leakier envelope from day 8 on.
-DRIFTED = EXAMPLE_HOUSE.with_values(Ai=7.0, UAinf=0.045)
 
 
 def run(strategy: str):
-    times = START + 900 * np.arange((DAYS + 2) * 96, dtype=np.int64)
-    rng = np.random.default_rng(3)
-    plant = RCPlant(
-        EXAMPLE_HOUSE,
-        synthetic_weather(times, rng),
-        GainsProfile().q_int_w(times, "Europe/Oslo"),
-        rng,
-        changes=[Change(START + DRIFT_DAY * 86400, DRIFTED)],
-    )
+    plant = drifting_example_plant(START, DAYS, drift_after_days=DRIFT_DAY)
     settings = LoopSettings(
         days=DAYS, adaptation=AdaptationSettings(strategy=strategy, error_mode="open_loop")
     )

@@ -101,3 +101,24 @@ def test_a_bad_weather_file_is_refused_with_its_line(tmp_path):
     with pytest.raises(WeatherFileError, match="line 1"):
         read_epw(bad)
     assert isinstance(Path(OSLO_EPW), Path)
+
+
+def test_forecast_errors_grow_with_the_lead_time_and_repeat(tmp_path):
+    from service.emulator.plant import ForecastError
+
+    error = ForecastError(seed=3)
+    plant = EnergyPlusPlant(
+        OSLO_EPW, date(2025, 11, 20), date(2025, 11, 21), folder=tmp_path, forecast_error=error
+    )
+    try:
+        noisy = plant.forecast(plant.start_s, 96)
+        again = plant.forecast(plant.start_s, 96)
+        plant.forecast_error = None
+        exact = plant.forecast(plant.start_s, 96)
+    finally:
+        plant.close()
+    np.testing.assert_array_equal(noisy.t_out_c, again.t_out_c)
+    gap = np.abs(noisy.t_out_c - exact.t_out_c)
+    assert gap[0] == 0.0
+    assert gap[:8].mean() < gap[-24:].mean()
+    assert np.all(noisy.ghi_wm2 >= 0)
