@@ -40,14 +40,30 @@ def _kind(message: MeasurementMessage | ForecastMessage) -> str:
 
 
 def zenoh_config(settings: Settings) -> zenoh.Config:
-    """The one place the Zenoh configuration is built."""
+    """The service's Zenoh configuration, from its settings."""
+    return make_config(
+        settings.zenoh_mode,
+        listen=settings.zenoh_listen,
+        connect=settings.zenoh_connect,
+        multicast=settings.zenoh_multicast_scouting,
+    )
+
+
+def make_config(
+    mode: str,
+    *,
+    listen: list[str] | None = None,
+    connect: list[str] | None = None,
+    multicast: bool = False,
+) -> zenoh.Config:
+    """The one place a Zenoh configuration is built (service, gateway, simulated house)."""
     config = zenoh.Config()
-    config.insert_json5("mode", json.dumps(settings.zenoh_mode))
-    config.insert_json5("scouting/multicast/enabled", json.dumps(settings.zenoh_multicast_scouting))
-    if settings.zenoh_listen:
-        config.insert_json5("listen/endpoints", json.dumps(settings.zenoh_listen))
-    if settings.zenoh_connect:
-        config.insert_json5("connect/endpoints", json.dumps(settings.zenoh_connect))
+    config.insert_json5("mode", json.dumps(mode))
+    config.insert_json5("scouting/multicast/enabled", json.dumps(multicast))
+    if listen:
+        config.insert_json5("listen/endpoints", json.dumps(listen))
+    if connect:
+        config.insert_json5("connect/endpoints", json.dumps(connect))
     return config
 
 

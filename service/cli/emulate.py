@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 from datetime import date
 from pathlib import Path
 from typing import Any
@@ -16,17 +17,19 @@ def register(sub: Any) -> None:
         help="run the EnergyPlus house under a local controller and write its CSV",
         description="Training data from the emulated house: the local thermostat or a PRBS.",
     )
-    emulate.add_argument("--mode", choices=("thermostat", "prbs"), required=True)
+    emulate.add_argument("--mode", choices=("thermostat", "prbs", "external"), required=True)
     emulate.add_argument(
         "--start", type=date.fromisoformat, required=True, help="first day, YYYY-MM-DD"
     )
-    emulate.add_argument(
-        "--end", type=date.fromisoformat, required=True, help="last day, inclusive"
-    )
+    emulate.add_argument("--end", type=date.fromisoformat, help="last day, inclusive")
     emulate.add_argument(
         "--epw", type=Path, help="weather file (EPW); default: a generated Oslo-like year"
     )
-    emulate.add_argument("--out", type=Path, required=True, help="time-series CSV to write")
+    emulate.add_argument("--out", type=Path, help="time-series CSV to write (local modes)")
+    emulate.add_argument("--days", type=int, help="external mode: days to run from --start")
+    emulate.add_argument("--house", help="external mode: the house id on Zenoh")
+    emulate.add_argument("--connect", action="append", default=[], help="Zenoh endpoint")
+    emulate.add_argument("--stats", type=Path, help="external mode: write run statistics (JSON)")
     emulate.add_argument("--seed", type=int, default=1, help="PRBS seed")
     emulate.set_defaults(run=run_emulate)
 
@@ -73,6 +76,10 @@ def run_emulate(args: argparse.Namespace) -> int:
     )
     from service.io.timeseries import write_series_csv
 
+    if args.mode == "external":
+        return _run_external(args)
+    if args.end is None or args.out is None:
+        raise CommandError("--end and --out: needed for the thermostat and prbs modes")
     if args.end < args.start:
         raise CommandError("--end: must not be before --start")
     args.out.parent.mkdir(parents=True, exist_ok=True)
@@ -93,6 +100,24 @@ def run_emulate(args: argparse.Namespace) -> int:
         f"wrote {len(series)} slots to {args.out} "
         f"({series.q_heat_w.sum() / 4000:.1f} kWh of heating)"
     )
+    return EXIT_OK
+
+
+def _run_external(args: argparse.Namespace) -> int:
+    from service.emulator.client import run_external_house
+
+    if not args.house or not args.days or not args.connect:
+        raise CommandError("--house, --days and --connect: needed for the external mode")
+    folder = args.stats.parent if args.stats else Path(".")
+    stats = run_external_house(
+        args.house,
+        _weather(args.epw, folder),
+        args.start,
+        args.days,
+        connect=args.connect,
+        stats_path=args.stats,
+    )
+    print(json.dumps(stats))
     return EXIT_OK
 
 

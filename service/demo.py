@@ -1,0 +1,228 @@
+"""``heatmpc demo``: the service, the gateway and the simulated house as separate processes.
+
+On loopback, as in a house: ``heatmpc serve`` (sim clock, SQLite in the work
+folder, an API token, Zenoh listening), ``heatmpc gateway`` and ``heatmpc
+emulate --mode external`` (the EnergyPlus house) as Zenoh peers. The house
+gets a week of history and an initial model identified from it (a PRBS
+week of the same emulator); then the three run N days together and the
+demo prints what happened, from the service's own REST API.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import secrets
+import signal
+import socket
+import subprocess
+import sys
+import time
+from datetime import date, timedelta
+from pathlib import Path
+from typing import Any
+
+import httpx
+import numpy as np
+
+from service.core.comfort import ComfortSchedule
+from service.core.identify import identify
+from service.core.mpc import discomfort_kh
+from service.emulator.epw import generated_oslo_epw
+from service.emulator.plant import EnergyPlusPlant, emulate, prbs_controller
+from service.io.params_json import params_to_dict
+from service.schemas import from_s, to_s
+
+HOUSE = "demo"
+START = date(2025, 11, 1)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _heatmpc() -> str:
+    return str(Path(sys.executable).parent / "heatmpc")
+
+
+class Processes:
+    """The demo's child processes, stopped on exit whatever happens."""
+
+    def __init__(self, workdir: Path):
+        self.workdir = workdir
+        self.children: dict[str, subprocess.Popen[bytes]] = {}
+
+    def start(self, name: str, args: list[str], env: dict[str, str] | None = None) -> None:
+        log = open(self.workdir / f"{name}.log", "wb")  # noqa: SIM115 - the child keeps it
+        self.children[name] = subprocess.Popen(
+            [_heatmpc(), *args], stdout=log, stderr=log, env={**os.environ, **(env or {})}
+        )
+
+    def stop(self) -> None:
+        for process in self.children.values():
+            if process.poll() is None:
+                process.send_signal(signal.SIGTERM)
+        for process in self.children.values():
+            try:
+                process.wait(15)
+            except subprocess.TimeoutExpired:
+                process.kill()
+
+
+def run_demo(days: int, workdir: Path, epw: Path | None = None) -> dict[str, Any]:
+    workdir.mkdir(parents=True, exist_ok=True)
+    for old in workdir.glob("heatmpc.db*"):  # each demo starts a house afresh
+        old.unlink()
+    if epw is None:
+        epw = workdir / "generated_oslo.epw"
+        generated_oslo_epw(epw)
+    # A week of history and the house's first model, from the emulator itself.
+    history_plant = EnergyPlusPlant(epw, START - timedelta(days=7), START - timedelta(days=1))
+    try:
+        history = emulate(history_plant, prbs_controller(history_plant.start_s))
+    finally:
+        history_plant.close()
+    model = identify(history, seed=0)
+
+    token = secrets.token_hex(16)
+    port, zenoh_port = _free_port(), _free_port()
+    endpoint = f"tcp/127.0.0.1:{zenoh_port}"
+    processes = Processes(workdir)
+    started = time.perf_counter()
+    try:
+        processes.start(
+            "service",
+            [
+                "serve",
+                "--clock",
+                "sim",
+                "--db",
+                f"sqlite:///{workdir / 'heatmpc.db'}",
+                "--port",
+                str(port),
+                "--zenoh-listen",
+                endpoint,
+            ],
+            env={"HEATMPC_API_TOKEN": token},
+        )
+        client = httpx.Client(
+            base_url=f"http://127.0.0.1:{port}",
+            headers={"Authorization": f"Bearer {token}"},
+            timeout=60,
+        )
+        _wait_healthy(client)
+        client.post(
+            "/api/v1/houses", json={"id": HOUSE, "strategy": "full", "error_mode": "open_loop"}
+        ).raise_for_status()
+        client.post(
+            f"/api/v1/houses/{HOUSE}/parameter-sets",
+            json={**params_to_dict(model.params), "fit": model.fit.as_dict()},
+        ).raise_for_status()
+        rows = [
+            {
+                "time": from_s(int(history.time_s[k])).isoformat(),
+                "t_in_c": float(history.t_in_c[k]),
+                "t_out_c": float(history.t_out_c[k]),
+                "ghi_wm2": max(float(history.ghi_wm2[k]), 0.0),
+                "q_heat_w": float(history.q_heat_w[k]),
+                "q_int_w": float(history.q_int_w[k]),
+            }
+            for k in range(len(history))
+        ]
+        client.post(f"/api/v1/houses/{HOUSE}/samples", json={"samples": rows}).raise_for_status()
+        processes.start(
+            "gateway", ["gateway", "--house", HOUSE, "--connect", endpoint, "--idle-exit-s", "120"]
+        )
+        processes.start(
+            "house",
+            [
+                "emulate",
+                "--mode",
+                "external",
+                "--house",
+                HOUSE,
+                "--start",
+                START.isoformat(),
+                "--days",
+                str(days),
+                "--connect",
+                endpoint,
+                "--epw",
+                str(epw),
+                "--stats",
+                str(workdir / "house_stats.json"),
+            ],
+        )
+        house = processes.children["house"]
+        while house.poll() is None:
+            time.sleep(0.5)
+        if house.returncode != 0:
+            raise RuntimeError(f"the simulated house failed: see {workdir / 'house.log'}")
+        time.sleep(1.0)  # the last samples reach the database
+        kpis = _kpis(client, workdir, days)
+    finally:
+        processes.stop()
+    kpis["wall_s"] = time.perf_counter() - started
+    kpis["errors"] = _errors(workdir)
+    return kpis
+
+
+def _wait_healthy(client: httpx.Client) -> None:
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        try:
+            if client.get("/health").status_code == 200:
+                return
+        except httpx.TransportError:
+            time.sleep(0.2)
+    raise RuntimeError("heatmpc serve did not come up")
+
+
+def _kpis(client: httpx.Client, workdir: Path, days: int) -> dict[str, Any]:
+    begin = to_s_date(START)
+    end = begin + days * 86400
+    params = {"start": from_s(begin).isoformat(), "end": from_s(end).isoformat()}
+    steps = client.get(f"/api/v1/houses/{HOUSE}/steps", params={**params, "limit": 10000}).json()
+    samples = client.get(f"/api/v1/houses/{HOUSE}/samples", params=params).json()
+    versions = client.get(f"/api/v1/houses/{HOUSE}/parameter-sets").json()
+    stats = json.loads((workdir / "house_stats.json").read_text())
+    time_s = np.array([to_s_iso(s["time"]) for s in samples], dtype=np.int64)
+    t_in = np.array([s["t_in_c"] for s in samples], dtype=float)
+    q = np.array([s["q_heat_w"] or 0.0 for s in samples], dtype=float)
+    low, high = ComfortSchedule().band(time_s, "Europe/Oslo")
+    return {
+        "days": days,
+        "control_steps": len(steps),
+        "commands_applied": stats["commands_applied"],
+        "slots": stats["slots"],
+        "gateway_fallback_slots": stats["sources"].get("fallback", 0),
+        "energy_kwh": float(q.sum() * 0.25 / 1000),
+        "discomfort_kh": discomfort_kh(t_in, low, high, 0.25),
+        "parameter_updates": sum(
+            v["status"] == "accepted" and v["trigger"] == "error_s" for v in versions
+        ),
+        "workdir": str(workdir),
+    }
+
+
+def _errors(workdir: Path) -> int:
+    count = 0
+    for name in ("service", "gateway", "house"):
+        log = workdir / f"{name}.log"
+        if log.exists():
+            count += sum(" ERROR " in line for line in log.read_text(errors="replace").splitlines())
+    return count
+
+
+def to_s_date(day: date) -> int:
+    from datetime import UTC, datetime
+
+    return int(datetime(day.year, day.month, day.day, tzinfo=UTC).timestamp()) - 3600
+
+
+def to_s_iso(text: str) -> int:
+    from datetime import datetime
+
+    return to_s(datetime.fromisoformat(text))

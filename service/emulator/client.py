@@ -1,0 +1,132 @@
+"""The simulated house as a client of the running service, over Zenoh.
+
+Each slot, in simulated time: publish the readings at the slot's start
+(with the previous slot's sample completed by the power actually applied),
+wait for the gateway's actuation of this slot on ``{prefix}/{house}/actuator``
+(or its time-out), heat the EnergyPlus house with it for the slot, repeat.
+Every 16 slots it publishes the weather forecast of the next 48 h. The
+chain therefore runs as fast as it can and stays deterministic.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import queue
+import time
+from collections import Counter
+from datetime import date, timedelta
+from pathlib import Path
+from typing import Any
+
+import zenoh
+
+from service.bus.zenoh_bus import make_config
+from service.core.plant import Measurement
+from service.emulator.plant import EnergyPlusPlant
+from service.schemas import from_s, to_s
+
+log = logging.getLogger(__name__)
+
+
+def _sample(m: Measurement, q_heat_w: float | None) -> dict[str, Any]:
+    return {
+        "time": from_s(m.time_s).isoformat(),
+        "t_in_c": round(m.t_in_c, 3),
+        "t_out_c": round(m.t_out_c, 3),
+        "ghi_wm2": round(max(m.ghi_wm2, 0.0), 2),
+        "q_int_w": round(m.q_int_w, 1),
+        "q_heat_w": q_heat_w,
+    }
+
+
+def run_external_house(
+    house: str,
+    epw: Path,
+    start: date,
+    days: int,
+    *,
+    connect: list[str],
+    mode: str = "peer",
+    prefix: str = "heatmpc",
+    timeout_s: float = 20.0,
+    stats_path: Path | None = None,
+) -> dict[str, Any]:
+    plant = EnergyPlusPlant(epw, start, start + timedelta(days=days - 1))
+    actuations: queue.Queue[dict[str, Any]] = queue.Queue()
+    sources: Counter[str] = Counter()
+    timeouts = 0
+    started = time.perf_counter()
+    try:
+        with zenoh.open(make_config(mode, connect=connect)) as session:
+            base = f"{prefix}/{house}"
+            session.declare_subscriber(
+                f"{base}/actuator", lambda s: actuations.put(json.loads(s.payload.to_bytes()))
+            )
+            block = zenoh.CongestionControl.BLOCK
+            measurements = session.declare_publisher(
+                f"{base}/measurements", congestion_control=block
+            )
+            forecasts = session.declare_publisher(f"{base}/forecast", congestion_control=block)
+            time.sleep(1.0)  # let the peers find each other
+            previous: dict[str, Any] | None = None
+            for k in range(days * 96):
+                m = plant.measure()
+                if k % 16 == 0:
+                    f = plant.forecast(m.time_s, 192)
+                    points = [
+                        {
+                            "time": from_s(int(t)).isoformat(),
+                            "t_out_c": round(float(a), 3),
+                            "ghi_wm2": round(max(float(g), 0.0), 2),
+                            "q_int_w": float(q),
+                        }
+                        for t, a, g, q in zip(
+                            f.time_s,
+                            f.t_out_c,
+                            f.ghi_wm2,
+                            f.q_int_w if f.q_int_w is not None else plant.q_int_w(f.time_s),
+                            strict=True,
+                        )
+                    ]
+                    forecasts.put(json.dumps({"house": house, "forecast": points}))
+                samples = [previous] if previous else []
+                samples.append(_sample(m, None))
+                measurements.put(json.dumps({"house": house, "samples": samples}))
+                power, source = 0.0, "timeout"
+                deadline = time.monotonic() + timeout_s
+                while time.monotonic() < deadline:
+                    try:
+                        actuation = actuations.get(timeout=max(deadline - time.monotonic(), 0.01))
+                    except queue.Empty:
+                        break
+                    if to_s_iso(actuation["slot"]) == m.time_s:
+                        power, source = float(actuation["q_heat_w"]), str(actuation["source"])
+                        break
+                if source == "timeout":
+                    timeouts += 1
+                sources[source] += 1
+                applied = plant.apply(power)
+                previous = _sample(m, applied)
+            if previous:
+                measurements.put(json.dumps({"house": house, "samples": [previous]}))
+                time.sleep(0.5)
+    finally:
+        plant.close()
+    stats = {
+        "slots": days * 96,
+        "sources": dict(sources),
+        "commands_applied": sources.get("command", 0),
+        "timeouts": timeouts,
+        "energy_kwh": plant.applied_kwh,
+        "wall_s": time.perf_counter() - started,
+    }
+    if stats_path is not None:
+        stats_path.write_text(json.dumps(stats) + "\n", encoding="utf-8")
+    return stats
+
+
+def to_s_iso(text: str) -> int:
+    from datetime import datetime
+
+    return to_s(datetime.fromisoformat(text))

@@ -1,0 +1,201 @@
+"""The reference radiator gateway: commands from Zenoh to a radiator driver, fail-safe.
+
+It subscribes to ``{prefix}/{house}/command`` and to the house's
+measurements (for its local thermostat), applies the commanded power to a
+:class:`RadiatorDriver`, and publishes a heartbeat on ``{prefix}/{house}/gateway``.
+
+Fail-safe. A command whose slot is over (older than the newest slot the
+gateway has seen) is never applied. When a slot's command has not come
+within ``wait_s`` of its measurement, the gateway holds the last valid
+power for that one slot; after two slots without a valid command it falls
+back to a local on-off thermostat at the comfort band's lower limit (+1 K),
+says so in its heartbeat and log, and resumes as soon as commands return.
+
+A driver is anything with ``apply(slot_s, q_heat_w, source)``. The one here
+publishes the power on ``{prefix}/{house}/actuator``, where the simulated
+house takes it; a real driver would set the radiators' part-load ratio
+(relay, Modbus, a smart plug's API) in the same call and return.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import queue
+import time
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+import zenoh
+
+from service.core.comfort import ComfortSchedule
+from service.core.local_control import OnOffThermostat
+from service.schemas import CommandMessage, MeasurementMessage, from_s, to_s
+
+log = logging.getLogger(__name__)
+
+
+class RadiatorDriver(Protocol):
+    def apply(self, slot_s: int, q_heat_w: float, source: str) -> None: ...
+
+
+class ZenohActuator:
+    """The emulated radiators: the power goes to the simulated house over Zenoh."""
+
+    def __init__(self, session: zenoh.Session, key: str):
+        self.publisher = session.declare_publisher(
+            key, congestion_control=zenoh.CongestionControl.BLOCK
+        )
+
+    def apply(self, slot_s: int, q_heat_w: float, source: str) -> None:
+        payload = {"slot": from_s(slot_s).isoformat(), "q_heat_w": q_heat_w, "source": source}
+        self.publisher.put(json.dumps(payload))
+
+
+@dataclass
+class GatewayState:
+    last_valid_w: float = 0.0
+    missed: int = 0
+    heating: bool = False
+    applied: int = 0
+    fallback_slots: int = 0
+
+
+class Gateway:
+    def __init__(
+        self,
+        session: zenoh.Session,
+        house: str,
+        driver: RadiatorDriver,
+        *,
+        prefix: str = "heatmpc",
+        q_max_w: float = 3220.0,
+        wait_s: float = 5.0,
+        time_zone: str = "Europe/Oslo",
+    ):
+        self.session = session
+        self.house = house
+        self.driver = driver
+        self.prefix = prefix
+        self.q_max_w = q_max_w
+        self.wait_s = wait_s
+        self.time_zone = time_zone
+        self.schedule = ComfortSchedule()
+        self.thermostat = OnOffThermostat()
+        self.state = GatewayState()
+        self.commands: queue.Queue[CommandMessage] = queue.Queue()
+        self.slots: queue.Queue[tuple[int, float]] = queue.Queue()
+        base = f"{prefix}/{house}"
+        self._subscribers = [
+            session.declare_subscriber(f"{base}/command", self._on_command),
+            session.declare_subscriber(f"{base}/measurements", self._on_measurement),
+        ]
+        self.heartbeat = session.declare_publisher(f"{base}/gateway")
+
+    # Zenoh threads: decode and hand on.
+    def _on_command(self, sample: zenoh.Sample) -> None:
+        try:
+            self.commands.put(CommandMessage.model_validate_json(sample.payload.to_bytes()))
+        except ValueError:
+            log.warning("dropped a malformed command on %s", sample.key_expr)
+
+    def _on_measurement(self, sample: zenoh.Sample) -> None:
+        try:
+            message = MeasurementMessage.model_validate_json(sample.payload.to_bytes())
+        except ValueError:
+            return
+        newest = max(message.samples, key=lambda s: s.time)
+        if newest.t_in_c is not None:
+            self.slots.put((to_s(newest.time), newest.t_in_c))
+
+    def run(self, stop_after_idle_s: float | None = None) -> None:
+        """Serve slots as the house reports them, until idle for ``stop_after_idle_s``."""
+        while True:
+            try:
+                slot_s, t_in_c = self.slots.get(timeout=stop_after_idle_s)
+            except queue.Empty:
+                return
+            while not self.slots.empty():  # a backlog: serve the newest slot only
+                slot_s, t_in_c = self.slots.get_nowait()
+            self.serve_slot(slot_s, t_in_c)
+
+    def serve_slot(self, slot_s: int, t_in_c: float) -> None:
+        command = self._command_for(slot_s)
+        state = self.state
+        if command is not None:
+            if state.missed >= 2:
+                log.info("commands are back at %s: MPC control resumes", from_s(slot_s))
+            state.missed = 0
+            power, source = float(command.q_heat_w or 0.0), "command"
+            if command.mode == "manual" and command.setpoint_c is not None:
+                low = command.setpoint_c - self.thermostat.offset_k
+                state.heating = self.thermostat.step(state.heating, t_in_c, low)
+                power, source = (self.q_max_w if state.heating else 0.0), "manual"
+            state.last_valid_w = power
+        else:
+            state.missed += 1
+            if state.missed < 2:
+                power, source = state.last_valid_w, "hold"
+            else:
+                if state.missed == 2:
+                    log.warning("no valid command for two slots: local thermostat takes over")
+                low = float(self.schedule.band(np.array([slot_s]), self.time_zone)[0][0])
+                state.heating = self.thermostat.step(state.heating, t_in_c, low)
+                power, source = (self.q_max_w if state.heating else 0.0), "fallback"
+                state.fallback_slots += 1
+        self.driver.apply(slot_s, power, source)
+        state.applied += source == "command"
+        self.heartbeat.put(
+            json.dumps(
+                {
+                    "house": self.house,
+                    "slot": from_s(slot_s).isoformat(),
+                    "q_heat_w": power,
+                    "source": source,
+                    "fail_safe": source == "fallback",
+                    "commands_applied": state.applied,
+                }
+            )
+        )
+
+    def _command_for(self, slot_s: int) -> CommandMessage | None:
+        """The command of ``slot_s``, waiting up to ``wait_s``; stale ones are dropped."""
+        deadline = time.monotonic() + self.wait_s
+        while True:
+            remaining = deadline - time.monotonic()
+            try:
+                command = self.commands.get(timeout=max(remaining, 0.0)) if remaining > 0 else None
+            except queue.Empty:
+                command = None
+            if command is None:
+                return None
+            slot = to_s(command.slot)
+            if slot == slot_s and to_s(command.valid_until) > slot_s:
+                return command
+            if slot > slot_s:  # early for the next slot: keep it for then
+                self.commands.put(command)
+                return None
+            # Older than this slot: its slot is over, never applied.
+
+
+def run_gateway(args: Any) -> int:
+    from service.bus.zenoh_bus import make_config
+
+    with zenoh.open(make_config(args.zenoh_mode, connect=args.zenoh_connect)) as session:
+        gateway = Gateway(
+            session,
+            args.house,
+            ZenohActuator(session, f"{args.prefix}/{args.house}/actuator"),
+            prefix=args.prefix,
+            wait_s=args.wait_s,
+        )
+        log.info("gateway of %s up", args.house)
+        gateway.run(stop_after_idle_s=args.idle_exit_s)
+        log.info(
+            "gateway of %s stops: %d commands applied, %d fail-safe slots",
+            args.house,
+            gateway.state.applied,
+            gateway.state.fallback_slots,
+        )
+    return 0

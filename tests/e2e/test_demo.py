@@ -1,0 +1,29 @@
+"""End to end: service, gateway and simulated house as real processes on loopback."""
+
+import json
+
+from tests.conftest import OSLO_EPW
+
+
+def test_two_days_of_the_demo_command_every_slot_once_and_log_no_error(heatmpc, tmp_path):
+    done = heatmpc(
+        "demo",
+        "--days",
+        "2",
+        "--json",
+        "--workdir",
+        str(tmp_path),
+        "--epw",
+        str(OSLO_EPW),
+        timeout=300,
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    kpis = json.loads(done.stdout.strip().splitlines()[-1])
+    assert kpis["slots"] == 192
+    assert kpis["control_steps"] == 192  # one step per slot, none twice
+    assert kpis["commands_applied"] == 192  # every slot's command reached the radiators
+    assert kpis["gateway_fallback_slots"] == 0
+    assert kpis["errors"] == 0
+    assert kpis["energy_kwh"] >= 0 and kpis["discomfort_kh"] >= 0
+    for log in ("service.log", "gateway.log", "house.log"):
+        assert (tmp_path / log).exists()
