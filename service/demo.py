@@ -31,7 +31,7 @@ from service.core.mpc import discomfort_kh
 from service.emulator.epw import generated_oslo_epw
 from service.emulator.plant import EnergyPlusPlant, emulate, prbs_controller
 from service.io.params_json import params_to_dict
-from service.schemas import from_s, to_s
+from service.schemas import from_s, sample_rows, to_s
 
 HOUSE = "demo"
 START = date(2025, 11, 1)
@@ -120,17 +120,7 @@ def run_demo(days: int, workdir: Path, epw: Path | None = None) -> dict[str, Any
             f"/api/v1/houses/{HOUSE}/parameter-sets",
             json={**params_to_dict(model.params), "fit": model.fit.as_dict()},
         ).raise_for_status()
-        rows = [
-            {
-                "time": from_s(int(history.time_s[k])).isoformat(),
-                "t_in_c": float(history.t_in_c[k]),
-                "t_out_c": float(history.t_out_c[k]),
-                "ghi_wm2": max(float(history.ghi_wm2[k]), 0.0),
-                "q_heat_w": float(history.q_heat_w[k]),
-                "q_int_w": float(history.q_int_w[k]),
-            }
-            for k in range(len(history))
-        ]
+        rows = sample_rows(history)
         client.post(f"/api/v1/houses/{HOUSE}/samples", json={"samples": rows}).raise_for_status()
         processes.start(
             "gateway", ["gateway", "--house", HOUSE, "--connect", endpoint, "--idle-exit-s", "120"]

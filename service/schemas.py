@@ -313,3 +313,21 @@ class HealthOut(BaseModel):
 
 class ErrorOut(BaseModel):
     detail: Any
+
+
+def sample_rows(series: Any) -> list[dict[str, Any]]:
+    """A :class:`~service.core.series.Series` as the samples of a REST batch or Zenoh message."""
+    rows = []
+    for k in range(len(series)):
+        t_in = float(series.t_in_c[k])
+        rows.append(
+            {
+                "time": from_s(int(series.time_s[k])).isoformat(),
+                "t_in_c": t_in if math.isfinite(t_in) else None,
+                "t_out_c": float(series.t_out_c[k]),
+                "ghi_wm2": max(float(series.ghi_wm2[k]), 0.0),
+                "q_heat_w": float(series.q_heat_w[k]),
+                "q_int_w": float(series.q_int_w[k]),
+            }
+        )
+    return rows

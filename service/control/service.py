@@ -355,10 +355,12 @@ class ControlService:
                     else None
                 ),
             )
-        start = slot_s - 2 * DAY_S
-        history = series_from_rows(
-            house, repo.samples_between(db, house.id, start, slot_s), [], start, slot_s
-        )
+        history = None
+        covered = forecast is not None and forecast.time_s[-1] >= horizon_end - SLOT_S
+        if has_history and not covered:  # persistence needs the last days' weather
+            start = slot_s - 2 * DAY_S
+            rows = repo.samples_between(db, house.id, start, slot_s)
+            history = series_from_rows(house, rows, [], start, slot_s)
         overrides = [
             CoreOverride(o.start_s, o.end_s, o.low_c, o.high_c)
             for o in repo.overrides_over(db, house.id, slot_s, horizon_end + SLOT_S)
@@ -370,7 +372,7 @@ class ControlService:
             schedule=comfort_schedule(house.comfort),
             overrides=overrides,
             forecast=forecast,
-            history=history if has_history else None,
+            history=history,
             gains=gains_profile(house),
         )
 

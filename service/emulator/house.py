@@ -30,6 +30,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from datetime import date
 
+from service.core.gains import GainsProfile
+
 X, Y, H = 10.0, 8.0, 2.7
 YMID = 4.0
 ZONES: dict[str, tuple[float, float, float, float]] = {
@@ -49,9 +51,7 @@ class HouseSpec:
     heat_recovery: float = 0.80
     door_flow_m3s: float = 0.05
     stair_flow_m3s: float = 0.08
-    lighting_w_m2: float = 1.95
-    appliances_w_m2: float = 1.80
-    occupants_w_m2: float = 1.50
+    gains: GainsProfile = field(default_factory=lambda: GainsProfile(floor_area_m2=FLOOR_AREA_M2))
     airing_above_c: float = 25.0
     airing_ach: float = 2.0
     latitude_deg: float = 59.9422
@@ -205,9 +205,9 @@ def house_idf(spec: HouseSpec, begin: date, end: date, timesteps_per_hour: int =
             "Fraction",
             "Through: 12/31",
             "For: AllDays",
-            "Until: 07:00",
+            f"Until: {spec.gains.day_start_h:02d}:00",
             0.0,
-            "Until: 23:00",
+            f"Until: {spec.gains.day_end_h:02d}:00",
             1.0,
             "Until: 24:00",
             0.0,
@@ -402,7 +402,7 @@ def house_idf(spec: HouseSpec, begin: date, end: date, timesteps_per_hour: int =
                 z,
                 "Daytime",
                 "LightingLevel",
-                spec.lighting_w_m2 * zone_area,
+                spec.gains.lighting_w_m2 * zone_area,
                 "",
                 "",
                 0,
@@ -419,7 +419,7 @@ def house_idf(spec: HouseSpec, begin: date, end: date, timesteps_per_hour: int =
                 z,
                 "Daytime",
                 "EquipmentLevel",
-                spec.appliances_w_m2 * zone_area,
+                spec.gains.appliances_w_m2 * zone_area,
                 "",
                 "",
                 0,
@@ -435,7 +435,7 @@ def house_idf(spec: HouseSpec, begin: date, end: date, timesteps_per_hour: int =
                 z,
                 "AlwaysOn",
                 "EquipmentLevel",
-                spec.occupants_w_m2 * zone_area,
+                spec.gains.occupants_w_m2 * zone_area,
                 "",
                 "",
                 0,

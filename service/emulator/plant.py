@@ -18,7 +18,7 @@ from service.core.plant import Measurement
 from service.core.series import SLOT_S, Series
 from service.emulator.eplus import LockStep, Observation
 from service.emulator.epw import Epw, read_epw
-from service.emulator.house import FLOOR_AREA_M2, HouseSpec, house_idf
+from service.emulator.house import HouseSpec, house_idf
 from service.sim.prbs import prbs
 
 TIMESTEPS_PER_HOUR = 12
@@ -102,13 +102,9 @@ class EnergyPlusPlant:
         return self.start_s + self._observation.step * 3600 // TIMESTEPS_PER_HOUR
 
     def q_int_w(self, time_s: np.ndarray) -> np.ndarray:
-        """The internal gains the model applies (its schedule runs in local standard time)."""
-        local_h = ((np.asarray(time_s) + self.spec.utc_offset_h * 3600) % 86400) / 3600
-        day = (local_h >= 7) & (local_h < 23)
-        per_m2 = self.spec.occupants_w_m2 + day * (
-            self.spec.lighting_w_m2 + self.spec.appliances_w_m2
-        )
-        return np.asarray(per_m2 * FLOOR_AREA_M2, dtype=float)
+        """The internal gains the model applies: the profile, in local standard time."""
+        standard_time = f"Etc/GMT{-round(self.spec.utc_offset_h):+d}"  # POSIX signs are inverted
+        return self.spec.gains.q_int_w(np.asarray(time_s, dtype=np.int64), standard_time)
 
     def measure(self) -> Measurement:
         if self._observation is None:

@@ -27,19 +27,11 @@ def house(client):
 
 
 def sample_rows(series, *, with_gains=True):
-    """A series as the REST body's sample rows."""
-    from service.schemas import from_s
+    """A series as the REST body's sample rows (without the gains column if asked)."""
+    from service.schemas import sample_rows as rows_of
 
-    rows = []
-    for k in range(len(series)):
-        row = {
-            "time": from_s(int(series.time_s[k])).isoformat(),
-            "t_in_c": float(series.t_in_c[k]),
-            "t_out_c": float(series.t_out_c[k]),
-            "ghi_wm2": float(series.ghi_wm2[k]),
-            "q_heat_w": float(series.q_heat_w[k]),
-        }
-        if with_gains:
-            row["q_int_w"] = float(series.q_int_w[k])
-        rows.append(row)
+    rows = rows_of(series)
+    if not with_gains:
+        for row in rows:
+            del row["q_int_w"]
     return rows

@@ -79,6 +79,7 @@ def test_the_heat_balance_gives_a_passive_house_loss_coefficient(tmp_path):
     ua_w_per_k = heat_w / delta_k
     assert 40 < ua_w_per_k < 150
     assert series.q_int_w.max() == pytest.approx((1.95 + 1.80 + 1.50) * FLOOR_AREA_M2)
+    assert series.q_int_w.min() == pytest.approx(1.50 * FLOOR_AREA_M2)
 
 
 def test_the_forecast_is_what_the_engine_applies(tmp_path):
