@@ -71,40 +71,54 @@ class Processes:
                 process.kill()
 
 
-def run_demo(days: int, workdir: Path, epw: Path | None = None) -> dict[str, Any]:
+def prepare_house(client: httpx.Client, house: str, epw: Path, start: date) -> None:
+    """Create ``house`` in the service with a week of history and a first model.
+
+    Both come from the emulator itself: a safety-limited PRBS week before
+    ``start``, identified with the core. An existing house is left as it is.
+    """
+    if client.get(f"/api/v1/houses/{house}").status_code == 200:
+        return
+    plant = EnergyPlusPlant(epw, start - timedelta(days=7), start - timedelta(days=1))
+    try:
+        history = emulate(plant, prbs_controller(plant.start_s))
+    finally:
+        plant.close()
+    model = identify(history, seed=0)
+    new = {"id": house, "strategy": "full", "error_mode": "open_loop"}
+    client.post("/api/v1/houses", json=new).raise_for_status()
+    first_model = {**params_to_dict(model.params), "fit": model.fit.as_dict()}
+    client.post(f"/api/v1/houses/{house}/parameter-sets", json=first_model).raise_for_status()
+    body = {"samples": sample_rows(history)}
+    client.post(f"/api/v1/houses/{house}/samples", json=body).raise_for_status()
+
+
+def run_demo(
+    days: int, workdir: Path, epw: Path | None = None, *, router: bool = False
+) -> dict[str, Any]:
+    """The demo; with ``router`` every process is a Zenoh client of a router, as in compose."""
     workdir.mkdir(parents=True, exist_ok=True)
     for old in workdir.glob("heatmpc.db*"):  # each demo starts a house afresh
         old.unlink()
     if epw is None:
         epw = workdir / "generated_oslo.epw"
         generated_oslo_epw(epw)
-    # A week of history and the house's first model, from the emulator itself.
-    history_plant = EnergyPlusPlant(epw, START - timedelta(days=7), START - timedelta(days=1))
-    try:
-        history = emulate(history_plant, prbs_controller(history_plant.start_s))
-    finally:
-        history_plant.close()
-    model = identify(history, seed=0)
-
     token = secrets.token_hex(16)
     port, zenoh_port = _free_port(), _free_port()
     endpoint = f"tcp/127.0.0.1:{zenoh_port}"
+    mode = "client" if router else "peer"
     processes = Processes(workdir)
     started = time.perf_counter()
     try:
+        if router:
+            processes.start("router", ["router", "--listen", endpoint])
+            bus = ["--zenoh-mode", "client", "--zenoh-connect", endpoint]
+        else:
+            bus = ["--zenoh-listen", endpoint]
+        database = f"sqlite:///{workdir / 'heatmpc.db'}"
         processes.start(
             "service",
-            [
-                "serve",
-                "--clock",
-                "sim",
-                "--db",
-                f"sqlite:///{workdir / 'heatmpc.db'}",
-                "--port",
-                str(port),
-                "--zenoh-listen",
-                endpoint,
-            ],
+            ["serve", "--clock", "sim", "--db", database, "--port", str(port), *bus],
             env={"HEATMPC_API_TOKEN": token},
         )
         client = httpx.Client(
@@ -112,18 +126,11 @@ def run_demo(days: int, workdir: Path, epw: Path | None = None) -> dict[str, Any
             headers={"Authorization": f"Bearer {token}"},
             timeout=60,
         )
-        _wait_healthy(client)
-        client.post(
-            "/api/v1/houses", json={"id": HOUSE, "strategy": "full", "error_mode": "open_loop"}
-        ).raise_for_status()
-        client.post(
-            f"/api/v1/houses/{HOUSE}/parameter-sets",
-            json={**params_to_dict(model.params), "fit": model.fit.as_dict()},
-        ).raise_for_status()
-        rows = sample_rows(history)
-        client.post(f"/api/v1/houses/{HOUSE}/samples", json={"samples": rows}).raise_for_status()
+        wait_healthy(client)
+        prepare_house(client, HOUSE, epw, START)
+        zenoh_args = ["--zenoh-mode", mode, "--connect", endpoint]
         processes.start(
-            "gateway", ["gateway", "--house", HOUSE, "--connect", endpoint, "--idle-exit-s", "120"]
+            "gateway", ["gateway", "--house", HOUSE, *zenoh_args, "--idle-exit-s", "120"]
         )
         processes.start(
             "house",
@@ -137,8 +144,7 @@ def run_demo(days: int, workdir: Path, epw: Path | None = None) -> dict[str, Any
                 START.isoformat(),
                 "--days",
                 str(days),
-                "--connect",
-                endpoint,
+                *zenoh_args,
                 "--epw",
                 str(epw),
                 "--stats",
@@ -159,7 +165,7 @@ def run_demo(days: int, workdir: Path, epw: Path | None = None) -> dict[str, Any
     return kpis
 
 
-def _wait_healthy(client: httpx.Client) -> None:
+def wait_healthy(client: httpx.Client) -> None:
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
         try:
@@ -199,7 +205,7 @@ def _kpis(client: httpx.Client, workdir: Path, days: int) -> dict[str, Any]:
 
 def _errors(workdir: Path) -> int:
     count = 0
-    for name in ("service", "gateway", "house"):
+    for name in ("router", "service", "gateway", "house"):
         log = workdir / f"{name}.log"
         if log.exists():
             count += sum(" ERROR " in line for line in log.read_text(errors="replace").splitlines())

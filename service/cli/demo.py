@@ -19,6 +19,9 @@ def register(sub: Any) -> None:
     parser.add_argument(
         "--epw", type=Path, help="weather file; default: a generated Oslo-like year"
     )
+    parser.add_argument(
+        "--router", action="store_true", help="a Zenoh router in the middle, everyone its client"
+    )
     parser.set_defaults(run=run)
 
 
@@ -28,7 +31,7 @@ def run(args: argparse.Namespace) -> int:
     if not 1 <= args.days <= 61:
         raise CommandError(f"--days: between 1 and 61, got {args.days}")
     workdir = args.workdir or Path(tempfile.mkdtemp(prefix="heatmpc-demo-"))
-    kpis = run_demo(args.days, workdir, args.epw)
+    kpis = run_demo(args.days, workdir, args.epw, router=args.router)
     rows = [
         ("control steps", f"{kpis['control_steps']} of {kpis['slots']} slots"),
         ("commands applied", str(kpis["commands_applied"])),

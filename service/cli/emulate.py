@@ -29,6 +29,13 @@ def register(sub: Any) -> None:
     emulate.add_argument("--days", type=int, help="external mode: days to run from --start")
     emulate.add_argument("--house", help="external mode: the house id on Zenoh")
     emulate.add_argument("--connect", action="append", default=[], help="Zenoh endpoint")
+    emulate.add_argument("--zenoh-mode", default="peer", choices=("peer", "client"))
+    emulate.add_argument(
+        "--register",
+        metavar="URL",
+        help="external mode: first create the house in the service at URL (with a week of "
+        "history and a first model), the token from HEATMPC_API_TOKEN",
+    )
     emulate.add_argument("--stats", type=Path, help="external mode: write run statistics (JSON)")
     emulate.add_argument("--seed", type=int, default=1, help="PRBS seed")
     emulate.set_defaults(run=run_emulate)
@@ -109,12 +116,26 @@ def _run_external(args: argparse.Namespace) -> int:
     if not args.house or not args.days or not args.connect:
         raise CommandError("--house, --days and --connect: needed for the external mode")
     folder = args.stats.parent if args.stats else Path(".")
+    epw = _weather(args.epw, folder)
+    if args.register:
+        import os
+
+        import httpx
+
+        from service.demo import prepare_house, wait_healthy
+
+        token = os.environ.get("HEATMPC_API_TOKEN", "")
+        headers = {"Authorization": f"Bearer {token}"} if token else {}
+        with httpx.Client(base_url=args.register, headers=headers, timeout=60) as client:
+            wait_healthy(client)
+            prepare_house(client, args.house, epw, args.start)
     stats = run_external_house(
         args.house,
-        _weather(args.epw, folder),
+        epw,
         args.start,
         args.days,
         connect=args.connect,
+        mode=args.zenoh_mode,
         stats_path=args.stats,
     )
     print(json.dumps(stats))

@@ -7,10 +7,10 @@ import logging
 import sys
 from collections.abc import Sequence
 
-from service.cli import bench, demo, emulate, example, gateway, identify, plan, serve
+from service.cli import bench, demo, emulate, example, gateway, identify, plan, router, serve
 from service.cli.common import CommandError
 
-COMMANDS = (serve, demo, gateway, identify, plan, emulate, example, bench)
+COMMANDS = (serve, demo, gateway, router, identify, plan, emulate, example, bench)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -27,3 +27,23 @@ def test_two_days_of_the_demo_command_every_slot_once_and_log_no_error(heatmpc, 
     assert kpis["energy_kwh"] >= 0 and kpis["discomfort_kh"] >= 0
     for log in ("service.log", "gateway.log", "house.log"):
         assert (tmp_path / log).exists()
+
+
+def test_the_compose_topology_as_processes_a_router_and_its_clients(heatmpc, tmp_path):
+    done = heatmpc(
+        "demo",
+        "--days",
+        "1",
+        "--router",
+        "--json",
+        "--workdir",
+        str(tmp_path),
+        "--epw",
+        str(OSLO_EPW),
+        timeout=300,
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    kpis = json.loads(done.stdout.strip().splitlines()[-1])
+    assert kpis["control_steps"] == kpis["commands_applied"] == 96
+    assert kpis["errors"] == 0
+    assert (tmp_path / "router.log").exists()
