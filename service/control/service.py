@@ -69,7 +69,6 @@ class StepResult:
     command: CommandMessage | None
     plan: dict[str, Any] | None
     job_id: int | None
-    latency_s: float
 
 
 Publisher = Callable[[StepResult], Awaitable[None]]
@@ -192,7 +191,6 @@ class ControlService:
         return mpc
 
     def _step(self, house_id: str, slot_s: int) -> StepResult | None:
-        started = time.perf_counter()
         with self.sessions.begin() as db:
             house = db.get(House, house_id)
             if house is None or house.active_version is None:
@@ -256,9 +254,7 @@ class ControlService:
                 )
         if plan_doc is not None:
             plan_doc = {"schema_version": 1, "house": house_id, **plan_doc}
-        return StepResult(
-            house_id, slot_s, command, plan_doc, job_id, time.perf_counter() - started
-        )
+        return StepResult(house_id, slot_s, command, plan_doc, job_id)
 
     def _state_at(
         self,

@@ -6,7 +6,7 @@ import shutil
 import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass
-from datetime import UTC, date, datetime, timedelta
+from datetime import UTC, date, datetime
 from pathlib import Path
 
 import numpy as np
@@ -121,10 +121,6 @@ class EnergyPlusPlant:
             q_int_w=float(self.q_int_w(np.array([t]))[0]),
         )
 
-    def zones(self) -> dict[str, float]:
-        assert self._observation is not None
-        return dict(self._observation.t_zones_c)
-
     def apply(self, q_heat_w: float) -> float:
         applied = float(min(max(q_heat_w, 0.0), self.spec.q_max_w))
         self._observation = self._run.advance(applied)
@@ -227,7 +223,3 @@ def emulate(plant: EnergyPlusPlant, controller: Controller, slots: int | None = 
         q_heat_w=data[:, 4],
         q_int_w=data[:, 5],
     )
-
-
-def slots_between(start: date, end: date) -> int:
-    return ((end - start) + timedelta(days=1)).days * 96
