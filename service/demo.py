@@ -69,6 +69,7 @@ class Processes:
                 process.wait(15)
             except subprocess.TimeoutExpired:
                 process.kill()
+                process.wait(5)
 
 
 def prepare_house(client: httpx.Client, house: str, epw: Path, start: date) -> None:
@@ -103,6 +104,8 @@ def run_demo(
     if epw is None:
         epw = workdir / "generated_oslo.epw"
         generated_oslo_epw(epw)
+    # A SIGTERM (a cancelled job, docker stop) unwinds like Ctrl-C: children are stopped.
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
     token = secrets.token_hex(16)
     port, zenoh_port = _free_port(), _free_port()
     endpoint = f"tcp/127.0.0.1:{zenoh_port}"
@@ -152,7 +155,13 @@ def run_demo(
             ],
         )
         house = processes.children["house"]
+        deadline = time.monotonic() + 120 + days * 120  # far beyond a healthy run
         while house.poll() is None:
+            for name, child in processes.children.items():
+                if name != "house" and child.poll() is not None:
+                    raise RuntimeError(f"{name} stopped early: see {workdir / (name + '.log')}")
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"the demo took too long: see the logs in {workdir}")
             time.sleep(0.5)
         if house.returncode != 0:
             raise RuntimeError(f"the simulated house failed: see {workdir / 'house.log'}")

@@ -85,7 +85,10 @@ class Gateway:
         self.thermostat = OnOffThermostat()
         self.state = GatewayState()
         self.commands: queue.Queue[CommandMessage] = queue.Queue()
-        self.slots: queue.Queue[tuple[int, float]] = queue.Queue()
+        self.slots: queue.Queue[tuple[int, float | None]] = queue.Queue()
+        self._early: dict[int, CommandMessage] = {}
+        self._last_served: int | None = None
+        self._last_t_in_c = 20.0
         base = f"{prefix}/{house}"
         self._subscribers = [
             session.declare_subscriber(f"{base}/command", self._on_command),
@@ -106,8 +109,7 @@ class Gateway:
         except ValueError:
             return
         newest = max(message.samples, key=lambda s: s.time)
-        if newest.t_in_c is not None:
-            self.slots.put((to_s(newest.time), newest.t_in_c))
+        self.slots.put((to_s(newest.time), newest.t_in_c))
 
     def run(self, stop_after_idle_s: float | None = None) -> None:
         """Serve slots as the house reports them, until idle for ``stop_after_idle_s``."""
@@ -120,7 +122,18 @@ class Gateway:
                 slot_s, t_in_c = self.slots.get_nowait()
             self.serve_slot(slot_s, t_in_c)
 
-    def serve_slot(self, slot_s: int, t_in_c: float) -> None:
+    def serve_slot(self, slot_s: int, t_in_c: float | None) -> None:
+        """Apply the power of ``slot_s`` (a slot already served, or older, is ignored).
+
+        A slot without an indoor reading is served all the same; the local
+        thermostat then goes by the last reading.
+        """
+        if self._last_served is not None and slot_s <= self._last_served:
+            return
+        self._last_served = slot_s
+        if t_in_c is None:
+            t_in_c = self._last_t_in_c
+        self._last_t_in_c = t_in_c
         command = self._command_for(slot_s)
         state = self.state
         if command is not None:
@@ -160,23 +173,27 @@ class Gateway:
         )
 
     def _command_for(self, slot_s: int) -> CommandMessage | None:
-        """The command of ``slot_s``, waiting up to ``wait_s``; stale ones are dropped."""
+        """The command of ``slot_s``, waiting up to ``wait_s``.
+
+        A command of an earlier slot is stale and dropped, never applied; one
+        of a later slot is kept for its own slot.
+        """
+        for slot in [s for s in self._early if s < slot_s]:
+            del self._early[slot]
+        if slot_s in self._early:
+            return self._early.pop(slot_s)
         deadline = time.monotonic() + self.wait_s
-        while True:
-            remaining = deadline - time.monotonic()
+        while (remaining := deadline - time.monotonic()) > 0:
             try:
-                command = self.commands.get(timeout=max(remaining, 0.0)) if remaining > 0 else None
+                command = self.commands.get(timeout=remaining)
             except queue.Empty:
-                command = None
-            if command is None:
                 return None
             slot = to_s(command.slot)
             if slot == slot_s and to_s(command.valid_until) > slot_s:
                 return command
-            if slot > slot_s:  # early for the next slot: keep it for then
-                self.commands.put(command)
-                return None
-            # Older than this slot: its slot is over, never applied.
+            if slot > slot_s:
+                self._early[slot] = command
+        return None
 
 
 def run_gateway(args: Any) -> int:

@@ -5,8 +5,8 @@ from __future__ import annotations
 import shutil
 import tempfile
 from collections.abc import Callable
-from dataclasses import dataclass
-from datetime import UTC, date, datetime
+from dataclasses import dataclass, replace
+from datetime import UTC, date, datetime, timedelta
 from pathlib import Path
 
 import numpy as np
@@ -78,8 +78,24 @@ class EnergyPlusPlant:
     ):
         self.sensor_resolution_c = sensor_resolution_c
         self.forecast_error = forecast_error
-        self.spec = spec or HouseSpec()
         self.epw: Epw = read_epw(epw_path)
+        # EnergyPlus places the house where the weather file says; so do the forecasts.
+        self.spec = replace(
+            spec or HouseSpec(),
+            latitude_deg=self.epw.latitude_deg,
+            longitude_deg=self.epw.longitude_deg,
+            utc_offset_h=self.epw.utc_offset_h,
+        )
+        leap_days = [
+            d
+            for d in (start + timedelta(days=i) for i in range((end - start).days + 1))
+            if (d.month, d.day) == (2, 29)
+        ]
+        if leap_days:
+            raise ValueError(
+                f"{start}..{end} holds {leap_days[0]}: a typical-year weather file has no "
+                "29 February and EnergyPlus would skip it; choose a period without it"
+            )
         self.time_zone = time_zone
         self._own_folder = folder is None
         self.folder = Path(tempfile.mkdtemp(prefix="heatmpc-eplus-")) if folder is None else folder
@@ -108,6 +124,8 @@ class EnergyPlusPlant:
 
     def measure(self) -> Measurement:
         if self._observation is None:
+            if self._run.error is not None:
+                raise EmulationEndedError(f"EnergyPlus stopped: {self._run.error}")
             raise EmulationEndedError("the emulated period is over")
         t = self.time_s
         t_in = self._observation.t_in_c
@@ -134,13 +152,18 @@ class EnergyPlusPlant:
         errors grow with the lead time as a forecaster's do.
         """
         times = start_s + SLOT_S * np.arange(slots, dtype=np.int64)
-        t_out, ghi = self.epw.at(times)
+        # The engine's site values at a slot's start are those of its first
+        # zone step, interpolated to that step's end.
+        t_out, ghi = self.epw.at(times + 3600 // TIMESTEPS_PER_HOUR)
         if self.forecast_error is not None:
             t_out, ghi = self.forecast_error.apply(t_out, ghi, start_s)
         return Forecast(time_s=times, t_out_c=t_out, ghi_wm2=ghi, q_int_w=self.q_int_w(times))
 
     def close(self) -> None:
-        self._run.close()
+        try:
+            self._run.close()
+        except Exception as err:  # keep the engine's files for the post-mortem
+            raise type(err)(f"{err} (EnergyPlus files in {self.folder})") from err
         if self._own_folder:
             shutil.rmtree(self.folder, ignore_errors=True)
 
@@ -208,10 +231,7 @@ def emulate(plant: EnergyPlusPlant, controller: Controller, slots: int | None = 
     rows: list[tuple[int, float, float, float, float, float]] = []
     limit = slots if slots is not None else (plant.end_s - plant.start_s) // SLOT_S
     while len(rows) < limit:
-        try:
-            m = plant.measure()
-        except EmulationEndedError:
-            break
+        m = plant.measure()  # the period holds ``limit`` slots: an early end is an error
         applied = plant.apply(controller(m))
         rows.append((m.time_s, m.t_in_c, m.t_out_c, m.ghi_wm2, applied, m.q_int_w))
     data = np.array(rows, dtype=float)

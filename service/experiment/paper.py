@@ -214,6 +214,7 @@ def run_paper_experiment(out: Path, settings: ExperimentSettings) -> dict[str, A
     for name in ("PartiallyAdaptive", "FullyAdaptive"):
         controllers[name] = runs[f"{name}:{settings.primary_error_mode}"]["kpis"]
     controllers["Thermostat"] = runs["Thermostat"]["kpis"]
+    loop = LoopSettings()  # the settings every MPC run used, its defaults
     results = {
         "controllers": controllers,
         "error_modes": {
@@ -230,13 +231,13 @@ def run_paper_experiment(out: Path, settings: ExperimentSettings) -> dict[str, A
             "weather": Path(settings.epw).name,
             "primary_error_mode": settings.primary_error_mode,
             "comfort": "20-24 C, 16 C lower limit 23:00-07:00 Europe/Oslo",
-            "q_max_w": 3220,
-            "penalty_l": 1e8,
-            "horizon_slots": 96,
-            "error_window": 12,
-            "error_threshold_k": 5.0,
-            "training_days": 7,
-            "warmup_h": 12,
+            "q_max_w": loop.mpc.q_max_w,
+            "penalty_l": loop.mpc.penalty_l_w,
+            "horizon_slots": loop.mpc.horizon,
+            "error_window": loop.adaptation.window,
+            "error_threshold_k": loop.adaptation.threshold_k,
+            "training_days": loop.adaptation.training_days,
+            "warmup_h": loop.warmup_h,
             "forecasts": "with errors growing to 1.5 K and x/e^0.5 a day ahead"
             if settings.forecast_error
             else "perfect, from the same weather file",

@@ -58,8 +58,9 @@ def write_figures(
     files.append("fig4_indoor_temperature.png")
 
     # Fig. 5: a close-up of four days, temperatures and heating power.
-    first = run_of("FullWinter")["time_s"][0]
-    window = (first + 40 * 86400, first + 44 * 86400)
+    first, last = run_of("FullWinter")["time_s"][0], run_of("FullWinter")["time_s"][-1]
+    close_up_start = min(first + 40 * 86400, max(first, last - 4 * 86400))
+    window = (close_up_start, close_up_start + 4 * 86400)
     fig, (top, bottom) = plt.subplots(2, 1, figsize=(12, 7), sharex=True)
     for name in (*ORDER, "Thermostat"):
         run = run_of(name)
@@ -138,6 +139,18 @@ def write_figures(
     plt.close(fig)
     files.append("fig6_ai_and_errors.png")
     return files
+
+
+def _morning_share(run: dict[str, Any]) -> float:
+    """The share of a run's discomfort between 07:00 and 09:00 Oslo time."""
+    from service.core.gains import local_hours
+
+    t = np.array(run["time_s"], dtype=np.int64)
+    t_in, low, high = (np.array(run[k], dtype=float) for k in ("t_in_c", "t_low_c", "t_up_c"))
+    outside = np.maximum(low - t_in, 0) + np.maximum(t_in - high, 0)
+    hours = local_hours(t, "Europe/Oslo")
+    total = outside.sum()
+    return float(outside[(hours >= 7) & (hours < 9)].sum() / total) if total > 0 else 0.0
 
 
 def write_report(out: Path, results: dict[str, Any], runs: dict[str, Any]) -> None:
@@ -252,49 +265,55 @@ def write_report(out: Path, results: dict[str, Any], runs: dict[str, Any]) -> No
     energies = [k["energy_kwh"] for k in four]
     discomforts = [k["discomfort_kh"] for k in four]
     if th["energy_kwh"] > 0:
-        saving = 100 * (1 - min(energies) / th["energy_kwh"])
+        change = 100 * (1 - min(energies) / th["energy_kwh"])
         lines.append(
             f"- Beside the paper: the household's own thermostat used {th['energy_kwh']:.0f} kWh "
-            f"with {th['discomfort_kh']:.1f} Kh; the MPCs used {saving:.0f} % less at best."
+            f"with {th['discomfort_kh']:.1f} Kh; the most frugal MPC used "
+            f"{abs(change):.0f} % {'less' if change >= 0 else 'more'}."
         )
-    one_step = results["error_modes"].get("one_step", {})
-    updates_one_step = sum(k["reidentifications"] for k in one_step.values())
     fits = {name: m["fit"] for name, m in results["models"].items()}
+    refits = {
+        mode: sum(k["reidentifications"] for k in table.values())
+        for mode, table in results["error_modes"].items()
+    }
+    morning = _morning_share(runs["FullWinter"])
+    reproduced = fw["discomfort_kh"] > 100.0
     lines += [
         "",
         "## Why the numbers differ from the paper's",
         "",
         f"Measured here: the four MPCs lie within {max(energies) - min(energies):.1f} kWh "
-        f"({100 * (max(energies) - min(energies)) / min(energies):.1f} %) and "
+        f"({100 * (max(energies) - min(energies)) / max(min(energies), 1e-9):.1f} %) and "
         f"{max(discomforts) - min(discomforts):.1f} Kh of each other; the paper's spread was 90 kWh and "
-        "462 Kh. Energy use is close to the paper's (its 804–894 kWh against "
-        f"{min(energies):.0f}–{max(energies):.0f} kWh here), but the large discomfort of the FullWinter and "
-        "partially adaptive MPCs is not reproduced. What remains comes from the morning recovery at "
-        "07:00 (Fig. 5): the plan heats just in time and the house arrives a few tenths of a kelvin short.",
+        f"462 Kh. They used {min(energies):.0f}–{max(energies):.0f} kWh against the paper's 804–894 kWh. "
+        + (
+            "The large discomfort of the paper's FullWinter MPC is reproduced. "
+            if reproduced
+            else "The large discomfort of the paper's FullWinter MPC is not reproduced. "
+        )
+        + f"{morning:.0%} of FullWinter's discomfort here falls between 07:00 and 09:00 local time, "
+        "when the house recovers from the night setback (Fig. 5).",
         "",
-        "What explains it, as far as these runs show:",
+        "What may explain it, as far as these runs show:",
         "",
-        f"- The identified LTI models predict this house well: 24 h-ahead RMSE on their training data "
+        f"- The identified LTI models predict this house closely: 24 h-ahead RMSE on their training data "
         f"{fits['FullWinter']['rmse_24h_c']:.2f} K (FullWinter) and {fits['PRBSNOV']['rmse_24h_c']:.2f} K "
         "(PRBSNOV). The emulated house (four zones with open doors, light timber frame on a concrete "
-        "slab) is closer to a two-capacity network than the paper's nine-zone IDA ICE house, so the "
-        "model error a season-long fit carries is small here.",
-        "- The controller's knowledge is better than a real one's: perfect weather forecasts computed "
-        "as the engine applies them, and the internal gains' schedule known exactly (the SN/TS 3031 "
-        "profile that both the emulator and the MPC use). The paper does not say what its MPC knew of "
-        "the gains; gains it did not know would bias a FullWinter model.",
-        "- The state is corrected every 15 minutes by a Kalman gain that comes from an identified noise "
-        "model, from a 0.1 K sensor; model error then costs little more than the 15-minute prediction.",
-        f"- ErrorS: in `one_step` mode (the prediction of each sample from the step before, corrected by "
-        f"the filter) it stayed under the threshold of 5 K, so the adaptive controllers never re-fitted "
-        f"({updates_one_step} re-identifications). In `open_loop` mode (3-hour predictions without "
-        "correction) it crossed the threshold a few times. The paper's partially adaptive MPC "
-        "re-fitted continuously, so its ErrorS must have compared less corrected predictions, or its "
-        "model erred far more, than here.",
+        "slab) is likely closer to a two-capacity network than the paper's nine-zone IDA ICE house.",
+        f"- The controller knows more than a real one: forecasts {results['settings']['forecasts']}, "
+        "and the internal gains' schedule known exactly (the SN/TS 3031 profile that both the emulator "
+        "and the MPC use). The paper does not say what its MPC knew of the gains.",
+        "- The state is corrected every 15 minutes by a Kalman gain from an identified noise model, "
+        "from a 0.1 K sensor, so model error costs little more than the 15-minute prediction.",
+    ]
+    for mode, count in refits.items():
+        lines.append(
+            f"- ErrorS in `{mode}` mode asked for {count} re-identification(s) over the period."
+        )
+    lines += [
         "",
-        "So the paper's ranking of the controllers is only weakly visible in this house: the adaptive "
-        "machinery works (it re-fits when the error grows and keeps a version only when it predicts "
-        "better), but a good LTI model with a Kalman filter leaves it little to correct.",
+        "The adaptive machinery re-fits when ErrorS passes the threshold and keeps a version only "
+        "when it predicts better; how much that changes the outcome is the table above.",
     ]
     lines += ["", "## Figures", ""] + [f"![{f}]({f})" for f in figures]
     lines += ["", "## Models", ""]

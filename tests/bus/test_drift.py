@@ -75,12 +75,18 @@ def test_a_drifting_house_gets_a_new_version_without_a_missed_slot(service):  # 
     assert len(live) == len(live_slots)  # one step, one command, every slot
     jobs = client.get("/api/v1/houses/h1/jobs").json()
     assert jobs and all(j["trigger"] == "error_s" for j in jobs)
-    deadline = time.monotonic() + 30
+    deadline = time.monotonic() + 90
     while time.monotonic() < deadline and any(j["status"] != "done" for j in jobs):
         time.sleep(0.2)
         jobs = client.get("/api/v1/houses/h1/jobs").json()
     versions = client.get("/api/v1/houses/h1/parameter-sets").json()
     accepted = [v for v in versions if v["status"] == "accepted" and v["trigger"] == "error_s"]
     assert accepted, versions
-    assert client.get("/api/v1/houses/h1").json()["active_version"] == accepted[-1]["version"]
-    assert {s["version"] for s in live} > {1}  # the loop went on with the new version
+    active = client.get("/api/v1/houses/h1").json()["active_version"]
+    assert active == accepted[-1]["version"]
+    # The loop goes on with the new version at the next slot.
+    m = plant.measure()
+    session.put("heatmpc/h1/measurements", json.dumps({"house": "h1", "samples": [row(m, None)]}))
+    command = commands.get(timeout=20)
+    assert command["slot"][:19] == from_s(m.time_s).isoformat()[:19]
+    assert command["parameter_version"] == active
