@@ -111,16 +111,46 @@ class Gateway:
         newest = max(message.samples, key=lambda s: s.time)
         self.slots.put((to_s(newest.time), newest.t_in_c))
 
-    def run(self, stop_after_idle_s: float | None = None) -> None:
-        """Serve slots as the house reports them, until idle for ``stop_after_idle_s``."""
+    def run(self, stop_after_idle_s: float | None = None, watchdog_s: float = 1800.0) -> None:
+        """Serve slots as the house reports them, until idle for ``stop_after_idle_s``.
+
+        With no reading at all for ``watchdog_s`` of wall time (the sensors or
+        the house's link are down), the local thermostat takes over on the
+        last reading, every ``watchdog_s``, until readings come back.
+        """
+        quiet_since = time.monotonic()
         while True:
+            waited = time.monotonic() - quiet_since
+            timeout = watchdog_s
+            if stop_after_idle_s is not None:
+                timeout = min(timeout, stop_after_idle_s - waited)
             try:
-                slot_s, t_in_c = self.slots.get(timeout=stop_after_idle_s)
+                slot_s, t_in_c = self.slots.get(timeout=max(timeout, 0.01))
             except queue.Empty:
-                return
+                if (
+                    stop_after_idle_s is not None
+                    and time.monotonic() - quiet_since >= stop_after_idle_s
+                ):
+                    return
+                self.watchdog()
+                continue
+            quiet_since = time.monotonic()
             while not self.slots.empty():  # a backlog: serve the newest slot only
                 slot_s, t_in_c = self.slots.get_nowait()
             self.serve_slot(slot_s, t_in_c)
+
+    def watchdog(self) -> None:
+        """No readings: the local thermostat on the last one, at the band of the wall clock."""
+        now_s = int(time.time()) // 900 * 900
+        low = float(self.schedule.band(np.array([now_s]), self.time_zone)[0][0])
+        state = self.state
+        if state.missed < 2:
+            log.warning("no reading from the house: local thermostat on the last reading")
+        state.missed = max(state.missed, 2)
+        state.heating = self.thermostat.step(state.heating, self._last_t_in_c, low)
+        power = self.q_max_w if state.heating else 0.0
+        state.fallback_slots += 1
+        self.driver.apply(now_s, power, "fallback")
 
     def serve_slot(self, slot_s: int, t_in_c: float | None) -> None:
         """Apply the power of ``slot_s`` (a slot already served, or older, is ignored).

@@ -82,3 +82,16 @@ def test_stale_commands_are_never_applied_and_silence_brings_the_local_thermosta
     sources = [beats.get(timeout=2)["source"] for _ in range(5)]
     assert sources == ["command", "hold", "fallback", "fallback", "command"]
     assert gateway.state.fallback_slots == 2
+
+
+def test_with_no_reading_at_all_the_watchdog_brings_the_local_thermostat():
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    with zenoh.open(make_config("peer", listen=[endpoint])) as device:
+        driver = Recorder()
+        gateway = Gateway(device, "h1", driver, wait_s=0.1)
+        gateway._last_t_in_c = 12.0  # the last reading before the sensors went quiet
+        gateway.run(stop_after_idle_s=1.0, watchdog_s=0.3)
+    assert driver.applied, "the watchdog never acted"
+    assert {source for _, _, source in driver.applied} == {"fallback"}
+    assert driver.applied[0][1] == 3220.0  # 12 °C is below any lower limit: heat
+    assert gateway.state.fallback_slots == len(driver.applied)
