@@ -31,13 +31,15 @@ from service.core.mpc import discomfort_kh
 from service.emulator.epw import generated_oslo_epw
 from service.emulator.plant import EnergyPlusPlant, emulate, prbs_controller
 from service.io.params_json import params_to_dict
-from service.schemas import from_s, sample_rows, to_s
+from service.io.timeseries import parse_time
+from service.schemas import from_s, sample_rows
 
 HOUSE = "demo"
 START = date(2025, 11, 1)
 
 
-def _free_port() -> int:
+def free_port() -> int:
+    """A TCP port free on loopback now, for processes started on it."""
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
@@ -107,7 +109,7 @@ def run_demo(
     # A SIGTERM (a cancelled job, docker stop) unwinds like Ctrl-C: children are stopped.
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
     token = secrets.token_hex(16)
-    port, zenoh_port = _free_port(), _free_port()
+    port, zenoh_port = free_port(), free_port()
     endpoint = f"tcp/127.0.0.1:{zenoh_port}"
     mode = "client" if router else "peer"
     processes = Processes(workdir)
@@ -193,7 +195,7 @@ def _kpis(client: httpx.Client, workdir: Path, days: int) -> dict[str, Any]:
     samples = client.get(f"/api/v1/houses/{HOUSE}/samples", params=params).json()
     versions = client.get(f"/api/v1/houses/{HOUSE}/parameter-sets").json()
     stats = json.loads((workdir / "house_stats.json").read_text())
-    time_s = np.array([to_s_iso(s["time"]) for s in samples], dtype=np.int64)
+    time_s = np.array([parse_time(s["time"]) for s in samples], dtype=np.int64)
     t_in = np.array([s["t_in_c"] for s in samples], dtype=float)
     q = np.array([s["q_heat_w"] or 0.0 for s in samples], dtype=float)
     low, high = ComfortSchedule().band(time_s, "Europe/Oslo")
@@ -225,9 +227,3 @@ def to_s_date(day: date) -> int:
     from datetime import UTC, datetime
 
     return int(datetime(day.year, day.month, day.day, tzinfo=UTC).timestamp()) - 3600
-
-
-def to_s_iso(text: str) -> int:
-    from datetime import datetime
-
-    return to_s(datetime.fromisoformat(text))

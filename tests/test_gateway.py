@@ -2,22 +2,16 @@
 
 import json
 import queue
-import socket
 import time
 
 import zenoh
 
 from service.bus.zenoh_bus import make_config
+from service.demo import free_port
 from service.gateway import Gateway
 from service.schemas import from_s
 
 START = 1764540000  # 2025-11-30T22:00Z, 23:00 in Oslo: the night band
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 class Recorder:

@@ -10,7 +10,6 @@ from __future__ import annotations
 import json
 import os
 import queue
-import socket
 import statistics
 import subprocess
 import sys
@@ -24,20 +23,15 @@ import httpx
 import numpy as np
 
 from service.bench import Record, record
+from service.demo import free_port, wait_healthy
 from service.schemas import from_s
 
 START = 1761955200
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 class _Served:
     def __init__(self, folder: Path, clock: str, zenoh_port: int | None):
-        self.port = _free_port()
+        self.port = free_port()
         args = [
             str(Path(sys.executable).parent / "heatmpc"),
             "serve",
@@ -54,14 +48,7 @@ class _Served:
             args, stdout=self.log, stderr=self.log, env=dict(os.environ)
         )
         self.client = httpx.Client(base_url=f"http://127.0.0.1:{self.port}", timeout=60)
-        deadline = time.monotonic() + 30
-        while time.monotonic() < deadline:
-            try:
-                if self.client.get("/health").status_code == 200:
-                    return
-            except httpx.TransportError:
-                time.sleep(0.1)
-        raise RuntimeError("heatmpc serve did not start")
+        wait_healthy(self.client)
 
     def stop(self) -> None:
         self.process.terminate()
@@ -97,7 +84,7 @@ def bench_ingest(runs: int) -> Iterator[Record]:
     """Samples per second into SQLite, over REST batches and over Zenoh (wall clock, no steps)."""
     batch, batches = 1000, 10 * max(runs, 1)
     with tempfile.TemporaryDirectory() as folder:
-        zenoh_port = _free_port()
+        zenoh_port = free_port()
         served = _Served(Path(folder), "wall", zenoh_port)
         try:
             client = served.client
@@ -158,7 +145,7 @@ def bench_ingest(runs: int) -> Iterator[Record]:
 def bench_step_latency(runs: int) -> Iterator[Record]:
     """A control step seen from outside: measurement on Zenoh in, command on Zenoh out."""
     with tempfile.TemporaryDirectory() as folder:
-        zenoh_port = _free_port()
+        zenoh_port = free_port()
         served = _Served(Path(folder), "sim", zenoh_port)
         try:
             served.client.post("/api/v1/houses", json={"id": "h1"})

@@ -24,7 +24,8 @@ import zenoh
 from service.bus.zenoh_bus import make_config
 from service.core.plant import Measurement
 from service.emulator.plant import EnergyPlusPlant
-from service.schemas import from_s, to_s
+from service.io.timeseries import parse_time
+from service.schemas import from_s
 
 log = logging.getLogger(__name__)
 
@@ -100,7 +101,7 @@ def run_external_house(
                         actuation = actuations.get(timeout=max(deadline - time.monotonic(), 0.01))
                     except queue.Empty:
                         break
-                    if to_s_iso(actuation["slot"]) == m.time_s:
+                    if parse_time(actuation["slot"]) == m.time_s:
                         power, source = float(actuation["q_heat_w"]), str(actuation["source"])
                         break
                 if source == "timeout":
@@ -124,9 +125,3 @@ def run_external_house(
     if stats_path is not None:
         stats_path.write_text(json.dumps(stats) + "\n", encoding="utf-8")
     return stats
-
-
-def to_s_iso(text: str) -> int:
-    from datetime import datetime
-
-    return to_s(datetime.fromisoformat(text))

@@ -1,6 +1,5 @@
 import json
 import queue
-import socket
 import time
 
 import pytest
@@ -8,16 +7,11 @@ import zenoh
 from fastapi.testclient import TestClient
 
 from service.api.app import create_app
+from service.demo import free_port
 from service.schemas import from_s
 from service.settings import Settings
 
 START = 1763856000
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def peer(connect: str) -> zenoh.Session:

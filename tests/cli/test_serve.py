@@ -2,24 +2,18 @@
 
 import os
 import signal
-import socket
 import subprocess
 import time
 
 import httpx
 import pytest
 
+from service.demo import free_port
 from service.schemas import from_s
 from tests.conftest import heatmpc_executable
 
 START = 1763856000
 TOKEN = "t0ken"
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 class Service:
