@@ -57,10 +57,27 @@ class Processes:
         self.children: dict[str, subprocess.Popen[bytes]] = {}
 
     def start(self, name: str, args: list[str], env: dict[str, str] | None = None) -> None:
-        log = open(self.workdir / f"{name}.log", "wb")  # noqa: SIM115 - the child keeps it
+        log = open(self.log(name), "wb")  # noqa: SIM115 - the child keeps it
         self.children[name] = subprocess.Popen(
             [_heatmpc(), *args], stdout=log, stderr=log, env={**os.environ, **(env or {})}
         )
+
+    def wait_for(self, names: list[str], timeout_s: float) -> None:
+        """Until the children ``names`` have ended well; any other one ending is an error."""
+        deadline = time.monotonic() + timeout_s
+        while any(self.children[name].poll() is None for name in names):
+            for name, child in self.children.items():
+                if name not in names and child.poll() is not None:
+                    raise RuntimeError(f"{name} stopped early: see {self.log(name)}")
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"took longer than {timeout_s:.0f} s: see {self.workdir}")
+            time.sleep(0.5)
+        for name in names:
+            if self.children[name].returncode != 0:
+                raise RuntimeError(f"{name} failed: see {self.log(name)}")
+
+    def log(self, name: str) -> Path:
+        return self.workdir / f"{name}.log"
 
     def stop(self) -> None:
         for process in self.children.values():
@@ -156,17 +173,7 @@ def run_demo(
                 str(workdir / "house_stats.json"),
             ],
         )
-        house = processes.children["house"]
-        deadline = time.monotonic() + 120 + days * 120  # far beyond a healthy run
-        while house.poll() is None:
-            for name, child in processes.children.items():
-                if name != "house" and child.poll() is not None:
-                    raise RuntimeError(f"{name} stopped early: see {workdir / (name + '.log')}")
-            if time.monotonic() > deadline:
-                raise RuntimeError(f"the demo took too long: see the logs in {workdir}")
-            time.sleep(0.5)
-        if house.returncode != 0:
-            raise RuntimeError(f"the simulated house failed: see {workdir / 'house.log'}")
+        processes.wait_for(["house"], timeout_s=120 + days * 120)  # far beyond a healthy run
         time.sleep(1.0)  # the last samples reach the database
         kpis = _kpis(client, workdir, days)
     finally:
@@ -188,13 +195,13 @@ def wait_healthy(client: httpx.Client) -> None:
 
 
 def _kpis(client: httpx.Client, workdir: Path, days: int) -> dict[str, Any]:
-    begin = to_s_date(START)
+    stats = json.loads((workdir / "house_stats.json").read_text())
+    begin = parse_time(stats["start"])
     end = begin + days * 86400
     params = {"start": from_s(begin).isoformat(), "end": from_s(end).isoformat()}
     steps = client.get(f"/api/v1/houses/{HOUSE}/steps", params={**params, "limit": 10000}).json()
     samples = client.get(f"/api/v1/houses/{HOUSE}/samples", params=params).json()
     versions = client.get(f"/api/v1/houses/{HOUSE}/parameter-sets").json()
-    stats = json.loads((workdir / "house_stats.json").read_text())
     time_s = np.array([parse_time(s["time"]) for s in samples], dtype=np.int64)
     t_in = np.array([s["t_in_c"] for s in samples], dtype=float)
     q = np.array([s["q_heat_w"] or 0.0 for s in samples], dtype=float)
@@ -221,9 +228,3 @@ def _errors(workdir: Path) -> int:
         if log.exists():
             count += sum(" ERROR " in line for line in log.read_text(errors="replace").splitlines())
     return count
-
-
-def to_s_date(day: date) -> int:
-    from datetime import UTC, datetime
-
-    return int(datetime(day.year, day.month, day.day, tzinfo=UTC).timestamp()) - 3600

@@ -85,6 +85,7 @@ class ZenohBus:
         self.received = 0
         self.session: zenoh.Session | None = None
         self._declared: list[Any] = []
+        self._steps: set[asyncio.Task[None]] = set()
 
     @property
     def is_open(self) -> bool:
@@ -150,8 +151,11 @@ class ZenohBus:
             except Exception:
                 log.exception("storing %d Zenoh message(s) failed", len(messages))
                 continue
+            # Houses step side by side (each under its own lock) while the next batch is stored.
             for house_id, slot_s in newest.items():
-                await self.control.samples_arrived(house_id, slot_s)
+                task = asyncio.create_task(self.control.samples_arrived(house_id, slot_s))
+                self._steps.add(task)
+                task.add_done_callback(self._steps.discard)
 
     def _decode(
         self, kind: str, key: str, payload: bytes

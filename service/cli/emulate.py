@@ -8,7 +8,7 @@ from datetime import date
 from pathlib import Path
 from typing import Any
 
-from service.cli.common import EXIT_OK, CommandError, write_atomically
+from service.cli.common import EXIT_FAILED, EXIT_OK, CommandError, write_atomically
 
 
 def register(sub: Any) -> None:
@@ -37,6 +37,12 @@ def register(sub: Any) -> None:
         "history and a first model), the token from HEATMPC_API_TOKEN",
     )
     emulate.add_argument("--stats", type=Path, help="external mode: write run statistics (JSON)")
+    emulate.add_argument(
+        "--warmup-h",
+        type=float,
+        default=0.0,
+        help="external mode: hours the house's own PI thermostat heats before the service does",
+    )
     emulate.add_argument("--seed", type=int, default=1, help="PRBS seed")
     emulate.set_defaults(run=run_emulate)
 
@@ -55,6 +61,19 @@ def register(sub: Any) -> None:
         "--forecast-error",
         action="store_true",
         help="forecasts with errors growing with the lead time instead of perfect ones",
+    )
+    paper.add_argument(
+        "--via",
+        choices=("process", "service"),
+        default="process",
+        help="run the MPCs in process, or as houses of a heatmpc serve over Zenoh and SQLite",
+    )
+    paper.add_argument(
+        "--compare",
+        type=Path,
+        metavar="RESULTS",
+        help="the results.json of another run: print whether the two agree "
+        "(energy within 1 %%, discomfort within 5 %% or 1 Kh); exit 1 if not",
     )
     paper.set_defaults(run=run_experiment)
 
@@ -136,6 +155,7 @@ def _run_external(args: argparse.Namespace) -> int:
         args.days,
         connect=args.connect,
         mode=args.zenoh_mode,
+        warmup_h=args.warmup_h,
         stats_path=args.stats,
     )
     print(json.dumps(stats))
@@ -149,10 +169,22 @@ def run_experiment(args: argparse.Namespace) -> int:
         raise CommandError(f"--days: between 2 and 61, got {args.days}")
     if args.jobs < 1:
         raise CommandError(f"--jobs: at least 1, got {args.jobs}")
+    if args.via == "service" and args.forecast_error:
+        raise CommandError("--forecast-error: only in process (the house publishes its forecasts)")
+    reference = None
+    if args.compare is not None:
+        try:
+            reference = json.loads(args.compare.read_text(encoding="utf-8"))["controllers"]
+        except (OSError, ValueError, KeyError, TypeError) as err:
+            raise CommandError(f"--compare: not a results.json ({err})") from err
     args.out.mkdir(parents=True, exist_ok=True)
     epw = _weather(args.epw, args.out)
     settings = ExperimentSettings(
-        epw=epw, days=args.days, jobs=args.jobs, forecast_error=args.forecast_error
+        epw=epw,
+        days=args.days,
+        jobs=args.jobs,
+        forecast_error=args.forecast_error,
+        via=args.via,
     )
     results = run_paper_experiment(args.out, settings)
     print(f"{'controller':<20}{'energy kWh':>12}{'discomfort Kh':>15}{'updates':>9}")
@@ -164,4 +196,18 @@ def run_experiment(args: argparse.Namespace) -> int:
         f"wrote {args.out / 'results.json'} and {args.out / 'report.md'} "
         f"({results['wall_time_s']:.0f} s)"
     )
-    return EXIT_OK
+    if reference is None:
+        return EXIT_OK
+    from service.experiment.via_service import agreement
+
+    verdicts = agreement(results["controllers"], reference)
+    print(f"against {args.compare}:")
+    for name, v in verdicts.items():
+        print(
+            f"{name:<20}{v['energy_diff_pct']:>+11.2f}%{v['discomfort_diff_kh']:>+13.2f} Kh"
+            f"  {'agrees' if v['agrees'] else 'DIFFERS'}"
+        )
+    results["agreement"] = {"reference": str(args.compare), "controllers": verdicts}
+    path = args.out / "results.json"
+    path.write_text(json.dumps(results, indent=2) + "\n", encoding="utf-8")
+    return EXIT_OK if all(v["agrees"] for v in verdicts.values()) else EXIT_FAILED

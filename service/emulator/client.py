@@ -6,6 +6,11 @@ wait for the gateway's actuation of this slot on ``{prefix}/{house}/actuator``
 (or its time-out), heat the EnergyPlus house with it for the slot, repeat.
 Every 16 slots it publishes the weather forecast of the next 48 h. The
 chain therefore runs as fast as it can and stays deterministic.
+
+With ``warmup_h``, the house's own PI thermostat keeps the radiators for
+its first hours, as in the paper's initialisation: the chain runs all the
+same (the service steps, the gateway actuates), but the power applied and
+reported is the thermostat's, with the source ``warmup``.
 """
 
 from __future__ import annotations
@@ -19,9 +24,12 @@ from datetime import date, timedelta
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import zenoh
 
 from service.bus.zenoh_bus import make_config
+from service.core.comfort import ComfortSchedule
+from service.core.local_control import PIController
 from service.core.plant import Measurement
 from service.emulator.plant import EnergyPlusPlant
 from service.io.timeseries import parse_time
@@ -51,9 +59,12 @@ def run_external_house(
     mode: str = "peer",
     prefix: str = "heatmpc",
     timeout_s: float = 20.0,
+    warmup_h: float = 0.0,
     stats_path: Path | None = None,
 ) -> dict[str, Any]:
     plant = EnergyPlusPlant(epw, start, start + timedelta(days=days - 1))
+    warmup_slots, thermostat, integral_kh = round(warmup_h * 4), PIController(), 0.0
+    schedule = ComfortSchedule()
     actuations: queue.Queue[dict[str, Any]] = queue.Queue()
     sources: Counter[str] = Counter()
     timeouts = 0
@@ -106,6 +117,10 @@ def run_external_house(
                         break
                 if source == "timeout":
                     timeouts += 1
+                if k < warmup_slots:
+                    low = float(schedule.band(np.array([m.time_s]), plant.time_zone)[0][0])
+                    power, integral_kh = thermostat.step(integral_kh, m.t_in_c, low, 0.25)
+                    source = "warmup"
                 sources[source] += 1
                 applied = plant.apply(power)
                 previous = _sample(m, applied)
@@ -115,6 +130,7 @@ def run_external_house(
     finally:
         plant.close()
     stats = {
+        "start": from_s(plant.start_s).isoformat(),
         "slots": days * 96,
         "sources": dict(sources),
         "commands_applied": sources.get("command", 0),

@@ -60,6 +60,7 @@ class ExperimentSettings:
     error_modes: tuple[str, ...] = ("one_step", "open_loop")
     primary_error_mode: str = "open_loop"
     forecast_error: bool = False
+    via: str = "process"  # or "service": the MPCs run through ``heatmpc serve``
 
 
 def run_controller(task: dict[str, Any]) -> dict[str, Any]:
@@ -197,14 +198,22 @@ def run_paper_experiment(out: Path, settings: ExperimentSettings) -> dict[str, A
                 }
             )
     runs: dict[str, dict[str, Any]] = {}
+    in_pool = tasks if settings.via == "process" else tasks[:1]  # the thermostat is local
     context = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(settings.jobs, mp_context=context) as pool:
-        futures = [pool.submit(run_controller, task) for task in tasks]
+        futures = [pool.submit(run_controller, task) for task in in_pool]
+        if settings.via == "service":
+            from service.experiment.via_service import run_via_service
+
+            _progress(f"{len(tasks) - 1} MPC houses through heatmpc serve ...")
+            runs.update(
+                run_via_service(tasks[1:], out, settings.epw, date(YEAR, 11, 1), settings.days)
+            )
         for done, future in enumerate(as_completed(futures), start=1):
             run = future.result()
             runs[run["name"]] = run
             _progress(
-                f"[{done}/{len(tasks)}] {run['name']} in {run['wall_s']:.0f} s: "
+                f"[{done}/{len(in_pool)}] {run['name']} in {run['wall_s']:.0f} s: "
                 f"{run['kpis']['energy_kwh']:.0f} kWh, {run['kpis']['discomfort_kh']:.1f} Kh"
             )
 
@@ -230,6 +239,7 @@ def run_paper_experiment(out: Path, settings: ExperimentSettings) -> dict[str, A
             "period": f"{YEAR}-11-01 to {YEAR}-12-31 ({settings.days} days)",
             "weather": Path(settings.epw).name,
             "primary_error_mode": settings.primary_error_mode,
+            "via": settings.via,
             "comfort": "20-24 C, 16 C lower limit 23:00-07:00 Europe/Oslo",
             "q_max_w": loop.mpc.q_max_w,
             "penalty_l": loop.mpc.penalty_l_w,

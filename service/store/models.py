@@ -110,7 +110,7 @@ class ControlStep(Base):
     command_w: Mapped[float | None] = mapped_column(Float, nullable=True)
     mode: Mapped[str] = mapped_column(String(16))
     status: Mapped[str] = mapped_column(String(32))
-    plan: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
+    plan: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True, deferred=True)
     version: Mapped[int] = mapped_column(Integer)
     solve_time_s: Mapped[float | None] = mapped_column(Float, nullable=True)
     created_s: Mapped[int] = mapped_column(Integer)

@@ -1,0 +1,215 @@
+"""The experiment's MPC controllers run through the service, as houses would be.
+
+One ``heatmpc serve`` (sim clock, SQLite in ``out/service``) holds one house
+per controller, created over REST with the controller's model, strategy and
+ErrorS mode. Each house is its own EnergyPlus process (``heatmpc emulate
+--mode external``) with its own ``heatmpc gateway``; all are Zenoh clients
+of one router, as in the compose file. The house's own PI thermostat heats
+for the first 12 h (the paper's initialisation), then the service's
+commands do. When the houses are done, each run is read back from the
+service's REST API: the samples for the temperatures and the power applied,
+the control steps for ErrorS and the solves, the parameter sets for the
+re-identifications. The runs have the in-process runs' form, so the same
+report is written from them; :func:`agreement` compares the two.
+"""
+
+from __future__ import annotations
+
+import json
+import secrets
+import time
+from datetime import date
+from pathlib import Path
+from typing import Any
+
+import httpx
+import numpy as np
+
+from service.core.comfort import ComfortSchedule
+from service.core.mpc import discomfort_kh
+from service.core.series import SLOT_S
+from service.demo import Processes, free_port, wait_healthy
+from service.io.timeseries import parse_time
+from service.schemas import from_s
+
+WARMUP_H = 12.0
+ENERGY_TOLERANCE = 0.01  # relative
+DISCOMFORT_TOLERANCE = (0.05, 1.0)  # relative, or absolute Kh, whichever is larger
+
+
+def house_id(name: str) -> str:
+    """``PartiallyAdaptive:open_loop`` → ``partiallyadaptive-open-loop``: a valid house id."""
+    return name.lower().replace(":", "-").replace("_", "-")
+
+
+def run_via_service(
+    tasks: list[dict[str, Any]],
+    out: Path,
+    epw: Path,
+    begin: date,
+    days: int,
+    *,
+    time_zone: str = "Europe/Oslo",
+) -> dict[str, dict[str, Any]]:
+    """Run the MPC ``tasks`` (``run_controller``'s form) through one service; their runs."""
+    work = out / "service"
+    work.mkdir(parents=True, exist_ok=True)
+    for old in work.glob("heatmpc.db*"):
+        old.unlink()
+    token = secrets.token_hex(16)
+    port, zenoh_port = free_port(), free_port()
+    endpoint = f"tcp/127.0.0.1:{zenoh_port}"
+    bus = ["--zenoh-mode", "client", "--connect", endpoint]
+    processes = Processes(work)
+    try:
+        processes.start("router", ["router", "--listen", endpoint])
+        processes.start(
+            "service",
+            [
+                "serve",
+                "--clock",
+                "sim",
+                "--db",
+                f"sqlite:///{work / 'heatmpc.db'}",
+                "--port",
+                str(port),
+                "--zenoh-mode",
+                "client",
+                "--zenoh-connect",
+                endpoint,
+            ],
+            env={"HEATMPC_API_TOKEN": token},
+        )
+        client = httpx.Client(
+            base_url=f"http://127.0.0.1:{port}",
+            headers={"Authorization": f"Bearer {token}"},
+            timeout=120,
+        )
+        wait_healthy(client)
+        houses = {house_id(task["name"]): task for task in tasks}
+        for house, task in houses.items():
+            new = {"id": house, "strategy": task["strategy"], "error_mode": task["error_mode"]}
+            client.post("/api/v1/houses", json=new).raise_for_status()
+            client.post(
+                f"/api/v1/houses/{house}/parameter-sets", json=task["params"]
+            ).raise_for_status()
+        for house in houses:
+            processes.start(
+                f"gateway-{house}", ["gateway", "--house", house, *bus, "--idle-exit-s", "300"]
+            )
+            processes.start(
+                f"house-{house}",
+                [
+                    "emulate",
+                    "--mode",
+                    "external",
+                    "--house",
+                    house,
+                    "--start",
+                    begin.isoformat(),
+                    "--days",
+                    str(days),
+                    "--epw",
+                    str(epw),
+                    "--warmup-h",
+                    str(WARMUP_H),
+                    "--stats",
+                    str(work / f"{house}.json"),
+                    *bus,
+                ],
+            )
+        processes.wait_for(
+            [f"house-{house}" for house in houses], timeout_s=300 + days * len(houses) * 30
+        )
+        time.sleep(1.0)  # the last samples reach the database
+        runs = {}
+        for house, task in houses.items():
+            stats = json.loads((work / f"{house}.json").read_text())
+            runs[task["name"]] = _run_from_service(client, house, task["name"], stats, time_zone)
+        return runs
+    finally:
+        processes.stop()
+
+
+def _run_from_service(
+    client: httpx.Client, house: str, name: str, stats: dict[str, Any], time_zone: str
+) -> dict[str, Any]:
+    """One house's run, read back from the service; ``stats`` are the house's own."""
+    start_s = parse_time(stats["start"])
+    end_s = start_s + stats["slots"] * SLOT_S
+    window = {"start": from_s(start_s).isoformat(), "end": from_s(end_s).isoformat()}
+    base = f"/api/v1/houses/{house}"
+    samples = client.get(f"{base}/samples", params=window).raise_for_status().json()
+    steps = client.get(f"{base}/steps", params={**window, "limit": 10000}).raise_for_status().json()
+    versions = client.get(f"{base}/parameter-sets").raise_for_status().json()
+    time_s = np.array([parse_time(s["time"]) for s in samples], dtype=np.int64)
+    if time_s.size != stats["slots"] or np.any(np.diff(time_s) != SLOT_S):
+        raise RuntimeError(f"{house}: {time_s.size} samples stored, {stats['slots']} expected")
+    t_in = np.array([s["t_in_c"] for s in samples], dtype=float)
+    q_heat = np.array([s["q_heat_w"] for s in samples], dtype=float)
+    low, high = ComfortSchedule().band(time_s, time_zone)
+    by_slot = {parse_time(s["slot"]): s for s in steps}
+    error_s = [by_slot.get(int(t), {}).get("error_s") for t in time_s]
+    controlled_from = start_s + round(WARMUP_H * 3600)
+    solves = [
+        s
+        for s in steps
+        if parse_time(s["slot"]) >= controlled_from and s["solve_time_s"] is not None
+    ]
+    solve_s = np.array([s["solve_time_s"] for s in solves], dtype=float)
+    refits = [v for v in versions if v["trigger"] == "error_s"]
+    return {
+        "name": name,
+        "time_s": time_s.tolist(),
+        "t_in_c": t_in.tolist(),
+        "q_heat_w": q_heat.tolist(),
+        "t_low_c": low.tolist(),
+        "t_up_c": high.tolist(),
+        "error_s": error_s,
+        "updates": [
+            {
+                "time_s": parse_time(v["training_end"]) - SLOT_S,
+                "accepted": v["status"] == "accepted",
+                "reason": v["reason"],
+                "Ai": v["params"]["Ai"],
+            }
+            for v in refits
+        ],
+        "kpis": {
+            "energy_kwh": float(q_heat.sum() * SLOT_S / 3.6e6),
+            "discomfort_kh": discomfort_kh(t_in, low, high, SLOT_S / 3600),
+            "parameter_updates": sum(v["status"] == "accepted" for v in refits),
+            "reidentifications": len(refits),
+            "mpc_solve_ms_median": float(np.median(solve_s) * 1000) if solve_s.size else None,
+            "mpc_steps": len(solves),
+            "not_optimal_steps": sum(s["status"] != "optimal" for s in solves),
+            "control_steps": len(steps),
+        },
+        "house": stats,
+        "wall_s": stats["wall_s"],
+    }
+
+
+def agreement(
+    service: dict[str, dict[str, Any]], in_process: dict[str, dict[str, Any]]
+) -> dict[str, dict[str, Any]]:
+    """Per controller: both KPIs, their differences and whether they are within tolerance."""
+    verdicts = {}
+    for name, kpis in service.items():
+        if name not in in_process:
+            continue
+        reference = in_process[name]
+        energy_diff = kpis["energy_kwh"] - reference["energy_kwh"]
+        discomfort_diff = kpis["discomfort_kh"] - reference["discomfort_kh"]
+        allowed_kh = max(
+            DISCOMFORT_TOLERANCE[0] * reference["discomfort_kh"], DISCOMFORT_TOLERANCE[1]
+        )
+        verdicts[name] = {
+            "energy_kwh": [reference["energy_kwh"], kpis["energy_kwh"]],
+            "discomfort_kh": [reference["discomfort_kh"], kpis["discomfort_kh"]],
+            "energy_diff_pct": 100 * energy_diff / reference["energy_kwh"],
+            "discomfort_diff_kh": discomfort_diff,
+            "agrees": abs(energy_diff) <= ENERGY_TOLERANCE * reference["energy_kwh"]
+            and abs(discomfort_diff) <= allowed_kh,
+        }
+    return verdicts
