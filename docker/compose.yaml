@@ -6,10 +6,16 @@
 # The REST API is on http://localhost:8000 (token: HEATMPC_API_TOKEN, default
 # "demo-token"). A real installation drops the "house" service and runs the
 # gateway in the house with a real radiator driver, connected to the router.
+#
+# Zenoh access control (docker/zenoh/router.json5): every client logs in
+# (docker/zenoh/credentials.txt); the service may use heatmpc/**, house
+# "demo" only its own keys. Change the passwords before exposing port 7447.
 services:
   router:
     image: eclipse/zenoh:1.10.2
-    command: ["--listen", "tcp/0.0.0.0:7447", "--no-multicast-scouting"]
+    command: ["-c", "/etc/zenoh/router.json5"]
+    volumes:
+      - ./zenoh:/etc/zenoh:ro
     ports:
       - "7447:7447"
     restart: unless-stopped
@@ -27,10 +33,12 @@ services:
       - --db=sqlite:////data/heatmpc.db
       - --zenoh-mode=client
       - --zenoh-connect=tcp/router:7447
+      - --zenoh-config=/etc/heatmpc/zenoh/service.json5
     environment:
       HEATMPC_API_TOKEN: ${HEATMPC_API_TOKEN:-demo-token}
     volumes:
       - heatmpc-data:/data
+      - ./zenoh:/etc/heatmpc/zenoh:ro
     ports:
       - "8000:8000"
     depends_on:
@@ -39,7 +47,14 @@ services:
 
   gateway:
     image: heatmpc:latest
-    command: ["gateway", "--house", "demo", "--zenoh-mode", "client", "--connect", "tcp/router:7447"]
+    command:
+      - gateway
+      - --house=demo
+      - --zenoh-mode=client
+      - --connect=tcp/router:7447
+      - --zenoh-config=/etc/heatmpc/zenoh/house-demo.json5
+    volumes:
+      - ./zenoh:/etc/heatmpc/zenoh:ro
     depends_on:
       - router
       - service
@@ -55,12 +70,14 @@ services:
       - --days=7
       - --zenoh-mode=client
       - --connect=tcp/router:7447
+      - --zenoh-config=/etc/heatmpc/zenoh/house-demo.json5
       - --register=http://service:8000
       - --stats=/data/house_stats.json
     environment:
       HEATMPC_API_TOKEN: ${HEATMPC_API_TOKEN:-demo-token}
     volumes:
       - heatmpc-data:/data
+      - ./zenoh:/etc/heatmpc/zenoh:ro
     depends_on:
       - service
       - gateway

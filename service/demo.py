@@ -50,17 +50,23 @@ def _heatmpc() -> str:
 
 
 class Processes:
-    """The demo's child processes, stopped on exit whatever happens."""
+    """Child ``heatmpc`` processes, each logging to ``{workdir}/{name}.log``, stopped on exit."""
 
     def __init__(self, workdir: Path):
         self.workdir = workdir
         self.children: dict[str, subprocess.Popen[bytes]] = {}
 
     def start(self, name: str, args: list[str], env: dict[str, str] | None = None) -> None:
-        log = open(self.log(name), "wb")  # noqa: SIM115 - the child keeps it
+        """Start ``heatmpc args`` as ``name``; a restarted one appends to the same log."""
+        log = open(self.log(name), "ab")  # noqa: SIM115 - the child keeps it
         self.children[name] = subprocess.Popen(
             [_heatmpc(), *args], stdout=log, stderr=log, env={**os.environ, **(env or {})}
         )
+
+    def kill(self, name: str) -> None:
+        """SIGKILL ``name``, as a power cut or the OOM killer would."""
+        self.children[name].kill()
+        self.children[name].wait(10)
 
     def wait_for(self, names: list[str], timeout_s: float) -> None:
         """Until the children ``names`` have ended well; any other one ending is an error."""
@@ -91,6 +97,72 @@ class Processes:
                 process.wait(5)
 
 
+class Chain(Processes):
+    """The processes of a deployment on loopback: service, gateways, simulated houses.
+
+    With ``router``, a Zenoh router and every other process its client (the
+    compose topology); without, the service listens and the others are its
+    peers. SQLite in ``workdir``, an API token of its own.
+    """
+
+    def __init__(self, workdir: Path, *, router: bool = False):
+        super().__init__(workdir)
+        self.router = router
+        self.token = secrets.token_hex(16)
+        self.port = free_port()
+        self.endpoint = f"tcp/127.0.0.1:{free_port()}"
+        self.zenoh = ["--zenoh-mode", "client" if router else "peer", "--connect", self.endpoint]
+
+    def start_router(self, *options: str) -> None:
+        self.start("router", ["router", "--listen", self.endpoint, *options])
+
+    def start_service(self, *options: str) -> httpx.Client:
+        """``heatmpc serve`` in sim clock, once healthy; a client with the write token."""
+        if self.router:
+            bus = ["--zenoh-mode", "client", "--zenoh-connect", self.endpoint]
+        else:
+            bus = ["--zenoh-listen", self.endpoint]
+        database = f"sqlite:///{self.workdir / 'heatmpc.db'}"
+        self.start(
+            "service",
+            ["serve", "--clock", "sim", "--db", database, "--port", str(self.port), *bus, *options],
+            env={"HEATMPC_API_TOKEN": self.token},
+        )
+        client = httpx.Client(
+            base_url=f"http://127.0.0.1:{self.port}",
+            headers={"Authorization": f"Bearer {self.token}"},
+            timeout=120,
+        )
+        wait_healthy(client)
+        return client
+
+    def start_gateway(self, house: str, *options: str, name: str = "gateway") -> None:
+        self.start(name, ["gateway", "--house", house, *self.zenoh, *options])
+
+    def start_house(
+        self, house: str, epw: Path, start: date, days: int, *options: str, name: str = "house"
+    ) -> None:
+        """The EnergyPlus house of ``house`` in external mode."""
+        self.start(
+            name,
+            [
+                "emulate",
+                "--mode",
+                "external",
+                "--house",
+                house,
+                "--start",
+                start.isoformat(),
+                "--days",
+                str(days),
+                "--epw",
+                str(epw),
+                *self.zenoh,
+                *options,
+            ],
+        )
+
+
 def prepare_house(client: httpx.Client, house: str, epw: Path, start: date) -> None:
     """Create ``house`` in the service with a week of history and a first model.
 
@@ -118,66 +190,27 @@ def run_demo(
 ) -> dict[str, Any]:
     """The demo; with ``router`` every process is a Zenoh client of a router, as in compose."""
     workdir.mkdir(parents=True, exist_ok=True)
-    for old in workdir.glob("heatmpc.db*"):  # each demo starts a house afresh
+    for old in [*workdir.glob("heatmpc.db*"), *workdir.glob("*.log")]:  # each demo afresh
         old.unlink()
     if epw is None:
         epw = workdir / "generated_oslo.epw"
         generated_oslo_epw(epw)
     # A SIGTERM (a cancelled job, docker stop) unwinds like Ctrl-C: children are stopped.
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
-    token = secrets.token_hex(16)
-    port, zenoh_port = free_port(), free_port()
-    endpoint = f"tcp/127.0.0.1:{zenoh_port}"
-    mode = "client" if router else "peer"
-    processes = Processes(workdir)
+    chain = Chain(workdir, router=router)
     started = time.perf_counter()
     try:
         if router:
-            processes.start("router", ["router", "--listen", endpoint])
-            bus = ["--zenoh-mode", "client", "--zenoh-connect", endpoint]
-        else:
-            bus = ["--zenoh-listen", endpoint]
-        database = f"sqlite:///{workdir / 'heatmpc.db'}"
-        processes.start(
-            "service",
-            ["serve", "--clock", "sim", "--db", database, "--port", str(port), *bus],
-            env={"HEATMPC_API_TOKEN": token},
-        )
-        client = httpx.Client(
-            base_url=f"http://127.0.0.1:{port}",
-            headers={"Authorization": f"Bearer {token}"},
-            timeout=60,
-        )
-        wait_healthy(client)
+            chain.start_router()
+        client = chain.start_service()
         prepare_house(client, HOUSE, epw, START)
-        zenoh_args = ["--zenoh-mode", mode, "--connect", endpoint]
-        processes.start(
-            "gateway", ["gateway", "--house", HOUSE, *zenoh_args, "--idle-exit-s", "120"]
-        )
-        processes.start(
-            "house",
-            [
-                "emulate",
-                "--mode",
-                "external",
-                "--house",
-                HOUSE,
-                "--start",
-                START.isoformat(),
-                "--days",
-                str(days),
-                *zenoh_args,
-                "--epw",
-                str(epw),
-                "--stats",
-                str(workdir / "house_stats.json"),
-            ],
-        )
-        processes.wait_for(["house"], timeout_s=120 + days * 120)  # far beyond a healthy run
+        chain.start_gateway(HOUSE, "--idle-exit-s", "120")
+        chain.start_house(HOUSE, epw, START, days, "--stats", str(workdir / "house_stats.json"))
+        chain.wait_for(["house"], timeout_s=120 + days * 120)  # far beyond a healthy run
         time.sleep(1.0)  # the last samples reach the database
         kpis = _kpis(client, workdir, days)
     finally:
-        processes.stop()
+        chain.stop()
     kpis["wall_s"] = time.perf_counter() - started
     kpis["errors"] = _errors(workdir)
     return kpis

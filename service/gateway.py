@@ -99,9 +99,14 @@ class Gateway:
     # Zenoh threads: decode and hand on.
     def _on_command(self, sample: zenoh.Sample) -> None:
         try:
-            self.commands.put(CommandMessage.model_validate_json(sample.payload.to_bytes()))
+            command = CommandMessage.model_validate_json(sample.payload.to_bytes())
         except ValueError:
             log.warning("dropped a malformed command on %s", sample.key_expr)
+            return
+        if command.house != self.house:
+            log.warning("dropped a command for house %r on %s", command.house, sample.key_expr)
+            return
+        self.commands.put(command)
 
     def _on_measurement(self, sample: zenoh.Sample) -> None:
         try:
@@ -229,7 +234,8 @@ class Gateway:
 def run_gateway(args: Any) -> int:
     from service.bus.zenoh_bus import make_config
 
-    with zenoh.open(make_config(args.zenoh_mode, connect=args.zenoh_connect)) as session:
+    config = make_config(args.zenoh_mode, connect=args.zenoh_connect, file=args.zenoh_config)
+    with zenoh.open(config) as session:
         gateway = Gateway(
             session,
             args.house,

@@ -24,13 +24,22 @@ class Settings(BaseSettings):
     port: int = Field(8000, ge=0, le=65535)
     clock: Literal["wall", "sim"] = "wall"
     grace_s: float = Field(60.0, ge=0.0, le=600.0, description="wall clock: wait for a late sample")
-    api_token: SecretStr | None = None
+    api_token: SecretStr | None = Field(None, description="bearer token of every write")
+    read_token: SecretStr | None = Field(
+        None, description="bearer token of every read of /api/v1 (the write token also reads)"
+    )
+    max_body_bytes: int = Field(
+        16 * 1024 * 1024, ge=1024, description="larger request bodies are refused with 413"
+    )
     zenoh_enabled: bool = True
     zenoh_mode: Literal["peer", "client", "router"] = "peer"
     zenoh_listen: list[str] = Field(default_factory=list)
     zenoh_connect: list[str] = Field(default_factory=list)
     zenoh_prefix: str = "heatmpc"
     zenoh_multicast_scouting: bool = False
+    zenoh_config_file: Path | None = Field(
+        None, description="Zenoh's own configuration (JSON5): credentials, TLS; the base"
+    )
     job_workers: int = Field(1, ge=1, le=32)
     max_batch: int = Field(20000, ge=1, description="samples per REST batch")
 

@@ -11,6 +11,8 @@ from typing import Any
 from fastapi import APIRouter, FastAPI, Request
 
 from service.api import errors
+from service.api.deps import Reader
+from service.api.limits import BodyLimit
 from service.api.routes import data, houses, models
 from service.control.jobs import JobRunner
 from service.control.service import ControlService, StepResult
@@ -87,7 +89,8 @@ def create_app(settings: Settings, *, start_services: bool = True) -> FastAPI:
     )
     app.state.settings = settings
     errors.install(app)
-    api = APIRouter(prefix=API_PREFIX)
+    app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)
+    api = APIRouter(prefix=API_PREFIX, dependencies=[Reader])
     api.include_router(houses.router)
     api.include_router(data.router)
     api.include_router(models.router)

@@ -6,6 +6,7 @@ import hmac
 from typing import Annotated
 
 from fastapi import Depends, Header, HTTPException, Request
+from pydantic import SecretStr
 from sqlalchemy.orm import Session, sessionmaker
 
 from service.control.service import ControlService
@@ -29,19 +30,39 @@ def get_settings(request: Request) -> Settings:
     return settings
 
 
-def require_writer(request: Request, authorization: Annotated[str | None, Header()] = None) -> None:
-    """Writes need ``Authorization: Bearer <token>`` when an API token is set."""
-    token = request.app.state.settings.api_token
-    if token is None:
-        return
+def _check_bearer(authorization: str | None, tokens: list[SecretStr]) -> None:
+    """401 without a bearer token, 403 unless it is one of ``tokens``.
+
+    Every token is compared, in constant time, whatever matched: the time
+    taken says nothing about which one, or how much of it, was right.
+    """
     if authorization is None or not authorization.startswith("Bearer "):
         raise HTTPException(401, "a bearer token is required", {"WWW-Authenticate": "Bearer"})
     given = authorization.removeprefix("Bearer ").encode()
-    if not hmac.compare_digest(given, token.get_secret_value().encode()):
+    matches = [hmac.compare_digest(given, t.get_secret_value().encode()) for t in tokens]
+    if not any(matches):
         raise HTTPException(403, "the token is not valid")
+
+
+def require_writer(request: Request, authorization: Annotated[str | None, Header()] = None) -> None:
+    """Writes need ``Authorization: Bearer <token>`` when an API token is set."""
+    settings: Settings = request.app.state.settings
+    if settings.api_token is not None:
+        _check_bearer(authorization, [settings.api_token])
+
+
+def require_reader(request: Request, authorization: Annotated[str | None, Header()] = None) -> None:
+    """With a read token set, every call of the API needs it (or the write token)."""
+    settings: Settings = request.app.state.settings
+    if settings.read_token is not None:
+        tokens = [settings.read_token]
+        if settings.api_token is not None:
+            tokens.append(settings.api_token)
+        _check_bearer(authorization, tokens)
 
 
 StoreDep = Annotated[sessionmaker[Session], Depends(get_store)]
 ControlDep = Annotated[ControlService, Depends(get_control)]
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 Writer = Depends(require_writer)
+Reader = Depends(require_reader)

@@ -17,6 +17,7 @@ import asyncio
 import json
 import logging
 from collections import Counter
+from pathlib import Path
 from typing import Any
 
 import zenoh
@@ -46,6 +47,7 @@ def zenoh_config(settings: Settings) -> zenoh.Config:
         listen=settings.zenoh_listen,
         connect=settings.zenoh_connect,
         multicast=settings.zenoh_multicast_scouting,
+        file=settings.zenoh_config_file,
     )
 
 
@@ -55,9 +57,14 @@ def make_config(
     listen: list[str] | None = None,
     connect: list[str] | None = None,
     multicast: bool = False,
+    file: Path | None = None,
 ) -> zenoh.Config:
-    """The one place a Zenoh configuration is built (service, gateway, simulated house)."""
-    config = zenoh.Config()
+    """The one place a Zenoh configuration is built (service, gateway, house, router).
+
+    ``file`` (JSON5, Zenoh's own format) is the base: credentials, access
+    control, TLS. The mode, scouting and any endpoints given override it.
+    """
+    config = zenoh.Config.from_file(str(file)) if file is not None else zenoh.Config()
     config.insert_json5("mode", json.dumps(mode))
     config.insert_json5("scouting/multicast/enabled", json.dumps(multicast))
     if listen:

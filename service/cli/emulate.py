@@ -8,7 +8,13 @@ from datetime import date
 from pathlib import Path
 from typing import Any
 
-from service.cli.common import EXIT_FAILED, EXIT_OK, CommandError, write_atomically
+from service.cli.common import (
+    EXIT_FAILED,
+    EXIT_OK,
+    ZENOH_CONFIG,
+    CommandError,
+    write_atomically,
+)
 
 
 def register(sub: Any) -> None:
@@ -30,6 +36,7 @@ def register(sub: Any) -> None:
     emulate.add_argument("--house", help="external mode: the house id on Zenoh")
     emulate.add_argument("--connect", action="append", default=[], help="Zenoh endpoint")
     emulate.add_argument("--zenoh-mode", default="peer", choices=("peer", "client"))
+    emulate.add_argument("--zenoh-config", type=Path, help=ZENOH_CONFIG)
     emulate.add_argument(
         "--register",
         metavar="URL",
@@ -37,6 +44,13 @@ def register(sub: Any) -> None:
         "history and a first model), the token from HEATMPC_API_TOKEN",
     )
     emulate.add_argument("--stats", type=Path, help="external mode: write run statistics (JSON)")
+    emulate.add_argument(
+        "--slot-timeout-s",
+        type=float,
+        default=20.0,
+        help="external mode: how long a slot waits for the gateway before the radiators' own "
+        "thermostat heats it",
+    )
     emulate.add_argument(
         "--warmup-h",
         type=float,
@@ -155,6 +169,8 @@ def _run_external(args: argparse.Namespace) -> int:
         args.days,
         connect=args.connect,
         mode=args.zenoh_mode,
+        zenoh_config=args.zenoh_config,
+        timeout_s=args.slot_timeout_s,
         warmup_h=args.warmup_h,
         stats_path=args.stats,
     )
@@ -207,7 +223,11 @@ def run_experiment(args: argparse.Namespace) -> int:
             f"{name:<20}{v['energy_diff_pct']:>+11.2f}%{v['discomfort_diff_kh']:>+13.2f} Kh"
             f"  {'agrees' if v['agrees'] else 'DIFFERS'}"
         )
+    from service.experiment.report import agreement_lines
+
     results["agreement"] = {"reference": str(args.compare), "controllers": verdicts}
     path = args.out / "results.json"
     path.write_text(json.dumps(results, indent=2) + "\n", encoding="utf-8")
+    with (args.out / "report.md").open("a", encoding="utf-8") as report:
+        report.write("\n".join(agreement_lines(results["agreement"])) + "\n")
     return EXIT_OK if all(v["agrees"] for v in verdicts.values()) else EXIT_FAILED

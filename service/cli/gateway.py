@@ -3,7 +3,10 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 from typing import Any
+
+from service.cli.common import ZENOH_CONFIG
 
 
 def register(sub: Any) -> None:
@@ -11,6 +14,7 @@ def register(sub: Any) -> None:
     parser.add_argument("--house", required=True)
     parser.add_argument("--connect", dest="zenoh_connect", action="append", default=[])
     parser.add_argument("--zenoh-mode", default="peer", choices=("peer", "client"))
+    parser.add_argument("--zenoh-config", type=Path, help=ZENOH_CONFIG)
     parser.add_argument("--prefix", default="heatmpc")
     parser.add_argument("--wait-s", type=float, default=5.0, help="how long to wait for a command")
     parser.add_argument(

@@ -6,12 +6,16 @@ import argparse
 import contextlib
 import signal
 import threading
+from pathlib import Path
 from typing import Any
+
+from service.cli.common import ZENOH_CONFIG
 
 
 def register(sub: Any) -> None:
     parser = sub.add_parser("router", help="run a Zenoh router (what eclipse/zenoh is in compose)")
-    parser.add_argument("--listen", action="append", required=True, help="endpoint to listen on")
+    parser.add_argument("--listen", action="append", help="endpoint to listen on")
+    parser.add_argument("--zenoh-config", type=Path, help=ZENOH_CONFIG)
     parser.set_defaults(run=run)
 
 
@@ -23,7 +27,7 @@ def run(args: argparse.Namespace) -> int:
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     with (
-        zenoh.open(make_config("router", listen=args.listen)),
+        zenoh.open(make_config("router", listen=args.listen, file=args.zenoh_config)),
         contextlib.suppress(KeyboardInterrupt),
     ):
         stop.wait()

@@ -8,7 +8,7 @@ from typing import Any
 
 from pydantic import ValidationError
 
-from service.cli.common import EXIT_OK, CommandError
+from service.cli.common import EXIT_OK, ZENOH_CONFIG, CommandError
 
 
 def register(sub: Any) -> None:
@@ -22,6 +22,7 @@ def register(sub: Any) -> None:
     serve.add_argument("--zenoh-mode", choices=("peer", "client", "router"))
     serve.add_argument("--zenoh-listen", action="append", help="endpoint, e.g. tcp/127.0.0.1:7447")
     serve.add_argument("--zenoh-connect", action="append", help="endpoint to connect to")
+    serve.add_argument("--zenoh-config", dest="zenoh_config_file", type=Path, help=ZENOH_CONFIG)
     serve.set_defaults(run=run_serve)
 
     db = sub.add_parser("db", help="database maintenance")
@@ -47,6 +48,7 @@ def _settings(args: argparse.Namespace) -> Any:
         "zenoh_mode",
         "zenoh_listen",
         "zenoh_connect",
+        "zenoh_config_file",
     )
     overrides = {k: getattr(args, k, None) for k in keys}
     try:

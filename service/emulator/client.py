@@ -7,6 +7,11 @@ wait for the gateway's actuation of this slot on ``{prefix}/{house}/actuator``
 Every 16 slots it publishes the weather forecast of the next 48 h. The
 chain therefore runs as fast as it can and stays deterministic.
 
+When no actuation comes within ``timeout_s`` (no gateway, or a dead one),
+the radiators' own thermostat heats the slot, on-off at the band's lower
+limit (+1 K), with the source ``local``: what an electric radiator does
+when its controller is gone.
+
 With ``warmup_h``, the house's own PI thermostat keeps the radiators for
 its first hours, as in the paper's initialisation: the chain runs all the
 same (the service steps, the gateway actuates), but the power applied and
@@ -29,7 +34,7 @@ import zenoh
 
 from service.bus.zenoh_bus import make_config
 from service.core.comfort import ComfortSchedule
-from service.core.local_control import PIController
+from service.core.local_control import OnOffThermostat, PIController
 from service.core.plant import Measurement
 from service.emulator.plant import EnergyPlusPlant
 from service.io.timeseries import parse_time
@@ -57,6 +62,7 @@ def run_external_house(
     *,
     connect: list[str],
     mode: str = "peer",
+    zenoh_config: Path | None = None,
     prefix: str = "heatmpc",
     timeout_s: float = 20.0,
     warmup_h: float = 0.0,
@@ -64,13 +70,15 @@ def run_external_house(
 ) -> dict[str, Any]:
     plant = EnergyPlusPlant(epw, start, start + timedelta(days=days - 1))
     warmup_slots, thermostat, integral_kh = round(warmup_h * 4), PIController(), 0.0
+    radiator, heating = OnOffThermostat(), False
     schedule = ComfortSchedule()
+    timeline: list[list[Any]] = []  # [source, slots] runs, in order
     actuations: queue.Queue[dict[str, Any]] = queue.Queue()
     sources: Counter[str] = Counter()
     timeouts = 0
     started = time.perf_counter()
     try:
-        with zenoh.open(make_config(mode, connect=connect)) as session:
+        with zenoh.open(make_config(mode, connect=connect, file=zenoh_config)) as session:
             base = f"{prefix}/{house}"
             session.declare_subscriber(
                 f"{base}/actuator", lambda s: actuations.put(json.loads(s.payload.to_bytes()))
@@ -105,7 +113,8 @@ def run_external_house(
                 samples = [previous] if previous else []
                 samples.append(_sample(m, None))
                 measurements.put(json.dumps({"house": house, "samples": samples}))
-                power, source = 0.0, "timeout"
+                low = float(schedule.band(np.array([m.time_s]), plant.time_zone)[0][0])
+                power, source = 0.0, "local"
                 deadline = time.monotonic() + timeout_s
                 while time.monotonic() < deadline:
                     try:
@@ -115,13 +124,18 @@ def run_external_house(
                     if parse_time(actuation["slot"]) == m.time_s:
                         power, source = float(actuation["q_heat_w"]), str(actuation["source"])
                         break
-                if source == "timeout":
+                if source == "local":
                     timeouts += 1
+                    heating = radiator.step(heating, m.t_in_c, low)
+                    power = plant.spec.q_max_w if heating else 0.0
                 if k < warmup_slots:
-                    low = float(schedule.band(np.array([m.time_s]), plant.time_zone)[0][0])
                     power, integral_kh = thermostat.step(integral_kh, m.t_in_c, low, 0.25)
                     source = "warmup"
                 sources[source] += 1
+                if timeline and timeline[-1][0] == source:
+                    timeline[-1][1] += 1
+                else:
+                    timeline.append([source, 1])
                 applied = plant.apply(power)
                 previous = _sample(m, applied)
             if previous:
@@ -135,6 +149,7 @@ def run_external_house(
         "sources": dict(sources),
         "commands_applied": sources.get("command", 0),
         "timeouts": timeouts,
+        "timeline": timeline,
         "energy_kwh": plant.applied_kwh,
         "wall_s": time.perf_counter() - started,
     }

@@ -66,7 +66,7 @@ class ExperimentSettings:
 def run_controller(task: dict[str, Any]) -> dict[str, Any]:
     """In a worker process: one controller over the experiment period."""
     started = time.perf_counter()
-    begin = date(YEAR, 11, 1)
+    begin = date.fromisoformat(task.get("begin", f"{YEAR}-11-01"))
     end = begin + timedelta(days=task["days"] - 1)
     error = ForecastError(seed=1) if task.get("forecast_error") else None
     plant = EnergyPlusPlant(Path(task["epw"]), begin, end, forecast_error=error)

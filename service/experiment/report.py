@@ -169,6 +169,16 @@ def write_report(out: Path, results: dict[str, Any], runs: dict[str, Any]) -> No
         f"ErrorS mode of the adaptive rows: `{primary}`; forecasts {results['settings']['forecasts']}. "
         f"Wall time {results['wall_time_s']:.0f} s.",
         "",
+        *(
+            [
+                "The four MPCs ran through `heatmpc serve` (sim clock, SQLite), each a house with "
+                "its own EnergyPlus process and gateway over a Zenoh router, read back over REST; "
+                "the thermostat ran in process.",
+                "",
+            ]
+            if results["settings"].get("via") == "service"
+            else []
+        ),
         "| controller | energy (kWh) | discomfort (Kh) | updates | paper energy (kWh) | paper discomfort (Kh) |",
         "| --- | ---: | ---: | ---: | ---: | ---: |",
     ]
@@ -325,4 +335,27 @@ def write_report(out: Path, results: dict[str, Any], runs: dict[str, Any]) -> No
             f"UAinf {p['UAinf']:.3g} kW/K, Ai {p['Ai']:.3g}, Ae {p['Ae']:.3g} m²; RMSE one step "
             f"{fit['rmse_one_step_c']:.3f} K, 24 h {fit['rmse_24h_c']:.3f} K; at a bound: {', '.join(fit['at_bounds']) or 'none'}."
         )
+    if "agreement" in results:
+        lines += agreement_lines(results["agreement"])
     (out / "report.md").write_text("\n".join(lines) + "\n", encoding="utf-8")
+
+
+def agreement_lines(agreement: dict[str, Any]) -> list[str]:
+    """The comparison with another run (``--compare``), as a section of the report."""
+    lines = [
+        "",
+        f"## Agreement with `{agreement['reference']}`",
+        "",
+        "Energy within 1 %, discomfort within 5 % or 1 Kh, whichever is larger.",
+        "",
+        "| controller | energy (kWh) | there | difference | discomfort (Kh) | there | difference | |",
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | --- |",
+    ]
+    for name, v in agreement["controllers"].items():
+        lines.append(
+            f"| {name} | {v['energy_kwh'][1]:.1f} | {v['energy_kwh'][0]:.1f} | "
+            f"{v['energy_diff_pct']:+.2f} % | {v['discomfort_kh'][1]:.2f} | "
+            f"{v['discomfort_kh'][0]:.2f} | {v['discomfort_diff_kh']:+.2f} Kh | "
+            f"{'agrees' if v['agrees'] else 'differs'} |"
+        )
+    return lines

@@ -16,7 +16,6 @@ report is written from them; :func:`agreement` compares the two.
 from __future__ import annotations
 
 import json
-import secrets
 import time
 from datetime import date
 from pathlib import Path
@@ -28,7 +27,7 @@ import numpy as np
 from service.core.comfort import ComfortSchedule
 from service.core.mpc import discomfort_kh
 from service.core.series import SLOT_S
-from service.demo import Processes, free_port, wait_healthy
+from service.demo import Chain
 from service.io.timeseries import parse_time
 from service.schemas import from_s
 
@@ -54,38 +53,12 @@ def run_via_service(
     """Run the MPC ``tasks`` (``run_controller``'s form) through one service; their runs."""
     work = out / "service"
     work.mkdir(parents=True, exist_ok=True)
-    for old in work.glob("heatmpc.db*"):
+    for old in [*work.glob("heatmpc.db*"), *work.glob("*.log")]:
         old.unlink()
-    token = secrets.token_hex(16)
-    port, zenoh_port = free_port(), free_port()
-    endpoint = f"tcp/127.0.0.1:{zenoh_port}"
-    bus = ["--zenoh-mode", "client", "--connect", endpoint]
-    processes = Processes(work)
+    chain = Chain(work, router=True)
     try:
-        processes.start("router", ["router", "--listen", endpoint])
-        processes.start(
-            "service",
-            [
-                "serve",
-                "--clock",
-                "sim",
-                "--db",
-                f"sqlite:///{work / 'heatmpc.db'}",
-                "--port",
-                str(port),
-                "--zenoh-mode",
-                "client",
-                "--zenoh-connect",
-                endpoint,
-            ],
-            env={"HEATMPC_API_TOKEN": token},
-        )
-        client = httpx.Client(
-            base_url=f"http://127.0.0.1:{port}",
-            headers={"Authorization": f"Bearer {token}"},
-            timeout=120,
-        )
-        wait_healthy(client)
+        chain.start_router()
+        client = chain.start_service()
         houses = {house_id(task["name"]): task for task in tasks}
         for house, task in houses.items():
             new = {"id": house, "strategy": task["strategy"], "error_mode": task["error_mode"]}
@@ -94,31 +67,19 @@ def run_via_service(
                 f"/api/v1/houses/{house}/parameter-sets", json=task["params"]
             ).raise_for_status()
         for house in houses:
-            processes.start(
-                f"gateway-{house}", ["gateway", "--house", house, *bus, "--idle-exit-s", "300"]
+            chain.start_gateway(house, "--idle-exit-s", "300", name=f"gateway-{house}")
+            chain.start_house(
+                house,
+                epw,
+                begin,
+                days,
+                "--warmup-h",
+                str(WARMUP_H),
+                "--stats",
+                str(work / f"{house}.json"),
+                name=f"house-{house}",
             )
-            processes.start(
-                f"house-{house}",
-                [
-                    "emulate",
-                    "--mode",
-                    "external",
-                    "--house",
-                    house,
-                    "--start",
-                    begin.isoformat(),
-                    "--days",
-                    str(days),
-                    "--epw",
-                    str(epw),
-                    "--warmup-h",
-                    str(WARMUP_H),
-                    "--stats",
-                    str(work / f"{house}.json"),
-                    *bus,
-                ],
-            )
-        processes.wait_for(
+        chain.wait_for(
             [f"house-{house}" for house in houses], timeout_s=300 + days * len(houses) * 30
         )
         time.sleep(1.0)  # the last samples reach the database
@@ -128,7 +89,7 @@ def run_via_service(
             runs[task["name"]] = _run_from_service(client, house, task["name"], stats, time_zone)
         return runs
     finally:
-        processes.stop()
+        chain.stop()
 
 
 def _run_from_service(

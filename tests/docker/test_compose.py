@@ -26,6 +26,8 @@ def test_every_container_runs_a_valid_heatmpc_command_on_the_router():
     services = spec["services"]
     assert set(services) == {"router", "service", "gateway", "house"}
     assert services["router"]["image"].startswith("eclipse/zenoh:")
+    assert services["router"]["command"] == ["-c", "/etc/zenoh/router.json5"]
+    assert "./zenoh:/etc/zenoh:ro" in services["router"]["volumes"]
     parser = build_parser()
     for name in ("service", "gateway", "house"):
         command = services[name]["command"]
@@ -34,6 +36,10 @@ def test_every_container_runs_a_valid_heatmpc_command_on_the_router():
         joined = " ".join(command)
         assert "tcp/router:7447" in joined
         assert "client" in joined  # clients of the router, as in a real deployment
-    assert services["service"]["volumes"] == ["heatmpc-data:/data"]
+        # Each logs in with a file the compose file mounts from docker/zenoh/.
+        config = Path(args.zenoh_config_file if name == "service" else args.zenoh_config)
+        assert (COMPOSE.parent / "zenoh" / config.name).exists()
+        assert "./zenoh:/etc/heatmpc/zenoh:ro" in services[name]["volumes"]
+    assert "heatmpc-data:/data" in services["service"]["volumes"]
     build = services["service"]["build"]
     assert (COMPOSE.parent / build["context"] / build["dockerfile"]).exists()

@@ -1,0 +1,106 @@
+"""The deployment's Zenoh router configuration (docker/zenoh): a house reaches only its own keys.
+
+The router runs ``docker/zenoh/router.json5`` as shipped (only its
+listening port and the path of its credentials moved), the service logs in
+with ``service.json5``, and this test is house "demo" with ``house-demo.json5``.
+"""
+
+import json
+import queue
+import shutil
+import time
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from service.bus.zenoh_bus import make_config
+from service.demo import Chain
+from service.schemas import from_s
+
+ZENOH = Path(__file__).parents[2] / "docker" / "zenoh"
+START = 1763856000
+
+
+def json5_as_json(path: Path) -> dict:
+    """The shipped files are JSON with ``//`` comment lines."""
+    lines = [line for line in path.read_text().splitlines() if not line.lstrip().startswith("//")]
+    return json.loads("\n".join(lines))
+
+
+def measurement(house: str, k: int = 0) -> str:
+    row = {"time": from_s(START + 900 * k).isoformat(), "t_in_c": 20.4, "t_out_c": 1.0}
+    return json.dumps({"schema_version": 1, "house": house, "samples": [row]})
+
+
+@pytest.fixture
+def deployment(tmp_path):
+    router = json5_as_json(ZENOH / "router.json5")
+    shutil.copy(ZENOH / "credentials.txt", tmp_path / "credentials.txt")
+    router["transport"]["auth"]["usrpwd"]["dictionary_file"] = str(tmp_path / "credentials.txt")
+    (tmp_path / "router.json5").write_text(json.dumps(router))
+    chain = Chain(tmp_path, router=True)
+    try:
+        chain.start_router("--zenoh-config", str(tmp_path / "router.json5"))
+        client = chain.start_service("--zenoh-config", str(ZENOH / "service.json5"))
+        for house in ("demo", "other"):
+            assert client.post("/api/v1/houses", json={"id": house}).status_code == 201
+        yield chain, client
+    finally:
+        chain.stop()
+
+
+def login(chain: Chain, file: str) -> zenoh.Session:
+    return zenoh.open(make_config("client", connect=[chain.endpoint], file=ZENOH / file))
+
+
+def listen(session: zenoh.Session, key: str) -> queue.Queue:
+    heard: queue.Queue = queue.Queue()
+    session.declare_subscriber(key, lambda s: heard.put(json.loads(s.payload.to_bytes())))
+    return heard
+
+
+def stored(client, house: str) -> list:
+    return client.get(f"/api/v1/houses/{house}/samples").json()
+
+
+def test_a_house_writes_and_hears_only_its_own_keys(deployment):
+    chain, client = deployment
+    house = login(chain, "house-demo.json5")
+    watcher = login(chain, "service.json5")  # sees what the router lets through
+    try:
+        own_commands = listen(house, "heatmpc/demo/command")
+        others_commands = listen(house, "heatmpc/other/command")
+        on_the_bus = listen(watcher, "heatmpc/*/command")
+        time.sleep(1.0)
+
+        house.put("heatmpc/demo/measurements", measurement("demo"))
+        command = own_commands.get(timeout=15)
+        assert command["house"] == "demo"
+        assert on_the_bus.get(timeout=5)["house"] == "demo"
+        assert len(stored(client, "demo")) == 1
+
+        # Another house's keys: its readings and its commands are out of reach.
+        house.put("heatmpc/other/measurements", measurement("other"))
+        house.put("heatmpc/demo/command", json.dumps({"house": "demo", "spoofed": True}))
+        body = {"samples": [json.loads(measurement("other"))["samples"][0]]}
+        assert client.post("/api/v1/houses/other/samples", json=body).status_code == 200
+        assert on_the_bus.get(timeout=15)["house"] == "other"  # the service did command it
+        time.sleep(1.0)
+        assert others_commands.empty()  # ...but house demo did not hear it
+        assert on_the_bus.empty()  # and its spoofed command went nowhere
+        assert len(stored(client, "other")) == 1  # only the sample that came by REST
+    finally:
+        house.close()
+        watcher.close()
+
+
+def test_a_wrong_password_is_refused_at_the_door(deployment, tmp_path):
+    chain, _ = deployment
+    wrong = json5_as_json(ZENOH / "house-demo.json5")
+    wrong["transport"]["auth"]["usrpwd"]["password"] = "guess"
+    (tmp_path / "wrong.json5").write_text(json.dumps(wrong))
+    config = make_config("client", connect=[chain.endpoint], file=tmp_path / "wrong.json5")
+    config.insert_json5("connect/timeout_ms", "2000")
+    with pytest.raises(zenoh.ZError):
+        zenoh.open(config)
