@@ -269,6 +269,9 @@ class StepOut(BaseModel):
     status: str
     version: int
     solve_time_s: float | None
+    reading: str | None = Field(
+        None, description="the verdict on the indoor reading: ok, missing, spike or stuck"
+    )
 
 
 class PlanOut(BaseModel):
@@ -299,6 +302,19 @@ class CommandMessage(BaseModel):
     setpoint_c: float | None
     status: str
     parameter_version: int
+
+
+class StatusOut(BaseModel):
+    schema_version: int
+    house: str
+    mode: str
+    active_version: int | None
+    last_slot: datetime | None
+    last_status: str | None
+    reading: str | None = Field(description="the last step's verdict on the indoor reading")
+    error_s: float | None
+    job: str | None
+    alarms: list[str]
 
 
 class HealthOut(BaseModel):

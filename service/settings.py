@@ -42,6 +42,17 @@ class Settings(BaseSettings):
     )
     job_workers: int = Field(1, ge=1, le=32)
     max_batch: int = Field(20000, ge=1, description="samples per REST batch")
+    mpc_time_limit_s: float = Field(
+        2.0, gt=0.0, le=60.0, description="past it the solve stops and the safe command goes out"
+    )
+    sensor_spike_k: float = Field(
+        3.0, gt=0.0, description="a reading this far from prediction and last reading is a spike"
+    )
+    sensor_silent_limit_s: float = Field(
+        3600.0,
+        ge=900.0,
+        description="without a believed indoor reading for longer, the safe command goes out",
+    )
 
     @field_validator("zenoh_prefix")
     @classmethod

@@ -16,6 +16,7 @@ from service.api.limits import BodyLimit
 from service.api.routes import data, houses, models
 from service.control.jobs import JobRunner
 from service.control.service import ControlService, StepResult
+from service.control.status import alarms as house_alarms
 from service.schemas import HealthOut
 from service.settings import Settings
 from service.store import repo
@@ -103,8 +104,12 @@ def create_app(settings: Settings, *, start_services: bool = True) -> FastAPI:
         alarms: list[str] = []
         try:
             with sessions() as db:
-                count = len(repo.houses(db))
+                every = repo.houses(db)
+                count = len(every)
                 queued = repo.count_jobs(db, "queued")
+                for house in every:
+                    last = repo.last_step(db, house.id)
+                    alarms += [f"house {house.id}: {a}" for a in house_alarms(db, house, last)]
             database = True
         except Exception:  # the database itself is what failed: say so, don't raise
             database, count, queued = False, 0, 0

@@ -26,9 +26,9 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from service.control.ingest import store_forecast, store_samples
 from service.control.service import ControlService, StepResult
-from service.schemas import ForecastMessage, MeasurementMessage, from_s
+from service.control.status import house_status
+from service.schemas import ForecastMessage, MeasurementMessage
 from service.settings import Settings
-from service.store import repo
 from service.store.models import House
 
 log = logging.getLogger(__name__)
@@ -222,18 +222,7 @@ class ZenohBus:
             if house is None:
                 query.reply_err(json.dumps({"error": f"no house {house_id!r}"}))
                 return
-            last = repo.last_step(db, house_id)
-            job = repo.open_job(db, house_id)
-            status = {
-                "schema_version": 1,
-                "house": house_id,
-                "mode": house.mode,
-                "active_version": house.active_version,
-                "last_slot": from_s(last.slot_s).isoformat() if last else None,
-                "last_status": last.status if last else None,
-                "error_s": last.error_s if last else None,
-                "job": job.status if job else None,
-            }
+            status = house_status(db, house)
         query.reply(key, json.dumps(status))
 
     def publish_step(self, result: StepResult) -> None:

@@ -7,6 +7,7 @@ from typing import Any
 
 import numpy as np
 
+from service.control.readings import SPIKE, STUCK
 from service.core.comfort import ComfortSchedule, Period
 from service.core.gains import GainsProfile
 from service.core.series import SLOT_S, Series
@@ -39,7 +40,8 @@ def series_from_rows(
     """The house's record on the grid ``[start_s, end_s)``.
 
     ``q_heat_w`` is what the gateway reported as applied, else the command
-    of that slot's control step, else 0. Slots without a sample have no
+    of that slot's control step, else 0. A reading its step judged a spike
+    or stuck is left out (see :mod:`service.control.readings`). Slots without a sample have no
     measurement and hold the last weather seen (the first one seen before
     any); internal gains not reported come from the residential profile.
     """
@@ -65,6 +67,10 @@ def series_from_rows(
             q_heat[k] = sample.q_heat_w
         if sample.q_int_w is not None:
             q_int[k] = sample.q_int_w
+    for step in steps:  # readings judged unbelievable feed neither predictor nor fit
+        k = (step.slot_s - start_s) // SLOT_S
+        if 0 <= k < n and step.reading in (SPIKE, STUCK):
+            t_in[k] = np.nan
     known = np.flatnonzero(np.isfinite(t_out))
     if known.size == 0:
         t_out[:], ghi[:] = 0.0, 0.0

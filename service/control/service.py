@@ -12,11 +12,14 @@ A restart resumes from the stored steps: the state is carried from the last
 step through the samples recorded since, so nothing is skipped or doubled.
 The numerical work runs in a worker thread, off the event loop.
 
-Clocks. ``sim``: a step runs as soon as the sample of its slot arrives (a
-batch of history steps only its newest slot; the older ones inform the
-state). ``wall``: a scheduler fires at every slot boundary and runs each
-house's step when its sample arrives, or after ``grace_s`` without it (the
-predictor then runs open loop and the plan says ``no_measurement``).
+Clocks. ``sim``: a step runs as soon as the sample of its slot arrives,
+with an indoor reading or without (a batch of history steps only its
+newest slot; the older ones inform the state). ``wall``: a scheduler fires
+at every slot boundary and runs each house's step when its sample arrives,
+or after ``grace_s`` without it. Without a believed indoor reading the
+predictor runs open loop and the plan says why (see
+:mod:`service.control.readings`); past ``sensor_silent_limit_s`` the step
+commands the safe fallback power.
 Nothing else knows which clock runs.
 """
 
@@ -35,6 +38,15 @@ import numpy as np
 from sqlalchemy.orm import Session, sessionmaker
 
 from service.control.data import comfort_schedule, gains_profile, series_from_rows
+from service.control.readings import (
+    MISSING,
+    OK,
+    SENSOR_LIMIT,
+    Recent,
+    SensorRules,
+    judge_reading,
+    silent_slots,
+)
 from service.core.adaptation import (
     AdaptationSettings,
     ErrorMode,
@@ -48,7 +60,7 @@ from service.core.horizon import Forecast, build_inputs
 from service.core.identify import IdentificationError, estimate_te0
 from service.core.kalman import SeriesFilter, correct, predict
 from service.core.model import DiscreteModel, Params3R2C
-from service.core.mpc import MPC, MPCSettings
+from service.core.mpc import MPC, SAFE_COMMAND, MPCSettings, fallback_power_w
 from service.io.params_json import params_from_dict
 from service.schemas import CommandMessage, from_s
 from service.settings import Settings
@@ -90,6 +102,10 @@ class ControlService:
         self._mpc: dict[tuple[str, int], MPC] = {}
         self._mpc_guard = threading.Lock()  # steps of different houses run in parallel threads
         self._waiting: dict[str, int] = {}  # wall clock: house → slot awaiting its sample
+        self.rules = SensorRules(
+            spike_k=settings.sensor_spike_k,
+            silent_limit_slots=round(settings.sensor_silent_limit_s / SLOT_S),
+        )
         self.failures = 0
 
     # --- triggers ---------------------------------------------------------
@@ -149,7 +165,7 @@ class ControlService:
                 houses = await asyncio.to_thread(self._house_ids)
                 for house_id in houses:
                     self._waiting[house_id] = boundary
-                    if await asyncio.to_thread(self._has_measurement, house_id, boundary):
+                    if await asyncio.to_thread(self._has_sample, house_id, boundary):
                         await self.step(house_id, boundary)
                 await asyncio.sleep(self.settings.grace_s)
                 for house_id, slot in list(self._waiting.items()):
@@ -167,10 +183,9 @@ class ControlService:
         with self.sessions() as db:
             return [h.id for h in repo.houses(db)]
 
-    def _has_measurement(self, house_id: str, slot_s: int) -> bool:
+    def _has_sample(self, house_id: str, slot_s: int) -> bool:
         with self.sessions() as db:
-            rows = repo.samples_between(db, house_id, slot_s, slot_s + SLOT_S)
-            return bool(rows and rows[0].t_in_c is not None)
+            return bool(repo.samples_between(db, house_id, slot_s, slot_s + SLOT_S))
 
     def _newest_pending(self, house_id: str) -> int | None:
         with self.sessions() as db:
@@ -183,7 +198,10 @@ class ControlService:
         with self._mpc_guard:
             mpc = self._mpc.get(key)
         if mpc is None or mpc.settings.q_max_w != house.q_max_w:
-            mpc = MPC(params, MPCSettings(q_max_w=house.q_max_w), version=str(version))
+            settings = MPCSettings(
+                q_max_w=house.q_max_w, time_limit_s=self.settings.mpc_time_limit_s
+            )
+            mpc = MPC(params, settings, version=str(version))
             with self._mpc_guard:
                 for stale in [k for k in self._mpc if k[0] == house.id]:
                     del self._mpc[stale]
@@ -204,22 +222,34 @@ class ControlService:
             model = params.discretise()
             previous = repo.last_step(db, house_id, before_s=slot_s)
             sample = repo.samples_between(db, house_id, slot_s, slot_s + SLOT_S)
-            y = float(sample[0].t_in_c) if sample and sample[0].t_in_c is not None else float("nan")
+            raw = float("nan")
+            if sample and sample[0].t_in_c is not None:
+                raw = float(sample[0].t_in_c)
             x_pred = self._state_at(db, house, params, model, previous, slot_s, version)
+            recent = self._recent(db, house, slot_s)
+            reading = judge_reading(raw, x_pred, recent, model, self.rules)
+            y = raw if reading == OK else float("nan")  # only a believed reading corrects
             x_filt, error = correct(x_pred, y, model)
             error_s = self._error_s(db, house, model, slot_s, y, x_filt)
             first_sample = repo.first_sample_s(db, house_id)
 
             plan_doc, status, command_w, solve_time = None, "manual", None, None
+            flags: list[str] = []
             if house.mode != "manual":
-                plan = self.mpc_for(house, version, params).solve(
-                    x_filt, self._inputs(db, house, slot_s, first_sample is not None)
-                )
+                inputs = self._inputs(db, house, slot_s, first_sample is not None)
+                plan = self.mpc_for(house, version, params).solve(x_filt, inputs)
                 plan_doc = plan.as_dict()
-                if not np.isfinite(y):
-                    plan_doc["fallbacks"].append(NO_MEASUREMENT)
+                flags = list(plan.fallbacks)
+                if reading != OK:
+                    flags.append(NO_MEASUREMENT if reading == MISSING else f"reading_{reading}")
+                power = plan.command_w
+                if silent_slots(reading, recent.verdicts) > self.rules.silent_limit_slots:
+                    # Open loop for too long to plan on: the model's steady-state power instead.
+                    power = fallback_power_w(params, float("nan"), inputs, house.q_max_w)
+                    flags += [SENSOR_LIMIT, SAFE_COMMAND]
+                plan_doc["fallbacks"] = flags
                 status, solve_time = plan.status, plan.solve_time_s
-                command_w = plan.command_w if house.mode == "mpc" else None
+                command_w = power if house.mode == "mpc" else None
             db.add(
                 ControlStep(
                     house_id=house_id,
@@ -237,6 +267,8 @@ class ControlService:
                     version=version,
                     solve_time_s=solve_time,
                     created_s=repo.now_s(),
+                    reading=reading,
+                    flags=",".join(dict.fromkeys(flags)) or None,
                 )
             )
             job_id = self._maybe_queue_job(db, house, slot_s, error_s, first_sample)
@@ -255,6 +287,27 @@ class ControlService:
         if plan_doc is not None:
             plan_doc = {"schema_version": 1, "house": house_id, **plan_doc}
         return StepResult(house_id, slot_s, command, plan_doc, job_id)
+
+    def _recent(self, db: Session, house: House, slot_s: int) -> Recent:
+        """The slots before ``slot_s`` that the verdict on its reading looks at."""
+        n = max(self.rules.stuck_slots, self.rules.resync_slots) - 1
+        start = slot_s - n * SLOT_S
+        rows = repo.samples_between(db, house.id, start, slot_s)
+        steps = repo.steps_between(db, house.id, start, slot_s)
+        raw = np.full(n, np.nan)
+        for row in rows:
+            if row.t_in_c is not None:
+                raw[(row.time_s - start) // SLOT_S] = row.t_in_c
+        verdicts: list[str | None] = [None] * n
+        for step in steps:
+            verdicts[(step.slot_s - start) // SLOT_S] = step.reading or OK
+        first = steps[0] if steps and steps[0].slot_s == start else None
+        return Recent(
+            raw=raw.tolist(),
+            verdicts=verdicts,
+            record=series_from_rows(house, rows, steps, start, slot_s) if first else None,
+            x_start=(first.ti_filt_c, first.te_filt_c) if first else None,
+        )
 
     def _state_at(
         self,

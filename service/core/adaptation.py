@@ -19,7 +19,8 @@ model (Algorithm 2). No update before ``min_history_days`` of operation; one
 job at a time; the job trains on the last ``training_days``.
 
 Acceptance. A candidate is accepted only if it is physical (a
-:class:`~service.core.model.Params3R2C` exists) and predicts better than the
+:class:`~service.core.model.Params3R2C` exists, and it describes a house:
+see :func:`physical_problems`) and predicts better than the
 active set on the days it was fitted to, and no worse on the last day of the
 training window, which the fit does not see (held out), than
 ``holdout_tolerance`` (10 %) above the active set. "Predicts" is the RMSE of
@@ -174,6 +175,43 @@ def reidentify(
     return Reidentification(candidate, verdict, *window)
 
 
+MAX_TIME_CONSTANT_H: Final = 30 * 24.0
+UA_RANGE_KW_PER_K: Final = (0.005, 2.0)
+
+
+def time_constants_h(params: Params3R2C) -> tuple[float, float]:
+    """The two time constants of the continuous-time model, fastest first (hours)."""
+    p = params
+    a = np.array(
+        [
+            [-(p.UAie + p.UAinf) / p.Ci, p.UAie / p.Ci],
+            [p.UAie / p.Ce, -(p.UAie + p.UAea) / p.Ce],
+        ]
+    )
+    fast, slow = sorted(-1.0 / np.linalg.eigvals(a).real)
+    return float(fast), float(slow)
+
+
+def physical_problems(params: Params3R2C) -> list[str]:
+    """What makes a parameter set, each value plausible on its own, no house at all.
+
+    A house loses between 5 W/K (a small passive house) and 2 kW/K (a large
+    leaky one) in total, and cools towards outdoors within weeks: a slowest
+    time constant above 30 days (the example house: 8 days; the emulated
+    passive house: 2.5 days) is what a fit gives when the indoor reading does
+    not answer to the heating, not a building.
+    """
+    problems = []
+    p = params
+    ua = p.UAinf + p.UAie * p.UAea / (p.UAie + p.UAea)
+    if not UA_RANGE_KW_PER_K[0] <= ua <= UA_RANGE_KW_PER_K[1]:
+        problems.append(f"total heat loss {ua * 1000:.1f} W/K")
+    slow = time_constants_h(params)[1]
+    if not slow <= MAX_TIME_CONSTANT_H:
+        problems.append(f"slowest time constant {slow / 24:.0f} days")
+    return problems
+
+
 def judge(
     active: Params3R2C,
     candidate: Identification,
@@ -188,6 +226,9 @@ def judge(
     predictions from every slot; on the held-out part the candidate may be
     worse by ``tolerance`` (a fraction) at most (see the module doc).
     """
+    unphysical = physical_problems(candidate.params)
+    if unphysical:
+        return Verdict(False, "rejected: unphysical (" + ", ".join(unphysical) + ")")
     scorer = _Scorer(data, split, window)
     active_scores = scorer.scores(active, estimate_te0(active, data.slice(0, split)))
     candidate_scores = scorer.scores(candidate.params, candidate.fit.te0_c)

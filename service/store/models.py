@@ -114,6 +114,11 @@ class ControlStep(Base):
     version: Mapped[int] = mapped_column(Integer)
     solve_time_s: Mapped[float | None] = mapped_column(Float, nullable=True)
     created_s: Mapped[int] = mapped_column(Integer)
+    # The verdict on the indoor reading (``ok``, ``missing``, ``spike``, ``stuck``;
+    # only ``ok`` readings reach the predictor and identification) and the
+    # plan's fallback flags, comma-separated.
+    reading: Mapped[str | None] = mapped_column(String(16), nullable=True)
+    flags: Mapped[str | None] = mapped_column(String(255), nullable=True)
 
 
 class Job(Base):

@@ -95,15 +95,11 @@ def first_sample_s(session: Session, house_id: str) -> int | None:
 
 
 def pending_slots(session: Session, house_id: str, after_s: int) -> list[int]:
-    """Slots after ``after_s`` (the last step's) with an indoor measurement."""
+    """Slots after ``after_s`` (the last step's) with a sample, an indoor reading or not."""
     return list(
         session.scalars(
             select(Sample.time_s)
-            .where(
-                Sample.house_id == house_id,
-                Sample.time_s > after_s,
-                Sample.t_in_c.is_not(None),
-            )
+            .where(Sample.house_id == house_id, Sample.time_s > after_s)
             .order_by(Sample.time_s)
         )
     )

@@ -121,3 +121,21 @@ def test_a_killed_service_sends_the_gateway_to_its_fail_safe_and_back(chain):
     assert len(slots) == len(set(slots))
     assert commanded <= len(slots) < SLOTS
     assert errors_in(chain, "service") == []
+
+
+def test_after_a_router_restart_every_side_reconnects_and_the_loop_goes_on(chain):
+    client = run_house(chain, gateway_wait_s=1.0, slot_timeout_s=2.0)
+    wait_for_steps(client, 20)
+    chain.kill("router")
+    time.sleep(3.0)
+    chain.start_router()  # the same endpoint, as a restarted container
+    chain.wait_for(["house"], timeout_s=240)
+
+    runs = timeline(chain)
+    sources = [source for source, _ in runs]
+    assert sources[0] == "command"
+    assert runs[-1][0] == "command" and runs[-1][1] >= 30  # service, gateway, house: all back
+    assert len(sources) > 1  # the outage showed: slots the radiators' thermostat heated
+    slots = run_steps(chain, client)
+    assert len(slots) == len(set(slots))
+    assert errors_in(chain, "service") == []

@@ -31,4 +31,23 @@ def test_upgrade_is_idempotent_and_versioned(tmp_path):
     upgrade(f"sqlite:///{path}")
     upgrade(f"sqlite:///{path}")
     version = sqlite3.connect(path).execute("select version_num from alembic_version").fetchall()
-    assert version == [("0001",)]
+    assert version == [("0002",)]
+
+
+def test_a_database_of_the_first_release_upgrades_with_its_rows(tmp_path):
+    path = tmp_path / "h.db"
+    url = f"sqlite:///{path}"
+    upgrade(url, "0001")
+    db = sqlite3.connect(path)
+    db.execute(
+        "insert into houses values ('h1', 'Europe/Oslo', 59.9, 10.7, 160, 3220, 'mpc', 21, "
+        "'lti', 'one_step', 12, 5, '{}', null, 0, 0)"
+    )
+    db.execute(
+        "insert into control_steps (house_id, slot_s, ti_filt_c, te_filt_c, mode, status, "
+        "version, created_s) values ('h1', 900, 20, 15, 'mpc', 'optimal', 1, 0)"
+    )
+    db.commit()
+    upgrade(url)
+    row = db.execute("select slot_s, reading, flags from control_steps").fetchall()
+    assert row == [(900, None, None)]

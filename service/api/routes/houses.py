@@ -11,6 +11,7 @@ from sqlalchemy.orm import Session
 from service.api.deps import StoreDep, Writer
 from service.api.errors import ConflictError, InvalidError, NotFoundError
 from service.control.data import comfort_schedule
+from service.control.status import house_status
 from service.core.comfort import ComfortError
 from service.core.comfort import Override as CoreOverride
 from service.io.params_json import params_to_dict
@@ -22,6 +23,7 @@ from service.schemas import (
     OverrideIn,
     OverrideOut,
     PlanOut,
+    StatusOut,
     StepOut,
     from_s,
     to_s,
@@ -208,6 +210,13 @@ def get_plan(house_id: str, store: StoreDep) -> PlanOut:
         return PlanOut(house=house_id, **step.plan)
 
 
+@router.get("/{house_id}/status", operation_id="get_status", responses=ERRORS)
+def get_status(house_id: str, store: StoreDep) -> StatusOut:
+    """Mode, last step, open job and alarms: what ``heatmpc/{house}/status`` answers on Zenoh."""
+    with store() as db:
+        return StatusOut(**house_status(db, house_or_404(db, house_id)))
+
+
 @router.get("/{house_id}/steps", operation_id="list_steps", responses=ERRORS)
 def list_steps(
     house_id: str,
@@ -238,6 +247,7 @@ def list_steps(
                 status=s.status,
                 version=s.version,
                 solve_time_s=s.solve_time_s,
+                reading=s.reading,
             )
             for s in steps
         ]
