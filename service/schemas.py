@@ -9,11 +9,21 @@ offset (converted to UTC), on the 15-min grid for samples.
 from __future__ import annotations
 
 import math
+import re
 from datetime import UTC, datetime
 from typing import Annotated, Any, Literal
 from zoneinfo import ZoneInfo, ZoneInfoNotFoundError
 
-from pydantic import AfterValidator, AwareDatetime, BaseModel, ConfigDict, Field, field_validator
+from fastapi import Query
+from pydantic import (
+    AfterValidator,
+    AwareDatetime,
+    BaseModel,
+    BeforeValidator,
+    ConfigDict,
+    Field,
+    field_validator,
+)
 
 SCHEMA_VERSION = 1
 SLOT_S = 900
@@ -45,12 +55,41 @@ def from_s(seconds: int) -> datetime:
     return datetime.fromtimestamp(int(seconds), tz=UTC)
 
 
+_RFC3339 = re.compile(r"^\d{4}-\d{2}-\d{2}[Tt ]\d{2}:\d{2}")
+
+
+def _rfc3339_text(value: object) -> object:
+    """Times come as RFC 3339 text: not as numbers, which pydantic would read as Unix time."""
+    if isinstance(value, datetime):
+        return value
+    if not isinstance(value, str) or not _RFC3339.match(value):
+        raise ValueError("must be an RFC 3339 date-time such as 2025-11-01T00:00:00Z")
+    return value
+
+
+def _in_era(moment: datetime) -> datetime:
+    """Between 1970 and 2200 in UTC: a heating record, not year 1 at +08:28."""
+    try:
+        utc = moment.astimezone(UTC)
+    except OverflowError:
+        raise ValueError("must be between 1970 and 2200") from None
+    if not 1970 <= utc.year <= 2200:
+        raise ValueError("must be between 1970 and 2200")
+    return utc
+
+
 Finite = Annotated[float, AfterValidator(_finite)]
-SlotTime = Annotated[AwareDatetime, AfterValidator(_on_grid)]
+Time = Annotated[
+    AwareDatetime, Field(strict=False), BeforeValidator(_rfc3339_text), AfterValidator(_in_era)
+]
+SlotTime = Annotated[Time, AfterValidator(_on_grid)]
+QueryTime = Annotated[Time | None, Query(description="RFC 3339, with its offset")]
 
 
 class Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+    """What clients send: no unknown fields, no infinities, no coercion (``false`` is no number)."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True)
 
 
 class SampleIn(Strict):
@@ -90,7 +129,7 @@ class IngestResult(BaseModel):
 
 
 class ForecastPointIn(Strict):
-    time: AwareDatetime
+    time: Time
     t_out_c: Annotated[float, Field(ge=-60.0, le=60.0)]
     ghi_wm2: Annotated[float, Field(ge=0.0, le=1500.0)] = 0.0
     q_int_w: Annotated[float | None, Field(ge=0.0, le=50_000.0)] = None
@@ -146,14 +185,14 @@ class HouseSettings(Strict):
     time_zone: TimeZone = "Europe/Oslo"
     latitude_deg: Annotated[float, Field(ge=-90, le=90)] = 59.94
     longitude_deg: Annotated[float, Field(ge=-180, le=180)] = 10.72
-    floor_area_m2: Annotated[float, Field(gt=0, le=10_000)] = 160.0
-    q_max_w: Annotated[float, Field(gt=0, le=100_000)] = 3220.0
+    floor_area_m2: Annotated[float, Field(ge=1, le=10_000)] = 160.0
+    q_max_w: Annotated[float, Field(ge=1, le=100_000)] = 3220.0
     mode: Mode = "mpc"
     manual_setpoint_c: Annotated[float, Field(ge=5, le=30)] = 21.0
     strategy: Strategy = "lti"
     error_mode: ErrorMode = "one_step"
     error_window: Annotated[int, Field(ge=1, le=96)] = 12
-    error_threshold_k: Annotated[float, Field(gt=0)] = 5.0
+    error_threshold_k: Annotated[float, Field(ge=0.01, le=100)] = 5.0
 
 
 class HouseCreate(HouseSettings):
@@ -164,17 +203,19 @@ class HouseUpdate(Strict):
     time_zone: TimeZone | None = None
     latitude_deg: Annotated[float | None, Field(ge=-90, le=90)] = None
     longitude_deg: Annotated[float | None, Field(ge=-180, le=180)] = None
-    floor_area_m2: Annotated[float | None, Field(gt=0, le=10_000)] = None
-    q_max_w: Annotated[float | None, Field(gt=0, le=100_000)] = None
+    floor_area_m2: Annotated[float | None, Field(ge=1, le=10_000)] = None
+    q_max_w: Annotated[float | None, Field(ge=1, le=100_000)] = None
     mode: Mode | None = None
     manual_setpoint_c: Annotated[float | None, Field(ge=5, le=30)] = None
     strategy: Strategy | None = None
     error_mode: ErrorMode | None = None
     error_window: Annotated[int | None, Field(ge=1, le=96)] = None
-    error_threshold_k: Annotated[float | None, Field(gt=0)] = None
+    error_threshold_k: Annotated[float | None, Field(ge=0.01, le=100)] = None
 
 
 class HouseOut(HouseCreate):
+    model_config = ConfigDict(strict=False)  # built by the service from its own rows
+
     active_version: int | None
 
 
@@ -197,8 +238,8 @@ class ComfortIn(Strict):
 
 
 class OverrideIn(Strict):
-    start: AwareDatetime
-    end: AwareDatetime
+    start: Time
+    end: Time
     low_c: Finite
     high_c: Finite
 

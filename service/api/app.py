@@ -24,6 +24,12 @@ from service.store.db import make_engine, make_sessions, upgrade
 
 log = logging.getLogger(__name__)
 API_PREFIX = "/api/v1"
+COMMON_RESPONSES: dict[int | str, dict[str, Any]] = {
+    400: {"description": "the body could not be read as JSON"},
+    401: {"description": "a bearer token is required (writes; reads too with a read token)"},
+    403: {"description": "the bearer token is not valid here"},
+    413: {"description": "the request body is larger than the limit (max_body_bytes)"},
+}
 
 
 def create_app(settings: Settings, *, start_services: bool = True) -> FastAPI:
@@ -91,7 +97,7 @@ def create_app(settings: Settings, *, start_services: bool = True) -> FastAPI:
     app.state.settings = settings
     errors.install(app)
     app.add_middleware(BodyLimit, max_bytes=settings.max_body_bytes)
-    api = APIRouter(prefix=API_PREFIX, dependencies=[Reader])
+    api = APIRouter(prefix=API_PREFIX, dependencies=[Reader], responses=COMMON_RESPONSES)
     api.include_router(houses.router)
     api.include_router(data.router)
     api.include_router(models.router)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import hmac
 from typing import Annotated
 
-from fastapi import Depends, Header, HTTPException, Request
+from fastapi import Depends, Header, HTTPException, Path, Request
 from pydantic import SecretStr
 from sqlalchemy.orm import Session, sessionmaker
 
@@ -65,4 +65,5 @@ StoreDep = Annotated[sessionmaker[Session], Depends(get_store)]
 ControlDep = Annotated[ControlService, Depends(get_control)]
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 Writer = Depends(require_writer)
+RowId = Annotated[int, Path(ge=1, le=2**62, description="a row's number")]
 Reader = Depends(require_reader)

@@ -176,4 +176,96 @@ def bench_step_latency(runs: int) -> Iterator[Record]:
             served.stop()
 
 
-BENCHES = {"ingest": bench_ingest, "step_latency": bench_step_latency}
+def _rss_mb(pid: int) -> float:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+def run_fleet(houses: int, slots: int) -> dict[str, Any]:
+    """``houses`` houses in one service, all reporting at each slot over Zenoh.
+
+    Each slot, every house publishes its reading on its own key at once; the
+    slot is done when every house's command is back on Zenoh. Slot 0 is
+    the cold one (each house's MPC is built then); the others are the
+    steady state. Returns the per-slot times, the per-house latency
+    (reading out to command in) of the warm slots, and the service's RSS.
+    """
+    import zenoh
+
+    with tempfile.TemporaryDirectory() as folder:
+        zenoh_port = free_port()
+        served = _Served(Path(folder), "sim", zenoh_port)
+        try:
+            ids = [f"house-{i:04d}" for i in range(houses)]
+            for house in ids:
+                served.client.post("/api/v1/houses", json={"id": house}).raise_for_status()
+            session = _zenoh_peer(zenoh_port)
+            arrived: dict[str, float] = {}
+            session.declare_subscriber(
+                "heatmpc/*/command",
+                lambda s: arrived.setdefault(str(s.key_expr).split("/")[1], time.perf_counter()),
+            )
+            block = zenoh.CongestionControl.BLOCK
+            publishers = {
+                h: session.declare_publisher(f"heatmpc/{h}/measurements", congestion_control=block)
+                for h in ids
+            }
+            for h in ids:  # a day of forecast each, as a house would send it
+                points = [
+                    {"time": from_s(START + 900 * k).isoformat(), "t_out_c": 0.0, "ghi_wm2": 0.0}
+                    for k in range(2 * 96)
+                ]
+                session.put(f"heatmpc/{h}/forecast", json.dumps({"house": h, "forecast": points}))
+            time.sleep(2.0)
+            slot_s: list[float] = []
+            latencies: list[float] = []
+            rss_cold = 0.0
+            for k in range(slots):
+                arrived.clear()
+                sent: dict[str, float] = {}
+                started = time.perf_counter()
+                for i, h in enumerate(ids):
+                    row = _samples(k, 1)[0]
+                    row["t_in_c"] = round(19.5 + (i % 20) * 0.1, 2)
+                    sent[h] = time.perf_counter()
+                    publishers[h].put(json.dumps({"house": h, "samples": [row]}))
+                while len(arrived) < houses and time.perf_counter() - started < 600:
+                    time.sleep(0.05)
+                slot_s.append(max(arrived.values(), default=started) - started)
+                if k == 0:
+                    rss_cold = _rss_mb(served.process.pid)
+                else:
+                    latencies += [arrived[h] - sent[h] for h in ids if h in arrived]
+                if len(arrived) < houses:
+                    break
+            done = len(arrived)
+            rss = _rss_mb(served.process.pid)
+            session.close()
+        finally:
+            served.stop()
+    ordered = sorted(latencies) or [float("nan")]
+    return {
+        "houses": houses,
+        "slots": len(slot_s),
+        "commands_last_slot": done,
+        "cold_slot_s": slot_s[0],
+        "warm_slot_s": slot_s[1:],
+        "latency_p50_s": ordered[len(ordered) // 2],
+        "latency_p90_s": ordered[int(0.9 * (len(ordered) - 1))],
+        "latency_p99_s": ordered[int(0.99 * (len(ordered) - 1))],
+        "latency_max_s": ordered[-1],
+        "rss_after_cold_mb": rss_cold,
+        "rss_mb": rss,
+    }
+
+
+def bench_fleet(runs: int) -> Iterator[Record]:
+    """1000 houses in one service: every step of a slot done, within 60 s (the aim)."""
+    result = run_fleet(1000, 1 + max(runs, 2))
+    warm = result.pop("warm_slot_s")
+    yield record("fleet_1000_houses_slot", warm, cold_slot_s=result.pop("cold_slot_s"), **result)
+
+
+BENCHES = {"ingest": bench_ingest, "step_latency": bench_step_latency, "fleet": bench_fleet}

@@ -40,6 +40,30 @@ def _kind(message: MeasurementMessage | ForecastMessage) -> str:
     return "measurements" if isinstance(message, MeasurementMessage) else "forecast"
 
 
+ANOTHER_HOUSE = "the payload names another house than its key"
+
+
+def decode_payload(
+    kind: str, key: str, payload: bytes
+) -> tuple[MeasurementMessage | ForecastMessage | None, str | None]:
+    """``(message, None)``, or ``(None, why)``: never an exception, whatever the bytes.
+
+    A payload whose house is not its key's (``heatmpc/{house}/...``) is
+    refused: one house's keys cannot carry another's data.
+    """
+    model = MeasurementMessage if kind == "measurements" else ForecastMessage
+    try:
+        message: MeasurementMessage | ForecastMessage = model.model_validate_json(payload)
+    except ValidationError as err:
+        first = err.errors()[0]
+        where = ".".join(str(p) for p in first["loc"])
+        return None, f"{where}: {first['msg']}" if where else first["msg"]
+    parts = key.split("/")
+    if len(parts) < 2 or message.house != parts[-2]:
+        return None, ANOTHER_HOUSE
+    return message, None
+
+
 def zenoh_config(settings: Settings) -> zenoh.Config:
     """The service's Zenoh configuration, from its settings."""
     return make_config(
@@ -167,17 +191,13 @@ class ZenohBus:
     def _decode(
         self, kind: str, key: str, payload: bytes
     ) -> MeasurementMessage | ForecastMessage | None:
-        house_id = key.split("/")[-2]
-        try:
-            message: MeasurementMessage | ForecastMessage = (
-                MeasurementMessage if kind == "measurements" else ForecastMessage
-            ).model_validate_json(payload)
-        except ValidationError as err:
-            self._drop(f"malformed {kind}", key, str(err.errors()[0]))
-            return None
-        if message.house != house_id:
-            self._drop(f"{kind} of another house", key, f"payload says {message.house!r}")
-            return None
+        message, why = decode_payload(kind, key, payload)
+        if message is None:
+            self._drop(
+                f"{kind} of another house" if why == ANOTHER_HOUSE else f"malformed {kind}",
+                key,
+                str(why),
+            )
         return message
 
     def _store(

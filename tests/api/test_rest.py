@@ -57,7 +57,9 @@ def test_samples_are_idempotent_on_house_and_time(client, house):
 @pytest.mark.parametrize(
     ("bad", "field", "message"),
     [
-        ({"t_out_c": "NaN"}, "t_out_c", "finite"),
+        ({"t_out_c": "NaN"}, "t_out_c", "valid number"),  # text is no number, nor NaN
+        ({"t_in_c": True}, "t_in_c", "valid number"),  # nor is a boolean
+        ({"time": 1763856000}, "time", "RFC 3339"),  # nor a number a time
         ({"t_in_c": 85.0}, "t_in_c", "less than or equal to 60"),
         ({"ghi_wm2": -3.0}, "ghi_wm2", "greater than or equal to 0"),
         ({"time": "2025-11-23T00:07:00Z"}, "time", "15-min grid"),
@@ -122,7 +124,7 @@ def test_comfort_and_overrides(client, house):
     assert client.get(f"/api/v1/houses/{house}/comfort").json() == comfort
     bad = {"low_c": 25.0, "high_c": 21.0, "periods": []}
     r = client.put(f"/api/v1/houses/{house}/comfort", json=bad)
-    assert r.status_code == 422 and "above the upper" in r.json()["detail"]
+    assert r.status_code == 422 and "above the upper" in r.json()["detail"][0]["msg"]
     override = {
         "start": "2025-12-24T12:00:00Z",
         "end": "2025-12-26T12:00:00Z",
@@ -141,7 +143,7 @@ def test_parameter_sets_upload_roll_back_and_refuse_unphysical(client, house):
     assert r.json()["version"] == 2 and r.json()["active"]
     assert client.get(f"/api/v1/houses/{house}").json()["active_version"] == 2
     r = client.post(f"/api/v1/houses/{house}/parameter-sets", json={**audit, "UAea": -1})
-    assert r.status_code == 422 and "UAea: must be positive" in r.json()["detail"]
+    assert r.status_code == 422 and "UAea: must be positive" in r.json()["detail"][0]["msg"]
     r = client.post(f"/api/v1/houses/{house}/parameter-sets/1/activate")
     assert r.status_code == 200 and r.json()["active"]
     versions = client.get(f"/api/v1/houses/{house}/parameter-sets").json()

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from datetime import datetime
-
 from fastapi import APIRouter, Query
 
 from service.api.deps import ControlDep, SettingsDep, StoreDep, Writer
@@ -14,6 +12,7 @@ from service.schemas import (
     ForecastIn,
     ForecastPointIn,
     IngestResult,
+    QueryTime,
     SampleBatch,
     SampleOut,
     from_s,
@@ -57,8 +56,8 @@ async def post_samples(
 def list_samples(
     house_id: str,
     store: StoreDep,
-    start: datetime | None = None,
-    end: datetime | None = None,
+    start: QueryTime = None,
+    end: QueryTime = None,
     limit: int = Query(100_000, ge=1, le=100_000),
 ) -> list[SampleOut]:
     """Samples in ``[start, end)``, oldest first, at most ``limit``."""
@@ -96,7 +95,7 @@ def post_forecast(house_id: str, body: ForecastIn, store: StoreDep) -> IngestRes
 
 @router.get("/forecasts", operation_id="list_forecast", responses=ERRORS)
 def list_forecast(
-    house_id: str, store: StoreDep, start: datetime | None = None, end: datetime | None = None
+    house_id: str, store: StoreDep, start: QueryTime = None, end: QueryTime = None
 ) -> list[ForecastPointIn]:
     with store() as db:
         house_or_404(db, house_id)

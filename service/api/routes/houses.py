@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from datetime import datetime
 from typing import Any
 
 from fastapi import APIRouter, Query
@@ -23,6 +22,7 @@ from service.schemas import (
     OverrideIn,
     OverrideOut,
     PlanOut,
+    QueryTime,
     StatusOut,
     StepOut,
     from_s,
@@ -221,8 +221,8 @@ def get_status(house_id: str, store: StoreDep) -> StatusOut:
 def list_steps(
     house_id: str,
     store: StoreDep,
-    start: datetime | None = None,
-    end: datetime | None = None,
+    start: QueryTime = None,
+    end: QueryTime = None,
     limit: int = Query(500, ge=1, le=10000),
 ) -> list[StepOut]:
     """Control-step history, the newest ``limit`` in ``[start, end)``, oldest first."""

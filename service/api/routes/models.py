@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Request
 
-from service.api.deps import StoreDep, Writer
+from service.api.deps import RowId, StoreDep, Writer
 from service.api.errors import InvalidError, NotFoundError
 from service.api.routes.houses import ERRORS, house_or_404
 from service.control.service import queue_job
@@ -64,7 +64,7 @@ def list_parameter_sets(house_id: str, store: StoreDep) -> list[ParameterSetOut]
     operation_id="get_parameter_set",
     responses={404: {"description": "no such house or version"}},
 )
-def get_parameter_set(house_id: str, version: int, store: StoreDep) -> ParameterSetOut:
+def get_parameter_set(house_id: str, version: RowId, store: StoreDep) -> ParameterSetOut:
     with store() as db:
         house = house_or_404(db, house_id)
         row = repo.parameter_set(db, house_id, version)
@@ -116,7 +116,7 @@ def upload_parameter_set(
     dependencies=[Writer],
     responses={404: {"description": "no such house or version"}, 409: {"description": "rejected"}},
 )
-def activate_parameter_set(house_id: str, version: int, store: StoreDep) -> ParameterSetOut:
+def activate_parameter_set(house_id: str, version: RowId, store: StoreDep) -> ParameterSetOut:
     """Make a version the active one (a roll-back), from the next control step on."""
     with store.begin() as db:
         house = house_or_404(db, house_id)
@@ -167,7 +167,7 @@ def request_job(house_id: str, body: JobRequest, store: StoreDep, request: Reque
 @router.get(
     "/jobs/{job_id}", operation_id="get_job", responses={404: {"description": "no such job"}}
 )
-def get_job(job_id: int, store: StoreDep) -> JobOut:
+def get_job(job_id: RowId, store: StoreDep) -> JobOut:
     with store() as db:
         job = db.get(Job, job_id)
         if job is None:

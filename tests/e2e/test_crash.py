@@ -1,0 +1,147 @@
+"""The service SIGKILLed again and again during a demo run in sim clock.
+
+The demo's chain runs (router, service, gateway, the EnergyPlus house) while
+the test kills the service at random moments and starts it again on the
+same database. Beside the house, a REST client keeps writing samples for a
+second house and asking for re-identifications; only what got a 2xx counts
+as acknowledged. A Zenoh subscriber records every command published.
+
+``HEATMPC_CRASH_KILLS`` sets the number of kills (CI: 3; docs/reliability.md: 12).
+"""
+
+import json
+import os
+import random
+import sqlite3
+import threading
+import time
+
+import httpx
+import zenoh
+
+from service.bus.zenoh_bus import make_config
+from service.demo import HOUSE, START, Chain, prepare_house
+from service.io.timeseries import parse_time
+from service.schemas import from_s
+from service.sim.rc_plant import example_series
+from tests.api.conftest import sample_rows
+from tests.conftest import OSLO_EPW
+
+KILLS = int(os.environ.get("HEATMPC_CRASH_KILLS", "3"))
+PROBE = "probe"
+PROBE_START = 1763856000
+
+
+class Writer(threading.Thread):
+    """Probe samples one request at a time, and jobs; it keeps what was acknowledged."""
+
+    def __init__(self, url: str, token: str):
+        super().__init__(daemon=True)
+        self.client = httpx.Client(
+            base_url=url, headers={"Authorization": f"Bearer {token}"}, timeout=5
+        )
+        self.acknowledged: list[int] = []
+        self.jobs: list[int] = []
+        self.stop = threading.Event()
+
+    def run(self) -> None:
+        k = 7 * 96  # after the probe's week of history
+        while not self.stop.is_set():
+            time_s = PROBE_START + 900 * k
+            row = {
+                "time": from_s(time_s).isoformat(),
+                "t_in_c": 20.0 + 0.01 * (k % 40),
+                "t_out_c": 1.0,
+            }
+            try:
+                r = self.client.post(f"/api/v1/houses/{PROBE}/samples", json={"samples": [row]})
+                if r.status_code == 200:
+                    self.acknowledged.append(time_s)
+                    k += 1
+                if k % 10 == 0:
+                    job = self.client.post(f"/api/v1/houses/{PROBE}/jobs", json={})
+                    if job.status_code == 202:
+                        self.jobs.append(job.json()["id"])
+            except httpx.TransportError:
+                time.sleep(0.05)  # the service is down: the sample was not acknowledged
+
+
+def test_repeated_sigkills_lose_nothing_acknowledged_and_command_no_slot_twice(tmp_path):
+    rng = random.Random(7)
+    chain = Chain(tmp_path, router=True)
+    commands: list[str] = []
+    try:
+        chain.start_router()
+        client = chain.start_service()
+        prepare_house(client, HOUSE, OSLO_EPW, START)
+        client.post("/api/v1/houses", json={"id": PROBE}).raise_for_status()
+        history = sample_rows(example_series(7.0, seed=2, start_s=PROBE_START))
+        client.post(f"/api/v1/houses/{PROBE}/samples", json={"samples": history}).raise_for_status()
+
+        watcher = zenoh.open(make_config("client", connect=[chain.endpoint]))
+        watcher.declare_subscriber(
+            f"heatmpc/{HOUSE}/command",
+            lambda s: commands.append(json.loads(s.payload.to_bytes())["slot"]),
+        )
+        chain.start_gateway(HOUSE, "--wait-s", "1", "--idle-exit-s", "120")
+        chain.start_house(
+            HOUSE,
+            OSLO_EPW,
+            START,
+            2,
+            "--slot-timeout-s",
+            "5",
+            "--stats",
+            str(tmp_path / "house.json"),
+        )
+        writer = Writer(f"http://127.0.0.1:{chain.port}", chain.token)
+        writer.start()
+        for _ in range(KILLS):
+            time.sleep(rng.uniform(1.0, 4.0))
+            chain.kill("service")
+            time.sleep(rng.uniform(0.0, 1.0))
+            client = chain.start_service()
+        chain.wait_for(["house"], timeout_s=400)
+        writer.stop.set()
+        writer.join(10)
+        time.sleep(1.0)
+
+        # Every acknowledged sample is there.
+        stored = client.get(f"/api/v1/houses/{PROBE}/samples", params={"limit": 100000}).json()
+        times = {parse_time(s["time"]) for s in stored}
+        assert writer.acknowledged and set(writer.acknowledged) <= times
+        # Every acknowledged job ran to its end, interrupted or not.
+        deadline = time.monotonic() + 60
+        while any(
+            client.get(f"/api/v1/jobs/{j}").json()["status"] in ("queued", "running")
+            for j in writer.jobs
+        ):
+            assert time.monotonic() < deadline, "a job was left behind"
+            time.sleep(0.5)
+        assert writer.jobs
+        assert {client.get(f"/api/v1/jobs/{j}").json()["status"] for j in writer.jobs} == {"done"}
+        # No slot commanded twice, and, once the service was back, every slot commanded.
+        assert len(commands) == len(set(commands))
+        runs = json.loads((tmp_path / "house.json").read_text())["timeline"]
+        assert runs[-1][0] == "command" and runs[-1][1] >= 20
+        missed = sum(count for source, count in runs if source != "command")
+        assert missed <= KILLS * 8  # each outage costs a few slots, never the rest of the run
+        steps = client.get(f"/api/v1/houses/{HOUSE}/steps", params={"limit": 10000}).json()
+        stepped = [s["slot"] for s in steps]
+        assert len(stepped) == len(set(stepped))
+        # Each step with a command published it, but a step killed between its commit and
+        # its publication (at most one per kill).
+        published = {parse_time(c) for c in commands}
+        unpublished = [
+            s
+            for s in steps
+            if s["command_w"] is not None and parse_time(s["slot"]) not in published
+        ]
+        assert len(unpublished) <= KILLS + 1  # the history's step came before the watcher
+        watcher.close()
+    finally:
+        chain.stop()
+    database = sqlite3.connect(tmp_path / "heatmpc.db")
+    assert database.execute("PRAGMA integrity_check").fetchall() == [("ok",)]
+    restarts = chain.log("service").read_text().count("heatmpc serving")
+    assert restarts == KILLS + 1
