@@ -145,3 +145,13 @@ def test_repeated_sigkills_lose_nothing_acknowledged_and_command_no_slot_twice(t
     assert database.execute("PRAGMA integrity_check").fetchall() == [("ok",)]
     restarts = chain.log("service").read_text().count("heatmpc serving")
     assert restarts == KILLS + 1
+    summary = {
+        "kills": KILLS,
+        "acknowledged_samples": len(writer.acknowledged),
+        "jobs": len(writer.jobs),
+        "commands": len(commands),
+        "slots_without_command": missed,
+        "steps_not_published": len(unpublished),
+        "integrity_check": "ok",
+    }
+    print(json.dumps(summary))  # pytest -s shows it: the figures of docs/reliability.md
