@@ -207,13 +207,25 @@ def run_demo(
         chain.start_gateway(HOUSE, "--idle-exit-s", "120")
         chain.start_house(HOUSE, epw, START, days, "--stats", str(workdir / "house_stats.json"))
         chain.wait_for(["house"], timeout_s=120 + days * 120)  # far beyond a healthy run
-        time.sleep(1.0)  # the last samples reach the database
+        wait_stored(client, HOUSE, json.loads((workdir / "house_stats.json").read_text()))
         kpis = _kpis(client, workdir, days)
     finally:
         chain.stop()
     kpis["wall_s"] = time.perf_counter() - started
     kpis["errors"] = _errors(workdir)
     return kpis
+
+
+def wait_stored(client: httpx.Client, house: str, stats: dict[str, Any]) -> None:
+    """Until the house's last slot is stored with the power applied (its last message)."""
+    last = from_s(parse_time(stats["start"]) + (stats["slots"] - 1) * 900).isoformat()
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:
+        rows = client.get(f"/api/v1/houses/{house}/samples", params={"start": last}).json()
+        if rows and rows[0]["q_heat_w"] is not None:
+            return
+        time.sleep(0.2)
+    raise RuntimeError(f"the last sample of {house} did not reach the service")
 
 
 def wait_healthy(client: httpx.Client) -> None:
@@ -223,7 +235,8 @@ def wait_healthy(client: httpx.Client) -> None:
             if client.get("/health").status_code == 200:
                 return
         except httpx.TransportError:
-            time.sleep(0.2)
+            pass
+        time.sleep(0.2)
     raise RuntimeError("heatmpc serve did not come up")
 
 

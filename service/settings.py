@@ -12,7 +12,7 @@ import json
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import Field, SecretStr, field_validator
+from pydantic import Field, SecretStr, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 
@@ -65,6 +65,12 @@ class Settings(BaseSettings):
         ):
             raise ValueError("a key prefix without wildcards or leading/trailing '/'")
         return value
+
+    @model_validator(mode="after")
+    def _tokens(self) -> Settings:
+        if self.read_token is not None and self.api_token is None:
+            raise ValueError("read_token needs an api_token: else anyone could write")
+        return self
 
     @field_validator("db_url")
     @classmethod

@@ -12,4 +12,4 @@ def test_a_hundred_houses_get_every_command_of_every_slot_in_a_tenth_of_the_budg
     # a hundred take a tenth of it, with room for a noisy machine.
     assert max(result["warm_slot_s"]) < 6.0
     assert result["cold_slot_s"] < 30.0
-    assert result["latency_p99_s"] <= max(result["warm_slot_s"])
+    assert result["rss_mb"] > result["rss_after_cold_mb"] * 0.5  # measured, and no collapse

@@ -3,7 +3,7 @@ import json
 import pytest
 from pydantic import ValidationError
 
-from service.settings import load_settings
+from service.settings import Settings, load_settings
 
 
 def test_the_command_line_beats_the_environment_which_beats_the_file(tmp_path, monkeypatch):
@@ -36,3 +36,8 @@ def test_bad_settings_are_refused_at_start_up_by_name(tmp_path, values, field):
     with pytest.raises(ValidationError) as caught:
         load_settings(config)
     assert caught.value.errors()[0]["loc"][0] == field
+
+
+def test_a_read_token_without_a_write_token_is_refused():
+    with pytest.raises(ValidationError, match="read_token needs an api_token"):
+        Settings(read_token="r3ad")

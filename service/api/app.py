@@ -84,6 +84,7 @@ def create_app(settings: Settings, *, start_services: bool = True) -> FastAPI:
                 task.cancel()
             await asyncio.gather(*tasks, return_exceptions=True)
             if bus is not None:
+                await bus.drain()
                 bus.close()
             jobs.close()
             engine.dispose()

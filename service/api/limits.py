@@ -25,41 +25,45 @@ class BodyLimit:
             return
         length = dict(scope.get("headers", [])).get(b"content-length")
         if length is not None:
-            if not length.isdigit() or int(length) > self.max_bytes:
+            if not length.isdigit():
+                await self._refuse(send, 400, "the Content-Length header is not a number")
+                return
+            if int(length) > self.max_bytes:
                 await self._refuse(send)
                 return
             await self.app(scope, receive, send)
             return
         # No length given: read the body here, up to the limit, and hand it on.
-        messages: list[Message] = []
-        received = 0
+        body = bytearray()
         while True:
             message = await receive()
-            messages.append(message)
-            if message["type"] != "http.request":
-                break
-            received += len(message.get("body", b""))
-            if received > self.max_bytes:
+            if message["type"] != "http.request":  # the client left: nothing to hand on
+                return
+            body += message.get("body", b"")
+            if len(body) > self.max_bytes:
                 await self._refuse(send)
                 return
             if not message.get("more_body", False):
                 break
+        whole: list[Message] = [{"type": "http.request", "body": bytes(body), "more_body": False}]
 
         async def replay() -> Message:
-            return messages.pop(0) if messages else await receive()
+            return whole.pop() if whole else await receive()
 
         await self.app(scope, replay, send)
 
-    async def _refuse(self, send: Send) -> None:
-        body: dict[str, Any] = {"detail": f"the request body is larger than {self.max_bytes} bytes"}
+    async def _refuse(self, send: Send, status: int = 413, detail: str | None = None) -> None:
+        message = detail or f"the request body is larger than {self.max_bytes} bytes"
+        body: dict[str, Any] = {"detail": message}
         payload = json.dumps(body).encode()
         await send(
             {
                 "type": "http.response.start",
-                "status": 413,
+                "status": status,
                 "headers": [
                     (b"content-type", b"application/json"),
                     (b"content-length", str(len(payload)).encode()),
+                    (b"connection", b"close"),  # the rest of the body is not read
                 ],
             }
         )

@@ -117,6 +117,7 @@ class ZenohBus:
         self.session: zenoh.Session | None = None
         self._declared: list[Any] = []
         self._steps: set[asyncio.Task[None]] = set()
+        self._waiting: dict[str, int] = {}  # house → newest slot, for a step not yet started
 
     @property
     def is_open(self) -> bool:
@@ -182,11 +183,24 @@ class ZenohBus:
             except Exception:
                 log.exception("storing %d Zenoh message(s) failed", len(messages))
                 continue
-            # Houses step side by side (each under its own lock) while the next batch is stored.
+            # Houses step side by side (each under its own lock) while the next batch is
+            # stored. One step waiting per house is enough: it takes the newest slot.
             for house_id, slot_s in newest.items():
-                task = asyncio.create_task(self.control.samples_arrived(house_id, slot_s))
-                self._steps.add(task)
-                task.add_done_callback(self._steps.discard)
+                waiting = self._waiting.get(house_id)
+                self._waiting[house_id] = max(slot_s, waiting or slot_s)
+                if waiting is None:
+                    task = asyncio.create_task(self._step(house_id))
+                    self._steps.add(task)
+                    task.add_done_callback(self._steps.discard)
+
+    async def _step(self, house_id: str) -> None:
+        async with self.control.lock(house_id):  # once the house's running step is done
+            slot_s = self._waiting.pop(house_id)  # what comes from now on needs a new step
+        await self.control.samples_arrived(house_id, slot_s)
+
+    async def drain(self) -> None:
+        """Let the steps already started finish (and publish) before the bus closes."""
+        await asyncio.gather(*self._steps, return_exceptions=True)
 
     def _decode(
         self, kind: str, key: str, payload: bytes

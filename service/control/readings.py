@@ -8,7 +8,8 @@ the others do neither (the predictor runs open loop through them):
   believed reading. A house does not jump 3 K in 15 minutes; a loose wire,
   a radio glitch or a sensor held in the sun does. A jump that persists
   (``resync_slots`` far readings in a row that agree with each other within
-  ``resync_k``) is believed again: the house really is there.
+  ``resync_k``, not all the same value) is believed again: the house really
+  is there. A sensor failed to a constant stays a spike until it is stuck.
 - ``stuck``: the same value, to the last digit, for ``stuck_slots`` slots
   while the model, run open loop over the same slots from the state at
   their start, says the temperature moved by more than ``stuck_change_k``.
@@ -77,9 +78,9 @@ def judge_reading(
         return OK
     # A jump that persists is believed: the last readings all spiked, and agree with this one.
     last = list(zip(recent.raw, recent.verdicts, strict=True))[-(rules.resync_slots - 1) :]
-    if len(last) == rules.resync_slots - 1 and all(
-        v == SPIKE and np.isfinite(r) and abs(r - y) <= rules.resync_k for r, v in last
-    ):
+    agree = all(v == SPIKE and np.isfinite(r) and abs(r - y) <= rules.resync_k for r, v in last)
+    alive = any(r != y for r, _ in last)  # a live sensor, not one failed to a constant
+    if len(last) == rules.resync_slots - 1 and agree and alive:
         return OK
     return SPIKE
 

@@ -119,7 +119,9 @@ class ControlService:
         try:
             if self.settings.clock == "sim":
                 await self.run_newest(house_id)
-            elif self._waiting.get(house_id) == newest_s:
+            elif self._waiting.get(house_id) == newest_s and await asyncio.to_thread(
+                self._has_reading, house_id, newest_s
+            ):
                 await self.step(house_id, newest_s)
         except Exception:
             self.failures += 1
@@ -165,7 +167,7 @@ class ControlService:
                 houses = await asyncio.to_thread(self._house_ids)
                 for house_id in houses:
                     self._waiting[house_id] = boundary
-                    if await asyncio.to_thread(self._has_sample, house_id, boundary):
+                    if await asyncio.to_thread(self._has_reading, house_id, boundary):
                         await self.step(house_id, boundary)
                 await asyncio.sleep(self.settings.grace_s)
                 for house_id, slot in list(self._waiting.items()):
@@ -183,9 +185,11 @@ class ControlService:
         with self.sessions() as db:
             return [h.id for h in repo.houses(db)]
 
-    def _has_sample(self, house_id: str, slot_s: int) -> bool:
+    def _has_reading(self, house_id: str, slot_s: int) -> bool:
+        """Wall clock: the slot's indoor reading is in (weather alone waits for the grace)."""
         with self.sessions() as db:
-            return bool(repo.samples_between(db, house_id, slot_s, slot_s + SLOT_S))
+            rows = repo.samples_between(db, house_id, slot_s, slot_s + SLOT_S)
+            return bool(rows and rows[0].t_in_c is not None)
 
     def _newest_pending(self, house_id: str) -> int | None:
         with self.sessions() as db:
@@ -247,6 +251,7 @@ class ControlService:
                     # Open loop for too long to plan on: the model's steady-state power instead.
                     power = fallback_power_w(params, float("nan"), inputs, house.q_max_w)
                     flags += [SENSOR_LIMIT, SAFE_COMMAND]
+                    plan_doc["q_heat_w"][0] = power
                 plan_doc["fallbacks"] = flags
                 status, solve_time = plan.status, plan.solve_time_s
                 command_w = power if house.mode == "mpc" else None
@@ -290,7 +295,8 @@ class ControlService:
 
     def _recent(self, db: Session, house: House, slot_s: int) -> Recent:
         """The slots before ``slot_s`` that the verdict on its reading looks at."""
-        n = max(self.rules.stuck_slots, self.rules.resync_slots) - 1
+        rules = self.rules
+        n = max(rules.stuck_slots, rules.resync_slots, rules.silent_limit_slots + 1) - 1
         start = slot_s - n * SLOT_S
         rows = repo.samples_between(db, house.id, start, slot_s)
         steps = repo.steps_between(db, house.id, start, slot_s)

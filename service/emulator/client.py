@@ -69,7 +69,8 @@ def run_external_house(
     stats_path: Path | None = None,
 ) -> dict[str, Any]:
     plant = EnergyPlusPlant(epw, start, start + timedelta(days=days - 1))
-    warmup_slots, thermostat, integral_kh = round(warmup_h * 4), PIController(), 0.0
+    thermostat = PIController(q_max_w=plant.spec.q_max_w)
+    warmup_slots, integral_kh = round(warmup_h * 4), 0.0
     radiator, heating = OnOffThermostat(), False
     schedule = ComfortSchedule()
     timeline: list[list[Any]] = []  # [source, slots] runs, in order

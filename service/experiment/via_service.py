@@ -16,7 +16,6 @@ report is written from them; :func:`agreement` compares the two.
 from __future__ import annotations
 
 import json
-import time
 from datetime import date
 from pathlib import Path
 from typing import Any
@@ -27,7 +26,7 @@ import numpy as np
 from service.core.comfort import ComfortSchedule
 from service.core.mpc import discomfort_kh
 from service.core.series import SLOT_S
-from service.demo import Chain
+from service.demo import Chain, wait_stored
 from service.io.timeseries import parse_time
 from service.schemas import from_s
 
@@ -82,10 +81,10 @@ def run_via_service(
         chain.wait_for(
             [f"house-{house}" for house in houses], timeout_s=300 + days * len(houses) * 30
         )
-        time.sleep(1.0)  # the last samples reach the database
         runs = {}
         for house, task in houses.items():
             stats = json.loads((work / f"{house}.json").read_text())
+            wait_stored(client, house, stats)
             runs[task["name"]] = _run_from_service(client, house, task["name"], stats, time_zone)
         return runs
     finally:

@@ -126,14 +126,23 @@ def test_a_spike_is_ignored_and_a_jump_that_persists_is_believed(client, looped)
         looped.slot()
     step, _, status = looped.slot(reading=lambda t: 45.0)
     assert step["reading"] == "spike" and step["t_in_c"] is None
-    assert abs(step["predicted_c"] - 45.0) > 10  # the state was not dragged along
     assert any("spike" in a for a in status["alarms"])
+    truth = looped.plant.x[0]
     step, _, status = looped.slot()
     assert step["reading"] == "ok" and status["alarms"] == []
+    assert abs(step["predicted_c"] - truth) < 1.0  # the state was not dragged towards 45 °C
     # A sensor moved to a warmer spot: +5 K from now on. Rejected three times, then believed.
     verdicts = [looped.slot(reading=lambda t: t + 5.0)[0]["reading"] for _ in range(5)]
     assert verdicts[:3] == ["spike"] * 3
     assert verdicts[3:] == ["ok", "ok"]
+
+
+def test_a_sensor_failed_to_a_constant_is_never_believed(client, looped):
+    for _ in range(8):
+        looped.slot()
+    verdicts = [looped.slot(reading=lambda t: 0.0)[0]["reading"] for _ in range(10)]
+    assert "ok" not in verdicts  # spikes, not resynchronised on, until it is stuck
+    assert verdicts[:7] == ["spike"] * 7
 
 
 def test_a_stuck_sensor_is_detected_and_kept_out_of_identification(client, looped, tmp_path):

@@ -16,6 +16,7 @@ import zenoh
 
 from service.bus.zenoh_bus import make_config
 from service.demo import Chain
+from service.io.timeseries import parse_time
 from service.schemas import from_s
 
 ZENOH = Path(__file__).parents[2] / "docker" / "zenoh"
@@ -81,7 +82,7 @@ def test_a_house_writes_and_hears_only_its_own_keys(deployment):
         assert len(stored(client, "demo")) == 1
 
         # Another house's keys: its readings and its commands are out of reach.
-        house.put("heatmpc/other/measurements", measurement("other"))
+        house.put("heatmpc/other/measurements", measurement("other", k=1))
         house.put("heatmpc/demo/command", json.dumps({"house": "demo", "spoofed": True}))
         body = {"samples": [json.loads(measurement("other"))["samples"][0]]}
         assert client.post("/api/v1/houses/other/samples", json=body).status_code == 200
@@ -89,7 +90,8 @@ def test_a_house_writes_and_hears_only_its_own_keys(deployment):
         time.sleep(1.0)
         assert others_commands.empty()  # ...but house demo did not hear it
         assert on_the_bus.empty()  # and its spoofed command went nowhere
-        assert len(stored(client, "other")) == 1  # only the sample that came by REST
+        # Only the sample that came by REST: none at the slot house demo wrote to.
+        assert [parse_time(s["time"]) for s in stored(client, "other")] == [START]
     finally:
         house.close()
         watcher.close()

@@ -74,11 +74,11 @@ def errors_in(chain: Chain, name: str) -> list[str]:
 
 
 def test_a_killed_gateway_leaves_the_radiators_thermostat_and_a_new_one_takes_over(chain):
-    client = run_house(chain, gateway_wait_s=2.0, slot_timeout_s=1.5)
+    client = run_house(chain, gateway_wait_s=1.0, slot_timeout_s=2.0)
     wait_for_steps(client, 20)
     chain.kill("gateway")
-    time.sleep(6.0)  # a few slots without a gateway, 1.5 s each
-    chain.start_gateway(HOUSE, "--wait-s", "2", "--idle-exit-s", "60")
+    time.sleep(6.0)  # a few slots without a gateway, 2 s each
+    chain.start_gateway(HOUSE, "--wait-s", "1", "--idle-exit-s", "60")
     chain.wait_for(["house"], timeout_s=240)
 
     runs = timeline(chain)

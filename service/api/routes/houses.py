@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, cast
 
 from fastapi import APIRouter, Query
 from sqlalchemy.orm import Session
@@ -16,15 +16,18 @@ from service.core.comfort import Override as CoreOverride
 from service.io.params_json import params_to_dict
 from service.schemas import (
     ComfortIn,
+    ErrorMode,
     HouseCreate,
     HouseOut,
     HouseUpdate,
+    Mode,
     OverrideIn,
     OverrideOut,
     PlanOut,
     QueryTime,
     StatusOut,
     StepOut,
+    Strategy,
     from_s,
     to_s,
 )
@@ -44,17 +47,19 @@ def house_or_404(db: Session, house_id: str) -> House:
 
 
 def house_out(house: House) -> HouseOut:
-    return HouseOut(
+    # The stored row as it is, unvalidated: a house stored under an earlier
+    # release's bounds must still be readable (and patchable to today's).
+    return HouseOut.model_construct(
         id=house.id,
         time_zone=house.time_zone,
         latitude_deg=house.latitude_deg,
         longitude_deg=house.longitude_deg,
         floor_area_m2=house.floor_area_m2,
         q_max_w=house.q_max_w,
-        mode=house.mode,
+        mode=cast(Mode, house.mode),
         manual_setpoint_c=house.manual_setpoint_c,
-        strategy=house.strategy,
-        error_mode=house.error_mode,
+        strategy=cast(Strategy, house.strategy),
+        error_mode=cast(ErrorMode, house.error_mode),
         error_window=house.error_window,
         error_threshold_k=house.error_threshold_k,
         active_version=house.active_version,
