@@ -143,6 +143,7 @@ def test_a_sensor_failed_to_a_constant_is_never_believed(client, looped):
     verdicts = [looped.slot(reading=lambda t: 0.0)[0]["reading"] for _ in range(10)]
     assert "ok" not in verdicts  # spikes, not resynchronised on, until it is stuck
     assert verdicts[:7] == ["spike"] * 7
+    assert verdicts[7:] == ["stuck"] * 3
 
 
 def test_a_stuck_sensor_is_detected_and_kept_out_of_identification(client, looped, tmp_path):
