@@ -73,11 +73,9 @@ def _samples(first: int, count: int) -> list[dict[str, Any]]:
 def _zenoh_peer(port: int) -> Any:
     import zenoh
 
-    config = zenoh.Config()
-    config.insert_json5("mode", '"peer"')
-    config.insert_json5("scouting/multicast/enabled", "false")
-    config.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
-    return zenoh.open(config)
+    from service.bus.zenoh_bus import make_config
+
+    return zenoh.open(make_config("peer", connect=[f"tcp/127.0.0.1:{port}"]))
 
 
 def bench_ingest(runs: int) -> Iterator[Record]:

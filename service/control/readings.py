@@ -52,9 +52,10 @@ class Recent:
     """What a verdict needs of the slots before this one, oldest first.
 
     ``raw`` are the readings as received (NaN where none), ``verdicts`` the
-    steps' verdicts (``None`` where no step ran), ``record`` the house's
-    record over the same slots (for the inputs) and ``x_start`` the state
-    predicted for its first slot, or ``None``.
+    steps' verdicts (``None`` where no step ran). Only when the last
+    ``stuck_slots − 1`` readings equal this one: ``record``, the house's
+    record over the same slots (for the inputs), and ``x_start``, the
+    filtered state at the first of those ``stuck_slots − 1`` slots.
     """
 
     raw: Sequence[float]

@@ -230,7 +230,7 @@ class ControlService:
             if sample and sample[0].t_in_c is not None:
                 raw = float(sample[0].t_in_c)
             x_pred = self._state_at(db, house, params, model, previous, slot_s, version)
-            recent = self._recent(db, house, slot_s)
+            recent = self._recent(db, house, slot_s, raw)
             reading = judge_reading(raw, x_pred, recent, model, self.rules)
             y = raw if reading == OK else float("nan")  # only a believed reading corrects
             x_filt, error = correct(x_pred, y, model)
@@ -293,8 +293,8 @@ class ControlService:
             plan_doc = {"schema_version": 1, "house": house_id, **plan_doc}
         return StepResult(house_id, slot_s, command, plan_doc, job_id)
 
-    def _recent(self, db: Session, house: House, slot_s: int) -> Recent:
-        """The slots before ``slot_s`` that the verdict on its reading looks at."""
+    def _recent(self, db: Session, house: House, slot_s: int, y: float) -> Recent:
+        """The slots before ``slot_s`` that the verdict on its reading ``y`` looks at."""
         rules = self.rules
         n = max(rules.stuck_slots, rules.resync_slots, rules.silent_limit_slots + 1) - 1
         start = slot_s - n * SLOT_S
@@ -307,12 +307,16 @@ class ControlService:
         verdicts: list[str | None] = [None] * n
         for step in steps:
             verdicts[(step.slot_s - start) // SLOT_S] = step.reading or OK
-        first = steps[0] if steps and steps[0].slot_s == start else None
+        # The open-loop run of the stuck rule, only when the readings are frozen at ``y``.
+        window = rules.stuck_slots - 1
+        origin_s = slot_s - window * SLOT_S
+        first = next((step for step in steps if step.slot_s == origin_s), None)
+        frozen = first is not None and bool(np.all(raw[-window:] == y))
         return Recent(
             raw=raw.tolist(),
             verdicts=verdicts,
-            record=series_from_rows(house, rows, steps, start, slot_s) if first else None,
-            x_start=(first.ti_filt_c, first.te_filt_c) if first else None,
+            record=series_from_rows(house, rows, steps, start, slot_s) if frozen else None,
+            x_start=(first.ti_filt_c, first.te_filt_c) if first and frozen else None,
         )
 
     def _state_at(

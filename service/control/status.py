@@ -16,11 +16,11 @@ from sqlalchemy.orm import Session
 
 from service.control.readings import MISSING, OK, SENSOR_LIMIT
 from service.core.horizon import HELD_LAST_VALUE, PERSISTENCE
+from service.core.series import SLOT_S
 from service.schemas import from_s
 from service.store import repo
 from service.store.models import ControlStep, House
 
-SLOT_S = 900
 LOOK_BACK_SLOTS = 96  # how far back "since" is looked for
 
 

@@ -7,6 +7,7 @@ import zenoh
 from fastapi.testclient import TestClient
 
 from service.api.app import create_app
+from service.bus.zenoh_bus import make_config
 from service.demo import free_port
 from service.schemas import from_s
 from service.settings import Settings
@@ -15,11 +16,7 @@ START = 1763856000
 
 
 def peer(connect: str) -> zenoh.Session:
-    config = zenoh.Config()
-    config.insert_json5("mode", '"peer"')
-    config.insert_json5("scouting/multicast/enabled", "false")
-    config.insert_json5("connect/endpoints", json.dumps([connect]))
-    return zenoh.open(config)
+    return zenoh.open(make_config("peer", connect=[connect]))
 
 
 @pytest.fixture
