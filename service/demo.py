@@ -18,6 +18,7 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from datetime import date, timedelta
 from pathlib import Path
 from typing import Any
@@ -114,18 +115,46 @@ class Chain(Processes):
         self.zenoh = ["--zenoh-mode", "client" if router else "peer", "--connect", self.endpoint]
 
     def start_router(self, *options: str) -> None:
+        """``heatmpc router`` on the chain's endpoint, once it accepts connections."""
         self.start("router", ["router", "--listen", self.endpoint, *options])
+        host, port = self.endpoint.removeprefix("tcp/").rsplit(":", 1)
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            self._alive("router")
+            try:
+                socket.create_connection((host, int(port)), timeout=1).close()
+                return
+            except OSError:
+                time.sleep(0.1)
+        raise RuntimeError(f"no router on {self.endpoint}: see {self.log('router')}")
 
-    def start_service(self, *options: str) -> httpx.Client:
-        """``heatmpc serve`` in sim clock, once healthy; a client with the write token."""
+    def _alive(self, name: str) -> None:
+        if self.children[name].poll() is not None:
+            raise RuntimeError(f"{name} stopped: see {self.log(name)}")
+
+    def start_service(self, *options: str, bus: bool = True) -> httpx.Client:
+        """``heatmpc serve`` in sim clock, once it answers (with ``bus``, connected); a client.
+
+        The client carries the write token.
+        """
         if self.router:
-            bus = ["--zenoh-mode", "client", "--zenoh-connect", self.endpoint]
+            zenoh = ["--zenoh-mode", "client", "--zenoh-connect", self.endpoint]
         else:
-            bus = ["--zenoh-listen", self.endpoint]
+            zenoh = ["--zenoh-listen", self.endpoint]
         database = f"sqlite:///{self.workdir / 'heatmpc.db'}"
         self.start(
             "service",
-            ["serve", "--clock", "sim", "--db", database, "--port", str(self.port), *bus, *options],
+            [
+                "serve",
+                "--clock",
+                "sim",
+                "--db",
+                database,
+                "--port",
+                str(self.port),
+                *zenoh,
+                *options,
+            ],
             env={"HEATMPC_API_TOKEN": self.token},
         )
         client = httpx.Client(
@@ -133,7 +162,7 @@ class Chain(Processes):
             headers={"Authorization": f"Bearer {self.token}"},
             timeout=120,
         )
-        wait_healthy(client)
+        wait_healthy(client, bus=bus, alive=lambda: self._alive("service"))
         return client
 
     def start_gateway(self, house: str, *options: str, name: str = "gateway") -> None:
@@ -228,16 +257,26 @@ def wait_stored(client: httpx.Client, house: str, stats: dict[str, Any]) -> None
     raise RuntimeError(f"the last sample of {house} did not reach the service")
 
 
-def wait_healthy(client: httpx.Client) -> None:
+def wait_healthy(
+    client: httpx.Client, *, bus: bool = False, alive: Callable[[], None] | None = None
+) -> None:
+    """Until ``/health`` answers (with ``bus``, with the Zenoh session open).
+
+    ``alive`` raises if the server's process has stopped, so a server that
+    could not start fails at once instead of at the deadline.
+    """
     deadline = time.monotonic() + 60
     while time.monotonic() < deadline:
+        if alive is not None:
+            alive()
         try:
-            if client.get("/health").status_code == 200:
+            response = client.get("/health")
+            if response.status_code == 200 and (not bus or response.json()["zenoh"]):
                 return
         except httpx.TransportError:
             pass
         time.sleep(0.2)
-    raise RuntimeError("heatmpc serve did not come up")
+    raise RuntimeError("heatmpc serve did not come up" + (" with its bus open" if bus else ""))
 
 
 def _kpis(client: httpx.Client, workdir: Path, days: int) -> dict[str, Any]:

@@ -62,12 +62,12 @@ def create_app(settings: Settings, *, start_services: bool = True) -> FastAPI:
             from service.bus.zenoh_bus import ZenohBus
 
             bus = ZenohBus(settings, sessions, control, asyncio.get_running_loop())
-            await asyncio.to_thread(bus.open)
+            await asyncio.to_thread(bus.try_open)
         app.state.bus = bus
         tasks.append(asyncio.create_task(jobs.run(), name="jobs"))
         app.state.tasks = tasks
         if bus is not None:
-            tasks.append(asyncio.create_task(bus.consume(), name="zenoh"))
+            tasks.append(asyncio.create_task(bus.run(), name="zenoh"))
         if settings.clock == "wall":
             tasks.append(asyncio.create_task(control.wall_clock(), name="wall-clock"))
         # Sim clock: slots whose samples arrived while the service was down.
@@ -76,7 +76,8 @@ def create_app(settings: Settings, *, start_services: bool = True) -> FastAPI:
                 ids = [h.id for h in repo.houses(db)]
             for house_id in ids:
                 await control.run_newest(house_id)
-        log.info("heatmpc serving (clock %s, zenoh %s)", settings.clock, bus is not None)
+        zenoh = "off" if bus is None else "open" if bus.is_open else "connecting"
+        log.info("heatmpc serving (clock %s, zenoh %s)", settings.clock, zenoh)
         try:
             yield
         finally:

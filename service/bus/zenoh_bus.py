@@ -98,6 +98,10 @@ def make_config(
     return config
 
 
+RETRY_FIRST_S = 0.5  # the back-off of a session that could not open
+RETRY_MAX_S = 15.0
+
+
 class ZenohBus:
     def __init__(
         self,
@@ -132,6 +136,32 @@ class ZenohBus:
         self._declared.append(
             self.session.declare_queryable(f"{self.prefix}/*/status", self._hand_on_query)
         )
+
+    def try_open(self) -> bool:
+        """Open the session; False, with a warning, while nothing answers at the endpoints.
+
+        A client reaches nothing before its router listens (a router starting
+        after the service, or restarting): the service serves REST meanwhile.
+        """
+        try:
+            self.open()
+        except zenoh.ZError as err:
+            log.warning("Zenoh not reachable yet (%s); retrying in the background", err)
+            return False
+        return True
+
+    async def run(self) -> None:
+        """Open the session if the first attempt failed (with back-off), then consume."""
+        delay = RETRY_FIRST_S
+        while not self.is_open:
+            await asyncio.sleep(delay)
+            delay = min(2 * delay, RETRY_MAX_S)
+            try:
+                await asyncio.to_thread(self.open)
+                log.info("Zenoh session open")
+            except zenoh.ZError as err:
+                log.debug("Zenoh still not reachable: %s", err)
+        await self.consume()
 
     def close(self) -> None:
         if self.session is not None:

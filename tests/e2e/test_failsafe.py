@@ -7,11 +7,14 @@ happened.
 """
 
 import json
+import queue
 import time
 
 import pytest
+import zenoh
 
-from service.demo import HOUSE, START, Chain, prepare_house
+from service.bus.zenoh_bus import make_config
+from service.demo import HOUSE, START, Chain, prepare_house, wait_healthy
 from service.io.timeseries import parse_time
 from tests.conftest import OSLO_EPW
 
@@ -139,3 +142,34 @@ def test_after_a_router_restart_every_side_reconnects_and_the_loop_goes_on(chain
     slots = run_steps(chain, client)
     assert len(slots) == len(set(slots))
     assert errors_in(chain, "service") == []
+
+
+def test_a_service_started_before_its_router_serves_rest_and_connects_when_it_listens(tmp_path):
+    chain = Chain(tmp_path, router=True)
+    try:
+        client = chain.start_service(bus=False)
+        health = client.get("/health").json()
+        assert (health["status"], health["zenoh"]) == ("degraded", False)
+        assert client.post("/api/v1/houses", json={"id": HOUSE}).status_code == 201
+
+        chain.start_router()
+        wait_healthy(client, bus=True)
+        assert client.get("/health").json()["status"] == "ok"
+        house = zenoh.open(make_config("client", connect=[chain.endpoint]))
+        try:
+            commands: queue.Queue = queue.Queue()
+            house.declare_subscriber(
+                f"heatmpc/{HOUSE}/command", lambda s: commands.put(json.loads(s.payload.to_bytes()))
+            )
+            time.sleep(1.0)
+            row = {"time": "2025-11-01T00:00:00Z", "t_in_c": 20.5, "t_out_c": 1.0}
+            house.put(
+                f"heatmpc/{HOUSE}/measurements",
+                json.dumps({"schema_version": 1, "house": HOUSE, "samples": [row]}),
+            )
+            assert commands.get(timeout=15)["house"] == HOUSE
+        finally:
+            house.close()
+        assert errors_in(chain, "service") == []
+    finally:
+        chain.stop()
