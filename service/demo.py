@@ -135,8 +135,10 @@ class Chain(Processes):
     def start_service(self, *options: str, bus: bool = True) -> httpx.Client:
         """``heatmpc serve`` in sim clock, once it answers (with ``bus``, connected); a client.
 
-        The client carries the write token.
+        The client carries the write token. A service started with
+        ``--no-zenoh`` is waited for without its bus.
         """
+        bus = bus and "--no-zenoh" not in options
         if self.router:
             zenoh = ["--zenoh-mode", "client", "--zenoh-connect", self.endpoint]
         else:

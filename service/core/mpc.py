@@ -26,15 +26,19 @@ keeps the KKT system quasi-definite; the scaled problem also solved with it
 off, so nothing hangs on its exact value. Tolerances are Clarabel's default
 1e-8, so that "least violation" is not blurred by the solver's own slack.
 
-The problem is built once per model version with cvxpy Parameters for
-``x0``, the disturbance term and the band (DPP, so cvxpy canonicalises once)
-and re-solved each step. Solver outcomes are values: a failed or timed-out
+The problem is compiled by cvxpy once per horizon, for every house, with
+cvxpy Parameters for all that differs between houses and steps: the model,
+``Qmax``, the state, the disturbance term and the band (DPP, see
+:class:`QPTemplate`). A model version only fills numbers into that form,
+and a step re-solves it. Solver outcomes are values: a failed or timed-out
 solve returns a plan whose status says so and whose command is the safe
 fallback of :func:`fallback_power_w`.
 """
 
 from __future__ import annotations
 
+import functools
+import threading
 import time
 from dataclasses import dataclass
 from typing import Any, Final
@@ -48,6 +52,7 @@ from service.core.lsim import lsim2
 from service.core.model import Params3R2C
 
 FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
 
 PAPER_L_W: Final = 1e8
 """The paper's discomfort penalty, on heating in watts and slack in kelvin."""
@@ -144,110 +149,212 @@ def fallback_power_w(
     return float(np.clip(need_kw * 1000.0, 0.0, q_max_w))
 
 
-class CompiledQP:
-    """A DPP problem whose parameters enter only the constraints' right-hand side.
+@dataclass(frozen=True, slots=True)
+class _Affine:
+    """``y = y0``, plus ``coef · v[entry]`` on ``rows``: each entry of y follows one of v."""
 
-    cvxpy compiles the problem to Clarabel's standard form ``(P, c, A, b)``
-    once; since the parameters here move only ``b``, each re-solve needs no
-    more than ``b`` itself, which this class computes from the parameter
-    values by the affine map it reads off cvxpy's own compilation, and hands
-    to the same Clarabel solver object through ``update(b=…)``. That skips
-    cvxpy's per-solve rebuilding of the constant ``P`` and ``A`` (most of its
-    overhead on a problem this size).
+    y0: FloatArray
+    rows: IntArray
+    entry: IntArray
+    coef: FloatArray
 
-    The map is found by probing ``get_problem_data`` with the parameters at
-    zero, at ``i + 1`` and at ``(i + 1)²`` (entry ``i``): each row of ``b``
-    must depend on at most one parameter entry, linearly. A fourth, random
-    probe checks the map, and a solve of the ``typical`` instance against
-    ``problem.solve()`` checks the whole path; if any check fails,
-    :attr:`ready` is false and the caller solves through cvxpy.
+    def __call__(self, v: FloatArray) -> FloatArray:
+        y = self.y0.copy()
+        y[self.rows] += self.coef * v[self.entry]
+        return y
+
+    def fixing(self, head: FloatArray) -> _Affine:
+        """The map of the entries after ``head``, with the first ``len(head)`` fixed to it."""
+        k = len(head)
+        fixed = self.entry < k
+        y0 = self.y0.copy()
+        y0[self.rows[fixed]] += self.coef[fixed] * head[self.entry[fixed]]
+        keep = ~fixed
+        return _Affine(y0, self.rows[keep], self.entry[keep] - k, self.coef[keep])
+
+    @staticmethod
+    def probed(y1: FloatArray, y2: FloatArray, y3: FloatArray, size: int) -> _Affine | None:
+        """The map from ``y`` at ``v = e, e², e³`` (``e = 2, 3, …``); None if ``y`` is not such.
+
+        With ``y = y0 + coef·v[i]``: ``y(e²) − y(e) = coef (e² − e)`` and
+        ``y(e³) − y(e²) = e · (y(e²) − y(e))``, which names ``i``.
+        """
+        d1, d2 = y2 - y1, y3 - y2
+        rows = np.flatnonzero(d1 != 0.0)
+        e = np.rint(d2[rows] / d1[rows])
+        entry = e.astype(np.int64) - 2
+        if np.any(entry < 0) or np.any(entry >= size):
+            return None
+        coef = d1[rows] / (e * e - e)
+        y0 = y1.copy()
+        y0[rows] -= coef * e
+        return _Affine(y0, rows, entry, coef)
+
+
+class QPTemplate:
+    """The MPC's problem for one horizon, compiled by cvxpy once and shared by every house.
+
+    Everything that differs between houses or steps is a cvxpy Parameter:
+    the model (``F``, ``G_h``), ``Qmax``, the objective's scale, the state,
+    the disturbances and the band. In Clarabel's standard form ``min ½ zᵀPz +
+    cᵀz  s.t.  Az + s = b, s ∈ K`` the sparsity is then fixed and each stored
+    entry of ``P``, ``c``, ``A`` and ``b`` is affine in at most one parameter
+    entry. That map is read off cvxpy's own compilation (``get_problem_data``
+    at three probes), checked against a fourth, random one, and the whole path
+    against ``problem.solve()`` on a typical house; if a check fails,
+    :attr:`ready` is false and every solve goes through cvxpy.
+
+    A house's QP (:meth:`instance`) is then a few vector operations instead
+    of a cvxpy compilation of its own (30–50 ms a house: a thousand houses'
+    first slot could not afford it), and a step hands Clarabel only ``b``.
     """
 
-    def __init__(
-        self,
-        problem: cp.Problem,
-        parameters: list[cp.Parameter],
-        variable: cp.Variable,
-        settings: dict[str, Any],
-        typical: FloatArray,
-    ):
-        self.problem = problem
-        self.parameters = parameters
-        self.variable = variable
-        self.size = sum(int(p.size) for p in parameters)
-        self._settings = settings
-        self._solver: Any = None
+    def __init__(self, horizon: int, dt_h: float, weight: float):
+        n = horizon
+        self.F = cp.Parameter((2, 2), name="F")
+        self.G_heat = cp.Parameter(2, name="G_heat")
+        self.q_max_kw = cp.Parameter(nonneg=True, name="q_max_kw")
+        self.scale = cp.Parameter(nonneg=True, name="scale")
+        self.x0 = cp.Parameter(2, name="x0")
+        self.disturbance = cp.Parameter((n, 2), name="disturbance")
+        self.low = cp.Parameter(n, name="t_low_c")
+        self.high = cp.Parameter(n, name="t_up_c")
+        self.q = cp.Variable(n, name="q_heat_kw")
+        x = cp.Variable((n + 1, 2), name="x")
+        # One slack per slot serves both limits: the band is never inverted,
+        # so at most one of the paper's ε1, ε2 is non-zero and Σ ε² is the same.
+        slack = cp.Variable(n, nonneg=True, name="slack")
+        ti = x[1:, 0]
+        constraints = [
+            x[0] == self.x0,
+            x[1:] == x[:-1] @ self.F.T + cp.outer(self.q, self.G_heat) + self.disturbance,
+            self.q >= 0.0,
+            self.q <= self.q_max_kw,
+            ti >= self.low - SLACK_UNIT_K * slack,
+            ti <= self.high + SLACK_UNIT_K * slack,
+        ]
+        energy = dt_h * cp.sum(self.q) + weight * SLACK_UNIT_K**2 * cp.sum_squares(slack)
+        self.problem = cp.Problem(cp.Minimize(self.scale * energy), constraints)
+        self.house_parameters = [self.F, self.G_heat, self.q_max_kw, self.scale]
+        self.step_parameters = [self.x0, self.disturbance, self.low, self.high]
+        self.house_size = sum(int(p.size) for p in self.house_parameters)
+        self.size = self.house_size + sum(int(p.size) for p in self.step_parameters)
+        self.lock = threading.Lock()  # the cvxpy problem is one object for every house
         self.ready = False
         try:
-            self._compile(typical)
+            self._compile()
         except (cp.error.SolverError, ValueError, KeyError):
             self.ready = False
 
-    def _set(self, values: FloatArray) -> None:
+    def set(self, values: FloatArray) -> None:
+        """Every parameter from one flat vector: the house's, then the step's."""
         offset = 0
-        for p in self.parameters:
+        for p in (*self.house_parameters, *self.step_parameters):
             p.value = values[offset : offset + p.size].reshape(p.shape)
             offset += p.size
 
     def _data(self, values: FloatArray) -> dict[str, Any]:
-        self._set(values)
+        self.set(values)
         data: dict[str, Any] = self.problem.get_problem_data(cp.CLARABEL)[0]
         return data
 
-    def _compile(self, typical: FloatArray) -> None:
-        import scipy.sparse as sp
+    def _compile(self) -> None:
         from cvxpy.reductions.solvers.conic_solvers.clarabel_conif import dims_to_solver_cones
 
-        index = np.arange(1.0, self.size + 1.0)
-        base = self._data(np.zeros(self.size))
-        b0 = np.array(base["b"], dtype=float)
-        d1 = self._data(index)["b"] - b0
-        d2 = self._data(index**2)["b"] - b0
-        rows = np.flatnonzero(np.abs(d1) > 0)
-        entry = np.rint(d2[rows] / d1[rows]).astype(int) - 1
-        if np.any(entry < 0) or np.any(entry >= self.size):
+        e = np.arange(2.0, self.size + 2.0)
+        probes = [self._data(e**k) for k in (1, 2, 3)]
+        check_values = np.random.default_rng(0).uniform(1.0, 30.0, self.size)
+        check = self._data(check_values)
+        self.patterns: dict[str, Any] = {}
+        self.maps: dict[str, _Affine] = {}
+        for name in ("P", "c", "A", "b"):
+            stored = [_stored(d, name) for d in (*probes, check)]
+            pattern = stored[0][0]
+            if pattern is not None and not all(_same_sparsity(m, pattern) for m, _ in stored):
+                return
+            values = [v for _, v in stored]
+            found = _Affine.probed(values[0], values[1], values[2], self.size)
+            if found is None:
+                return
+            if not np.allclose(found(check_values), values[3], rtol=1e-12, atol=1e-9):
+                return
+            self.patterns[name], self.maps[name] = pattern, found
+        self.cones = dims_to_solver_cones(probes[0]["dims"])
+        self.columns = np.flatnonzero(probes[0]["c"])  # the heating's place in z
+        if self.columns.size != self.q.size:
             return
-        coef = d1[rows] / (entry + 1)
-        probe = np.random.default_rng(0).normal(20.0, 5.0, self.size)
-        check = self._data(probe)
-        expected = b0.copy()
-        expected[rows] += coef * probe[entry]
-        if not np.allclose(check["b"], expected, rtol=1e-12, atol=1e-9):
-            return
-        if (check["A"] != base["A"]).nnz or (check["P"] != base["P"]).nnz:
-            return
-        columns = np.flatnonzero(base["c"])
-        if columns.size != self.variable.size:
-            return
-        self.b0, self.rows, self.entry, self.coef = b0, rows, entry, coef
-        self.columns = columns
-        self.P = sp.triu(base["P"]).tocsc()
-        self.c = np.array(base["c"], dtype=float)
-        self.A = sp.csc_matrix(base["A"])
-        self.cones = dims_to_solver_cones(base["dims"])
-        # The check must not depend on a time limit the caller chose.
-        limited = self._settings
-        self._settings = {**limited, "time_limit": float("inf")}
-        try:
-            ours, status = self.solve(typical)
-            self._set(typical)
-            self.problem.solve(solver=cp.CLARABEL, **self._settings)
-        finally:
-            self._settings = limited
-            self._solver = None
-        reference = self.variable.value
+        # The whole path, against cvxpy's own solve of a typical house.
+        typical_house = np.array([0.95, 0.03, 0.01, 0.98, 0.05, 0.002, 3.0, 0.01])
+        n = self.q.size
+        typical_step = np.concatenate(
+            [[20.0, 15.0], np.full(2 * n, -0.02), np.full(n, 20.0), np.full(n, 24.0)]
+        )
+        settings = {"static_regularization_constant": 1e-8, "max_iter": 100}
+        ours, status = self.instance(typical_house, settings).solve(typical_step)
+        self.set(np.concatenate([typical_house, typical_step]))
+        self.problem.solve(solver=cp.CLARABEL, **settings)
+        reference = self.q.value
         self.ready = (
             status == OPTIMAL
             and reference is not None
             and bool(np.allclose(ours, np.ravel(reference), rtol=1e-6, atol=1e-6))
         )
 
+    def instance(self, house: FloatArray, settings: dict[str, Any]) -> CompiledQP:
+        """The QP of one house: ``house`` is ``F`` (row by row), ``G_h``, ``Qmax``, the scale."""
+        fixed = {name: m.fixing(house) for name, m in self.maps.items()}
+        step = np.zeros(self.size - self.house_size)
+        P = self.patterns["P"].copy()
+        P.data = fixed["P"](step)
+        A = self.patterns["A"].copy()
+        A.data = fixed["A"](step)
+        return CompiledQP(P, fixed["c"](step), A, fixed["b"], self.cones, self.columns, settings)
+
+
+def _stored(data: dict[str, Any], name: str) -> tuple[Any, FloatArray]:
+    """The sparse ``P`` (upper triangle, as Clarabel takes it) or ``A`` and its stored values;
+    for the vectors ``c`` and ``b``, None and the vector."""
+    import scipy.sparse as sp
+
+    if name in ("c", "b"):
+        return None, np.asarray(data[name], dtype=float)
+    matrix = sp.triu(data[name]).tocsc() if name == "P" else sp.csc_matrix(data[name])
+    return matrix, np.asarray(matrix.data, dtype=float)
+
+
+def _same_sparsity(a: Any, b: Any) -> bool:
+    return bool(np.array_equal(a.indices, b.indices) and np.array_equal(a.indptr, b.indptr))
+
+
+@functools.lru_cache(maxsize=8)
+def qp_template(horizon: int, dt_h: float, weight: float) -> QPTemplate:
+    """The shared :class:`QPTemplate` of a horizon (compiled on first use, ~0.1 s)."""
+    return QPTemplate(horizon, dt_h, weight)
+
+
+class CompiledQP:
+    """One house's QP in Clarabel's form; a step only moves ``b`` (the state, forecast, band)."""
+
+    def __init__(
+        self,
+        P: Any,
+        c: FloatArray,
+        A: Any,
+        b: _Affine,
+        cones: list[Any],
+        columns: IntArray,
+        settings: dict[str, Any],
+    ):
+        self.P, self.c, self.A, self.b = P, c, A, b
+        self.cones, self.columns = cones, columns
+        self._settings = settings
+        self._solver: Any = None
+
     def solve(self, values: FloatArray) -> tuple[FloatArray, str]:
-        """The variable's optimal value for the parameter values (flat), and the status."""
+        """The heating (kW) for the step's parameter values (flat), and the status."""
         import clarabel
 
-        b = self.b0.copy()
-        b[self.rows] += self.coef * values[self.entry]
+        b = self.b(values)
         if self._solver is None:
             settings = clarabel.DefaultSettings()
             settings.verbose = False
@@ -267,7 +374,7 @@ class CompiledQP:
 
 
 class MPC:
-    """The paper's MPC for one parameter version: build once, :meth:`solve` each step."""
+    """The paper's MPC for one parameter version: the shared form filled in, solved each step."""
 
     def __init__(
         self,
@@ -283,30 +390,10 @@ class MPC:
         self.F = model.F
         self.G_heat = model.G[:, 1]
         self.G_dist = model.G[:, [0, 2, 3]]
-        n = s.horizon
         q_max_kw = s.q_max_w / 1000.0
-        scale = 1.0 / (q_max_kw * s.dt_h * n)
-        self.x0 = cp.Parameter(2, name="x0")
-        self.disturbance = cp.Parameter((n, 2), name="disturbance")
-        self.low = cp.Parameter(n, name="t_low_c")
-        self.high = cp.Parameter(n, name="t_up_c")
-        self.q = cp.Variable(n, name="q_heat_kw")
-        self.x = cp.Variable((n + 1, 2), name="x")
-        # One slack per slot serves both limits: the band is never inverted,
-        # so at most one of the paper's ε1, ε2 is non-zero and Σ ε² is the same.
-        self.slack = cp.Variable(n, nonneg=True, name="slack")
-        ti = self.x[1:, 0]
-        constraints = [
-            self.x[0] == self.x0,
-            self.x[1:] == self.x[:-1] @ self.F.T + cp.outer(self.q, self.G_heat) + self.disturbance,
-            self.q >= 0.0,
-            self.q <= q_max_kw,
-            ti >= self.low - SLACK_UNIT_K * self.slack,
-            ti <= self.high + SLACK_UNIT_K * self.slack,
-        ]
-        weight = s.comfort_weight * SLACK_UNIT_K**2
-        objective = scale * (s.dt_h * cp.sum(self.q) + weight * cp.sum_squares(self.slack))
-        self.problem = cp.Problem(cp.Minimize(objective), constraints)
+        scale = 1.0 / (q_max_kw * s.dt_h * s.horizon)
+        self.house = np.concatenate([self.F.ravel(), self.G_heat, [q_max_kw, scale]])
+        self.template = qp_template(s.horizon, s.dt_h, s.comfort_weight)
         self._solver_options: dict[str, Any] = {
             "tol_gap_abs": s.tolerance,
             "tol_gap_rel": s.tolerance,
@@ -315,15 +402,16 @@ class MPC:
             "static_regularization_constant": 1e-8,
             "max_iter": 100,
         }
-        self.compiled = CompiledQP(
-            self.problem,
-            [self.x0, self.disturbance, self.low, self.high],
-            self.q,
-            self._solver_options,
-            typical=np.concatenate(
-                [[20.0, 15.0], np.zeros(2 * n), np.full(n, 20.0), np.full(n, 24.0)]
-            ),
+        self.compiled = (
+            self.template.instance(self.house, self._solver_options)
+            if self.template.ready
+            else None
         )
+
+    @property
+    def problem(self) -> cp.Problem:
+        """The cvxpy problem (shared by every house with this horizon)."""
+        return self.template.problem
 
     def solve(self, x0: FloatArray, inputs: HorizonInputs, *, via_cvxpy: bool = False) -> Plan:
         """Plan from the filtered state ``x0`` over ``inputs``; never raises on solver trouble.
@@ -339,7 +427,7 @@ class MPC:
         disturbance = inputs.disturbances() @ self.G_dist.T
         q_kw: FloatArray | None = None
         try:
-            if self.compiled.ready and not via_cvxpy:
+            if self.compiled is not None and not via_cvxpy:
                 values = np.concatenate([x0, disturbance.ravel(), inputs.t_low_c, inputs.t_up_c])
                 q_kw, status = self.compiled.solve(values)
             else:
@@ -374,17 +462,17 @@ class MPC:
     def _solve_cvxpy(
         self, x0: FloatArray, disturbance: FloatArray, inputs: HorizonInputs
     ) -> tuple[FloatArray | None, str]:
-        self.x0.value = x0
-        self.disturbance.value = disturbance
-        self.low.value = inputs.t_low_c
-        self.high.value = inputs.t_up_c
-        self.problem.solve(solver=cp.CLARABEL, **self._solver_options)
-        status = {
-            cp.OPTIMAL: OPTIMAL,
-            cp.OPTIMAL_INACCURATE: INACCURATE,
-            cp.USER_LIMIT: TIME_LIMIT,
-        }.get(self.problem.status, FAILED)
-        value = self.q.value
+        template = self.template
+        step = [x0, disturbance.ravel(), inputs.t_low_c, inputs.t_up_c]
+        with template.lock:
+            template.set(np.concatenate([self.house, *step]))
+            template.problem.solve(solver=cp.CLARABEL, **self._solver_options)
+            status = {
+                cp.OPTIMAL: OPTIMAL,
+                cp.OPTIMAL_INACCURATE: INACCURATE,
+                cp.USER_LIMIT: TIME_LIMIT,
+            }.get(template.problem.status, FAILED)
+            value = template.q.value
         return (None if value is None else np.asarray(value, dtype=float)), status
 
     def predict(self, x0: FloatArray, q_heat_w: FloatArray, inputs: HorizonInputs) -> FloatArray:
