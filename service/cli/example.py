@@ -9,7 +9,6 @@ from typing import Any
 from service.cli.common import EXIT_OK, CommandError, write_atomically
 from service.io.params_json import write_params
 from service.io.timeseries import write_series_csv
-from service.sim.rc_plant import EXAMPLE_HOUSE, example_series
 
 
 def register(sub: Any) -> None:
@@ -29,6 +28,8 @@ def register(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from service.sim.rc_plant import EXAMPLE_HOUSE, example_series
+
     if not 2 <= args.days <= 366:
         raise CommandError(f"--days: choose between 2 and 366, got {args.days:g}")
     series = example_series(args.days, args.seed)

@@ -14,7 +14,6 @@ from service.core.comfort import ComfortSchedule
 from service.core.horizon import build_inputs
 from service.core.identify import estimate_te0
 from service.core.kalman import SeriesFilter, correct
-from service.core.mpc import MPC, MPCSettings
 from service.core.series import SLOT_S
 from service.io.params_json import ParamsFileError, read_params
 from service.io.timeseries import (
@@ -48,6 +47,8 @@ def register(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from service.core.mpc import MPC, MPCSettings  # here: cvxpy takes seconds to import
+
     try:
         params, _ = read_params(args.params)
     except (OSError, ParamsFileError) as err:

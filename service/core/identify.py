@@ -44,7 +44,6 @@ from typing import Final, Literal
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.optimize import least_squares, minimize_scalar
 
 from service.core.kalman import SeriesFilter, filtered_states
 from service.core.lsim import lsim2
@@ -374,6 +373,8 @@ def identify(
         e = errors.errors_batch(unknowns.thetas(box.decode(points)), objective)
         return np.asarray(((e[1:] - e[0]) / step[:, None]).T)
 
+    from scipy.optimize import least_squares  # here: importing scipy.optimize takes a while
+
     polish = least_squares(
         residuals, swarm.z, jac=jacobian, bounds=(0.0, 1.0), method="trf", x_scale=1.0
     )
@@ -449,6 +450,8 @@ def estimate_te0(params: Params3R2C, series: Series) -> float:
     def one_step(te0: float) -> float:
         theta[9] = te0
         return errors.rmse(theta, "one_step")
+
+    from scipy.optimize import minimize_scalar
 
     return float(minimize_scalar(one_step, bounds=(low, high), method="bounded").x)
 

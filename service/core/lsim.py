@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.signal import lfilter
 
 FloatArray = NDArray[np.float64]
 
@@ -24,6 +23,8 @@ def lsim2(A: FloatArray, B: FloatArray, x0: FloatArray, v: FloatArray) -> FloatA
 
     ``A`` (2, 2), ``B`` (2, m), ``x0`` (2,), ``v`` (N, m).
     """
+    from scipy.signal import lfilter  # here: scipy.signal takes seconds to import
+
     if A.shape != (2, 2) or B.ndim != 2 or B.shape[0] != 2:
         raise ValueError(f"lsim2 needs A (2, 2) and B (2, m), got {A.shape} and {B.shape}")
     if v.ndim != 2 or v.shape[1] != B.shape[1]:
