@@ -135,10 +135,8 @@ class Chain(Processes):
     def start_service(self, *options: str, bus: bool = True) -> httpx.Client:
         """``heatmpc serve`` in sim clock, once it answers (with ``bus``, connected); a client.
 
-        The client carries the write token. A service started with
-        ``--no-zenoh`` is waited for without its bus.
+        The client carries the write token.
         """
-        bus = bus and "--no-zenoh" not in options
         if self.router:
             zenoh = ["--zenoh-mode", "client", "--zenoh-connect", self.endpoint]
         else:
@@ -260,9 +258,9 @@ def wait_stored(client: httpx.Client, house: str, stats: dict[str, Any]) -> None
 
 
 def wait_healthy(
-    client: httpx.Client, *, bus: bool = False, alive: Callable[[], None] | None = None
+    client: httpx.Client, *, bus: bool = True, alive: Callable[[], None] | None = None
 ) -> None:
-    """Until ``/health`` answers (with ``bus``, with the Zenoh session open).
+    """Until ``/health`` answers and (with ``bus``) the Zenoh session is open, or Zenoh off.
 
     ``alive`` raises if the server's process has stopped, so a server that
     could not start fails at once instead of at the deadline.
@@ -273,7 +271,7 @@ def wait_healthy(
             alive()
         try:
             response = client.get("/health")
-            if response.status_code == 200 and (not bus or response.json()["zenoh"]):
+            if response.status_code == 200 and (not bus or response.json()["zenoh"] is not False):
                 return
         except httpx.TransportError:
             pass

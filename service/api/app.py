@@ -130,6 +130,8 @@ def create_app(settings: Settings, *, start_services: bool = True) -> FastAPI:
             alarms.append(f"{control.failures} control step(s) failed")
         bus = request.app.state.bus
         zenoh = None if bus is None else bus.is_open
+        if zenoh is False:
+            alarms.append("the Zenoh session is not open: connecting")
         healthy = database and not alarms and zenoh is not False
         return HealthOut(
             status="ok" if healthy else "degraded",

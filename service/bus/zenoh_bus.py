@@ -16,6 +16,7 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
+import threading
 from collections import Counter
 from pathlib import Path
 from typing import Any
@@ -27,6 +28,7 @@ from sqlalchemy.orm import Session, sessionmaker
 from service.control.ingest import store_forecast, store_samples
 from service.control.service import ControlService, StepResult
 from service.control.status import house_status
+from service.io.timeseries import format_time
 from service.schemas import ForecastMessage, MeasurementMessage
 from service.settings import Settings
 from service.store.models import House
@@ -122,29 +124,47 @@ class ZenohBus:
         self._declared: list[Any] = []
         self._steps: set[asyncio.Task[None]] = set()
         self._waiting: dict[str, int] = {}  # house → newest slot, for a step not yet started
+        self._state = threading.Lock()  # the session, against a close during an open
+        self._closing = False
+        self.unpublished = 0  # steps taken while the session was not open
 
     @property
     def is_open(self) -> bool:
         return self.session is not None and not self.session.is_closed()
 
-    def open(self) -> None:
-        self.session = zenoh.open(zenoh_config(self.settings))
-        for kind in ("measurements", "forecast"):
-            self._declared.append(
-                self.session.declare_subscriber(f"{self.prefix}/*/{kind}", self._handler(kind))
-            )
-        self._declared.append(
-            self.session.declare_queryable(f"{self.prefix}/*/status", self._hand_on_query)
-        )
+    def open(self, config: zenoh.Config | None = None) -> None:
+        """Open the session and declare its subscribers; all or nothing.
+
+        Runs in a worker thread, so a close that came meanwhile closes the
+        session this opened instead of leaving it behind.
+        """
+        session = zenoh.open(config if config is not None else zenoh_config(self.settings))
+        try:
+            declared: list[Any] = [
+                session.declare_subscriber(f"{self.prefix}/*/{kind}", self._handler(kind))
+                for kind in ("measurements", "forecast")
+            ]
+            status = session.declare_queryable(f"{self.prefix}/*/status", self._hand_on_query)
+            declared.append(status)
+        except BaseException:
+            session.close()  # type: ignore[no-untyped-call]
+            raise
+        with self._state:
+            if not self._closing:
+                self.session, self._declared = session, declared
+                return
+        session.close()  # type: ignore[no-untyped-call]
 
     def try_open(self) -> bool:
         """Open the session; False, with a warning, while nothing answers at the endpoints.
 
         A client reaches nothing before its router listens (a router starting
         after the service, or restarting): the service serves REST meanwhile.
+        A configuration that cannot be read raises: it will not get better.
         """
+        config = zenoh_config(self.settings)
         try:
-            self.open()
+            self.open(config)
         except zenoh.ZError as err:
             log.warning("Zenoh not reachable yet (%s); retrying in the background", err)
             return False
@@ -160,13 +180,17 @@ class ZenohBus:
                 await asyncio.to_thread(self.open)
                 log.info("Zenoh session open")
             except zenoh.ZError as err:
-                log.debug("Zenoh still not reachable: %s", err)
+                # Said at each attempt once the back-off is at its longest.
+                level = logging.WARNING if delay >= RETRY_MAX_S else logging.DEBUG
+                log.log(level, "Zenoh still not reachable (%s); next attempt in %.1f s", err, delay)
         await self.consume()
 
     def close(self) -> None:
-        if self.session is not None:
-            self.session.close()  # type: ignore[no-untyped-call]
-            self.session = None
+        with self._state:
+            self._closing = True
+            session, self.session = self.session, None
+        if session is not None:
+            session.close()  # type: ignore[no-untyped-call]
 
     def _handler(self, kind: str) -> Any:
         def hand_on(sample: zenoh.Sample) -> None:
@@ -291,6 +315,15 @@ class ZenohBus:
 
     def publish_step(self, result: StepResult) -> None:
         if self.session is None:
+            self.unpublished += 1
+            log.log(
+                logging.WARNING if self.unpublished == 1 else logging.DEBUG,
+                "house %s, slot %s: stepped while the Zenoh session is not open (%d so far); "
+                "its command is stored, not published",
+                result.house_id,
+                format_time(result.slot_s),
+                self.unpublished,
+            )
             return
         base = f"{self.prefix}/{result.house_id}"
         # A command is never dropped for congestion: the publisher waits instead.

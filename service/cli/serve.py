@@ -67,6 +67,15 @@ def run_serve(args: argparse.Namespace) -> int:
     from service.api.app import create_app
 
     settings = _settings(args)
+    if settings.zenoh_enabled:
+        import zenoh
+
+        from service.bus.zenoh_bus import zenoh_config
+
+        try:  # a bad configuration would not get better with retries: refuse it now
+            zenoh_config(settings)
+        except zenoh.ZError as err:
+            raise CommandError(f"the Zenoh configuration: {err}") from err
     uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level="info")
     return EXIT_OK
 

@@ -26,7 +26,8 @@ keeps the KKT system quasi-definite; the scaled problem also solved with it
 off, so nothing hangs on its exact value. Tolerances are Clarabel's default
 1e-8, so that "least violation" is not blurred by the solver's own slack.
 
-The problem is compiled by cvxpy once per horizon, for every house, with
+The problem is compiled by cvxpy once for every house (once per horizon,
+slot length and comfort weight), with
 cvxpy Parameters for all that differs between houses and steps: the model,
 ``Qmax``, the state, the disturbance term and the band (DPP, see
 :class:`QPTemplate`). A model version only fills numbers into that form,
@@ -37,7 +38,7 @@ fallback of :func:`fallback_power_w`.
 
 from __future__ import annotations
 
-import functools
+import logging
 import threading
 import time
 from dataclasses import dataclass
@@ -50,6 +51,8 @@ from numpy.typing import NDArray
 from service.core.horizon import HorizonInputs
 from service.core.lsim import lsim2
 from service.core.model import Params3R2C
+
+log = logging.getLogger(__name__)
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -192,7 +195,7 @@ class _Affine:
 
 
 class QPTemplate:
-    """The MPC's problem for one horizon, compiled by cvxpy once and shared by every house.
+    """The MPC's problem for one horizon, slot and weight, compiled once, shared by every house.
 
     Everything that differs between houses or steps is a cvxpy Parameter:
     the model (``F``, ``G_h``), ``Qmax``, the objective's scale, the state,
@@ -205,7 +208,7 @@ class QPTemplate:
     :attr:`ready` is false and every solve goes through cvxpy.
 
     A house's QP (:meth:`instance`) is then a few vector operations instead
-    of a cvxpy compilation of its own (30–50 ms a house: a thousand houses'
+    of a cvxpy compilation of its own (25–50 ms a house: a thousand houses'
     first slot could not afford it), and a step hands Clarabel only ``b``.
     """
 
@@ -240,11 +243,13 @@ class QPTemplate:
         self.house_size = sum(int(p.size) for p in self.house_parameters)
         self.size = self.house_size + sum(int(p.size) for p in self.step_parameters)
         self.lock = threading.Lock()  # the cvxpy problem is one object for every house
-        self.ready = False
         try:
-            self._compile()
-        except (cp.error.SolverError, ValueError, KeyError):
-            self.ready = False
+            failed = self._compile()
+        except Exception as err:  # the fast path is an optimisation: never fatal
+            failed = f"{type(err).__name__}: {err}"
+        self.ready = failed is None
+        if failed is not None:
+            log.warning("MPC of %d slots: every solve goes through cvxpy (%s)", horizon, failed)
 
     def set(self, values: FloatArray) -> None:
         """Every parameter from one flat vector: the house's, then the step's."""
@@ -258,7 +263,8 @@ class QPTemplate:
         data: dict[str, Any] = self.problem.get_problem_data(cp.CLARABEL)[0]
         return data
 
-    def _compile(self) -> None:
+    def _compile(self) -> str | None:
+        """Read the map off cvxpy; None, or the check that failed."""
         from cvxpy.reductions.solvers.conic_solvers.clarabel_conif import dims_to_solver_cones
 
         e = np.arange(2.0, self.size + 2.0)
@@ -271,18 +277,20 @@ class QPTemplate:
             stored = [_stored(d, name) for d in (*probes, check)]
             pattern = stored[0][0]
             if pattern is not None and not all(_same_sparsity(m, pattern) for m, _ in stored):
-                return
+                return f"the sparsity of {name} moves with the parameters"
             values = [v for _, v in stored]
             found = _Affine.probed(values[0], values[1], values[2], self.size)
             if found is None:
-                return
+                return f"{name} is not affine in one parameter entry at a time"
             if not np.allclose(found(check_values), values[3], rtol=1e-12, atol=1e-9):
-                return
+                return f"{name} at a random probe is not what the map gives"
+            if name != "b" and np.any(found.entry >= self.house_size):
+                return f"{name} depends on a step's parameters"
             self.patterns[name], self.maps[name] = pattern, found
         self.cones = dims_to_solver_cones(probes[0]["dims"])
         self.columns = np.flatnonzero(probes[0]["c"])  # the heating's place in z
         if self.columns.size != self.q.size:
-            return
+            return "the objective's c is not on the heating's columns alone"
         # The whole path, against cvxpy's own solve of a typical house.
         typical_house = np.array([0.95, 0.03, 0.01, 0.98, 0.05, 0.002, 3.0, 0.01])
         n = self.q.size
@@ -292,13 +300,13 @@ class QPTemplate:
         settings = {"static_regularization_constant": 1e-8, "max_iter": 100}
         ours, status = self.instance(typical_house, settings).solve(typical_step)
         self.set(np.concatenate([typical_house, typical_step]))
-        self.problem.solve(solver=cp.CLARABEL, **settings)
+        self.problem.solve(solver=cp.CLARABEL, warm_start=False, **settings)
         reference = self.q.value
-        self.ready = (
-            status == OPTIMAL
-            and reference is not None
-            and bool(np.allclose(ours, np.ravel(reference), rtol=1e-6, atol=1e-6))
-        )
+        if status != OPTIMAL or reference is None:
+            return f"the typical house solved {status}, cvxpy {self.problem.status}"
+        if not np.allclose(ours, np.ravel(reference), rtol=1e-6, atol=1e-6):
+            return "the typical house's plan is not cvxpy's"
+        return None
 
     def instance(self, house: FloatArray, settings: dict[str, Any]) -> CompiledQP:
         """The QP of one house: ``house`` is ``F`` (row by row), ``G_h``, ``Qmax``, the scale."""
@@ -326,10 +334,21 @@ def _same_sparsity(a: Any, b: Any) -> bool:
     return bool(np.array_equal(a.indices, b.indices) and np.array_equal(a.indptr, b.indptr))
 
 
-@functools.lru_cache(maxsize=8)
+_templates: dict[tuple[int, float, float], QPTemplate] = {}
+_templates_lock = threading.Lock()
+
+
 def qp_template(horizon: int, dt_h: float, weight: float) -> QPTemplate:
-    """The shared :class:`QPTemplate` of a horizon (compiled on first use, ~0.1 s)."""
-    return QPTemplate(horizon, dt_h, weight)
+    """The shared :class:`QPTemplate` of these settings, compiled on first use (~0.1 s).
+
+    Under a lock: the steps of many houses start at once, and each would
+    otherwise compile (and keep) a template of its own.
+    """
+    key = (horizon, dt_h, weight)
+    with _templates_lock:
+        if key not in _templates:
+            _templates[key] = QPTemplate(horizon, dt_h, weight)
+        return _templates[key]
 
 
 class CompiledQP:
@@ -410,13 +429,13 @@ class MPC:
 
     @property
     def problem(self) -> cp.Problem:
-        """The cvxpy problem (shared by every house with this horizon)."""
+        """The cvxpy problem (shared by every house with these settings)."""
         return self.template.problem
 
     def solve(self, x0: FloatArray, inputs: HorizonInputs, *, via_cvxpy: bool = False) -> Plan:
         """Plan from the filtered state ``x0`` over ``inputs``; never raises on solver trouble.
 
-        The re-solve goes through :class:`CompiledQP` when it is ready;
+        The re-solve goes through :class:`CompiledQP` when the template is ready;
         ``via_cvxpy`` forces ``problem.solve()`` (the reference path).
         """
         s = self.settings
@@ -466,7 +485,9 @@ class MPC:
         step = [x0, disturbance.ravel(), inputs.t_low_c, inputs.t_up_c]
         with template.lock:
             template.set(np.concatenate([self.house, *step]))
-            template.problem.solve(solver=cp.CLARABEL, **self._solver_options)
+            # Not warm-started: cvxpy would keep the solver (and its scaling)
+            # of whichever house solved last.
+            template.problem.solve(solver=cp.CLARABEL, warm_start=False, **self._solver_options)
             status = {
                 cp.OPTIMAL: OPTIMAL,
                 cp.OPTIMAL_INACCURATE: INACCURATE,

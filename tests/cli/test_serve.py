@@ -123,6 +123,14 @@ def test_bad_settings_stop_the_service_at_start_up_with_the_field(heatmpc, tmp_p
     assert "setting zenoh_prefix" in done.stderr
 
 
+def test_an_unreadable_zenoh_configuration_stops_the_service_at_start_up(heatmpc, tmp_path):
+    config = tmp_path / "zenoh.json5"
+    config.write_text("{ mode: ")
+    done = heatmpc("serve", "--zenoh-config", str(config), "--db", f"sqlite:///{tmp_path / 'h.db'}")
+    assert done.returncode == 2
+    assert "the Zenoh configuration" in done.stderr
+
+
 def test_db_upgrade_migrates_a_fresh_file(heatmpc, tmp_path):
     done = heatmpc("db", "upgrade", "--db", f"sqlite:///{tmp_path / 'new.db'}")
     assert done.returncode == 0, done.stderr

@@ -48,6 +48,9 @@ CASES = [
     (np.array([19.0, 14.0]), -15.0),
 ]
 
+OTHER_HOUSE = replace(EXAMPLE_HOUSE, Ci=3.0, Ce=20.0, UAea=0.08, Ai=1.0)
+HOUSES = [(EXAMPLE_HOUSE, 3220.0), (OTHER_HOUSE, 5000.0)]
+
 
 def test_the_problem_is_dpp_and_compiled_once_for_every_house(mpc):
     assert mpc.problem.is_dpp()
@@ -58,8 +61,7 @@ def test_the_problem_is_dpp_and_compiled_once_for_every_house(mpc):
 
 
 def test_a_houses_qp_is_the_data_cvxpy_compiles_for_it():
-    house = replace(EXAMPLE_HOUSE, Ci=3.0, Ce=20.0, UAea=0.08, Ai=1.0)
-    mpc = MPC(house, MPCSettings(q_max_w=5000.0))
+    mpc = MPC(OTHER_HOUSE, MPCSettings(q_max_w=5000.0))
     inputs = horizon(-5.0, seed=2)
     x0 = np.array([19.0, 12.0])
     disturbance = inputs.disturbances() @ mpc.G_dist.T
@@ -71,21 +73,6 @@ def test_a_houses_qp_is_the_data_cvxpy_compiles_for_it():
     np.testing.assert_allclose(qp.c, data["c"], rtol=1e-12)
     np.testing.assert_allclose(qp.A.toarray(), data["A"].toarray(), rtol=1e-12, atol=1e-15)
     np.testing.assert_allclose(qp.b(step), data["b"], rtol=1e-12, atol=1e-12)
-
-
-@pytest.mark.parametrize(("x0", "t_out"), CASES)
-def test_another_houses_compiled_qp_is_cvxpys_own_solution_for_it(x0, t_out):
-    house = replace(EXAMPLE_HOUSE, Ci=3.0, Ce=20.0, UAea=0.08, Ai=1.0)
-    mpc = MPC(house, MPCSettings(q_max_w=5000.0))
-    inputs = horizon(t_out, seed=1)
-    fast = mpc.solve(x0, inputs)
-    reference = mpc.solve(x0, inputs, via_cvxpy=True)
-    assert reference.status == fast.status == OPTIMAL
-    np.testing.assert_allclose(fast.q_heat_w, reference.q_heat_w, atol=0.05)
-    assert fast.energy_kwh == pytest.approx(reference.energy_kwh, rel=1e-6, abs=1e-4)
-    q_direct, status, _ = DirectClarabelMPC(house, MPCSettings(q_max_w=5000.0)).solve(x0, inputs)
-    assert status == "Solved"
-    assert fast.energy_kwh == pytest.approx(q_direct.sum() * 0.25 / 1000, rel=1e-5, abs=1e-4)
 
 
 @pytest.mark.parametrize(("x0", "t_out"), CASES)
@@ -105,16 +92,19 @@ def test_plans_agree_with_an_independent_formulation(mpc, x0, t_out):
     assert plan.parameter_version == "v1"
 
 
+@pytest.mark.parametrize(("house", "q_max_w"), HOUSES, ids=["example", "other"])
 @pytest.mark.parametrize(("x0", "t_out"), CASES)
-def test_the_compiled_resolve_is_cvxpys_own_solution(mpc, x0, t_out):
-    inputs = horizon(t_out)
+def test_the_compiled_resolve_is_cvxpys_own_solution(house, q_max_w, x0, t_out):
+    # Both houses solve through the one cvxpy problem, one after the other.
+    mpc = MPC(house, MPCSettings(q_max_w=q_max_w))
+    inputs = horizon(t_out, seed=1)
     fast = mpc.solve(x0, inputs)
     reference = mpc.solve(x0, inputs, via_cvxpy=True)
     assert reference.status == fast.status == OPTIMAL
-    # The same data (the template's check); cvxpy's own path also runs Clarabel's
-    # presolve, so the two agree to 1e-5 of Qmax, not to the bit.
-    np.testing.assert_allclose(fast.q_heat_w, reference.q_heat_w, atol=0.05)
-    assert fast.energy_kwh == pytest.approx(reference.energy_kwh, rel=1e-6, abs=1e-4)
+    np.testing.assert_allclose(fast.q_heat_w, reference.q_heat_w, atol=1e-6)
+    q_direct, status, _ = DirectClarabelMPC(house, MPCSettings(q_max_w=q_max_w)).solve(x0, inputs)
+    assert status == "Solved"
+    assert fast.energy_kwh == pytest.approx(q_direct.sum() * 0.25 / 1000, rel=1e-5, abs=1e-4)
 
 
 def lexicographic_reference(x0, inputs):

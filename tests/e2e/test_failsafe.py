@@ -150,10 +150,11 @@ def test_a_service_started_before_its_router_serves_rest_and_connects_when_it_li
         client = chain.start_service(bus=False)
         health = client.get("/health").json()
         assert (health["status"], health["zenoh"]) == ("degraded", False)
+        assert "the Zenoh session is not open: connecting" in health["alarms"]
         assert client.post("/api/v1/houses", json={"id": HOUSE}).status_code == 201
 
         chain.start_router()
-        wait_healthy(client, bus=True)
+        wait_healthy(client)
         assert client.get("/health").json()["status"] == "ok"
         house = zenoh.open(make_config("client", connect=[chain.endpoint]))
         try:
