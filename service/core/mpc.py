@@ -208,7 +208,7 @@ class QPTemplate:
     :attr:`ready` is false and every solve goes through cvxpy.
 
     A house's QP (:meth:`instance`) is then a few vector operations instead
-    of a cvxpy compilation of its own (25–50 ms a house: a thousand houses'
+    of a cvxpy compilation of its own (a hundredth of its time: a thousand houses'
     first slot could not afford it), and a step hands Clarabel only ``b``.
     """
 
