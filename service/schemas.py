@@ -193,6 +193,12 @@ class HouseSettings(Strict):
     error_mode: ErrorMode = "one_step"
     error_window: Annotated[int, Field(ge=1, le=96)] = 12
     error_threshold_k: Annotated[float, Field(ge=0.01, le=100)] = 5.0
+    horizon_slots: Annotated[int, Field(ge=4, le=192, description="MPC horizon (15-min slots)")] = (
+        96
+    )
+    training_days: Annotated[
+        float, Field(ge=2, le=28, description="days a re-identification trains on")
+    ] = 7.0
 
 
 class HouseCreate(HouseSettings):
@@ -211,6 +217,8 @@ class HouseUpdate(Strict):
     error_mode: ErrorMode | None = None
     error_window: Annotated[int | None, Field(ge=1, le=96)] = None
     error_threshold_k: Annotated[float | None, Field(ge=0.01, le=100)] = None
+    horizon_slots: Annotated[int | None, Field(ge=4, le=192)] = None
+    training_days: Annotated[float | None, Field(ge=2, le=28)] = None
 
 
 class HouseOut(HouseCreate):
@@ -327,7 +335,7 @@ class PlanOut(BaseModel):
     solve_time_s: float
     energy_kwh: float
     discomfort_kh: float
-    parameter_version: str | None
+    parameter_version: int | None
     fallbacks: list[str]
 
 

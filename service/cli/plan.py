@@ -50,7 +50,7 @@ def run(args: argparse.Namespace) -> int:
     from service.core.mpc import MPC, MPCSettings  # here: cvxpy takes seconds to import
 
     try:
-        params, _ = read_params(args.params)
+        params, meta = read_params(args.params)
     except (OSError, ParamsFileError) as err:
         raise CommandError(f"{args.params}: {err}") from err
     try:
@@ -97,7 +97,9 @@ def run(args: argparse.Namespace) -> int:
         forecast=forecast,
         history=history,
     )
-    plan = MPC(params, settings, version=args.params.stem).solve(x_filt, inputs)
+    version = meta.get("version")  # a set downloaded from the service carries its number
+    number = version if isinstance(version, int) and not isinstance(version, bool) else None
+    plan = MPC(params, settings, version=number).solve(x_filt, inputs)
     fields = plan.as_dict().items()
     text = (
         "{\n"

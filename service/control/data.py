@@ -1,4 +1,4 @@
-"""From stored rows to the core's values: series on the slot grid, inputs, parameter sets."""
+"""From stored rows to the core's values and back: series on the slot grid, rules, steps."""
 
 from __future__ import annotations
 
@@ -7,10 +7,13 @@ from typing import Any
 
 import numpy as np
 
-from service.control.readings import SPIKE, STUCK
+from service.core.adaptation import AdaptationSettings
 from service.core.comfort import ComfortSchedule, Period
 from service.core.gains import GainsProfile
+from service.core.readings import OK, SPIKE, STUCK, SensorRules
 from service.core.series import SLOT_S, Series
+from service.core.step import Decision, SlotRecord, StepRules
+from service.store import repo
 from service.store.models import ControlStep, House, Sample
 
 
@@ -41,7 +44,7 @@ def series_from_rows(
 
     ``q_heat_w`` is what the gateway reported as applied, else the command
     of that slot's control step, else 0. A reading its step judged a spike
-    or stuck is left out (see :mod:`service.control.readings`). Slots without a sample have no
+    or stuck is left out (see :mod:`service.core.readings`). Slots without a sample have no
     measurement and hold the last weather seen (the first one seen before
     any); internal gains not reported come from the residential profile.
     """
@@ -81,4 +84,74 @@ def series_from_rows(
         t_out, ghi = t_out[index], ghi[index]
     return Series(
         time_s=time_s, t_in_c=t_in, t_out_c=t_out, ghi_wm2=ghi, q_heat_w=q_heat, q_int_w=q_int
+    )
+
+
+def step_rules(house: House, sensor: SensorRules) -> StepRules:
+    """The house's settings as the rules of its control step."""
+    return StepRules(
+        mode=house.mode,  # type: ignore[arg-type]  # checked by the schema and the step
+        q_max_w=house.q_max_w,
+        adaptation=AdaptationSettings(
+            strategy=house.strategy,  # type: ignore[arg-type]
+            error_mode=house.error_mode,  # type: ignore[arg-type]
+            window=house.error_window,
+            threshold_k=house.error_threshold_k,
+            training_days=house.training_days,
+        ),
+        sensor=sensor,
+    )
+
+
+def recent_slots(
+    record: Series, samples: Sequence[Sample], steps: Sequence[ControlStep], n: int
+) -> tuple[SlotRecord, ...]:
+    """The last ``n`` slots of ``record`` (which ends at slot k−1) as the step remembers them.
+
+    The reading is the one received (a spike's too, which ``record`` leaves
+    out); the inputs are the record's; verdict and state are the step's.
+    """
+    n = min(n, len(record))
+    first = int(record.time_s[len(record) - n]) if n else 0
+    raw = {s.time_s: s.t_in_c for s in samples if s.time_s >= first}
+    ran = {s.slot_s: s for s in steps if s.slot_s >= first}
+    u = record.u
+    out = []
+    for k in range(len(record) - n, len(record)):
+        slot = int(record.time_s[k])
+        y = raw.get(slot)
+        step = ran.get(slot)
+        out.append(
+            SlotRecord(
+                slot_s=slot,
+                y=float("nan") if y is None else float(y),
+                u=(float(u[k, 0]), float(u[k, 1]), float(u[k, 2]), float(u[k, 3])),
+                verdict=None if step is None else (step.reading or OK),
+                x_filt=None if step is None else (step.ti_filt_c, step.te_filt_c),
+            )
+        )
+    return tuple(out)
+
+
+def step_row(house: House, decision: Decision) -> ControlStep:
+    """The stored form of a step's decision."""
+    plan = decision.plan
+    return ControlStep(
+        house_id=house.id,
+        slot_s=decision.slot_s,
+        t_in_c=decision.reading_c if np.isfinite(decision.reading_c) else None,
+        predicted_c=decision.x_pred[0],
+        error_c=decision.innovation_c if np.isfinite(decision.innovation_c) else None,
+        error_s=decision.error_s,
+        ti_filt_c=decision.x_filt[0],
+        te_filt_c=decision.x_filt[1],
+        command_w=decision.command_w,
+        mode=house.mode,
+        status=decision.status,
+        plan=None if plan is None else plan.as_dict(),
+        version=decision.version,
+        solve_time_s=None if plan is None else plan.solve_time_s,
+        created_s=repo.now_s(),
+        reading=decision.verdict,
+        flags=",".join(decision.flags) or None,
     )

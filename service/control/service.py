@@ -18,7 +18,7 @@ newest slot; the older ones inform the state). ``wall``: a scheduler fires
 at every slot boundary and runs each house's step when its sample arrives,
 or after ``grace_s`` without it. Without a believed indoor reading the
 predictor runs open loop and the plan says why (see
-:mod:`service.control.readings`); past ``sensor_silent_limit_s`` the step
+:mod:`service.core.readings`); past ``sensor_silent_limit_s`` the step
 commands the safe fallback power.
 Nothing else knows which clock runs.
 """
@@ -32,35 +32,32 @@ import time
 from collections import defaultdict
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
-from typing import Any, cast
+from typing import Any
 
 import numpy as np
 from sqlalchemy.orm import Session, sessionmaker
 
-from service.control.data import comfort_schedule, gains_profile, series_from_rows
-from service.control.readings import (
-    MISSING,
-    OK,
-    SENSOR_LIMIT,
-    Recent,
-    SensorRules,
-    judge_reading,
-    silent_slots,
-)
-from service.core.adaptation import (
-    AdaptationSettings,
-    ErrorMode,
-    Monitor,
-    StepRecord,
-    Strategy,
-    wants_update,
+from service.control.data import (
+    comfort_schedule,
+    gains_profile,
+    recent_slots,
+    series_from_rows,
+    step_row,
+    step_rules,
 )
 from service.core.comfort import Override as CoreOverride
-from service.core.horizon import Forecast, build_inputs
-from service.core.identify import IdentificationError, estimate_te0
-from service.core.kalman import SeriesFilter, correct, predict
-from service.core.model import DiscreteModel, Params3R2C
-from service.core.mpc import MPC, SAFE_COMMAND, MPCSettings, fallback_power_w
+from service.core.horizon import Forecast, HorizonInputs, build_inputs
+from service.core.mpc import MPC, MPCSettings
+from service.core.readings import SensorRules
+from service.core.step import (
+    Decision,
+    HouseState,
+    ModelVersion,
+    StepRules,
+    carried,
+    control_step,
+    initial_state,
+)
 from service.io.params_json import params_from_dict
 from service.schemas import CommandMessage, from_s
 from service.settings import Settings
@@ -71,7 +68,8 @@ log = logging.getLogger(__name__)
 
 SLOT_S = 900
 DAY_S = 86400
-NO_MEASUREMENT = "no_measurement"
+STATE_HISTORY_DAYS = 7
+"""The history a new version's state is estimated from."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -81,6 +79,7 @@ class StepResult:
     command: CommandMessage | None
     plan: dict[str, Any] | None
     job_id: int | None
+    decision: Decision
 
 
 Publisher = Callable[[StepResult], Awaitable[None]]
@@ -99,10 +98,10 @@ class ControlService:
         self.publish = publish
         self.job_queued = job_queued
         self._locks: defaultdict[str, asyncio.Lock] = defaultdict(asyncio.Lock)
-        self._mpc: dict[tuple[str, int], MPC] = {}
-        self._mpc_guard = threading.Lock()  # steps of different houses run in parallel threads
+        self._versions: dict[tuple[str, int], ModelVersion] = {}
+        self._versions_guard = threading.Lock()  # steps of different houses run in threads
         self._waiting: dict[str, int] = {}  # wall clock: house → slot awaiting its sample
-        self.rules = SensorRules(
+        self.sensor = SensorRules(
             spike_k=settings.sensor_spike_k,
             silent_limit_slots=round(settings.sensor_silent_limit_s / SLOT_S),
         )
@@ -197,86 +196,52 @@ class ControlService:
             slots = repo.pending_slots(db, house_id, last.slot_s if last else 0)
             return slots[-1] if slots else None
 
-    def mpc_for(self, house: House, version: int, params: Params3R2C) -> MPC:
-        key = (house.id, version)
-        with self._mpc_guard:
-            mpc = self._mpc.get(key)
-        if mpc is None or mpc.settings.q_max_w != house.q_max_w:
+    def version_of(self, db: Session, house: House) -> ModelVersion:
+        """The house's active version as the step uses it, built once per version."""
+        assert house.active_version is not None
+        key = (house.id, house.active_version)
+        with self._versions_guard:
+            version = self._versions.get(key)
+        mpc = None if version is None else version.mpc.settings
+        if mpc is None or mpc.q_max_w != house.q_max_w or mpc.horizon != house.horizon_slots:
+            stored = repo.parameter_set(db, house.id, house.active_version)
+            assert stored is not None
+            params, _ = params_from_dict(stored.params)
             settings = MPCSettings(
-                q_max_w=house.q_max_w, time_limit_s=self.settings.mpc_time_limit_s
+                horizon=house.horizon_slots,
+                q_max_w=house.q_max_w,
+                time_limit_s=self.settings.mpc_time_limit_s,
             )
-            mpc = MPC(params, settings, version=str(version))
-            with self._mpc_guard:
-                for stale in [k for k in self._mpc if k[0] == house.id]:
-                    del self._mpc[stale]
-                self._mpc[key] = mpc
-        return mpc
+            version = ModelVersion.of(
+                house.active_version, params, MPC(params, settings, version=house.active_version)
+            )
+            with self._versions_guard:
+                for stale in [k for k in self._versions if k[0] == house.id]:
+                    del self._versions[stale]
+                self._versions[key] = version
+        assert version is not None
+        return version
 
     def _step(self, house_id: str, slot_s: int) -> StepResult | None:
+        """Load → :func:`~service.core.step.control_step` → persist; published by the caller."""
         with self.sessions.begin() as db:
             house = db.get(House, house_id)
             if house is None or house.active_version is None:
                 return None
             if db.get(ControlStep, (house_id, slot_s)) is not None:
                 return None  # never two steps for a slot
-            version = house.active_version
-            stored = repo.parameter_set(db, house_id, version)
-            assert stored is not None
-            params, _ = params_from_dict(stored.params)
-            model = params.discretise()
-            previous = repo.last_step(db, house_id, before_s=slot_s)
-            sample = repo.samples_between(db, house_id, slot_s, slot_s + SLOT_S)
-            raw = float("nan")
-            if sample and sample[0].t_in_c is not None:
-                raw = float(sample[0].t_in_c)
-            x_pred = self._state_at(db, house, params, model, previous, slot_s, version)
-            recent = self._recent(db, house, slot_s, raw)
-            reading = judge_reading(raw, x_pred, recent, model, self.rules)
-            y = raw if reading == OK else float("nan")  # only a believed reading corrects
-            x_filt, error = correct(x_pred, y, model)
-            error_s = self._error_s(db, house, model, slot_s, y, x_filt)
+            version = self.version_of(db, house)
+            rules = step_rules(house, self.sensor)
             first_sample = repo.first_sample_s(db, house_id)
-
-            plan_doc, status, command_w, solve_time = None, "manual", None, None
-            flags: list[str] = []
-            if house.mode != "manual":
-                inputs = self._inputs(db, house, slot_s, first_sample is not None)
-                plan = self.mpc_for(house, version, params).solve(x_filt, inputs)
-                plan_doc = plan.as_dict()
-                flags = list(plan.fallbacks)
-                if reading != OK:
-                    flags.append(NO_MEASUREMENT if reading == MISSING else f"reading_{reading}")
-                power = plan.command_w
-                if silent_slots(reading, recent.verdicts) > self.rules.silent_limit_slots:
-                    # Open loop for too long to plan on: the model's steady-state power instead.
-                    power = fallback_power_w(params, float("nan"), inputs, house.q_max_w)
-                    flags += [SENSOR_LIMIT, SAFE_COMMAND]
-                    plan_doc["q_heat_w"][0] = power
-                plan_doc["fallbacks"] = flags
-                status, solve_time = plan.status, plan.solve_time_s
-                command_w = power if house.mode == "mpc" else None
-            db.add(
-                ControlStep(
-                    house_id=house_id,
-                    slot_s=slot_s,
-                    t_in_c=y if np.isfinite(y) else None,
-                    predicted_c=float(x_pred[0]),
-                    error_c=float(error) if np.isfinite(error) else None,
-                    error_s=error_s,
-                    ti_filt_c=float(x_filt[0]),
-                    te_filt_c=float(x_filt[1]),
-                    command_w=command_w,
-                    mode=house.mode,
-                    status=status,
-                    plan=plan_doc,
-                    version=version,
-                    solve_time_s=solve_time,
-                    created_s=repo.now_s(),
-                    reading=reading,
-                    flags=",".join(dict.fromkeys(flags)) or None,
-                )
-            )
-            job_id = self._maybe_queue_job(db, house, slot_s, error_s, first_sample)
+            state, reading = self._load_state(db, house, version, rules, slot_s, first_sample)
+            inputs = self._inputs(db, house, slot_s, first_sample is not None)
+            _, decision = control_step(state, reading, inputs, version, rules)
+            db.add(step_row(house, decision))
+            job_id = None
+            if decision.reidentify:
+                job_id = queue_job(
+                    db, house, slot_s + SLOT_S, trigger="error_s", strategy=house.strategy
+                ).id
             command = None
             if house.mode in ("mpc", "manual"):
                 command = CommandMessage(
@@ -284,123 +249,69 @@ class ControlService:
                     slot=from_s(slot_s),
                     valid_until=from_s(slot_s + SLOT_S),
                     mode=house.mode,
-                    q_heat_w=command_w,
+                    q_heat_w=decision.command_w,
                     setpoint_c=house.manual_setpoint_c if house.mode == "manual" else None,
-                    status=status,
-                    parameter_version=version,
+                    status=decision.status,
+                    parameter_version=version.version,
                 )
-        if plan_doc is not None:
-            plan_doc = {"schema_version": 1, "house": house_id, **plan_doc}
-        return StepResult(house_id, slot_s, command, plan_doc, job_id)
+        plan_doc = None
+        if decision.plan is not None:
+            plan_doc = {"schema_version": 1, "house": house_id, **decision.plan.as_dict()}
+        return StepResult(house_id, slot_s, command, plan_doc, job_id, decision)
 
-    def _recent(self, db: Session, house: House, slot_s: int, y: float) -> Recent:
-        """The slots before ``slot_s`` that the verdict on its reading ``y`` looks at."""
-        rules = self.rules
-        n = max(rules.stuck_slots, rules.resync_slots, rules.silent_limit_slots + 1) - 1
-        start = slot_s - n * SLOT_S
-        rows = repo.samples_between(db, house.id, start, slot_s)
-        steps = repo.steps_between(db, house.id, start, slot_s)
-        raw = np.full(n, np.nan)
-        for row in rows:
-            if row.t_in_c is not None:
-                raw[(row.time_s - start) // SLOT_S] = row.t_in_c
-        verdicts: list[str | None] = [None] * n
-        for step in steps:
-            verdicts[(step.slot_s - start) // SLOT_S] = step.reading or OK
-        # The open-loop run of the stuck rule, only when the readings are frozen at ``y``.
-        window = rules.stuck_slots - 1
-        origin_s = slot_s - window * SLOT_S
-        first = next((step for step in steps if step.slot_s == origin_s), None)
-        frozen = first is not None and bool(np.all(raw[-window:] == y))
-        return Recent(
-            raw=raw.tolist(),
-            verdicts=verdicts,
-            record=series_from_rows(house, rows, steps, start, slot_s) if frozen else None,
-            x_start=(first.ti_filt_c, first.te_filt_c) if first and frozen else None,
-        )
-
-    def _state_at(
+    def _load_state(
         self,
         db: Session,
         house: House,
-        params: Params3R2C,
-        model: DiscreteModel,
-        previous: ControlStep | None,
+        version: ModelVersion,
+        rules: StepRules,
         slot_s: int,
-        version: int,
-    ) -> np.ndarray:
-        """``x[k|k−1]``: carried from the last step, or re-estimated from a week of history."""
-        if (
+        first_sample_s: int | None,
+    ) -> tuple[HouseState, float]:
+        """The house's :class:`HouseState` at ``slot_s`` and the slot's indoor reading.
+
+        ``x[k|k−1]`` is carried from the last step of the same version
+        through the samples recorded since; after a gap of more than a day,
+        or for a new version, it is re-estimated from a week of history.
+        """
+        previous = repo.last_step(db, house.id, before_s=slot_s)
+        carry = (
             previous is not None
-            and previous.version == version
+            and previous.version == version.version
             and slot_s - previous.slot_s <= DAY_S
-        ):
-            rows = repo.samples_between(db, house.id, previous.slot_s, slot_s)
-            steps = repo.steps_between(db, house.id, previous.slot_s, slot_s)
-            record = series_from_rows(house, rows, steps, previous.slot_s, slot_s)
-            x = np.array([previous.ti_filt_c, previous.te_filt_c])
-            if previous.t_in_c is None and np.isfinite(record.y[0]):
-                # The sample came after its step ran open loop: take it in now.
-                x, _ = correct(x, float(record.y[0]), model)
-            x = predict(x, record.u[0], model)
-            for k in range(1, len(record)):
-                x, _ = correct(x, float(record.y[k]), model)
-                x = predict(x, record.u[k], model)
-            return x
-        start = slot_s - 7 * DAY_S
-        rows = repo.samples_between(db, house.id, start, slot_s)
-        record = series_from_rows(
-            house, rows, repo.steps_between(db, house.id, start, slot_s), start, slot_s
         )
-        measured = np.flatnonzero(np.isfinite(record.y))
-        if measured.size < 2 * 96:
-            ti = float(record.y[measured[-1]]) if measured.size else 20.0
-            t_out = float(record.t_out_c[-1]) if rows else 5.0
-            te = (params.UAie * ti + params.UAea * t_out) / (params.UAie + params.UAea)
-            return np.array([ti, te])
-        try:
-            te0 = estimate_te0(params, record)
-        except IdentificationError:
-            te0 = float(record.y[measured[0]])
-        result = SeriesFilter(record.y, record.u).run(model, np.array([record.y[measured[0]], te0]))
-        return np.asarray(result.x_pred[-1])
-
-    def _error_s(
-        self,
-        db: Session,
-        house: House,
-        model: DiscreteModel,
-        slot_s: int,
-        y: float,
-        x_filt: np.ndarray,
-    ) -> float | None:
-        window = house.error_window
-        start = max(house.window_start_s + SLOT_S, slot_s - window * SLOT_S)
+        start = slot_s - rules.memory_slots * SLOT_S
+        if carry:
+            assert previous is not None
+            start = min(start, previous.slot_s)
+        else:
+            start = min(start, slot_s - STATE_HISTORY_DAYS * DAY_S)
+        rows = repo.samples_between(db, house.id, start, slot_s + SLOT_S)
+        reading = float("nan")
+        if rows and rows[-1].time_s == slot_s:
+            reading = float("nan") if rows[-1].t_in_c is None else float(rows[-1].t_in_c)
+            rows = rows[:-1]
         steps = repo.steps_between(db, house.id, start, slot_s)
-        if len(steps) < window or steps[0].slot_s != slot_s - window * SLOT_S:
-            return None  # the window is not full of consecutive steps
-        rows = repo.samples_between(db, house.id, steps[0].slot_s, slot_s)
-        record = series_from_rows(house, rows, steps, steps[0].slot_s, slot_s)
-        monitor = Monitor()
-        for k, step in enumerate(steps):
-            u = record.u[k]
-            monitor = monitor.push(
-                StepRecord(
-                    step.t_in_c if step.t_in_c is not None else float("nan"),
-                    (step.ti_filt_c, step.te_filt_c),
-                    (float(u[0]), float(u[1]), float(u[2]), float(u[3])),
-                ),
-                window,
-            )
-        monitor = monitor.push(
-            StepRecord(y, (float(x_filt[0]), float(x_filt[1])), (0.0, 0.0, 0.0, 0.0)), window
+        record = series_from_rows(house, rows, steps, start, slot_s)
+        x_pred: np.ndarray | None
+        if carry:
+            assert previous is not None
+            since = record.slice((previous.slot_s - start) // SLOT_S, len(record))
+            x_filt = np.array([previous.ti_filt_c, previous.te_filt_c])
+            x_pred = carried(x_filt, since, version.model, take_first=previous.t_in_c is None)
+        else:
+            x_pred = initial_state(version.params, record)
+        state = HouseState(
+            x_pred=None if x_pred is None else (float(x_pred[0]), float(x_pred[1])),
+            recent=recent_slots(record, rows, steps, rules.memory_slots),
+            window_start_s=house.window_start_s,
+            history_slots=0 if first_sample_s is None else (slot_s - first_sample_s) // SLOT_S,
+            job_open=repo.open_job(db, house.id) is not None,
         )
-        return monitor.error_s(
-            model, "open_loop" if house.error_mode == "open_loop" else "one_step", window
-        )
+        return state, reading
 
-    def _inputs(self, db: Session, house: House, slot_s: int, has_history: bool) -> Any:
-        horizon_end = slot_s + 96 * SLOT_S
+    def _inputs(self, db: Session, house: House, slot_s: int, has_history: bool) -> HorizonInputs:
+        horizon_end = slot_s + house.horizon_slots * SLOT_S
         points = repo.forecast_from(db, house.id, slot_s - SLOT_S, horizon_end)
         forecast = None
         if points:
@@ -426,7 +337,7 @@ class ControlService:
         ]
         return build_inputs(
             slot_s,
-            96,
+            house.horizon_slots,
             time_zone=house.time_zone,
             schedule=comfort_schedule(house.comfort),
             overrides=overrides,
@@ -435,32 +346,16 @@ class ControlService:
             gains=gains_profile(house),
         )
 
-    def _maybe_queue_job(
-        self, db: Session, house: House, slot_s: int, error_s: float | None, first: int | None
-    ) -> int | None:
-        settings = AdaptationSettings(
-            strategy=cast(Strategy, house.strategy),
-            error_mode=cast(ErrorMode, house.error_mode),
-            window=house.error_window,
-            threshold_k=house.error_threshold_k,
-        )
-        history_slots = 0 if first is None else (slot_s - first) // SLOT_S + 1
-        running = repo.open_job(db, house.id) is not None
-        if not wants_update(settings, error_s, history_slots, running):
-            return None
-        job = queue_job(db, house, slot_s + SLOT_S, trigger="error_s", strategy=house.strategy)
-        return job.id
-
 
 def queue_job(db: Session, house: House, end_s: int, *, trigger: str, strategy: str) -> Job:
-    """Persist a re-identification job on the 7 days before ``end_s``."""
+    """Persist a re-identification job on the house's training days before ``end_s``."""
     job = Job(
         house_id=house.id,
         kind="identify",
         trigger=trigger,
         strategy=strategy,
         status="queued",
-        training_start_s=end_s - 7 * DAY_S,
+        training_start_s=end_s - round(house.training_days * DAY_S),
         training_end_s=end_s,
         requested_s=repo.now_s(),
         error="",

@@ -14,8 +14,8 @@ from typing import Any
 
 from sqlalchemy.orm import Session
 
-from service.control.readings import MISSING, OK, SENSOR_LIMIT
 from service.core.horizon import HELD_LAST_VALUE, PERSISTENCE
+from service.core.readings import MISSING, OK, SENSOR_LIMIT
 from service.core.series import SLOT_S
 from service.schemas import from_s
 from service.store import repo

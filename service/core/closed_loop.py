@@ -1,15 +1,17 @@
 """The whole controller against a plant, in process: predictor, MPC, ErrorS, re-fits.
 
-Each 15-min slot k, in the order of the service's control step::
+Each 15-min slot k, the service's own control step
+(:func:`service.core.step.control_step`), then the plant::
 
-    measure y[k] → x[k|k] (Kalman) → ErrorS → plan (MPC) → apply Qh[k] → x[k+1|k]
+    measure y[k] → control_step → apply Qh[k] → x[k+1|k] with what was applied
 
 with a local PI thermostat instead of the MPC for the first ``warmup_h``
-hours (the paper's initialisation). When the adaptation rule
-asks, a re-identification runs on the last ``training_days`` of the loop's
-own records; an accepted set becomes the active version from the next
-slot, its state re-estimated by running its predictor over the training
-window from its own fitted ``Te0``.
+hours (the paper's initialisation: the step runs in ``manual`` mode). When
+the step asks, a re-identification runs at once on the last
+``training_days`` of the loop's own records (the service queues a job
+instead); an accepted set becomes the active version from the next slot,
+its state re-estimated by running its predictor over the training window
+from its own fitted ``Te0``.
 
 Key performance indicators, over the whole run and from the measured
 indoor temperature, as a household would see them: energy (kWh), discomfort
@@ -21,27 +23,29 @@ median MPC solve time.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from service.core.adaptation import (
-    AdaptationSettings,
-    Monitor,
-    StepRecord,
-    reidentify,
-    wants_update,
-)
+from service.core.adaptation import AdaptationSettings, reidentify
 from service.core.comfort import ComfortSchedule
 from service.core.horizon import build_inputs
-from service.core.kalman import SeriesFilter, correct, predict
 from service.core.local_control import PIController
 from service.core.model import Params3R2C
 from service.core.mpc import MPC, MPCSettings, discomfort_kh
 from service.core.plant import Plant
 from service.core.series import SLOT_S, Series
+from service.core.step import (
+    HouseState,
+    ModelVersion,
+    StepRules,
+    applied,
+    control_step,
+    initial_state,
+    restart_window,
+)
 
 FloatArray = NDArray[np.float64]
 
@@ -110,6 +114,8 @@ def run_closed_loop(plant: Plant, params: Params3R2C, settings: LoopSettings) ->
     warmup = round(settings.warmup_h * 3600 / SLOT_S)
     adapt = settings.adaptation
     horizon = settings.mpc.horizon
+    rules = StepRules(mode="mpc", q_max_w=settings.mpc.q_max_w, adaptation=adapt)
+    warming = replace(rules, mode="manual")
 
     rec = {
         name: np.full(n, np.nan)
@@ -122,21 +128,15 @@ def run_closed_loop(plant: Plant, params: Params3R2C, settings: LoopSettings) ->
     statuses: list[str] = []
     updates: list[Update] = []
 
-    version = 0
-    mpc = MPC(params, settings.mpc, version="v0")
-    model = params.discretise()
-    monitor = Monitor()
+    version = ModelVersion.of(0, params, MPC(params, settings.mpc, version=0))
+    state = HouseState()
     integral_kh = 0.0
-    x_pred: FloatArray | None = None
 
     for k in range(n):
         m = plant.measure()
         times[k] = m.time_s
         rec["t_in_c"][k], rec["t_out_c"][k] = m.t_in_c, m.t_out_c
         rec["ghi_wm2"][k], rec["q_int_w"][k] = m.ghi_wm2, m.q_int_w
-        if x_pred is None:
-            x_pred = np.array([m.t_in_c, _envelope_at_rest(params, m.t_in_c, m.t_out_c)])
-        x_filt, rec["innov"][k] = correct(x_pred, m.t_in_c, model)
         inputs = build_inputs(
             m.time_s,
             horizon,
@@ -146,43 +146,45 @@ def run_closed_loop(plant: Plant, params: Params3R2C, settings: LoopSettings) ->
         )
         low_now, high_now = settings.schedule.band(np.array([m.time_s]), settings.time_zone)
         rec_low[k], rec_high[k] = low_now[0], high_now[0]
-        if k < warmup:
+        state, decision = control_step(
+            state, m.t_in_c, inputs, version, warming if k < warmup else rules
+        )
+        rec["innov"][k] = decision.innovation_c
+        if decision.command_w is None:  # the warm-up: the local thermostat heats
             command, integral_kh = settings.warmup.step(
                 integral_kh, m.t_in_c, float(rec_low[k]), SLOT_S / 3600
             )
             statuses.append("warmup")
         else:
-            plan = mpc.solve(x_filt, inputs)
-            command = plan.command_w
-            solve_time[k] = plan.solve_time_s
-            statuses.append(plan.status)
-        applied = plant.apply(command)
-        rec["q_heat_w"][k] = applied
-        u = np.array([m.t_out_c, applied / 1000.0, m.q_int_w / 1000.0, m.ghi_wm2])
-        x_pred = predict(x_filt, u, model)
-        monitor = monitor.push(
-            StepRecord(m.t_in_c, (float(x_filt[0]), float(x_filt[1])), _quad(u)), adapt.window
-        )
-        error_s = monitor.error_s(model, adapt.error_mode, adapt.window)
-        rec["error_s"][k] = np.nan if error_s is None else error_s
-        version_at[k] = version
-        if wants_update(adapt, error_s, k + 1, job_running=False):
+            command = decision.command_w
+            assert decision.plan is not None
+            solve_time[k] = decision.plan.solve_time_s
+            statuses.append(decision.status)
+        q_heat = plant.apply(command)
+        rec["q_heat_w"][k] = q_heat
+        u = np.array([m.t_out_c, q_heat / 1000.0, m.q_int_w / 1000.0, m.ghi_wm2])
+        state = applied(state, u, version.model)
+        rec["error_s"][k] = np.nan if decision.error_s is None else decision.error_s
+        version_at[k] = version.version
+        if decision.reidentify:
             training = _records_as_series(times, rec, k + 1, adapt.training_days)
-            job = reidentify(adapt, params, training, seed=settings.seed + len(updates))
-            monitor = Monitor()
-            if job.verdict.accepted and job.candidate is not None:
-                version += 1
-                params = job.candidate.params
-                model = params.discretise()
-                mpc = MPC(params, settings.mpc, version=f"v{version}")
-                x_pred = _state_after(params, job.candidate.fit.te0_c, training)
+            seed = settings.seed + len(updates)
+            job = reidentify(adapt, version.params, training, seed=seed)
+            state = restart_window(state, int(m.time_s))
+            accepted = job.verdict.accepted and job.candidate is not None
+            if accepted and job.candidate is not None:
+                fitted = job.candidate.params
+                number = version.version + 1
+                version = ModelVersion.of(number, fitted, MPC(fitted, settings.mpc, version=number))
+                x_pred = initial_state(fitted, training, job.candidate.fit.te0_c)
+                state = replace(state, x_pred=None if x_pred is None else _pair(x_pred))
             updates.append(
                 Update(
                     time_s=int(m.time_s),
                     accepted=job.verdict.accepted,
                     reason=job.verdict.reason,
                     params=job.candidate.params if job.candidate else None,
-                    version=version if job.verdict.accepted else None,
+                    version=version.version if job.verdict.accepted else None,
                 )
             )
 
@@ -203,13 +205,8 @@ def run_closed_loop(plant: Plant, params: Params3R2C, settings: LoopSettings) ->
     )
 
 
-def _quad(u: FloatArray) -> tuple[float, float, float, float]:
-    return (float(u[0]), float(u[1]), float(u[2]), float(u[3]))
-
-
-def _envelope_at_rest(params: Params3R2C, t_in_c: float, t_out_c: float) -> float:
-    """The envelope temperature between indoors and outdoors at steady state, sun aside."""
-    return (params.UAie * t_in_c + params.UAea * t_out_c) / (params.UAie + params.UAea)
+def _pair(x: FloatArray) -> tuple[float, float]:
+    return (float(x[0]), float(x[1]))
 
 
 def _records_as_series(
@@ -224,10 +221,3 @@ def _records_as_series(
         q_heat_w=rec["q_heat_w"][start:stop],
         q_int_w=rec["q_int_w"][start:stop],
     )
-
-
-def _state_after(params: Params3R2C, te0_c: float, data: Series) -> FloatArray:
-    """``x[k+1|k]`` at the end of ``data`` for ``params``, from ``Te0`` at its start."""
-    y0 = data.y[np.flatnonzero(np.isfinite(data.y))[0]]
-    result = SeriesFilter(data.y, data.u).run(params.discretise(), np.array([y0, te0_c]))
-    return np.asarray(result.x_pred[-1])

@@ -98,7 +98,7 @@ class Plan:
     solve_time_s: float
     energy_kwh: float
     discomfort_kh: float
-    parameter_version: str | None
+    parameter_version: int | None
     fallbacks: tuple[str, ...]
 
     @property
@@ -399,7 +399,7 @@ class MPC:
         self,
         params: Params3R2C,
         settings: MPCSettings | None = None,
-        version: str | None = None,
+        version: int | None = None,
     ):
         self.params = params
         self.settings = settings or MPCSettings()

@@ -30,6 +30,8 @@ class House(Base):
     error_mode: Mapped[str] = mapped_column(String(16))
     error_window: Mapped[int] = mapped_column(Integer)
     error_threshold_k: Mapped[float] = mapped_column(Float)
+    horizon_slots: Mapped[int] = mapped_column(Integer, default=96)
+    training_days: Mapped[float] = mapped_column(Float, default=7.0)
     comfort: Mapped[dict[str, Any]] = mapped_column(JSON)
     active_version: Mapped[int | None] = mapped_column(Integer, nullable=True)
     # ErrorS counts control steps after this slot only (set when a job ends).

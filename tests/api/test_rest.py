@@ -109,7 +109,7 @@ def test_in_sim_clock_a_measured_sample_gets_a_control_step_and_a_plan(client, h
     plan = client.get(f"/api/v1/houses/{house}/plan").json()
     assert len(plan["q_heat_w"]) == 96
     assert plan["fallbacks"] == ["forecast_persistence"]
-    assert plan["parameter_version"] == "1"
+    assert plan["parameter_version"] == 1
     # The next slot's sample gives the next step, from the carried state.
     nxt = sample(192, t_in_c=float(history.t_in_c[-1]), t_out_c=float(history.t_out_c[-1]))
     client.post(f"/api/v1/houses/{house}/samples", json={"samples": [nxt]})

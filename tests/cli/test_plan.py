@@ -61,7 +61,7 @@ def test_plan_writes_the_plan_of_design_md(heatmpc, files, tmp_path):
     assert all(0 <= q <= 3220 for q in plan["q_heat_w"])
     assert len(plan["x0"]) == 2
     assert plan["energy_kwh"] == pytest.approx(sum(plan["q_heat_w"]) * 0.25 / 1000, rel=1e-4)
-    assert plan["parameter_version"] == "params"
+    assert plan["parameter_version"] is None  # a file without a version number
     # The plan keeps the house in the band it reports.
     t_in, low = np.array(plan["t_in_c"]), np.array(plan["t_low_c"])
     assert np.all(t_in >= low - 0.01)

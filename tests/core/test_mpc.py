@@ -37,7 +37,7 @@ def horizon(t_out_c=0.0, start=START, seed=0):
 
 @pytest.fixture(scope="module")
 def mpc():
-    return MPC(EXAMPLE_HOUSE, version="v1")
+    return MPC(EXAMPLE_HOUSE, version=1)
 
 
 CASES = [
@@ -89,7 +89,7 @@ def test_plans_agree_with_an_independent_formulation(mpc, x0, t_out):
     assert plan.discomfort_kh == pytest.approx(violation_ref.sum() * 0.25, rel=1e-5, abs=1e-5)
     assert np.all(plan.q_heat_w >= 0.0)
     assert np.all(plan.q_heat_w <= 3220.0)
-    assert plan.parameter_version == "v1"
+    assert plan.parameter_version == 1
 
 
 @pytest.mark.parametrize(("house", "q_max_w"), HOUSES, ids=["example", "other"])

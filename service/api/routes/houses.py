@@ -62,6 +62,8 @@ def house_out(house: House) -> HouseOut:
         error_mode=cast(ErrorMode, house.error_mode),
         error_window=house.error_window,
         error_threshold_k=house.error_threshold_k,
+        horizon_slots=house.horizon_slots,
+        training_days=house.training_days,
         active_version=house.active_version,
     )
 

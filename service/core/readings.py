@@ -27,12 +27,14 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 
 from service.core.kalman import predict
 from service.core.model import DiscreteModel
-from service.core.series import Series
 
 OK, MISSING, SPIKE, STUCK = "ok", "missing", "spike", "stuck"
+FloatArray = NDArray[np.float64]
+
 SENSOR_LIMIT = "sensor_limit"
 """Plan flag: no believed reading for too long; the command is the safe fallback."""
 
@@ -46,6 +48,11 @@ class SensorRules:
     stuck_change_k: float = 0.3
     silent_limit_slots: int = 4
 
+    @property
+    def memory_slots(self) -> int:
+        """How many slots before this one a verdict looks at."""
+        return max(self.stuck_slots, self.resync_slots, self.silent_limit_slots + 1) - 1
+
 
 @dataclass(frozen=True, slots=True)
 class Recent:
@@ -53,14 +60,14 @@ class Recent:
 
     ``raw`` are the readings as received (NaN where none), ``verdicts`` the
     steps' verdicts (``None`` where no step ran). Only when the last
-    ``stuck_slots − 1`` readings equal this one: ``record``, the house's
-    record over the same slots (for the inputs), and ``x_start``, the
-    filtered state at the first of those ``stuck_slots − 1`` slots.
+    ``stuck_slots − 1`` readings equal this one: ``u``, the inputs applied
+    over those slots (shape (stuck_slots − 1, 4)), and ``x_start``, the
+    filtered state at the first of them.
     """
 
     raw: Sequence[float]
     verdicts: Sequence[str | None]
-    record: Series | None
+    u: FloatArray | None
     x_start: tuple[float, float] | None
 
 
@@ -90,14 +97,13 @@ def _stuck(y: float, recent: Recent, model: DiscreteModel, rules: SensorRules) -
     window = list(recent.raw)[-(rules.stuck_slots - 1) :]
     if len(window) < rules.stuck_slots - 1 or not all(r == y for r in window):
         return False
-    if recent.record is None or recent.x_start is None:
+    if recent.u is None or recent.x_start is None:
         return False
     # What the model says the house did over those slots, with no reading to lean on.
-    n = len(recent.record)
     x = np.array(recent.x_start, dtype=float)
     path = [float(x[0])]
-    for k in range(n - len(window), n):
-        x = predict(x, recent.record.u[k], model)
+    for u in recent.u[-len(window) :]:
+        x = predict(x, u, model)
         path.append(float(x[0]))
     return max(path) - min(path) > rules.stuck_change_k
 
