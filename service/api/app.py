@@ -126,8 +126,7 @@ def create_app(settings: Settings, *, start_services: bool = True) -> FastAPI:
             if task.done() and not task.cancelled():
                 alarms.append(f"the {task.get_name()} task has stopped")
         control = request.app.state.control
-        if control.failures:
-            alarms.append(f"{control.failures} control step(s) failed")
+        alarms += control.incidents.alarms()
         bus = request.app.state.bus
         zenoh = None if bus is None else bus.is_open
         if zenoh is False:

@@ -38,9 +38,8 @@ def run_reidentification(payload: dict[str, Any]) -> dict[str, Any]:
     params, _ = params_from_dict(payload["params"])
     series = Series(**{k: np.asarray(v) for k, v in payload["series"].items()})
     strategy: Strategy = "partial" if payload["strategy"] == "partial" else "full"
-    outcome = reidentify(
-        AdaptationSettings(strategy=strategy), params, series, seed=payload["seed"]
-    )
+    settings = AdaptationSettings(strategy=strategy, window=payload["window"])
+    outcome = reidentify(settings, params, series, seed=payload["seed"])
     candidate = outcome.candidate
     return {
         "accepted": outcome.verdict.accepted,
@@ -158,6 +157,7 @@ class JobRunner:
                 "params": active.params,
                 "parent": house.active_version,
                 "strategy": job.strategy,
+                "window": house.error_window,  # what a candidate is judged on
                 "seed": job.id,
                 "series": {
                     "time_s": series.time_s.tolist(),

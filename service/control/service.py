@@ -2,9 +2,14 @@
 
 A control step for slot k, in one transaction::
 
-    state x[k|k−1] (carried from the last step through any slots since)
-    → take in y[k] → ErrorS → plan (MPC) → persist the step → (commit)
-    → publish command and plan → ask for a re-identification if the rule says so
+    load the house's state (x[k|k−1] carried from the last step through any
+    slots since; the slots before k) → core.step.control_step → persist the
+    step, and the job it asks for → (commit) → publish command and plan
+
+The decision itself is :func:`service.core.step.control_step`, the same
+function the in-process closed loop runs; this module only loads, stores
+and publishes. A failure is logged once when it starts and once when it
+clears (:mod:`service.control.incidents`).
 
 One step at a time per house (an asyncio lock), never two for a slot (the
 step's primary key), the command published only once the step is on disk.
@@ -45,11 +50,13 @@ from service.control.data import (
     step_row,
     step_rules,
 )
+from service.control.incidents import Incidents
 from service.core.comfort import Override as CoreOverride
 from service.core.horizon import Forecast, HorizonInputs, build_inputs
-from service.core.mpc import MPC, MPCSettings
+from service.core.mpc import INACCURATE, MPC, OPTIMAL, MPCSettings
 from service.core.readings import SensorRules
 from service.core.step import (
+    MANUAL,
     Decision,
     HouseState,
     ModelVersion,
@@ -105,7 +112,7 @@ class ControlService:
             spike_k=settings.sensor_spike_k,
             silent_limit_slots=round(settings.sensor_silent_limit_s / SLOT_S),
         )
-        self.failures = 0
+        self.incidents = Incidents(log)
 
     # --- triggers ---------------------------------------------------------
 
@@ -122,9 +129,14 @@ class ControlService:
                 self._has_reading, house_id, newest_s
             ):
                 await self.step(house_id, newest_s)
-        except Exception:
-            self.failures += 1
-            log.exception("control of %s after new samples failed", house_id)
+        except Exception as err:
+            self.incidents.failed(
+                f"samples:{house_id}",
+                f"control of {house_id} after new samples",
+                from_s(newest_s).isoformat(),
+                _cause(err),
+                exc=err,
+            )
 
     async def run_newest(self, house_id: str) -> StepResult | None:
         """Step the newest measured slot not yet stepped (sim clock)."""
@@ -140,19 +152,31 @@ class ControlService:
 
     async def _step_locked(self, house_id: str, slot_s: int) -> StepResult | None:
         self._waiting.pop(house_id, None)
+        at = from_s(slot_s).isoformat()
         try:
             result = await asyncio.to_thread(self._step, house_id, slot_s)
-        except Exception:
-            self.failures += 1
-            log.exception("control step of %s at %s failed", house_id, from_s(slot_s))
+        except Exception as err:
+            what = f"control step of {house_id}"
+            self.incidents.failed(f"step:{house_id}", what, at, _cause(err), exc=err)
             return None
-        if result is not None and self.publish is not None:
+        self.incidents.cleared(f"step:{house_id}", at)
+        self.incidents.cleared(f"samples:{house_id}", at)
+        if result is None:
+            return None
+        status = result.decision.status
+        if status in (OPTIMAL, INACCURATE, MANUAL):
+            self.incidents.cleared(f"mpc:{house_id}", at)
+        else:
+            self.incidents.failed(f"mpc:{house_id}", f"the MPC of {house_id}", at, status)
+        if self.publish is not None:
             try:
                 await self.publish(result)
-            except Exception:  # the step is stored; the bus will carry the next one
-                self.failures += 1
-                log.exception("publishing the step of %s at %s failed", house_id, from_s(slot_s))
-        if result is not None and result.job_id is not None and self.job_queued is not None:
+            except Exception as err:  # the step is stored; the bus will carry the next one
+                what = f"publishing the steps of {house_id}"
+                self.incidents.failed(f"publish:{house_id}", what, at, _cause(err), exc=err)
+            else:
+                self.incidents.cleared(f"publish:{house_id}", at)
+        if result.job_id is not None and self.job_queued is not None:
             self.job_queued()
         return result
 
@@ -174,9 +198,11 @@ class ControlService:
                         await self.step(house_id, boundary)
             except asyncio.CancelledError:
                 raise
-            except Exception:
-                self.failures += 1
-                log.exception("the slot at %s failed", from_s(boundary))
+            except Exception as err:
+                at = from_s(boundary).isoformat()
+                self.incidents.failed("slot", "the wall-clock slot", at, _cause(err), exc=err)
+            else:
+                self.incidents.cleared("slot", from_s(boundary).isoformat())
 
     # --- the step, in a worker thread -------------------------------------
 
@@ -345,6 +371,10 @@ class ControlService:
             history=history,
             gains=gains_profile(house),
         )
+
+
+def _cause(err: BaseException) -> str:
+    return f"{type(err).__name__}: {err}"
 
 
 def queue_job(db: Session, house: House, end_s: int, *, trigger: str, strategy: str) -> Job:

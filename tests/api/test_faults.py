@@ -217,6 +217,24 @@ def test_a_solver_past_its_time_limit_sends_the_safe_command_in_the_same_step(ru
     assert np.isfinite(plan["q_heat_w"]).all()
 
 
+def test_a_failing_solver_is_logged_once_and_its_recovery_once(rushed, caplog):
+    looped = LoopedHouse(rushed)
+    with caplog.at_level("DEBUG", logger="service.control.service"):
+        for _ in range(4):
+            looped.slot()
+        failed = [r for r in caplog.records if "the MPC of h1 failed at" in r.getMessage()]
+        assert len(failed) == 1 and failed[0].levelname == "ERROR"
+        assert "time_limit" in failed[0].getMessage()
+        assert sum("the MPC of h1 failing since" in a for a in health_alarms(rushed)) == 1
+        # Out of the MPC's hands: the incident is over, and says so once.
+        rushed.patch(f"/api/v1/houses/{HOUSE}", json={"mode": "manual"}).raise_for_status()
+        looped.slot()
+        looped.slot()
+    recovered = [r for r in caplog.records if "the MPC of h1 recovered" in r.getMessage()]
+    assert len(recovered) == 1 and "repeat(s)" in recovered[0].getMessage()
+    assert not any("the MPC of h1" in a for a in health_alarms(rushed))
+
+
 def test_a_refit_on_readings_that_ignore_the_heating_is_rejected_as_unphysical(client, house):
     # A week in which the indoor reading does not answer to the radiators (the
     # sensor sits in another flat): the fit can only explain it by a house that

@@ -3,6 +3,7 @@ import time
 import numpy as np
 import pytest
 
+from service.io.timeseries import parse_time
 from service.schemas import from_s
 from service.sim.rc_plant import example_series
 from tests.api.conftest import sample_rows
@@ -116,6 +117,21 @@ def test_in_sim_clock_a_measured_sample_gets_a_control_step_and_a_plan(client, h
     steps = client.get(f"/api/v1/houses/{house}/steps").json()
     assert len(steps) == 2
     assert abs(steps[1]["error_c"]) < 1.0
+
+
+def test_the_horizon_and_the_training_days_are_the_houses_settings(client):
+    new = {"id": "short", "horizon_slots": 48, "training_days": 3.0, "strategy": "full"}
+    assert client.post("/api/v1/houses", json=new).status_code == 201
+    history = example_series(2.0, seed=3, start_s=START)
+    rows = sample_rows(history, with_gains=False)
+    client.post("/api/v1/houses/short/samples", json={"samples": rows}).raise_for_status()
+    plan = client.get("/api/v1/houses/short/plan").json()
+    assert len(plan["q_heat_w"]) == len(plan["t_in_c"]) == 48
+    job = client.post("/api/v1/houses/short/jobs", json={}).json()
+    start, end = (parse_time(job[key]) for key in ("training_start", "training_end"))
+    assert end - start == 3 * 86400
+    refused = client.patch("/api/v1/houses/short", json={"training_days": 1.0})
+    assert refused.status_code == 422 and "training_days" in refused.text
 
 
 def test_comfort_and_overrides(client, house):
