@@ -146,6 +146,15 @@ class ControlService:
                 return None
             return await self._step_locked(house_id, slot)
 
+    async def plan_now(self, house_id: str) -> int | None:
+        """Step the current slot now, if it has not been: the wall clock's slot now, the
+        sim clock's newest sample's. Returns the slot, ``None`` if there is none yet."""
+        async with self._locks[house_id]:
+            slot = await asyncio.to_thread(self._current_slot, house_id)
+            if slot is not None:
+                await self._step_locked(house_id, slot)
+            return slot
+
     async def step(self, house_id: str, slot_s: int) -> StepResult | None:
         async with self._locks[house_id]:
             return await self._step_locked(house_id, slot_s)
@@ -221,6 +230,13 @@ class ControlService:
             last = repo.last_step(db, house_id)
             slots = repo.pending_slots(db, house_id, last.slot_s if last else 0)
             return slots[-1] if slots else None
+
+    def _current_slot(self, house_id: str) -> int | None:
+        if self.settings.clock == "wall":
+            return int(time.time()) // SLOT_S * SLOT_S
+        with self.sessions() as db:
+            samples = repo.samples_between(db, house_id, 0, 2**62, newest=1)
+            return samples[0].time_s if samples else None
 
     def version_of(self, db: Session, house: House) -> ModelVersion:
         """The house's active version as the step uses it, built once per version."""

@@ -69,14 +69,23 @@ def upsert(
 
 
 def samples_between(
-    session: Session, house_id: str, start_s: int, end_s: int, limit: int | None = None
+    session: Session,
+    house_id: str,
+    start_s: int,
+    end_s: int,
+    limit: int | None = None,
+    *,
+    newest: int | None = None,
 ) -> list[Sample]:
-    """Samples with ``start_s <= time_s < end_s``, in time order (the first ``limit``)."""
-    query = (
-        select(Sample)
-        .where(Sample.house_id == house_id, Sample.time_s >= start_s, Sample.time_s < end_s)
-        .order_by(Sample.time_s)
+    """Samples with ``start_s <= time_s < end_s``, in time order (the first ``limit``, or the
+    last ``newest``)."""
+    query = select(Sample).where(
+        Sample.house_id == house_id, Sample.time_s >= start_s, Sample.time_s < end_s
     )
+    if newest is not None:
+        rows = session.scalars(query.order_by(Sample.time_s.desc()).limit(newest))
+        return list(reversed(list(rows)))
+    query = query.order_by(Sample.time_s)
     return list(session.scalars(query if limit is None else query.limit(limit)))
 
 
