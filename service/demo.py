@@ -29,7 +29,6 @@ import numpy as np
 from service.core.comfort import ComfortSchedule
 from service.core.identify import identify
 from service.core.mpc import discomfort_kh
-from service.emulator.epw import generated_oslo_epw
 from service.emulator.plant import EnergyPlusPlant, emulate, prbs_controller
 from service.io.params_json import params_to_dict
 from service.io.timeseries import parse_time
@@ -214,16 +213,11 @@ def prepare_house(client: httpx.Client, house: str, epw: Path, start: date) -> N
     client.post(f"/api/v1/houses/{house}/samples", json=body).raise_for_status()
 
 
-def run_demo(
-    days: int, workdir: Path, epw: Path | None = None, *, router: bool = False
-) -> dict[str, Any]:
+def run_demo(days: int, workdir: Path, epw: Path, *, router: bool = False) -> dict[str, Any]:
     """The demo; with ``router`` every process is a Zenoh client of a router, as in compose."""
     workdir.mkdir(parents=True, exist_ok=True)
     for old in [*workdir.glob("heatmpc.db*"), *workdir.glob("*.log")]:  # each demo afresh
         old.unlink()
-    if epw is None:
-        epw = workdir / "generated_oslo.epw"
-        generated_oslo_epw(epw)
     # A SIGTERM (a cancelled job, docker stop) unwinds like Ctrl-C: children are stopped.
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
     chain = Chain(workdir, router=router)

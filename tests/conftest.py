@@ -5,9 +5,9 @@ from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
-SHARED = REPO.parent / "shared"
-OSLO_EPW = SHARED / "weather" / "NOR_OS_Oslo.Blindern.014920_TMYx.epw"
+from service.emulator.epw import bundled_epw
+
+OSLO_EPW = bundled_epw()
 
 
 def heatmpc_executable() -> str:

@@ -9,30 +9,15 @@ from datetime import date
 from pathlib import Path
 
 from service.bench import Record, record
-from service.emulator.epw import generated_oslo_epw
-
-SHARED_EPW = (
-    Path(__file__).resolve().parents[2].parent
-    / "shared"
-    / "weather"
-    / "NOR_OS_Oslo.Blindern.014920_TMYx.epw"
-)
-
-
-def _weather(folder: Path) -> Path:
-    if SHARED_EPW.exists():
-        return SHARED_EPW
-    target = folder / "generated.epw"
-    generated_oslo_epw(target)
-    return target
+from service.emulator.epw import bundled_epw
 
 
 def bench_emulator(runs: int) -> Iterator[Record]:
     """Simulated days per wall second of the lock-step emulator (61 days, constant power)."""
     from service.emulator.plant import EnergyPlusPlant, emulate
 
+    epw = bundled_epw()
     with tempfile.TemporaryDirectory() as folder:
-        epw = _weather(Path(folder))
         walls = []
         for _ in range(max(1, runs // 2)):
             started = time.perf_counter()
@@ -55,8 +40,8 @@ def bench_experiment(runs: int) -> Iterator[Record]:
     """``heatmpc experiment paper`` end to end: training, identification, seven 61-day runs."""
     from service.experiment.paper import ExperimentSettings, run_paper_experiment
 
+    epw = bundled_epw()
     with tempfile.TemporaryDirectory() as folder:
-        epw = _weather(Path(folder))
         results = run_paper_experiment(Path(folder) / "paper", ExperimentSettings(epw=epw))
     yield record(
         "experiment_paper",

@@ -1,4 +1,4 @@
-"""What the subcommands share: their error type and safe file output."""
+"""What the subcommands share: their error type, safe file output and the weather option."""
 
 from __future__ import annotations
 
@@ -6,11 +6,16 @@ import os
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 ZENOH_CONFIG = "Zenoh configuration file (JSON5): credentials, access control, TLS"
 EXIT_OK = 0
 EXIT_FAILED = 1
 EXIT_BAD_INPUT = 2
+WEATHER = (
+    "weather file (EPW), or 'generated' for a synthetic Oslo-like year; "
+    "default: the Oslo Blindern typical year (TMYx) shipped with heatmpc"
+)
 
 
 class CommandError(Exception):
@@ -37,3 +42,18 @@ def write_atomically(path: str | Path, write: Callable[[Path], object]) -> None:
     except BaseException:
         Path(temporary).unlink(missing_ok=True)
         raise
+
+
+def add_weather_option(parser: Any) -> None:
+    """``--epw FILE|generated``, the same on every command that runs the EnergyPlus house."""
+    parser.add_argument("--epw", metavar="FILE|generated", help=WEATHER)
+
+
+def weather(choice: str | None, folder: Path) -> Path:
+    """The weather file of ``--epw`` (see :func:`service.emulator.epw.weather_file`)."""
+    from service.emulator.epw import WeatherFileError, weather_file
+
+    try:
+        return weather_file(choice, folder)
+    except WeatherFileError as err:
+        raise CommandError(f"--epw: {err}") from err

@@ -8,7 +8,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
-from service.cli.common import EXIT_OK, CommandError
+from service.cli.common import EXIT_OK, CommandError, add_weather_option, weather
 
 
 def register(sub: Any) -> None:
@@ -16,9 +16,7 @@ def register(sub: Any) -> None:
     parser.add_argument("--days", type=int, default=7)
     parser.add_argument("--json", action="store_true", help="end with one JSON line of KPIs")
     parser.add_argument("--workdir", type=Path, help="folder for the database, logs and data")
-    parser.add_argument(
-        "--epw", type=Path, help="weather file; default: a generated Oslo-like year"
-    )
+    add_weather_option(parser)
     parser.add_argument(
         "--router", action="store_true", help="a Zenoh router in the middle, everyone its client"
     )
@@ -31,7 +29,7 @@ def run(args: argparse.Namespace) -> int:
     if not 1 <= args.days <= 61:
         raise CommandError(f"--days: between 1 and 61, got {args.days}")
     workdir = args.workdir or Path(tempfile.mkdtemp(prefix="heatmpc-demo-"))
-    kpis = run_demo(args.days, workdir, args.epw, router=args.router)
+    kpis = run_demo(args.days, workdir, weather(args.epw, workdir), router=args.router)
     rows = [
         ("control steps", f"{kpis['control_steps']} of {kpis['slots']} slots"),
         ("commands applied", str(kpis["commands_applied"])),

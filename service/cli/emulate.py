@@ -13,6 +13,8 @@ from service.cli.common import (
     EXIT_OK,
     ZENOH_CONFIG,
     CommandError,
+    add_weather_option,
+    weather,
     write_atomically,
 )
 
@@ -28,9 +30,7 @@ def register(sub: Any) -> None:
         "--start", type=date.fromisoformat, required=True, help="first day, YYYY-MM-DD"
     )
     emulate.add_argument("--end", type=date.fromisoformat, help="last day, inclusive")
-    emulate.add_argument(
-        "--epw", type=Path, help="weather file (EPW); default: a generated Oslo-like year"
-    )
+    add_weather_option(emulate)
     emulate.add_argument("--out", type=Path, help="time-series CSV to write (local modes)")
     emulate.add_argument("--days", type=int, help="external mode: days to run from --start")
     emulate.add_argument("--house", help="external mode: the house id on Zenoh")
@@ -66,9 +66,7 @@ def register(sub: Any) -> None:
     paper.add_argument(
         "--out", type=Path, required=True, help="folder for results, report, figures"
     )
-    paper.add_argument(
-        "--epw", type=Path, help="weather file (EPW); default: a generated Oslo-like year"
-    )
+    add_weather_option(paper)
     paper.add_argument("--jobs", type=int, default=2, help="controllers run in parallel processes")
     paper.add_argument("--days", type=int, default=61, help="length of the experiment (days)")
     paper.add_argument(
@@ -92,20 +90,6 @@ def register(sub: Any) -> None:
     paper.set_defaults(run=run_experiment)
 
 
-def _weather(path: Path | None, folder: Path) -> Path:
-    from service.emulator.epw import WeatherFileError, generated_oslo_epw, read_epw
-
-    if path is None:
-        target = folder / "generated_oslo.epw"
-        generated_oslo_epw(target)
-        return target
-    try:
-        read_epw(path)
-    except (OSError, WeatherFileError) as err:
-        raise CommandError(f"--epw: {err}") from err
-    return path
-
-
 def run_emulate(args: argparse.Namespace) -> int:
     from service.core.comfort import ComfortSchedule
     from service.emulator.plant import (
@@ -123,7 +107,7 @@ def run_emulate(args: argparse.Namespace) -> int:
     if args.end < args.start:
         raise CommandError("--end: must not be before --start")
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    epw = _weather(args.epw, args.out.parent)
+    epw = weather(args.epw, args.out.parent)
     plant = EnergyPlusPlant(epw, args.start, args.end)
     try:
         if args.mode == "thermostat":
@@ -149,7 +133,7 @@ def _run_external(args: argparse.Namespace) -> int:
     if not args.house or not args.days or not args.connect:
         raise CommandError("--house, --days and --connect: needed for the external mode")
     folder = args.stats.parent if args.stats else Path(".")
-    epw = _weather(args.epw, folder)
+    epw = weather(args.epw, folder)
     if args.register:
         import os
 
@@ -194,7 +178,7 @@ def run_experiment(args: argparse.Namespace) -> int:
         except (OSError, ValueError, KeyError, TypeError) as err:
             raise CommandError(f"--compare: not a results.json ({err})") from err
     args.out.mkdir(parents=True, exist_ok=True)
-    epw = _weather(args.epw, args.out)
+    epw = weather(args.epw, args.out)
     settings = ExperimentSettings(
         epw=epw,
         days=args.days,

@@ -7,6 +7,9 @@ them at each of its time steps, and applies the horizontal irradiance
 ``diffuse + direct normal × cos(zenith)`` rather than the file's global
 column; the forecasts here do the same, so that a "perfect" forecast is
 what the engine actually applies.
+
+The commands run on the Oslo Blindern typical year shipped in
+``service/data/weather`` unless told otherwise (:func:`weather_file`).
 """
 
 from __future__ import annotations
@@ -14,6 +17,7 @@ from __future__ import annotations
 import csv
 from dataclasses import dataclass
 from datetime import UTC, datetime
+from importlib.resources import files
 from pathlib import Path
 
 import numpy as np
@@ -22,6 +26,9 @@ from numpy.typing import NDArray
 from service.sim.weather import solar_cos_zenith
 
 FloatArray = NDArray[np.float64]
+
+OSLO_TMYX_EPW = "NOR_OS_Oslo.Blindern.014920_TMYx.epw"
+GENERATED = "generated"  # the ``--epw`` choice of the synthetic Oslo-like year
 
 
 class WeatherFileError(ValueError):
@@ -84,7 +91,7 @@ class Epw:
 def read_epw(path: str | Path) -> Epw:
     with open(path, newline="", encoding="latin-1") as handle:
         rows = list(csv.reader(handle))
-    if not rows or rows[0][0] != "LOCATION" or len(rows[0]) < 10:
+    if not rows or not rows[0] or rows[0][0] != "LOCATION" or len(rows[0]) < 10:
         raise WeatherFileError(f"{path}: line 1 is not an EPW LOCATION header")
     try:
         latitude, longitude, offset = (float(rows[0][i]) for i in (6, 7, 8))
@@ -211,3 +218,34 @@ def generated_oslo_epw(path: str | Path, year: int = 2025, seed: int = 2025) -> 
             )
         )
     Path(path).write_text("\n".join(lines) + "\n", encoding="latin-1")
+
+
+def bundled_epw(name: str = OSLO_TMYX_EPW) -> Path:
+    """The path of a weather file shipped in the package's ``data/weather`` folder."""
+    resource = files("service.data") / "weather" / name
+    # EnergyPlus opens the file by name: the package must be installed as files, not zipped.
+    if not isinstance(resource, Path) or not resource.is_file():
+        raise WeatherFileError(f"{name}: not found in the installed package's data/weather")
+    return resource
+
+
+def weather_file(choice: str | None, folder: Path) -> Path:
+    """The EPW a command runs on: ``None`` the bundled Oslo TMYx, ``generated`` the synthetic year.
+
+    The synthetic year is written to ``folder/generated_oslo.epw``; any other
+    choice is a path, read once here so that a bad file is refused before a
+    run starts.
+    """
+    if choice is None:
+        return bundled_epw()
+    if choice == GENERATED:
+        folder.mkdir(parents=True, exist_ok=True)
+        target = folder / "generated_oslo.epw"
+        generated_oslo_epw(target)
+        return target
+    path = Path(choice)
+    try:
+        read_epw(path)
+    except OSError as err:
+        raise WeatherFileError(f"{path}: {err.strerror or err}") from err
+    return path

@@ -2,6 +2,7 @@ import json
 
 import numpy as np
 
+from service.emulator.epw import read_epw
 from service.io.timeseries import read_series_csv
 from tests.conftest import OSLO_EPW
 
@@ -27,8 +28,7 @@ def test_emulate_writes_training_data_in_the_csv_of_design_md(heatmpc, tmp_path)
     assert set(np.unique(series.q_heat_w)) <= {0.0, 1600.0}
 
 
-def test_without_a_weather_file_a_generated_oslo_year_is_used(heatmpc, tmp_path):
-    out = tmp_path / "thermostat.csv"
+def _emulate_thermostat_day(heatmpc, out, *weather):
     done = heatmpc(
         "emulate",
         "--mode",
@@ -37,13 +37,29 @@ def test_without_a_weather_file_a_generated_oslo_year_is_used(heatmpc, tmp_path)
         "2025-12-01",
         "--end",
         "2025-12-01",
+        *weather,
         "--out",
         str(out),
     )
     assert done.returncode == 0, done.stderr
-    assert (tmp_path / "generated_oslo.epw").exists()
     series = read_series_csv(out)
     assert len(series) == 96 and series.t_in_c.min() > 15.0
+    return series
+
+
+def test_without_a_weather_file_the_bundled_oslo_year_is_used(heatmpc, tmp_path):
+    series = _emulate_thermostat_day(heatmpc, tmp_path / "thermostat.csv")
+    assert [p.name for p in tmp_path.iterdir()] == ["thermostat.csv"]
+    # The engine's outdoor temperature is the file's at the first zone step of each slot.
+    t_out_c, _ = read_epw(OSLO_EPW).at(series.time_s + 300)
+    assert np.mean(np.abs(series.t_out_c - t_out_c)) < 0.1
+
+
+def test_epw_generated_runs_on_the_synthetic_oslo_year(heatmpc, tmp_path):
+    series = _emulate_thermostat_day(heatmpc, tmp_path / "thermostat.csv", "--epw", "generated")
+    generated = tmp_path / "generated_oslo.epw"
+    t_out_c, _ = read_epw(generated).at(series.time_s + 300)
+    assert np.mean(np.abs(series.t_out_c - t_out_c)) < 0.1
 
 
 def test_bad_emulate_options_exit_2(heatmpc, tmp_path):

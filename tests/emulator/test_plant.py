@@ -1,7 +1,6 @@
 """The EnergyPlus house against simple physical expectations (Oslo weather file)."""
 
 from datetime import UTC, date, datetime
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -101,7 +100,6 @@ def test_a_bad_weather_file_is_refused_with_its_line(tmp_path):
     bad.write_text("not,an,epw\n")
     with pytest.raises(WeatherFileError, match="line 1"):
         read_epw(bad)
-    assert isinstance(Path(OSLO_EPW), Path)
 
 
 def test_forecast_errors_grow_with_the_lead_time_and_repeat(tmp_path):
