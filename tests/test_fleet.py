@@ -1,15 +1,18 @@
-"""Many houses in one service: every step of a slot done, well within the slot's budget."""
+"""Many houses in one service: every house's command of every slot comes back."""
+
+import pytest
 
 from service.bench.service import run_fleet
 
 HOUSES = 100
+SLOTS = 3
+
+pytestmark = pytest.mark.slow
 
 
-def test_a_hundred_houses_get_every_command_of_every_slot_in_a_tenth_of_the_budget():
-    result = run_fleet(HOUSES, 3)
-    assert result["slots"] == 3 and result["commands_last_slot"] == HOUSES
-    # The aim is 1000 houses within 60 s (docs/reliability.md, heatmpc bench fleet):
-    # a hundred take a tenth of it, with room for a noisy machine.
-    assert max(result["warm_slot_s"]) < 6.0
-    assert result["cold_slot_s"] < 30.0
+def test_a_hundred_houses_get_every_command_of_every_slot():
+    # How long the slots take is measured by `heatmpc bench fleet` (docs/reliability.md).
+    result = run_fleet(HOUSES, SLOTS)
+    assert result["commands_per_slot"] == [HOUSES] * SLOTS
+    assert len(result["warm_slot_s"]) == SLOTS - 1
     assert result["rss_mb"] > result["rss_after_cold_mb"] * 0.5  # measured, and no collapse

@@ -187,7 +187,8 @@ def run_fleet(houses: int, slots: int) -> dict[str, Any]:
     Each slot, every house publishes its reading on its own key at once; the
     slot is done when every house's command is back on Zenoh. Slot 0 is
     the cold one (each house's MPC is built then); the others are the
-    steady state. Returns the per-slot times, the per-house latency
+    steady state. Returns the commands received and the time of each slot
+    (a slot short of a command ends the run), the per-house latency
     (reading out to command in) of the warm slots, and the service's RSS.
     """
     import zenoh
@@ -218,6 +219,7 @@ def run_fleet(houses: int, slots: int) -> dict[str, Any]:
                 session.put(f"heatmpc/{h}/forecast", json.dumps({"house": h, "forecast": points}))
             time.sleep(2.0)
             slot_s: list[float] = []
+            commands: list[int] = []
             latencies: list[float] = []
             rss_cold = 0.0
             for k in range(slots):
@@ -232,13 +234,13 @@ def run_fleet(houses: int, slots: int) -> dict[str, Any]:
                 while len(arrived) < houses and time.perf_counter() - started < 600:
                     time.sleep(0.05)
                 slot_s.append(max(arrived.values(), default=started) - started)
+                commands.append(len(arrived))
                 if k == 0:
                     rss_cold = _rss_mb(served.process.pid)
                 else:
                     latencies += [arrived[h] - sent[h] for h in ids if h in arrived]
                 if len(arrived) < houses:
                     break
-            done = len(arrived)
             rss = _rss_mb(served.process.pid)
             session.close()
         finally:
@@ -247,7 +249,7 @@ def run_fleet(houses: int, slots: int) -> dict[str, Any]:
     return {
         "houses": houses,
         "slots": len(slot_s),
-        "commands_last_slot": done,
+        "commands_per_slot": commands,
         "cold_slot_s": slot_s[0],
         "warm_slot_s": slot_s[1:],
         "latency_p50_s": ordered[len(ordered) // 2],

@@ -1,6 +1,7 @@
 import json
 
 import numpy as np
+import pytest
 
 from service.emulator.epw import read_epw
 from service.io.timeseries import read_series_csv
@@ -93,11 +94,10 @@ def test_bad_emulate_options_exit_2(heatmpc, tmp_path):
     assert done.returncode == 2 and "--epw" in done.stderr
 
 
+@pytest.mark.slow
 def test_the_paper_experiment_runs_end_to_end(heatmpc, tmp_path):
     out = tmp_path / "paper"
-    done = heatmpc(
-        "experiment", "paper", "--days", "2", "--epw", str(OSLO_EPW), "--out", str(out), timeout=600
-    )
+    done = heatmpc("experiment", "paper", "--days", "2", "--out", str(out), timeout=600)
     assert done.returncode == 0, done.stderr
     results = json.loads((out / "results.json").read_text())
     assert set(results["controllers"]) == {

@@ -17,6 +17,7 @@ import threading
 import time
 
 import httpx
+import pytest
 import zenoh
 
 from service.bus.zenoh_bus import make_config
@@ -26,6 +27,8 @@ from service.schemas import from_s
 from service.sim.rc_plant import example_series
 from tests.api.conftest import sample_rows
 from tests.conftest import OSLO_EPW
+
+pytestmark = pytest.mark.slow
 
 KILLS = int(os.environ.get("HEATMPC_CRASH_KILLS", "3"))
 PROBE = "probe"

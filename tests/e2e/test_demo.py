@@ -1,8 +1,13 @@
-"""End to end: service, gateway and simulated house as real processes on loopback."""
+"""End to end: service, gateway and simulated house as real processes on loopback.
+
+Both run on the default weather, the Oslo typical year shipped with the package.
+"""
 
 import json
 
-from tests.conftest import OSLO_EPW
+import pytest
+
+pytestmark = pytest.mark.slow
 
 
 def test_two_days_of_the_demo_command_every_slot_once_and_log_no_error(heatmpc, tmp_path):
@@ -13,8 +18,6 @@ def test_two_days_of_the_demo_command_every_slot_once_and_log_no_error(heatmpc, 
         "--json",
         "--workdir",
         str(tmp_path),
-        "--epw",
-        str(OSLO_EPW),
         timeout=300,
     )
     assert done.returncode == 0, done.stderr[-2000:]
@@ -38,8 +41,6 @@ def test_the_compose_topology_as_processes_a_router_and_its_clients(heatmpc, tmp
         "--json",
         "--workdir",
         str(tmp_path),
-        "--epw",
-        str(OSLO_EPW),
         timeout=300,
     )
     assert done.returncode == 0, done.stderr[-2000:]

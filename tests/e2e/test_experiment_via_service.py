@@ -26,6 +26,7 @@ def params() -> dict:
     return params_to_dict(identify(week, seed=0).params)
 
 
+@pytest.mark.slow
 def test_two_controllers_through_the_service_agree_with_the_in_process_loop(params, tmp_path):
     tasks = [
         {

@@ -18,6 +18,8 @@ from service.demo import HOUSE, START, Chain, prepare_house, wait_healthy
 from service.io.timeseries import parse_time
 from tests.conftest import OSLO_EPW
 
+pytestmark = pytest.mark.slow
+
 SLOTS = 96
 
 
