@@ -205,7 +205,7 @@ def prepare_house(client: httpx.Client, house: str, epw: Path, start: date) -> N
     finally:
         plant.close()
     model = identify(history, seed=0)
-    new = {"id": house, "strategy": "full", "error_mode": "open_loop"}
+    new = {"id": house, "strategy": "full"}
     client.post("/api/v1/houses", json=new).raise_for_status()
     first_model = {**params_to_dict(model.params), "fit": model.fit.as_dict()}
     client.post(f"/api/v1/houses/{house}/parameter-sets", json=first_model).raise_for_status()

@@ -2,14 +2,13 @@
 
 Physically possible readings (anything else is refused with the field):
 indoor −30…60 °C, outdoor −60…60 °C, global horizontal irradiance 0…1500
-W/m², heating 0…100 kW, internal gains 0…50 kW. Times are ISO 8601 with an
-offset (converted to UTC), on the 15-min grid for samples.
+W/m², heating 0…100 kW, internal gains 0…50 kW. Times are RFC 3339 with
+their offset (converted to UTC), on the 15-min grid for samples.
 """
 
 from __future__ import annotations
 
 import math
-import re
 from datetime import UTC, datetime
 from typing import Annotated, Any, Literal
 from zoneinfo import ZoneInfo, ZoneInfoNotFoundError
@@ -24,6 +23,8 @@ from pydantic import (
     Field,
     field_validator,
 )
+
+from service.io.timeseries import RFC3339
 
 SCHEMA_VERSION = 1
 SLOT_S = 900
@@ -55,14 +56,14 @@ def from_s(seconds: int) -> datetime:
     return datetime.fromtimestamp(int(seconds), tz=UTC)
 
 
-_RFC3339 = re.compile(r"^\d{4}-\d{2}-\d{2}[Tt ]\d{2}:\d{2}")
-
-
 def _rfc3339_text(value: object) -> object:
-    """Times come as RFC 3339 text: not as numbers, which pydantic would read as Unix time."""
+    """Times come as RFC 3339 text: not as numbers, which pydantic would read as Unix time.
+
+    A time without its offset passes here for ``AwareDatetime`` to name.
+    """
     if isinstance(value, datetime):
         return value
-    if not isinstance(value, str) or not _RFC3339.match(value):
+    if not isinstance(value, str) or not RFC3339.match(value):
         raise ValueError("must be an RFC 3339 date-time such as 2025-11-01T00:00:00Z")
     return value
 
@@ -190,7 +191,9 @@ class HouseSettings(Strict):
     mode: Mode = "mpc"
     manual_setpoint_c: Annotated[float, Field(ge=5, le=30)] = 21.0
     strategy: Strategy = "lti"
-    error_mode: ErrorMode = "one_step"
+    # Kalman-corrected one-step errors almost never sum past the threshold:
+    # an adaptive house adapts on the open-loop error (docs/design.md, ErrorS).
+    error_mode: ErrorMode = "open_loop"
     error_window: Annotated[int, Field(ge=1, le=96)] = 12
     error_threshold_k: Annotated[float, Field(ge=0.01, le=100)] = 5.0
 
@@ -249,7 +252,7 @@ class OverrideOut(OverrideIn):
 
 
 class ParameterSetIn(Strict):
-    """A parameter set in the JSON of DESIGN.md; ``K`` may be left out."""
+    """A parameter set in the JSON of docs/design.md; ``K`` may be left out."""
 
     model_config = ConfigDict(extra="allow", allow_inf_nan=False)
 
@@ -327,7 +330,9 @@ class PlanOut(BaseModel):
     solve_time_s: float
     energy_kwh: float
     discomfort_kh: float
-    parameter_version: str | None
+    parameter_version: int | None = Field(
+        description="the parameter-set version the plan was made with (none for an offline plan)"
+    )
     fallbacks: list[str]
 
 

@@ -39,7 +39,7 @@ def register(sub: Any) -> None:
     parser.add_argument(
         "--forecast", type=Path, help="forecast CSV (time,t_out_c,ghi_wm2[,q_int_w]) from TIME on"
     )
-    parser.add_argument("--at", help="the slot to plan from (ISO 8601); default: the last row")
+    parser.add_argument("--at", help="the slot to plan from (RFC 3339); default: the last row")
     parser.add_argument("--out", type=Path, required=True, help="plan JSON to write")
     parser.add_argument("--time-zone", default="Europe/Oslo", help="the house's time zone")
     parser.add_argument("--q-max-w", type=float, default=3220.0, help="heating power limit (W)")
@@ -97,7 +97,7 @@ def run(args: argparse.Namespace) -> int:
         forecast=forecast,
         history=history,
     )
-    plan = MPC(params, settings, version=args.params.stem).solve(x_filt, inputs)
+    plan = MPC(params, settings, version=None).solve(x_filt, inputs)
     fields = plan.as_dict().items()
     text = (
         "{\n"

@@ -3,7 +3,7 @@
 ErrorS at step k is the sum of absolute prediction errors of the indoor
 temperature over the last ``window`` steps (12, i.e. 3 h); above
 ``threshold`` (5 K) it asks for a re-identification. Two predictions, as
-DESIGN.md offers:
+docs/design.md describes (``open_loop`` is the default):
 
 ``one_step``
     ``|y_j − Ti[j|j−1]|``: each sample against the prediction made one step
@@ -70,7 +70,7 @@ SLOTS_PER_DAY: Final = 96
 @dataclass(frozen=True, slots=True)
 class AdaptationSettings:
     strategy: Strategy = "lti"
-    error_mode: ErrorMode = "one_step"
+    error_mode: ErrorMode = "open_loop"
     window: int = 12
     threshold_k: float = 5.0
     min_history_days: float = 7.0

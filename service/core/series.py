@@ -1,6 +1,6 @@
 """A time series of one house on the 15-min slot grid, in the units of the CSV.
 
-Columns as in DESIGN.md: ``t_in_c`` (the measured indoor temperature, NaN
+Columns as in docs/design.md: ``t_in_c`` (the measured indoor temperature, NaN
 where there is no measurement), ``t_out_c``, ``ghi_wm2``, ``q_heat_w`` (the
 power applied over the slot that starts at the row's time), ``q_int_w``.
 Times are UTC seconds since the epoch, one slot apart.

@@ -1,4 +1,4 @@
-"""Read and write parameter sets as JSON, in the format of DESIGN.md.
+"""Read and write parameter sets as JSON, in the format of docs/design.md.
 
     {"Ci": …, "Ce": …, "UAie": …, "UAea": …, "UAinf": …, "Ai": …, "Ae": …,
      "K": [k1, k2], "dt_h": 0.25, "units": {…}, "fit": {…}, "training": {…}}

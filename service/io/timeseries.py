@@ -1,8 +1,8 @@
-"""Read and write the time-series CSV of DESIGN.md.
+"""Read and write the time-series CSV of docs/design.md.
 
     time,t_in_c,t_out_c,ghi_wm2,q_heat_w,q_int_w
 
-``time`` is ISO 8601 with an offset (``Z`` or ``+01:00``), converted to UTC
+``time`` is RFC 3339 with its offset (``Z`` or ``+01:00``), converted to UTC
 and on the 15-min grid; rows strictly increasing in time. ``t_in_c``,
 ``t_out_c`` and ``q_heat_w`` are required columns, ``ghi_wm2`` and
 ``q_int_w`` default to 0 when the column is absent; extra columns are
@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import csv
 import math
+import re
 from collections.abc import Iterable, Iterator, Sequence
 from datetime import UTC, datetime
 from pathlib import Path
@@ -32,6 +33,10 @@ from service.core.series import COLUMNS, SLOT_S, Series
 REQUIRED = ("time", "t_in_c", "t_out_c", "q_heat_w")
 DEFAULTS = {"ghi_wm2": 0.0, "q_int_w": 0.0}
 HELD_OVER_GAPS = ("q_heat_w", "q_int_w")
+RFC3339 = re.compile(
+    r"^\d{4}-\d{2}-\d{2}[Tt ]\d{2}:\d{2}:\d{2}(?:\.\d+)?(?P<offset>[Zz]|[+-]\d{2}:\d{2})?$"
+)
+"""RFC 3339's date-time (section 5.6), its offset left optional so that its absence is named."""
 
 
 class SeriesFormatError(ValueError):
@@ -49,13 +54,20 @@ class SeriesFormatError(ValueError):
 
 
 def parse_time(text: str) -> int:
-    """UTC seconds of an ISO 8601 time with an offset; a naive time is refused."""
-    try:
-        moment = datetime.fromisoformat(text.strip())
-    except ValueError as err:
-        raise ValueError(f"{text!r} is not an ISO 8601 time") from err
-    if moment.tzinfo is None or moment.utcoffset() is None:
+    """UTC seconds of an RFC 3339 time; one without its offset is refused.
+
+    Only RFC 3339: ISO 8601's other forms (``20251101T0000Z``, a week date,
+    minutes without seconds) are refused, as everywhere in the service.
+    """
+    found = RFC3339.match(text.strip())
+    if found is None:
+        raise ValueError(f"{text!r} is not an RFC 3339 time such as 2025-11-01T00:00:00Z")
+    if found["offset"] is None:
         raise ValueError(f"{text!r} has no UTC offset (write it as ...Z or ...+01:00)")
+    try:
+        moment = datetime.fromisoformat(found[0].upper())
+    except ValueError as err:
+        raise ValueError(f"{text!r} is not a valid time ({err})") from err
     return int(moment.timestamp())
 
 

@@ -25,7 +25,7 @@ def test_a_house_defaults_to_the_papers(client, house):
     got = client.get(f"/api/v1/houses/{house}").json()
     assert got["time_zone"] == "Europe/Oslo"
     assert got["q_max_w"] == 3220.0
-    assert got["strategy"] == "lti"
+    assert got["strategy"] == "lti" and got["error_mode"] == "open_loop"
     assert got["error_window"] == 12 and got["error_threshold_k"] == 5.0
     assert got["active_version"] == 1
     comfort = client.get(f"/api/v1/houses/{house}/comfort").json()
@@ -64,6 +64,8 @@ def test_samples_are_idempotent_on_house_and_time(client, house):
         ({"ghi_wm2": -3.0}, "ghi_wm2", "greater than or equal to 0"),
         ({"time": "2025-11-23T00:07:00Z"}, "time", "15-min grid"),
         ({"time": "2025-11-23T00:15:00"}, "time", "timezone"),
+        ({"time": "2025-11-23T00:15Z"}, "time", "RFC 3339"),  # ISO 8601, not RFC 3339
+        ({"time": "20251123T001500Z"}, "time", "RFC 3339"),
         ({"q_heat_w": 1e9}, "q_heat_w", "less than or equal to"),
         ({"colour": "blue"}, "colour", "Extra inputs"),
     ],
@@ -109,7 +111,7 @@ def test_in_sim_clock_a_measured_sample_gets_a_control_step_and_a_plan(client, h
     plan = client.get(f"/api/v1/houses/{house}/plan").json()
     assert len(plan["q_heat_w"]) == 96
     assert plan["fallbacks"] == ["forecast_persistence"]
-    assert plan["parameter_version"] == "1"
+    assert plan["parameter_version"] == 1
     # The next slot's sample gives the next step, from the carried state.
     nxt = sample(192, t_in_c=float(history.t_in_c[-1]), t_out_c=float(history.t_out_c[-1]))
     client.post(f"/api/v1/houses/{house}/samples", json={"samples": [nxt]})

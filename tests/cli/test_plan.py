@@ -61,7 +61,7 @@ def test_plan_writes_the_plan_of_design_md(heatmpc, files, tmp_path):
     assert all(0 <= q <= 3220 for q in plan["q_heat_w"])
     assert len(plan["x0"]) == 2
     assert plan["energy_kwh"] == pytest.approx(sum(plan["q_heat_w"]) * 0.25 / 1000, rel=1e-4)
-    assert plan["parameter_version"] == "params"
+    assert plan["parameter_version"] is None  # a file, not a stored version
     # The plan keeps the house in the band it reports.
     t_in, low = np.array(plan["t_in_c"]), np.array(plan["t_low_c"])
     assert np.all(t_in >= low - 0.01)
@@ -92,7 +92,7 @@ def test_without_forecast_the_plan_says_it_used_persistence(heatmpc, files, tmp_
     [
         (["--at", "2025-11-23T00:07:00Z"], "must be a slot of"),
         (["--at", "2031-01-01T00:00:00Z"], "must be a slot of"),
-        (["--at", "tomorrow"], "--at: 'tomorrow' is not an ISO 8601 time"),
+        (["--at", "tomorrow"], "--at: 'tomorrow' is not an RFC 3339 time"),
         (["--q-max-w", "0"], "--q-max-w: must be positive"),
     ],
 )

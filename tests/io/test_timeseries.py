@@ -28,7 +28,7 @@ def test_offsets_are_converted_to_utc_and_optional_columns_default(tmp_path):
         tmp_path,
         "time,t_in_c,t_out_c,q_heat_w,comment\n"
         "2025-11-23T01:00:00+01:00,20.0,3.0,500,a\n"
-        "2025-11-23T00:15:00Z,20.1,3.1,0,b\n",
+        "2025-11-23t00:15:00.000z,20.1,3.1,0,b\n",  # RFC 3339 allows lower case
     )
     series = read_series_csv(path)
     assert list(series.time_s) == [1763856000, 1763856900]
@@ -60,7 +60,10 @@ def test_missing_slots_become_gaps_without_measurement(tmp_path):
         ("2025-11-23T00:00:00Z,20,1,0,,0\n", 2, "q_heat_w", "is empty"),
         ("2025-11-23T00:00:00,20,1,0,0,0\n", 2, "time", "has no UTC offset"),
         ("2025-11-23T00:07:00Z,20,1,0,0,0\n", 2, "time", "not on the 15-min grid"),
-        ("yesterday,20,1,0,0,0\n", 2, "time", "not an ISO 8601 time"),
+        ("yesterday,20,1,0,0,0\n", 2, "time", "not an RFC 3339 time"),
+        ("2025-11-23T00:00Z,20,1,0,0,0\n", 2, "time", "not an RFC 3339 time"),
+        ("20251123T000000Z,20,1,0,0,0\n", 2, "time", "not an RFC 3339 time"),
+        ("2025-11-23T25:00:00Z,20,1,0,0,0\n", 2, "time", "not a valid time"),
         (
             "2025-11-23T00:15:00Z,20,1,0,0,0\n2025-11-23T00:00:00Z,20,1,0,0,0\n",
             3,
