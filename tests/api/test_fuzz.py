@@ -20,6 +20,7 @@ SPEC = Path(__file__).parents[2] / "openapi" / "openapi.json"
 EXAMPLES = int(os.environ.get("HEATMPC_FUZZ_EXAMPLES", "20"))
 
 schema = schemathesis.openapi.from_path(SPEC)
+pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")

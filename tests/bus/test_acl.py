@@ -19,6 +19,8 @@ from service.demo import Chain
 from service.io.timeseries import parse_time
 from service.schemas import from_s
 
+pytestmark = pytest.mark.slow  # a router and its clients as processes
+
 ZENOH = Path(__file__).parents[2] / "docker" / "zenoh"
 START = 1763856000
 

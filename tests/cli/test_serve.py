@@ -81,6 +81,7 @@ def sample(k):
     }
 
 
+@pytest.mark.slow
 def test_sigkill_right_after_a_2xx_loses_no_acknowledged_sample(service):
     client = service.start()
     assert client.post("/api/v1/houses", json={"id": "h1"}).status_code == 201

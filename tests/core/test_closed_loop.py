@@ -10,6 +10,8 @@ from service.sim.rc_plant import EXAMPLE_HOUSE, drifting_example_plant
 START = 1761955200  # 2025-11-01T00:00Z
 DAYS, DRIFT_DAY = 18, 8
 
+pytestmark = pytest.mark.slow  # three 18-day loops with their re-identifications
+
 
 def run(strategy: str):
     plant = drifting_example_plant(START, DAYS, drift_after_days=DRIFT_DAY)
