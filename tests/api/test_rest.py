@@ -26,7 +26,7 @@ def test_a_house_defaults_to_the_papers(client, house):
     got = client.get(f"/api/v1/houses/{house}").json()
     assert got["time_zone"] == "Europe/Oslo"
     assert got["q_max_w"] == 3220.0
-    assert got["strategy"] == "lti"
+    assert got["strategy"] == "lti" and got["error_mode"] == "open_loop"
     assert got["error_window"] == 12 and got["error_threshold_k"] == 5.0
     assert got["active_version"] == 1
     comfort = client.get(f"/api/v1/houses/{house}/comfort").json()
@@ -65,6 +65,8 @@ def test_samples_are_idempotent_on_house_and_time(client, house):
         ({"ghi_wm2": -3.0}, "ghi_wm2", "greater than or equal to 0"),
         ({"time": "2025-11-23T00:07:00Z"}, "time", "15-min grid"),
         ({"time": "2025-11-23T00:15:00"}, "time", "timezone"),
+        ({"time": "2025-11-23T00:15Z"}, "time", "RFC 3339"),  # ISO 8601, not RFC 3339
+        ({"time": "20251123T001500Z"}, "time", "RFC 3339"),
         ({"q_heat_w": 1e9}, "q_heat_w", "less than or equal to"),
         ({"colour": "blue"}, "colour", "Extra inputs"),
     ],

@@ -92,7 +92,7 @@ def test_without_forecast_the_plan_says_it_used_persistence(heatmpc, files, tmp_
     [
         (["--at", "2025-11-23T00:07:00Z"], "must be a slot of"),
         (["--at", "2031-01-01T00:00:00Z"], "must be a slot of"),
-        (["--at", "tomorrow"], "--at: 'tomorrow' is not an ISO 8601 time"),
+        (["--at", "tomorrow"], "--at: 'tomorrow' is not an RFC 3339 time"),
         (["--q-max-w", "0"], "--q-max-w: must be positive"),
     ],
 )
