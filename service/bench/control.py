@@ -70,7 +70,7 @@ def _compare(name: str, runs: int, cold: bool) -> Record:
         q_w, status, _ = baseline.solve(x0, inputs)
         base_time = time.perf_counter() - started
         started = time.perf_counter()
-        plain.solve(x0, inputs, via_cvxpy=True)
+        plain.solve(x0, inputs, via_reference=True)
         plain_time = time.perf_counter() - started
         if i == 0:
             continue

@@ -15,25 +15,57 @@ Units and scaling. Heating in kW, energy in kWh, temperatures in °C: the
 paper's ``L = 1e8`` on watts per step becomes ``L = 1e8 / (1000 / dt) =
 2.5e4`` kWh/K² here, the same priority (one kelvin of violation for one slot
 costs as much as 25 MWh). The objective is then divided by ``Qmax · dt · N``
-(the most energy a horizon can use) so that energy terms are of order one,
-and the slacks are in units of 0.1 K. The paper's raw form (watts, kelvin,
-``L = 1e8``) solved to ``optimal`` in 4 of 32 stress cases here (cold and hot
-starts, −30 to 8 °C outside): 18 ``optimal_inaccurate``, 8 solver errors, 2
-reported infeasible. The scaled form solves all 32 to ``optimal``. Clarabel's
-static regularisation stays on at its default 1e-8: the Hessian is only
-semi-definite (zero on heating and states), and the regularisation is what
-keeps the KKT system quasi-definite; the scaled problem also solved with it
-off, so nothing hangs on its exact value. Tolerances are Clarabel's default
-1e-8, so that "least violation" is not blurred by the solver's own slack.
+(the most energy a horizon can use) so that energy terms are of order one.
+The paper's raw form (watts, kelvin, ``L = 1e8``) solved to ``optimal`` in 4
+of 32 stress cases with Clarabel (cold and hot starts, −30 to 8 °C outside):
+18 ``optimal_inaccurate``, 8 solver errors, 2 reported infeasible; the
+scaled form solves all 32.
 
-The problem is compiled by cvxpy once for every house (once per horizon,
-slot length and comfort weight), with
-cvxpy Parameters for all that differs between houses and steps: the model,
-``Qmax``, the state, the disturbance term and the band (DPP, see
-:class:`QPTemplate`). A model version only fills numbers into that form,
-and a step re-solves it. Solver outcomes are values: a failed or timed-out
-solve returns a plan whose status says so and whose command is the safe
-fallback of :func:`fallback_power_w`.
+Two formulations of that one problem.
+
+*The reference* (:class:`ReferenceQP`) is eq. 2–8 as written, in cvxpy, the
+states as variables, one slack per slot for both limits (the band is never
+inverted, so at most one of ε_lo, ε_up is non-zero), in units of 0.1 K, and
+Clarabel at tolerances of 1e-8 with its static regularisation on (the
+Hessian is zero on heating and states; the regularisation keeps the KKT
+system quasi-definite). It is compiled once for every house (per horizon,
+slot and weight) with cvxpy Parameters for all that differs between houses
+and steps (DPP), and solved with no warm start, under a lock.
+
+*The fast path* (:class:`CondensedQP`) eliminates the states. With
+``h[k] = C Fᵏ G_h`` the heating's impulse response, ``Γ[j, i] = h[j − i]``
+(i ≤ j) and the free response ``Ti⁰ = Φ x0 + Ψ vec(d)`` (``Φ[j] = C Fʲ⁺¹``,
+``Ψ[j, i] = C Fʲ⁻ⁱ G_d``), ``Ti = Ti⁰ + Γ Qh`` and the problem is, in the
+scaled objective (``s = 1 / (Qmax dt N)``)::
+
+    min  s dt 1ᵀQh + ½ δ ‖Qh‖²  +  Σ_j  (ε_lo[j]² + ε_up[j]²) / (2ρ)
+    s.t. 0 ≤ Qh ≤ Qmax,   T_low − Ti⁰ − ε_lo ≤ Γ Qh ≤ T_up − Ti⁰ + ε_up
+
+which DAQP (a dual active-set solver) solves with the comfort rows declared
+soft: its per-row quadratic soft weight ``1/(2ρ)`` with ``ρ = 1 / (2 s L)``
+is the paper's penalty exactly, with no slack variables. DAQP needs a
+positive definite Hessian; ``δ = 1e-6`` (per kW², against an energy cost of
+``s dt`` ≈ 3e-3 per kW) is the least that keeps it so without moving the
+optimum: the energy moved by 6e-9 relative over a two-day closed loop,
+1e-4 by 0.06 %. A house's MPC keeps its DAQP workspace, so a step updates
+only the bounds and starts from the last step's working set (7 iterations
+a step in the median, against some 300 from cold). ``Γ``, ``Φ``, ``Ψ`` are
+built once per model version.
+
+Every version is checked once, when its MPC is built: one representative
+problem (a cold start below the band at 0 °C outside, through the night
+setback) is solved both ways; the fast path must use the same energy
+(within 0.1 %) and no more discomfort (reference + 1e-3 Kh). On a
+disagreement a warning names the check and that version solves through
+the reference.
+
+Measured (``heatmpc bench mpc``, two simulated days in closed loop, warm
+re-solves): about 0.1 ms a re-solve in the median against
+2.2 ms for Clarabel on the sparse form, with the same optimum.
+
+Solver outcomes are values: a failed or timed-out solve (either path, each
+with ``time_limit_s``) returns a plan whose status says so and whose command
+is the safe fallback of :func:`fallback_power_w`.
 """
 
 from __future__ import annotations
@@ -44,22 +76,25 @@ import time
 from dataclasses import dataclass
 from typing import Any, Final
 
-import cvxpy as cp
 import numpy as np
 from numpy.typing import NDArray
 
 from service.core.horizon import HorizonInputs
 from service.core.lsim import lsim2
-from service.core.model import Params3R2C
+from service.core.model import DiscreteModel, Params3R2C
 
 log = logging.getLogger(__name__)
 
 FloatArray = NDArray[np.float64]
-IntArray = NDArray[np.int64]
 
 PAPER_L_W: Final = 1e8
 """The paper's discomfort penalty, on heating in watts and slack in kelvin."""
 SLACK_UNIT_K: Final = 0.1
+"""The reference's slack unit, kelvin."""
+HEATING_REGULARISATION: Final = 1e-6
+"""``δ`` of the fast path: ½ δ ‖Qh‖² in the scaled objective, Qh in kW."""
+ENERGY_AGREEMENT_REL: Final = 1e-3
+DISCOMFORT_AGREEMENT_KH: Final = 1e-3
 
 OPTIMAL = "optimal"
 INACCURATE = "inaccurate"
@@ -77,11 +112,19 @@ class MPCSettings:
     penalty_l_w: float = PAPER_L_W
     time_limit_s: float = 2.0
     tolerance: float = 1e-8
+    """Clarabel's gap and feasibility tolerances, on the reference path."""
+    regularisation: float = HEATING_REGULARISATION
+    """``δ`` of the fast path (module docstring)."""
 
     @property
     def comfort_weight(self) -> float:
         """``L`` in this module's units: kWh per K² per slot."""
         return self.penalty_l_w * self.dt_h / 1000.0
+
+    @property
+    def objective_scale(self) -> float:
+        """``s = 1 / (Qmax dt N)``: the most energy a horizon can use weighs one."""
+        return 1.0 / (self.q_max_w / 1000.0 * self.dt_h * self.horizon)
 
 
 @dataclass(frozen=True, slots=True)
@@ -153,66 +196,117 @@ def fallback_power_w(
 
 
 @dataclass(frozen=True, slots=True)
-class _Affine:
-    """``y = y0``, plus ``coef · v[entry]`` on ``rows``: each entry of y follows one of v."""
+class CondensedQP:
+    """The fast path's QP of one model version (module docstring): ``Ti = Ti⁰ + Γ Qh``.
 
-    y0: FloatArray
-    rows: IntArray
-    entry: IntArray
-    coef: FloatArray
+    ``gamma`` (N, N) is ``Γ``, in K per kW; ``free`` (N, 2 + 3N) maps
+    ``[x0, vec(d)]`` to the free response ``Ti⁰`` (°C), with ``d`` the
+    (N, 3) disturbances row by row; ``cost_per_kw`` is ``s dt``, and
+    ``soft_rho`` the ``ρ`` of DAQP's soft comfort rows.
+    """
 
-    def __call__(self, v: FloatArray) -> FloatArray:
-        y = self.y0.copy()
-        y[self.rows] += self.coef * v[self.entry]
-        return y
-
-    def fixing(self, head: FloatArray) -> _Affine:
-        """The map of the entries after ``head``, with the first ``len(head)`` fixed to it."""
-        k = len(head)
-        fixed = self.entry < k
-        y0 = self.y0.copy()
-        y0[self.rows[fixed]] += self.coef[fixed] * head[self.entry[fixed]]
-        keep = ~fixed
-        return _Affine(y0, self.rows[keep], self.entry[keep] - k, self.coef[keep])
+    gamma: FloatArray
+    free: FloatArray
+    cost_per_kw: float
+    soft_rho: float
+    q_max_kw: float
 
     @staticmethod
-    def probed(y1: FloatArray, y2: FloatArray, y3: FloatArray, size: int) -> _Affine | None:
-        """The map from ``y`` at ``v = e, e², e³`` (``e = 2, 3, …``); None if ``y`` is not such.
+    def of(model: DiscreteModel, settings: MPCSettings) -> CondensedQP:
+        """``Γ``, ``Φ`` and ``Ψ`` from the powers ``C Fᵏ`` of the discrete model."""
+        n = settings.horizon
+        powers = np.empty((n + 1, 2))  # C Fᵏ, k = 0..N
+        row = np.array([1.0, 0.0])
+        for k in range(n + 1):
+            powers[k] = row
+            row = row @ model.F
+        impulse_heat = powers[:n] @ model.G[:, 1]  # h[k] = C Fᵏ G_h
+        impulse_dist = powers[:n] @ model.G[:, [0, 2, 3]]  # C Fᵏ G_d, (N, 3)
+        lag = np.arange(n)[:, None] - np.arange(n)[None, :]
+        causal = lag >= 0
+        gamma = np.where(causal, impulse_heat[np.maximum(lag, 0)], 0.0)
+        psi = np.where(causal[:, :, None], impulse_dist[np.maximum(lag, 0)], 0.0)
+        free = np.hstack([powers[1:], psi.reshape(n, 3 * n)])
+        scale = settings.objective_scale
+        return CondensedQP(
+            gamma=gamma,
+            free=free,
+            cost_per_kw=scale * settings.dt_h,
+            soft_rho=1.0 / (2.0 * scale * settings.comfort_weight),
+            q_max_kw=settings.q_max_w / 1000.0,
+        )
 
-        With ``y = y0 + coef·v[i]``: ``y(e²) − y(e) = coef (e² − e)`` and
-        ``y(e³) − y(e²) = e · (y(e²) − y(e))``, which names ``i``.
-        """
-        d1, d2 = y2 - y1, y3 - y2
-        rows = np.flatnonzero(d1 != 0.0)
-        e = np.rint(d2[rows] / d1[rows])
-        entry = e.astype(np.int64) - 2
-        if np.any(entry < 0) or np.any(entry >= size):
-            return None
-        coef = d1[rows] / (e * e - e)
-        y0 = y1.copy()
-        y0[rows] -= coef * e
-        return _Affine(y0, rows, entry, coef)
+    def free_response(self, x0: FloatArray, disturbances: FloatArray) -> FloatArray:
+        """``Ti⁰`` (N,): the indoor temperature at the end of each slot without heating."""
+        return self.free[:, :2] @ x0 + self.free[:, 2:] @ disturbances.ravel()
 
 
-class QPTemplate:
-    """The MPC's problem for one horizon, slot and weight, compiled once, shared by every house.
+Solution = tuple[FloatArray | None, str]
+"""The heating in kW (None without one), and the status."""
 
-    Everything that differs between houses or steps is a cvxpy Parameter:
-    the model (``F``, ``G_h``), ``Qmax``, the objective's scale, the state,
-    the disturbances and the band. In Clarabel's standard form ``min ½ zᵀPz +
-    cᵀz  s.t.  Az + s = b, s ∈ K`` the sparsity is then fixed and each stored
-    entry of ``P``, ``c``, ``A`` and ``b`` is affine in at most one parameter
-    entry. That map is read off cvxpy's own compilation (``get_problem_data``
-    at three probes), checked against a fourth, random one, and the whole path
-    against ``problem.solve()`` on a typical house; if a check fails,
-    :attr:`ready` is false and every solve goes through cvxpy.
 
-    A house's QP (:meth:`instance`) is then a few vector operations instead
-    of a cvxpy compilation of its own (a hundredth of its time: a thousand houses'
-    first slot could not afford it), and a step hands Clarabel only ``b``.
+_DAQP_STATUS: Final = {1: OPTIMAL, 2: OPTIMAL, -7: TIME_LIMIT}
+"""DAQP's exit flags: 2 is optimal with soft rows violated; the rest are failures."""
+
+
+class FastSolver:
+    """One house's DAQP workspace over its :class:`CondensedQP`, warm from step to step.
+
+    The first solve (and the first after a failure) sets the problem up from
+    cold; later ones update only the bounds, and DAQP starts from the working
+    set of the solve before. The workspace is this object's alone.
+    """
+
+    def __init__(self, qp: CondensedQP, settings: MPCSettings):
+        self.qp = qp
+        n = qp.gamma.shape[0]
+        self._hessian = settings.regularisation * np.eye(n)
+        self._cost = np.full(n, qp.cost_per_kw)
+        self._sense = np.r_[np.zeros(n), np.full(n, 8)].astype(np.intc)  # 8: soft
+        self._rho = np.r_[np.zeros(n), np.full(n, qp.soft_rho)]
+        self._time_limit_s = settings.time_limit_s
+        self._model: Any = None
+
+    def solve(self, x0: FloatArray, disturbances: FloatArray, inputs: HorizonInputs) -> Solution:
+        import daqp
+
+        qp = self.qp
+        free = qp.free_response(x0, disturbances)
+        if not np.isfinite(free).all():
+            return None, FAILED  # a state or forecast that is not a number
+        n = free.shape[0]
+        upper = np.r_[np.full(n, qp.q_max_kw), inputs.t_up_c - free]
+        lower = np.r_[np.zeros(n), inputs.t_low_c - free]
+        if self._model is None:
+            model = daqp.Model()
+            model.settings = {"time_limit": self._time_limit_s}
+            if model.setup(self._hessian, self._cost, qp.gamma, upper, lower, self._sense)[0] < 0:
+                return None, FAILED
+            model.soft_weights(rho_l=self._rho, rho_u=self._rho)
+            self._model = model
+        else:
+            self._model.update(bupper=upper, blower=lower)
+        q_kw, _, flag, _ = self._model.solve()
+        status = _DAQP_STATUS.get(int(flag), FAILED)
+        if status != OPTIMAL:
+            self._model = None  # the next step starts afresh, not from this working set
+            return None, status
+        return np.asarray(q_kw, dtype=float), status
+
+
+class ReferenceQP:
+    """Eq. 2–8 in cvxpy, the readable reference: one problem for every house with these settings.
+
+    Everything that differs between houses or steps is a Parameter: the
+    model (``F``, ``G_h``), ``Qmax``, the objective's scale, the state, the
+    disturbance term ``G_d d`` and the band. Solves go one at a time, under
+    :attr:`lock`, each from cold (no warm start: the solver would otherwise
+    start from whichever house solved last).
     """
 
     def __init__(self, horizon: int, dt_h: float, weight: float):
+        import cvxpy as cp  # here: cvxpy takes seconds to import
+
         n = horizon
         self.F = cp.Parameter((2, 2), name="F")
         self.G_heat = cp.Parameter(2, name="G_heat")
@@ -224,9 +318,7 @@ class QPTemplate:
         self.high = cp.Parameter(n, name="t_up_c")
         self.q = cp.Variable(n, name="q_heat_kw")
         x = cp.Variable((n + 1, 2), name="x")
-        # One slack per slot serves both limits: the band is never inverted,
-        # so at most one of the paper's ε1, ε2 is non-zero and Σ ε² is the same.
-        slack = cp.Variable(n, nonneg=True, name="slack")
+        slack = cp.Variable(n, nonneg=True, name="slack")  # in SLACK_UNIT_K
         ti = x[1:, 0]
         constraints = [
             x[0] == self.x0,
@@ -238,162 +330,105 @@ class QPTemplate:
         ]
         energy = dt_h * cp.sum(self.q) + weight * SLACK_UNIT_K**2 * cp.sum_squares(slack)
         self.problem = cp.Problem(cp.Minimize(self.scale * energy), constraints)
-        self.house_parameters = [self.F, self.G_heat, self.q_max_kw, self.scale]
-        self.step_parameters = [self.x0, self.disturbance, self.low, self.high]
-        self.house_size = sum(int(p.size) for p in self.house_parameters)
-        self.size = self.house_size + sum(int(p.size) for p in self.step_parameters)
-        self.lock = threading.Lock()  # the cvxpy problem is one object for every house
-        try:
-            failed = self._compile()
-        except Exception as err:  # the fast path is an optimisation: never fatal
-            failed = f"{type(err).__name__}: {err}"
-        self.ready = failed is None
-        if failed is not None:
-            log.warning("MPC of %d slots: every solve goes through cvxpy (%s)", horizon, failed)
+        self.lock = threading.Lock()
 
-    def set(self, values: FloatArray) -> None:
-        """Every parameter from one flat vector: the house's, then the step's."""
-        offset = 0
-        for p in (*self.house_parameters, *self.step_parameters):
-            p.value = values[offset : offset + p.size].reshape(p.shape)
-            offset += p.size
+    def solve(
+        self,
+        model: DiscreteModel,
+        settings: MPCSettings,
+        x0: FloatArray,
+        disturbances: FloatArray,
+        inputs: HorizonInputs,
+    ) -> Solution:
+        import cvxpy as cp
 
-    def _data(self, values: FloatArray) -> dict[str, Any]:
-        self.set(values)
-        data: dict[str, Any] = self.problem.get_problem_data(cp.CLARABEL)[0]
-        return data
-
-    def _compile(self) -> str | None:
-        """Read the map off cvxpy; None, or the check that failed."""
-        from cvxpy.reductions.solvers.conic_solvers.clarabel_conif import dims_to_solver_cones
-
-        e = np.arange(2.0, self.size + 2.0)
-        probes = [self._data(e**k) for k in (1, 2, 3)]
-        check_values = np.random.default_rng(0).uniform(1.0, 30.0, self.size)
-        check = self._data(check_values)
-        self.patterns: dict[str, Any] = {}
-        self.maps: dict[str, _Affine] = {}
-        for name in ("P", "c", "A", "b"):
-            stored = [_stored(d, name) for d in (*probes, check)]
-            pattern = stored[0][0]
-            if pattern is not None and not all(_same_sparsity(m, pattern) for m, _ in stored):
-                return f"the sparsity of {name} moves with the parameters"
-            values = [v for _, v in stored]
-            found = _Affine.probed(values[0], values[1], values[2], self.size)
-            if found is None:
-                return f"{name} is not affine in one parameter entry at a time"
-            if not np.allclose(found(check_values), values[3], rtol=1e-12, atol=1e-9):
-                return f"{name} at a random probe is not what the map gives"
-            if name != "b" and np.any(found.entry >= self.house_size):
-                return f"{name} depends on a step's parameters"
-            self.patterns[name], self.maps[name] = pattern, found
-        self.cones = dims_to_solver_cones(probes[0]["dims"])
-        self.columns = np.flatnonzero(probes[0]["c"])  # the heating's place in z
-        if self.columns.size != self.q.size:
-            return "the objective's c is not on the heating's columns alone"
-        # The whole path, against cvxpy's own solve of a typical house.
-        typical_house = np.array([0.95, 0.03, 0.01, 0.98, 0.05, 0.002, 3.0, 0.01])
-        n = self.q.size
-        typical_step = np.concatenate(
-            [[20.0, 15.0], np.full(2 * n, -0.02), np.full(n, 20.0), np.full(n, 24.0)]
-        )
-        settings = {"static_regularization_constant": 1e-8, "max_iter": 100}
-        ours, status = self.instance(typical_house, settings).solve(typical_step)
-        self.set(np.concatenate([typical_house, typical_step]))
-        self.problem.solve(solver=cp.CLARABEL, warm_start=False, **settings)
-        reference = self.q.value
-        if status != OPTIMAL or reference is None:
-            return f"the typical house solved {status}, cvxpy {self.problem.status}"
-        if not np.allclose(ours, np.ravel(reference), rtol=1e-6, atol=1e-6):
-            return "the typical house's plan is not cvxpy's"
-        return None
-
-    def instance(self, house: FloatArray, settings: dict[str, Any]) -> CompiledQP:
-        """The QP of one house: ``house`` is ``F`` (row by row), ``G_h``, ``Qmax``, the scale."""
-        fixed = {name: m.fixing(house) for name, m in self.maps.items()}
-        step = np.zeros(self.size - self.house_size)
-        P = self.patterns["P"].copy()
-        P.data = fixed["P"](step)
-        A = self.patterns["A"].copy()
-        A.data = fixed["A"](step)
-        return CompiledQP(P, fixed["c"](step), A, fixed["b"], self.cones, self.columns, settings)
+        options = {
+            "tol_gap_abs": settings.tolerance,
+            "tol_gap_rel": settings.tolerance,
+            "tol_feas": settings.tolerance,
+            "time_limit": settings.time_limit_s,
+            "static_regularization_constant": 1e-8,
+            "max_iter": 100,
+        }
+        with self.lock:
+            self.F.value = model.F
+            self.G_heat.value = model.G[:, 1]
+            self.q_max_kw.value = settings.q_max_w / 1000.0
+            self.scale.value = settings.objective_scale
+            self.x0.value = x0
+            self.disturbance.value = disturbances @ model.G[:, [0, 2, 3]].T
+            self.low.value = inputs.t_low_c
+            self.high.value = inputs.t_up_c
+            self.problem.solve(solver=cp.CLARABEL, warm_start=False, **options)
+            status = {
+                cp.OPTIMAL: OPTIMAL,
+                cp.OPTIMAL_INACCURATE: INACCURATE,
+                cp.USER_LIMIT: TIME_LIMIT,
+            }.get(self.problem.status, FAILED)
+            value = self.q.value
+        return (None if value is None else np.asarray(value, dtype=float)), status
 
 
-def _stored(data: dict[str, Any], name: str) -> tuple[Any, FloatArray]:
-    """The sparse ``P`` (upper triangle, as Clarabel takes it) or ``A`` and its stored values;
-    for the vectors ``c`` and ``b``, None and the vector."""
-    import scipy.sparse as sp
-
-    if name in ("c", "b"):
-        return None, np.asarray(data[name], dtype=float)
-    matrix = sp.triu(data[name]).tocsc() if name == "P" else sp.csc_matrix(data[name])
-    return matrix, np.asarray(matrix.data, dtype=float)
+_references: dict[tuple[int, float, float], ReferenceQP] = {}
+_references_lock = threading.Lock()
 
 
-def _same_sparsity(a: Any, b: Any) -> bool:
-    return bool(np.array_equal(a.indices, b.indices) and np.array_equal(a.indptr, b.indptr))
-
-
-_templates: dict[tuple[int, float, float], QPTemplate] = {}
-_templates_lock = threading.Lock()
-
-
-def qp_template(horizon: int, dt_h: float, weight: float) -> QPTemplate:
-    """The shared :class:`QPTemplate` of these settings, compiled on first use (~0.1 s).
+def reference_qp(settings: MPCSettings) -> ReferenceQP:
+    """The shared :class:`ReferenceQP` of these settings, compiled on first use.
 
     Under a lock: the steps of many houses start at once, and each would
-    otherwise compile (and keep) a template of its own.
+    otherwise compile (and keep) a problem of its own.
     """
-    key = (horizon, dt_h, weight)
-    with _templates_lock:
-        if key not in _templates:
-            _templates[key] = QPTemplate(horizon, dt_h, weight)
-        return _templates[key]
+    key = (settings.horizon, settings.dt_h, settings.comfort_weight)
+    with _references_lock:
+        if key not in _references:
+            _references[key] = ReferenceQP(*key)
+        return _references[key]
 
 
-class CompiledQP:
-    """One house's QP in Clarabel's form; a step only moves ``b`` (the state, forecast, band)."""
+def representative_inputs(settings: MPCSettings) -> tuple[FloatArray, HorizonInputs]:
+    """The check's problem: from 15 °C (envelope 12 °C), 0 °C ± 3 K outside, no sun, 300 W
+    of gains, the band 16–24 °C for the first 7 h and 20–24 °C after: the violation is
+    forced at first, then the least energy keeps the band."""
+    n = settings.horizon
+    hours = settings.dt_h * np.arange(n)
+    low = np.where(hours < 7.0, 16.0, 20.0)
+    inputs = HorizonInputs(
+        start_s=0,
+        t_out_c=-3.0 * np.cos(2.0 * np.pi * (hours - 3.0) / 24.0),
+        ghi_wm2=np.zeros(n),
+        q_int_w=np.full(n, 300.0),
+        t_low_c=low,
+        t_up_c=np.full(n, 24.0),
+    )
+    return np.array([15.0, 12.0]), inputs
 
-    def __init__(
-        self,
-        P: Any,
-        c: FloatArray,
-        A: Any,
-        b: _Affine,
-        cones: list[Any],
-        columns: IntArray,
-        settings: dict[str, Any],
-    ):
-        self.P, self.c, self.A, self.b = P, c, A, b
-        self.cones, self.columns = cones, columns
-        self._settings = settings
-        self._solver: Any = None
 
-    def solve(self, values: FloatArray) -> tuple[FloatArray, str]:
-        """The heating (kW) for the step's parameter values (flat), and the status."""
-        import clarabel
+def disagreement(fast: Plan, reference: Plan) -> str | None:
+    """Which check the fast plan fails against the reference's, or None.
 
-        b = self.b(values)
-        if self._solver is None:
-            settings = clarabel.DefaultSettings()
-            settings.verbose = False
-            settings.presolve_enable = False  # presolve forbids data updates
-            for key, value in self._settings.items():
-                setattr(settings, key, value)
-            self._solver = clarabel.DefaultSolver(self.P, self.c, self.A, b, self.cones, settings)
-        else:
-            self._solver.update(b=b)
-        solution = self._solver.solve()
-        status = {
-            "Solved": OPTIMAL,
-            "AlmostSolved": INACCURATE,
-            "MaxTime": TIME_LIMIT,
-        }.get(str(solution.status), FAILED)
-        return np.asarray(solution.x)[self.columns], status
+    Checked only where the reference solved: the energy within
+    :data:`ENERGY_AGREEMENT_REL` (relative, or 1e-3 kWh), the discomfort at most
+    :data:`DISCOMFORT_AGREEMENT_KH` above the reference's.
+    """
+    if fast.status != OPTIMAL:
+        return f"the fast path solved {fast.status}"
+    gap_kwh = abs(fast.energy_kwh - reference.energy_kwh)
+    if gap_kwh > max(ENERGY_AGREEMENT_REL * reference.energy_kwh, 1e-3):
+        return (
+            f"energy: {fast.energy_kwh:.4f} kWh against the reference's "
+            f"{reference.energy_kwh:.4f} kWh, beyond {ENERGY_AGREEMENT_REL:.1%}"
+        )
+    if fast.discomfort_kh > reference.discomfort_kh + DISCOMFORT_AGREEMENT_KH:
+        return (
+            f"discomfort: {fast.discomfort_kh:.4f} Kh against the reference's "
+            f"{reference.discomfort_kh:.4f} Kh"
+        )
+    return None
 
 
 class MPC:
-    """The paper's MPC for one parameter version: the shared form filled in, solved each step."""
+    """The paper's MPC for one parameter version: the fast path, checked against the reference."""
 
     def __init__(
         self,
@@ -404,54 +439,50 @@ class MPC:
         self.params = params
         self.settings = settings or MPCSettings()
         self.version = version
-        s = self.settings
-        model = params.discretise(s.dt_h)
-        self.F = model.F
-        self.G_heat = model.G[:, 1]
-        self.G_dist = model.G[:, [0, 2, 3]]
-        q_max_kw = s.q_max_w / 1000.0
-        scale = 1.0 / (q_max_kw * s.dt_h * s.horizon)
-        self.house = np.concatenate([self.F.ravel(), self.G_heat, [q_max_kw, scale]])
-        self.template = qp_template(s.horizon, s.dt_h, s.comfort_weight)
-        self._solver_options: dict[str, Any] = {
-            "tol_gap_abs": s.tolerance,
-            "tol_gap_rel": s.tolerance,
-            "tol_feas": s.tolerance,
-            "time_limit": s.time_limit_s,
-            "static_regularization_constant": 1e-8,
-            "max_iter": 100,
-        }
-        self.compiled = (
-            self.template.instance(self.house, self._solver_options)
-            if self.template.ready
-            else None
-        )
+        self.model = params.discretise(self.settings.dt_h)
+        self.F = self.model.F
+        self.G_heat = self.model.G[:, 1]
+        self.G_dist = self.model.G[:, [0, 2, 3]]
+        self.reference = reference_qp(self.settings)
+        self.fast = FastSolver(CondensedQP.of(self.model, self.settings), self.settings)
+        x0, inputs = representative_inputs(self.settings)
+        reference = self.solve(x0, inputs, via_reference=True)
+        self.via_reference = False
+        self.check_failed: str | None = None
+        """The check that failed when this version was built, if one did."""
+        if reference.status != OPTIMAL:  # nothing to judge by: the fast path stays
+            self.check_failed = f"the reference solved {reference.status}"
+        else:
+            self.check_failed = disagreement(self.solve(x0, inputs), reference)
+            self.via_reference = self.check_failed is not None
+        if self.check_failed is not None:
+            log.warning(
+                "MPC %s: the check against the reference failed (%s)%s",
+                version,
+                self.check_failed,
+                "; this version solves through the reference" if self.via_reference else "",
+            )
 
-    @property
-    def problem(self) -> cp.Problem:
-        """The cvxpy problem (shared by every house with these settings)."""
-        return self.template.problem
-
-    def solve(self, x0: FloatArray, inputs: HorizonInputs, *, via_cvxpy: bool = False) -> Plan:
+    def solve(self, x0: FloatArray, inputs: HorizonInputs, *, via_reference: bool = False) -> Plan:
         """Plan from the filtered state ``x0`` over ``inputs``; never raises on solver trouble.
 
-        The re-solve goes through :class:`CompiledQP` when the template is ready;
-        ``via_cvxpy`` forces ``problem.solve()`` (the reference path).
+        The fast path, unless the version's check failed or ``via_reference``
+        asks for the cvxpy reference.
         """
         s = self.settings
         if inputs.slots != s.horizon:
             raise ValueError(f"inputs: {inputs.slots} slots, the MPC plans {s.horizon}")
         x0 = np.asarray(x0, dtype=float)
         started = time.perf_counter()
-        disturbance = inputs.disturbances() @ self.G_dist.T
+        disturbances = inputs.disturbances()
         q_kw: FloatArray | None = None
         try:
-            if self.compiled is not None and not via_cvxpy:
-                values = np.concatenate([x0, disturbance.ravel(), inputs.t_low_c, inputs.t_up_c])
-                q_kw, status = self.compiled.solve(values)
+            if via_reference or self.via_reference:
+                q_kw, status = self.reference.solve(self.model, s, x0, disturbances, inputs)
             else:
-                q_kw, status = self._solve_cvxpy(x0, disturbance, inputs)
+                q_kw, status = self.fast.solve(x0, disturbances, inputs)
         except Exception:  # any solver trouble is a status, never an escape
+            log.debug("MPC %s: the solver raised", self.version, exc_info=True)
             status = FAILED
         solve_time = time.perf_counter() - started
         fallbacks = list(inputs.fallbacks)
@@ -477,24 +508,6 @@ class MPC:
             parameter_version=self.version,
             fallbacks=tuple(fallbacks),
         )
-
-    def _solve_cvxpy(
-        self, x0: FloatArray, disturbance: FloatArray, inputs: HorizonInputs
-    ) -> tuple[FloatArray | None, str]:
-        template = self.template
-        step = [x0, disturbance.ravel(), inputs.t_low_c, inputs.t_up_c]
-        with template.lock:
-            template.set(np.concatenate([self.house, *step]))
-            # Not warm-started: cvxpy would keep the solver (and its scaling)
-            # of whichever house solved last.
-            template.problem.solve(solver=cp.CLARABEL, warm_start=False, **self._solver_options)
-            status = {
-                cp.OPTIMAL: OPTIMAL,
-                cp.OPTIMAL_INACCURATE: INACCURATE,
-                cp.USER_LIMIT: TIME_LIMIT,
-            }.get(template.problem.status, FAILED)
-            value = template.q.value
-        return (None if value is None else np.asarray(value, dtype=float)), status
 
     def predict(self, x0: FloatArray, q_heat_w: FloatArray, inputs: HorizonInputs) -> FloatArray:
         """``Ti`` at the end of each slot from ``x0`` under the heating ``q_heat_w``, open loop."""

@@ -1,9 +1,9 @@
+import logging
 from dataclasses import replace
 
 import cvxpy as cp
 import numpy as np
 import pytest
-import scipy.sparse as sp
 
 from service.bench.clarabel_direct import DirectClarabelMPC
 from service.core.comfort import ComfortSchedule
@@ -15,6 +15,7 @@ from service.core.mpc import (
     SAFE_COMMAND,
     TIME_LIMIT,
     MPCSettings,
+    discomfort_kh,
     fallback_power_w,
 )
 from service.sim.rc_plant import EXAMPLE_HOUSE
@@ -52,59 +53,112 @@ OTHER_HOUSE = replace(EXAMPLE_HOUSE, Ci=3.0, Ce=20.0, UAea=0.08, Ai=1.0)
 HOUSES = [(EXAMPLE_HOUSE, 3220.0), (OTHER_HOUSE, 5000.0)]
 
 
-def test_the_problem_is_dpp_and_compiled_once_for_every_house(mpc):
-    assert mpc.problem.is_dpp()
-    assert mpc.template.ready and mpc.compiled is not None
+STRESS = [
+    (np.array([t_in, t_in - 5.0]), t_out)
+    for t_in in (5.0, 12.0, 20.5, 27.0)
+    for t_out in (-30.0, -10.0, 0.0, 8.0)
+]
+"""Cold and hot starts against cold and mild weather: 16 cases, 32 with the two houses."""
+
+
+def assert_same_optimum(plan, energy_kwh, discomfort_kh):
+    """The module's check: the energy within 0.1 %, no more discomfort than + 1e-3 Kh."""
+    assert plan.status == OPTIMAL
+    assert plan.energy_kwh == pytest.approx(energy_kwh, rel=1e-3, abs=1e-3)
+    assert plan.discomfort_kh <= discomfort_kh + 1e-3
+
+
+def test_the_reference_is_dpp_and_compiled_once_for_every_house(mpc):
+    assert mpc.reference.problem.is_dpp()
+    assert not mpc.via_reference and mpc.check_failed is None
     other = MPC(replace(EXAMPLE_HOUSE, Ci=3.0, UAea=0.08), MPCSettings(q_max_w=5000.0))
-    assert other.template is mpc.template
-    assert MPC(EXAMPLE_HOUSE, MPCSettings(horizon=48)).template is not mpc.template
+    assert other.reference is mpc.reference
+    assert MPC(EXAMPLE_HOUSE, MPCSettings(horizon=48)).reference is not mpc.reference
 
 
-def test_a_houses_qp_is_the_data_cvxpy_compiles_for_it():
-    mpc = MPC(OTHER_HOUSE, MPCSettings(q_max_w=5000.0))
-    inputs = horizon(-5.0, seed=2)
+@pytest.mark.parametrize(("house", "q_max_w"), HOUSES, ids=["example", "other"])
+def test_the_condensed_qp_predicts_what_the_model_does(house, q_max_w):
+    mpc = MPC(house, MPCSettings(q_max_w=q_max_w))
+    inputs = horizon(-5.0, seed=3)
     x0 = np.array([19.0, 12.0])
-    disturbance = inputs.disturbances() @ mpc.G_dist.T
-    step = np.concatenate([x0, disturbance.ravel(), inputs.t_low_c, inputs.t_up_c])
-    mpc.template.set(np.concatenate([mpc.house, step]))
-    data = mpc.problem.get_problem_data(cp.CLARABEL)[0]
-    qp = mpc.compiled
-    np.testing.assert_allclose(qp.P.toarray(), sp.triu(data["P"]).toarray(), rtol=1e-12)
-    np.testing.assert_allclose(qp.c, data["c"], rtol=1e-12)
-    np.testing.assert_allclose(qp.A.toarray(), data["A"].toarray(), rtol=1e-12, atol=1e-15)
-    np.testing.assert_allclose(qp.b(step), data["b"], rtol=1e-12, atol=1e-12)
+    q_w = np.random.default_rng(4).uniform(0.0, q_max_w, 96)
+    qp = mpc.fast.qp
+    t_in = qp.free_response(x0, inputs.disturbances()) + qp.gamma @ (q_w / 1000.0)
+    np.testing.assert_allclose(t_in, mpc.predict(x0, q_w, inputs), rtol=0, atol=1e-9)
+    assert qp.q_max_kw == q_max_w / 1000.0
+    assert np.all(np.triu(qp.gamma, 1) == 0.0)  # the heating acts on later slots only
 
 
 @pytest.mark.parametrize(("x0", "t_out"), CASES)
 def test_plans_agree_with_an_independent_formulation(mpc, x0, t_out):
     inputs = horizon(t_out)
     plan = mpc.solve(x0, inputs)
-    q_ref, status_ref, _ = DirectClarabelMPC(EXAMPLE_HOUSE).solve(x0, inputs)
+    q_ref, status_ref, _ = DirectClarabelMPC(EXAMPLE_HOUSE, MPCSettings(tolerance=1e-10)).solve(
+        x0, inputs
+    )
     assert status_ref == "Solved"
-    assert plan.status == OPTIMAL
     t_ref = mpc.predict(x0, q_ref, inputs)
-    energy_ref = q_ref.sum() * 0.25 / 1000
-    violation_ref = np.maximum(inputs.t_low_c - t_ref, 0) + np.maximum(t_ref - inputs.t_up_c, 0)
-    assert plan.energy_kwh == pytest.approx(energy_ref, rel=1e-5, abs=1e-4)
-    assert plan.discomfort_kh == pytest.approx(violation_ref.sum() * 0.25, rel=1e-5, abs=1e-5)
+    assert_same_optimum(
+        plan, q_ref.sum() * 0.25 / 1000, discomfort_kh(t_ref, inputs.t_low_c, inputs.t_up_c, 0.25)
+    )
     assert np.all(plan.q_heat_w >= 0.0)
     assert np.all(plan.q_heat_w <= 3220.0)
     assert plan.parameter_version == "v1"
 
 
 @pytest.mark.parametrize(("house", "q_max_w"), HOUSES, ids=["example", "other"])
-@pytest.mark.parametrize(("x0", "t_out"), CASES)
-def test_the_compiled_resolve_is_cvxpys_own_solution(house, q_max_w, x0, t_out):
-    # Both houses solve through the one cvxpy problem, one after the other.
+@pytest.mark.parametrize(("x0", "t_out"), STRESS)
+def test_the_fast_path_finds_the_references_optimum(house, q_max_w, x0, t_out):
     mpc = MPC(house, MPCSettings(q_max_w=q_max_w))
     inputs = horizon(t_out, seed=1)
-    fast = mpc.solve(x0, inputs)
-    reference = mpc.solve(x0, inputs, via_cvxpy=True)
-    assert reference.status == fast.status == OPTIMAL
-    np.testing.assert_allclose(fast.q_heat_w, reference.q_heat_w, atol=1e-6)
-    q_direct, status, _ = DirectClarabelMPC(house, MPCSettings(q_max_w=q_max_w)).solve(x0, inputs)
-    assert status == "Solved"
-    assert fast.energy_kwh == pytest.approx(q_direct.sum() * 0.25 / 1000, rel=1e-5, abs=1e-4)
+    reference = mpc.solve(x0, inputs, via_reference=True)
+    assert reference.status == OPTIMAL
+    assert_same_optimum(mpc.solve(x0, inputs), reference.energy_kwh, reference.discomfort_kh)
+
+
+def test_warm_resolves_along_a_closed_loop_keep_the_optimum():
+    # Each step from the last one's working set; the plant is the model, with noise.
+    mpc = MPC(EXAMPLE_HOUSE)
+    tight = DirectClarabelMPC(EXAMPLE_HOUSE, MPCSettings(tolerance=1e-10))
+    rng = np.random.default_rng(5)
+    x = np.array([17.0, 12.0])
+    for k in range(24):
+        inputs = horizon(-8.0, start=START + 6 * 3600 + 900 * k, seed=6)
+        plan = mpc.solve(x, inputs)
+        q_ref, status, _ = tight.solve(x, inputs)
+        assert status == "Solved"
+        t_ref = mpc.predict(x, q_ref, inputs)
+        assert_same_optimum(
+            plan,
+            q_ref.sum() * 0.25 / 1000,
+            discomfort_kh(t_ref, inputs.t_low_c, inputs.t_up_c, 0.25),
+        )
+        u = np.array([inputs.t_out_c[0], plan.command_w / 1000, inputs.q_int_w[0] / 1000, 0.0])
+        x = mpc.F @ x + mpc.model.G @ u + rng.normal(0.0, [0.1, 0.03])
+
+
+def test_a_version_that_fails_its_check_solves_through_the_reference(caplog):
+    # A regularisation this large moves the fast path's optimum: a real disagreement.
+    with caplog.at_level(logging.WARNING, logger="service.core.mpc"):
+        mpc = MPC(EXAMPLE_HOUSE, MPCSettings(regularisation=1.0), version="v7")
+    assert mpc.via_reference
+    assert mpc.check_failed is not None
+    warning = caplog.records[-1].getMessage()
+    assert "MPC v7" in warning and mpc.check_failed in warning and "reference" in warning
+    x0, inputs = np.array([12.0, 8.0]), horizon(-5.0)
+    plan = mpc.solve(x0, inputs)
+    reference = MPC(EXAMPLE_HOUSE).solve(x0, inputs, via_reference=True)
+    assert plan.status == OPTIMAL
+    np.testing.assert_allclose(plan.q_heat_w, reference.q_heat_w, atol=1e-6)
+
+
+def test_the_shared_reference_keeps_nothing_of_the_house_before():
+    house_b = MPC(OTHER_HOUSE, MPCSettings(q_max_w=5000.0))
+    x0, inputs = np.array([19.0, 14.0]), horizon(-15.0, seed=2)
+    alone = house_b.solve(x0, inputs, via_reference=True)
+    MPC(EXAMPLE_HOUSE).solve(np.array([5.0, 2.0]), horizon(-30.0), via_reference=True)
+    after_a = house_b.solve(x0, inputs, via_reference=True)
+    np.testing.assert_array_equal(after_a.q_heat_w, alone.q_heat_w)
 
 
 def lexicographic_reference(x0, inputs):
@@ -174,10 +228,14 @@ def test_the_night_setback_follows_local_time_across_daylight_saving(mpc):
     assert plan.t_low_c[39] == 20.0  # ends 06:00Z = 07:00 local
 
 
-def test_a_solver_time_out_gives_the_safe_command_in_the_same_step():
+@pytest.mark.filterwarnings("ignore:Solution may be inaccurate")
+@pytest.mark.parametrize("via_reference", [False, True], ids=["fast", "reference"])
+def test_a_solver_time_out_gives_the_safe_command_in_the_same_step(via_reference):
     impatient = MPC(EXAMPLE_HOUSE, MPCSettings(time_limit_s=1e-7))
+    assert impatient.check_failed == "the reference solved time_limit"
+    assert not impatient.via_reference  # nothing to judge the fast path by
     inputs = horizon(0.0)
-    plan = impatient.solve(np.array([20.5, 15.0]), inputs)
+    plan = impatient.solve(np.array([20.5, 15.0]), inputs, via_reference=via_reference)
     assert plan.status == TIME_LIMIT
     assert SAFE_COMMAND in plan.fallbacks
     expected = fallback_power_w(EXAMPLE_HOUSE, 20.5, inputs, 3220.0)
@@ -185,12 +243,16 @@ def test_a_solver_time_out_gives_the_safe_command_in_the_same_step():
     assert 0 < expected < 3220.0
 
 
-def test_a_failed_solve_is_a_status_not_an_exception(mpc):
+@pytest.mark.parametrize("via_reference", [False, True], ids=["fast", "reference"])
+def test_a_failed_solve_is_a_status_and_the_next_step_solves_again(via_reference):
+    mpc = MPC(EXAMPLE_HOUSE)
     inputs = horizon(0.0)
-    plan = mpc.solve(np.array([np.nan, 15.0]), inputs)
+    plan = mpc.solve(np.array([np.nan, 15.0]), inputs, via_reference=via_reference)
     assert plan.status == FAILED
     assert SAFE_COMMAND in plan.fallbacks
     assert np.isfinite(plan.command_w)
+    again = mpc.solve(np.array([20.5, 15.0]), inputs, via_reference=via_reference)
+    assert again.status == OPTIMAL and SAFE_COMMAND not in again.fallbacks
 
 
 def test_the_fallback_heats_a_cold_house_and_stops_in_a_warm_one():
