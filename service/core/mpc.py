@@ -265,6 +265,9 @@ class FastSolver:
         self._sense = np.r_[np.zeros(n), np.full(n, 8)].astype(np.intc)  # 8: soft
         self._rho = np.r_[np.zeros(n), np.full(n, qp.soft_rho)]
         self._time_limit_s = settings.time_limit_s
+        # The bounds: heating first (simple bounds), then the comfort rows.
+        self._upper = np.r_[np.full(n, qp.q_max_kw), np.zeros(n)]
+        self._lower = np.zeros(2 * n)
         self._model: Any = None
 
     def solve(self, x0: FloatArray, disturbances: FloatArray, inputs: HorizonInputs) -> Solution:
@@ -275,8 +278,9 @@ class FastSolver:
         if not np.isfinite(free).all():
             return None, FAILED  # a state or forecast that is not a number
         n = free.shape[0]
-        upper = np.r_[np.full(n, qp.q_max_kw), inputs.t_up_c - free]
-        lower = np.r_[np.zeros(n), inputs.t_low_c - free]
+        upper, lower = self._upper, self._lower
+        np.subtract(inputs.t_up_c, free, out=upper[n:])
+        np.subtract(inputs.t_low_c, free, out=lower[n:])
         if self._model is None:
             model = daqp.Model()
             model.settings = {"time_limit": self._time_limit_s}

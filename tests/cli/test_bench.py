@@ -20,13 +20,23 @@ def test_unknown_bench_exits_2(heatmpc):
     assert "unknown benchmark(s) nonsense" in done.stderr
 
 
-def test_mpc_bench_compares_with_clarabel_on_the_same_instances(heatmpc):
+def test_mpc_bench_puts_each_solver_beside_clarabel_on_the_same_instances(heatmpc):
     done = heatmpc("bench", "mpc", "--runs", "1")
     assert done.returncode == 0, done.stderr
-    records = {r["bench"]: r for r in map(json.loads, done.stdout.splitlines())}
-    assert set(records) == {"mpc_resolve", "mpc_resolve_cold_start"}
-    for rec in records.values():
-        assert rec["runs"] == 40
-        assert rec["optimal_fraction"] == 1.0
-        assert rec["max_energy_gap_kwh"] < 1e-3
-        assert rec["ratio"] > 0 and rec["cvxpy_ratio"] > 0
+    records = [json.loads(line) for line in done.stdout.splitlines()]
+    solved = [r for r in records if "skipped" not in r]
+    for scenario in ("mpc_resolve", "mpc_resolve_cold_start"):
+        rows = {r["solver"]: r for r in solved if r["bench"] == scenario}
+        assert {"clarabel", "daqp", "mpc_solve"} <= set(rows)
+        floor = rows["clarabel"]
+        for rec in rows.values():
+            assert rec["runs"] == 40 and rec["stress_cases"] == 32
+            assert rec["baseline_median_s"] == floor["median_s"]
+            assert rec["ratio"] == rec["median_s"] / floor["median_s"]
+            assert rec["p99_s"] >= rec["median_s"] > 0
+        # The solver the MPC uses gives the reference's optimum everywhere.
+        for name in ("daqp", "mpc_solve"):
+            assert rows[name]["same_optimum"], rows[name]
+            assert rows[name]["failures"] == rows[name]["stress_failures"] == 0
+    (build,) = [r for r in records if r["bench"] == "mpc_build"]
+    assert build["runs"] == 10
