@@ -45,23 +45,32 @@ which DAQP (a dual active-set solver) solves with the comfort rows declared
 soft: its per-row quadratic soft weight ``1/(2ρ)`` with ``ρ = 1 / (2 s L)``
 is the paper's penalty exactly, with no slack variables. DAQP needs a
 positive definite Hessian; ``δ = 1e-6`` (per kW², against an energy cost of
-``s dt`` ≈ 3e-3 per kW) is the least that keeps it so without moving the
-optimum: the energy moved by 6e-9 relative over a two-day closed loop,
-1e-4 by 0.06 %. A house's MPC keeps its DAQP workspace, so a step updates
+``s dt`` ≈ 3e-3 per kW) keeps it so without moving the optimum: over a
+two-day closed loop the energy moved by 6e-9 (relative), with ``δ = 1e-4``
+by 0.06 %. A house's MPC keeps its DAQP workspace, so a step updates
 only the bounds and starts from the last step's working set (7 iterations
 a step in the median, against some 300 from cold). ``Γ``, ``Φ``, ``Ψ`` are
 built once per model version.
 
 Every version is checked once, when its MPC is built: one representative
-problem (a cold start below the band at 0 °C outside, through the night
-setback) is solved both ways; the fast path must use the same energy
+problem (:func:`representative_inputs`: from below the band, 0 ± 3 °C
+outside, the setback ending after 7 h) is solved both ways; the fast path must use the same energy
 (within 0.1 %) and no more discomfort (reference + 1e-3 Kh). On a
 disagreement a warning names the check and that version solves through
 the reference.
 
-Measured (``heatmpc bench mpc``, two simulated days in closed loop, warm
-re-solves): about 0.1 ms a re-solve in the median against
-2.2 ms for Clarabel on the sparse form, with the same optimum.
+Measured (``heatmpc bench mpc``: 200 warm re-solves along a two-day closed
+loop, every candidate on the same instances, a shared 2-core machine):
+DAQP 0.20 ms in the median (p99 0.59 ms of wall clock, 0.34 ms of CPU),
+against 1.99 ms for Clarabel on the sparse form, a tenth; DAQP's own solve
+is about 0.1 ms of that, the rest the bounds' update through its Python
+API. From 10 °C in weather 25 K colder, violations forced: 0.39 ms (CPU
+p99 2.5 ms) against 3.7 ms. The energy was within 2e-6 (relative) and the
+discomfort within 1e-7 Kh of Clarabel's at tolerances of 1e-10 on every
+instance and on the 32 stress cases; Clarabel at its default 1e-8 was off
+by up to 4e-4 there. PIQP agreed too, at 3.4 times Clarabel's time; OSQP
+stopped at its iteration limit on most instances and proxsuite missed the
+energy by up to 9 %. Building a version's MPC, its check included: 9.6 ms.
 
 Solver outcomes are values: a failed or timed-out solve (either path, each
 with ``time_limit_s``) returns a plan whose status says so and whose command
