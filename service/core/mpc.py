@@ -82,6 +82,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+import warnings
 from dataclasses import dataclass
 from typing import Any, Final
 
@@ -103,7 +104,9 @@ SLACK_UNIT_K: Final = 0.1
 HEATING_REGULARISATION: Final = 1e-6
 """``δ`` of the fast path: ½ δ ‖Qh‖² in the scaled objective, Qh in kW."""
 ENERGY_AGREEMENT_REL: Final = 1e-3
+"""The check: the fast path's energy within 0.1 % of the reference's (or 1 Wh)."""
 DISCOMFORT_AGREEMENT_KH: Final = 1e-3
+"""The check: the fast path's discomfort at most this above the reference's."""
 
 OPTIMAL = "optimal"
 INACCURATE = "inaccurate"
@@ -372,7 +375,9 @@ class ReferenceQP:
             self.disturbance.value = disturbances @ model.G[:, [0, 2, 3]].T
             self.low.value = inputs.t_low_c
             self.high.value = inputs.t_up_c
-            self.problem.solve(solver=cp.CLARABEL, warm_start=False, **options)
+            with warnings.catch_warnings():  # an inaccurate solve is the status below
+                warnings.simplefilter("ignore", UserWarning)
+                self.problem.solve(solver=cp.CLARABEL, warm_start=False, **options)
             status = {
                 cp.OPTIMAL: OPTIMAL,
                 cp.OPTIMAL_INACCURATE: INACCURATE,

@@ -228,7 +228,6 @@ def test_the_night_setback_follows_local_time_across_daylight_saving(mpc):
     assert plan.t_low_c[39] == 20.0  # ends 06:00Z = 07:00 local
 
 
-@pytest.mark.filterwarnings("ignore:Solution may be inaccurate")
 @pytest.mark.parametrize("via_reference", [False, True], ids=["fast", "reference"])
 def test_a_solver_time_out_gives_the_safe_command_in_the_same_step(via_reference):
     impatient = MPC(EXAMPLE_HOUSE, MPCSettings(time_limit_s=1e-7))
