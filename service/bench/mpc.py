@@ -318,19 +318,31 @@ def _closed_loop(names: list[str], cold: bool, steps: int, seed: int = 0) -> dic
     return tallies
 
 
-def _stress(names: list[str]) -> dict[str, Tally]:
-    """The 32 stress cases, each solved from cold by a new object of each candidate."""
+@dataclass(frozen=True)
+class StressCase:
+    """A house, its settings, a start and 24 h of weather to plan over."""
+
+    house: Params3R2C
+    settings: MPCSettings
+    x0: FloatArray
+    inputs: HorizonInputs
+
+    @property
+    def label(self) -> str:
+        return f"{self.settings.q_max_w:.0f}W-{self.x0[0]:g}C-out{self.inputs.t_out_c.mean():.0f}C"
+
+
+def stress_cases() -> list[StressCase]:
+    """The 32 stress cases (of the benchmark and the tests): two houses; indoor 5, 12, 20.5
+    and 27 °C (envelope 5 K colder); −30, −10, 0 and 8 °C outside (± 1 K), some sun; from
+    01:00 in Oslo, through the night setback."""
     rng = np.random.default_rng(1)
-    start = 1763856000  # 2025-11-23T00:00Z, 01:00 in Oslo
+    start = 1763856000  # 2025-11-23T00:00Z
     times = start + 900 * np.arange(120, dtype=np.int64)
-    tallies = {name: Tally() for name in names}
+    cases = []
     for house, q_max_w in ((EXAMPLE_HOUSE, 3220.0), (OTHER_HOUSE, 5000.0)):
-        settings = MPCSettings(q_max_w=q_max_w)
-        mpc = MPC(house, settings)
-        reference = DirectClarabelMPC(house, replace(settings, tolerance=TIGHT))
         for t_in in (5.0, 12.0, 20.5, 27.0):
             for t_out in (-30.0, -10.0, 0.0, 8.0):
-                x0 = np.array([t_in, t_in - 5.0])
                 forecast = Forecast(
                     times,
                     t_out + rng.normal(0.0, 1.0, 120),
@@ -343,12 +355,23 @@ def _stress(names: list[str]) -> dict[str, Tally]:
                     schedule=ComfortSchedule(),
                     forecast=forecast,
                 )
-                q_ref_w, _, _ = reference.solve(x0, inputs)
-                kpis = _kpis(mpc, x0, q_ref_w, inputs)
-                for name in names:
-                    candidate = CANDIDATES[name][1](house, settings)
-                    q_kw, status = _timed(candidate, x0, inputs, tallies[name])
-                    tallies[name].judge(q_kw, status, kpis, mpc, x0, inputs)
+                x0 = np.array([t_in, t_in - 5.0])
+                cases.append(StressCase(house, MPCSettings(q_max_w=q_max_w), x0, inputs))
+    return cases
+
+
+def _stress(names: list[str]) -> dict[str, Tally]:
+    """The stress cases, each solved from cold by a new object of each candidate."""
+    tallies = {name: Tally() for name in names}
+    for case in stress_cases():
+        mpc = MPC(case.house, case.settings)
+        reference = DirectClarabelMPC(case.house, replace(case.settings, tolerance=TIGHT))
+        q_ref_w, _, _ = reference.solve(case.x0, case.inputs)
+        kpis = _kpis(mpc, case.x0, q_ref_w, case.inputs)
+        for name in names:
+            candidate = CANDIDATES[name][1](case.house, case.settings)
+            q_kw, status = _timed(candidate, case.x0, case.inputs, tallies[name])
+            tallies[name].judge(q_kw, status, kpis, mpc, case.x0, case.inputs)
     return tallies
 
 

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from service.bench.clarabel_direct import DirectClarabelMPC
+from service.bench.mpc import OTHER_HOUSE, stress_cases
 from service.core.comfort import ComfortSchedule
 from service.core.horizon import Forecast, build_inputs
 from service.core.mpc import (
@@ -49,16 +50,7 @@ CASES = [
     (np.array([19.0, 14.0]), -15.0),
 ]
 
-OTHER_HOUSE = replace(EXAMPLE_HOUSE, Ci=3.0, Ce=20.0, UAea=0.08, Ai=1.0)
 HOUSES = [(EXAMPLE_HOUSE, 3220.0), (OTHER_HOUSE, 5000.0)]
-
-
-STRESS = [
-    (np.array([t_in, t_in - 5.0]), t_out)
-    for t_in in (5.0, 12.0, 20.5, 27.0)
-    for t_out in (-30.0, -10.0, 0.0, 8.0)
-]
-"""Cold and hot starts against cold and mild weather: 16 cases, 32 with the two houses."""
 
 
 def assert_same_optimum(plan, energy_kwh, discomfort_kh):
@@ -106,14 +98,14 @@ def test_plans_agree_with_an_independent_formulation(mpc, x0, t_out):
     assert plan.parameter_version == "v1"
 
 
-@pytest.mark.parametrize(("house", "q_max_w"), HOUSES, ids=["example", "other"])
-@pytest.mark.parametrize(("x0", "t_out"), STRESS)
-def test_the_fast_path_finds_the_references_optimum(house, q_max_w, x0, t_out):
-    mpc = MPC(house, MPCSettings(q_max_w=q_max_w))
-    inputs = horizon(t_out, seed=1)
-    reference = mpc.solve(x0, inputs, via_reference=True)
+@pytest.mark.parametrize("case", stress_cases(), ids=lambda case: case.label)
+def test_the_fast_path_finds_the_references_optimum(case):
+    mpc = MPC(case.house, case.settings)
+    reference = mpc.solve(case.x0, case.inputs, via_reference=True)
     assert reference.status == OPTIMAL
-    assert_same_optimum(mpc.solve(x0, inputs), reference.energy_kwh, reference.discomfort_kh)
+    assert_same_optimum(
+        mpc.solve(case.x0, case.inputs), reference.energy_kwh, reference.discomfort_kh
+    )
 
 
 def test_warm_resolves_along_a_closed_loop_keep_the_optimum():
