@@ -425,7 +425,7 @@ def representative_inputs(settings: MPCSettings) -> tuple[FloatArray, HorizonInp
 def disagreement(fast: Plan, reference: Plan) -> str | None:
     """Which check the fast plan fails against the reference's, or None.
 
-    Checked only where the reference solved: the energy within
+    Asked only where the reference solved: the energy within
     :data:`ENERGY_AGREEMENT_REL` (relative, or 1e-3 kWh), the discomfort at most
     :data:`DISCOMFORT_AGREEMENT_KH` above the reference's.
     """
@@ -463,11 +463,11 @@ class MPC:
         self.G_dist = self.model.G[:, [0, 2, 3]]
         self.reference = reference_qp(self.settings)
         self.fast = FastSolver(CondensedQP.of(self.model, self.settings), self.settings)
-        x0, inputs = representative_inputs(self.settings)
-        reference = self.solve(x0, inputs, via_reference=True)
         self.via_reference = False
         self.check_failed: str | None = None
         """The check that failed when this version was built, if one did."""
+        x0, inputs = representative_inputs(self.settings)
+        reference = self.solve(x0, inputs, via_reference=True)
         if reference.status != OPTIMAL:  # nothing to judge by: the fast path stays
             self.check_failed = f"the reference solved {reference.status}"
         else:
