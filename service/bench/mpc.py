@@ -385,7 +385,7 @@ def _builds(count: int) -> list[float]:
             EXAMPLE_HOUSE, Ci=float(rng.uniform(1.0, 3.0)), Ai=float(rng.uniform(1, 5))
         )
         started = time.perf_counter()
-        MPC(params, version=f"v{i}")
+        MPC(params, version=i)
         out.append(time.perf_counter() - started)
     return out
 

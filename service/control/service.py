@@ -172,11 +172,13 @@ class ControlService:
         self.incidents.cleared(f"samples:{house_id}", at)
         if result is None:
             return None
-        status = result.decision.status
-        if status in (OPTIMAL, INACCURATE, MANUAL):
+        decision = result.decision
+        if decision.status in (OPTIMAL, INACCURATE, MANUAL):
             self.incidents.cleared(f"mpc:{house_id}", at)
         else:
-            self.incidents.failed(f"mpc:{house_id}", f"the MPC of {house_id}", at, status)
+            detail = decision.plan.detail if decision.plan is not None else ""
+            cause = f"{decision.status} ({detail})" if detail else decision.status
+            self.incidents.failed(f"mpc:{house_id}", f"the MPC of {house_id}", at, cause)
         if self.publish is not None:
             try:
                 await self.publish(result)

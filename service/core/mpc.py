@@ -141,7 +141,7 @@ class MPCSettings:
 
 @dataclass(frozen=True, slots=True)
 class Plan:
-    """One MPC decision over the horizon (see DESIGN.md, "A plan")."""
+    """One MPC decision over the horizon (see docs/design.md, "A plan")."""
 
     start_s: int
     x0: tuple[float, float]
@@ -155,6 +155,8 @@ class Plan:
     discomfort_kh: float
     parameter_version: int | None
     fallbacks: tuple[str, ...]
+    detail: str = ""
+    """Why the solver failed, when it raised; the caller logs it (once, not every slot)."""
 
     @property
     def command_w(self) -> float:
@@ -494,14 +496,15 @@ class MPC:
         started = time.perf_counter()
         disturbances = inputs.disturbances()
         q_kw: FloatArray | None = None
+        detail = ""
         try:
             if via_reference or self.via_reference:
                 q_kw, status = self.reference.solve(self.model, s, x0, disturbances, inputs)
             else:
                 q_kw, status = self.fast.solve(x0, disturbances, inputs)
-        except Exception:  # any solver trouble is a status, never an escape
+        except Exception as err:  # any solver trouble is a status, never an escape
             log.debug("MPC %s: the solver raised", self.version, exc_info=True)
-            status = FAILED
+            status, detail = FAILED, f"{type(err).__name__}: {err}"
         solve_time = time.perf_counter() - started
         fallbacks = list(inputs.fallbacks)
         if status in (OPTIMAL, INACCURATE) and q_kw is not None and np.isfinite(q_kw).all():
@@ -525,6 +528,7 @@ class MPC:
             discomfort_kh=discomfort_kh(t_in, inputs.t_low_c, inputs.t_up_c, s.dt_h),
             parameter_version=self.version,
             fallbacks=tuple(fallbacks),
+            detail=detail,
         )
 
     def predict(self, x0: FloatArray, q_heat_w: FloatArray, inputs: HorizonInputs) -> FloatArray:
