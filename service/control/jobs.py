@@ -1,8 +1,14 @@
 """Re-identification jobs: persisted, run in a process pool, never on the event loop.
 
-A job is a row first (``queued``), so that it survives a restart: at
-start-up a job found ``running`` was interrupted and is queued again. The
-worker process receives plain data (the parameter set and the training
+A job is a row first (``queued``), so that it survives a restart. Replicas
+on one database share the queue: each claims a job with ``SELECT … FOR
+UPDATE SKIP LOCKED`` and holds it by a lease (``JOB_LEASE_S``) that it renews
+while the job runs. A job whose lease ran out (its replica died) is queued
+again by whichever replica looks next; one replica on its own SQLite file
+queues every ``running`` job again at start-up, since only it could have
+left them. A result is recorded only by the replica that still holds the
+job, so a job is done once. ``workers`` jobs run at once, each in its own
+process of the pool. The worker process receives plain data (the parameter set and the training
 series) and returns plain data; the result becomes a new parameter-set
 version, ``accepted`` (and active from the next control step) or
 ``rejected`` with its reason. Either way the house's ErrorS window
@@ -15,6 +21,9 @@ import asyncio
 import contextlib
 import logging
 import multiprocessing
+import os
+import socket
+import uuid
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
@@ -31,6 +40,17 @@ from service.store import repo
 from service.store.models import House, Job, ParameterSet
 
 log = logging.getLogger(__name__)
+
+# A running job's claim, renewed every third of it: a replica that dies leaves its
+# jobs to the others within this time.
+JOB_LEASE_S = 30
+# How long an idle worker sleeps before it looks at the queue again (unless woken).
+IDLE_POLL_S = 5.0
+
+
+def replica_id() -> str:
+    """This process among the replicas: host, process id and a random tag (≤ 64 characters)."""
+    return f"{socket.gethostname()[:40]}:{os.getpid()}:{uuid.uuid4().hex[:8]}"
 
 
 def run_reidentification(payload: dict[str, Any]) -> dict[str, Any]:
@@ -51,10 +71,11 @@ def run_reidentification(payload: dict[str, Any]) -> dict[str, Any]:
 
 
 class JobRunner:
-    """Runs queued jobs one after another; a job's result is written under the house's lock.
+    """Runs up to ``workers`` queued jobs at once; a result is written under the house's lock.
 
     ``house_lock`` is the control service's per-house lock, so that a result
-    never lands in the middle of a control step of the same house.
+    never lands in the middle of a control step of the same house here; the
+    house's row is locked as well (PostgreSQL), for the other replicas.
     """
 
     def __init__(
@@ -69,6 +90,7 @@ class JobRunner:
         self.house_lock = house_lock
         self._wake = asyncio.Event()
         self._loop: asyncio.AbstractEventLoop | None = None
+        self.replica = replica_id()
         self.finished = 0
         self.failures = 0
 
@@ -81,17 +103,22 @@ class JobRunner:
             self._loop.call_soon_threadsafe(self._wake.set)
 
     def requeue_interrupted(self) -> int:
-        """Jobs left ``running`` by a stopped service go back to the queue."""
+        """At start-up: jobs that a stopped service left ``running`` go back to the queue.
+
+        On SQLite every running job (this is the only replica); on a shared
+        database only those whose lease ran out: the others run elsewhere.
+        """
         with self.sessions.begin() as db:
-            jobs = list(db.query(Job).filter(Job.status == "running"))
-            for job in jobs:
-                job.status = "queued"
-                job.started_s = None
-            return len(jobs)
+            alone = db.get_bind().dialect.name == "sqlite"
+            return repo.requeue_jobs(db, None if alone else repo.now_s())
 
     async def run(self) -> None:
-        """Forever: claim, run, record. A failure ends the job, never the runner."""
+        """Forever, ``workers`` at once: claim, run, record."""
         self._loop = asyncio.get_running_loop()
+        await asyncio.gather(*(self._work() for _ in range(self.workers)))
+
+    async def _work(self) -> None:
+        """One worker: claim, run, record. A failure ends the job, never the worker."""
         while True:
             job_id = None
             try:
@@ -99,7 +126,7 @@ class JobRunner:
                 if job_id is None:
                     self._wake.clear()
                     with contextlib.suppress(TimeoutError):
-                        await asyncio.wait_for(self._wake.wait(), timeout=5.0)
+                        await asyncio.wait_for(self._wake.wait(), timeout=IDLE_POLL_S)
                     continue
                 await self._run_one(job_id)
             except asyncio.CancelledError:
@@ -114,31 +141,52 @@ class JobRunner:
 
     async def _run_one(self, job_id: int) -> None:
         payload = await asyncio.to_thread(self._payload, job_id)
+        pool = self.pool
+        renewal = asyncio.create_task(self._keep_lease(job_id))
         try:
             loop = asyncio.get_running_loop()
-            result = await loop.run_in_executor(self.pool, run_reidentification, payload)
-        except BrokenProcessPool as err:  # a worker died: a new pool for the next job
-            self.pool.shutdown(wait=False, cancel_futures=True)
-            self.pool = self._new_pool()
+            result = await loop.run_in_executor(pool, run_reidentification, payload)
+        except BrokenProcessPool as err:  # a worker died: a new pool for the next jobs
+            if self.pool is pool:  # once, whichever of the jobs in it noticed first
+                pool.shutdown(wait=False, cancel_futures=True)
+                self.pool = self._new_pool()
             await asyncio.to_thread(self._fail, job_id, f"the worker process died: {err}")
             return
         except Exception as err:  # the fit itself failed: the job says why
             log.exception("job %s failed", job_id)
             await asyncio.to_thread(self._fail, job_id, f"{type(err).__name__}: {err}")
             return
+        finally:
+            renewal.cancel()
         lock = self.house_lock(payload["house"]) if self.house_lock else contextlib.nullcontext()
         async with lock:
             await asyncio.to_thread(self._finish, job_id, result, payload["parent"])
         self.finished += 1
 
+    async def _keep_lease(self, job_id: int) -> None:
+        """While the job runs: renew its lease every third of it (a lost lease is logged once)."""
+        while True:
+            await asyncio.sleep(JOB_LEASE_S / 3)
+            if not await asyncio.to_thread(self._renew, job_id):
+                log.warning("job %s: its lease passed to another replica", job_id)
+                return
+
+    def _renew(self, job_id: int) -> bool:
+        with self.sessions.begin() as db:
+            return repo.renew_job_lease(db, job_id, self.replica, repo.now_s() + JOB_LEASE_S)
+
     def _claim(self) -> int | None:
+        """Queue again the jobs of replicas that died, then claim the oldest queued job."""
+        with self.sessions.begin() as db:
+            now = repo.now_s()
+            requeued = repo.requeue_jobs(db, now)
+            if requeued:
+                log.info("re-queued %d job(s) whose replica stopped renewing them", requeued)
         with self.sessions.begin() as db:
             job = repo.next_queued_job(db)
             if job is None:
                 return None
-            job.status = "running"
-            job.started_s = repo.now_s()
-            job.attempts += 1
+            repo.claim_job(db, job, self.replica, repo.now_s(), JOB_LEASE_S)
             return job.id
 
     def _payload(self, job_id: int) -> dict[str, Any]:
@@ -171,9 +219,11 @@ class JobRunner:
 
     def _finish(self, job_id: int, result: dict[str, Any], parent: int) -> None:
         with self.sessions.begin() as db:
-            job = db.get(Job, job_id)
-            assert job is not None
-            house = db.get(House, job.house_id)
+            job = repo.owned_job(db, job_id, self.replica)
+            if job is None:
+                log.warning("job %s: another replica holds it now; this result is dropped", job_id)
+                return
+            house = db.get(House, job.house_id, with_for_update=True)
             assert house is not None
             job.finished_s = repo.now_s()
             last = repo.last_step(db, house.id)
@@ -213,8 +263,9 @@ class JobRunner:
 
     def _fail(self, job_id: int, error: str) -> None:
         with self.sessions.begin() as db:
-            job = db.get(Job, job_id)
-            assert job is not None
+            job = repo.owned_job(db, job_id, self.replica)
+            if job is None:
+                return  # re-queued for another replica, whose outcome counts
             job.status = "failed"
             job.error = error
             job.finished_s = repo.now_s()

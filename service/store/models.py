@@ -1,14 +1,29 @@
 """The database schema (SQLAlchemy 2 ORM); Alembic migrations in ``migrations/`` own it.
 
-Times are UTC seconds since the epoch (``*_s``), slots aligned to 15 min.
+Times are UTC seconds since the epoch (``*_s``), slots aligned to 15 min,
+stored as 64-bit integers (PostgreSQL's ``integer`` ends in January 2038;
+SQLite's ``INTEGER`` is 64-bit already, so it stays as it is there).
 """
 
 from __future__ import annotations
 
 from typing import Any, ClassVar
 
-from sqlalchemy import JSON, Float, ForeignKey, Index, Integer, String, Text, UniqueConstraint
+from sqlalchemy import (
+    JSON,
+    BigInteger,
+    Float,
+    ForeignKey,
+    Index,
+    Integer,
+    String,
+    Text,
+    UniqueConstraint,
+)
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
+
+# Seconds since the epoch: BIGINT on PostgreSQL, SQLite's (64-bit) INTEGER there.
+Seconds = BigInteger().with_variant(Integer(), "sqlite")
 
 
 class Base(DeclarativeBase):
@@ -33,8 +48,8 @@ class House(Base):
     comfort: Mapped[dict[str, Any]] = mapped_column(JSON)
     active_version: Mapped[int | None] = mapped_column(Integer, nullable=True)
     # ErrorS counts control steps after this slot only (set when a job ends).
-    window_start_s: Mapped[int] = mapped_column(Integer, default=0)
-    created_s: Mapped[int] = mapped_column(Integer)
+    window_start_s: Mapped[int] = mapped_column(Seconds, default=0)
+    created_s: Mapped[int] = mapped_column(Seconds)
 
 
 class Sample(Base):
@@ -43,13 +58,13 @@ class Sample(Base):
     house_id: Mapped[str] = mapped_column(
         ForeignKey("houses.id", ondelete="CASCADE"), primary_key=True
     )
-    time_s: Mapped[int] = mapped_column(Integer, primary_key=True)
+    time_s: Mapped[int] = mapped_column(Seconds, primary_key=True)
     t_in_c: Mapped[float | None] = mapped_column(Float, nullable=True)
     t_out_c: Mapped[float] = mapped_column(Float)
     ghi_wm2: Mapped[float] = mapped_column(Float)
     q_heat_w: Mapped[float | None] = mapped_column(Float, nullable=True)
     q_int_w: Mapped[float | None] = mapped_column(Float, nullable=True)
-    received_s: Mapped[int] = mapped_column(Integer)
+    received_s: Mapped[int] = mapped_column(Seconds)
 
 
 class ForecastPoint(Base):
@@ -58,11 +73,11 @@ class ForecastPoint(Base):
     house_id: Mapped[str] = mapped_column(
         ForeignKey("houses.id", ondelete="CASCADE"), primary_key=True
     )
-    time_s: Mapped[int] = mapped_column(Integer, primary_key=True)
+    time_s: Mapped[int] = mapped_column(Seconds, primary_key=True)
     t_out_c: Mapped[float] = mapped_column(Float)
     ghi_wm2: Mapped[float] = mapped_column(Float)
     q_int_w: Mapped[float | None] = mapped_column(Float, nullable=True)
-    issued_s: Mapped[int] = mapped_column(Integer)
+    issued_s: Mapped[int] = mapped_column(Seconds)
 
 
 class Override(Base):
@@ -70,8 +85,8 @@ class Override(Base):
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
     house_id: Mapped[str] = mapped_column(ForeignKey("houses.id", ondelete="CASCADE"), index=True)
-    start_s: Mapped[int] = mapped_column(Integer)
-    end_s: Mapped[int] = mapped_column(Integer)
+    start_s: Mapped[int] = mapped_column(Seconds)
+    end_s: Mapped[int] = mapped_column(Seconds)
     low_c: Mapped[float] = mapped_column(Float)
     high_c: Mapped[float] = mapped_column(Float)
 
@@ -88,10 +103,10 @@ class ParameterSet(Base):
     parent_version: Mapped[int | None] = mapped_column(Integer, nullable=True)
     trigger: Mapped[str] = mapped_column(String(32))  # default | upload | error_s | request
     reason: Mapped[str] = mapped_column(Text, default="")
-    training_start_s: Mapped[int | None] = mapped_column(Integer, nullable=True)
-    training_end_s: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    training_start_s: Mapped[int | None] = mapped_column(Seconds, nullable=True)
+    training_end_s: Mapped[int | None] = mapped_column(Seconds, nullable=True)
     fit: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
-    created_s: Mapped[int] = mapped_column(Integer)
+    created_s: Mapped[int] = mapped_column(Seconds)
 
 
 class ControlStep(Base):
@@ -100,7 +115,7 @@ class ControlStep(Base):
     house_id: Mapped[str] = mapped_column(
         ForeignKey("houses.id", ondelete="CASCADE"), primary_key=True
     )
-    slot_s: Mapped[int] = mapped_column(Integer, primary_key=True)
+    slot_s: Mapped[int] = mapped_column(Seconds, primary_key=True)
     t_in_c: Mapped[float | None] = mapped_column(Float, nullable=True)
     predicted_c: Mapped[float | None] = mapped_column(Float, nullable=True)
     error_c: Mapped[float | None] = mapped_column(Float, nullable=True)
@@ -113,7 +128,7 @@ class ControlStep(Base):
     plan: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True, deferred=True)
     version: Mapped[int] = mapped_column(Integer)
     solve_time_s: Mapped[float | None] = mapped_column(Float, nullable=True)
-    created_s: Mapped[int] = mapped_column(Integer)
+    created_s: Mapped[int] = mapped_column(Seconds)
     # The verdict on the indoor reading (``ok``, ``missing``, ``spike``, ``stuck``;
     # only ``ok`` readings reach the predictor and identification) and the
     # plan's fallback flags, comma-separated.
@@ -131,11 +146,34 @@ class Job(Base):
     trigger: Mapped[str] = mapped_column(String(32))  # error_s | request
     strategy: Mapped[str] = mapped_column(String(16))
     status: Mapped[str] = mapped_column(String(16))  # queued | running | done | failed
-    training_start_s: Mapped[int] = mapped_column(Integer)
-    training_end_s: Mapped[int] = mapped_column(Integer)
+    training_start_s: Mapped[int] = mapped_column(Seconds)
+    training_end_s: Mapped[int] = mapped_column(Seconds)
     result_version: Mapped[int | None] = mapped_column(Integer, nullable=True)
     error: Mapped[str] = mapped_column(Text, default="")
     attempts: Mapped[int] = mapped_column(Integer, default=0)
-    requested_s: Mapped[int] = mapped_column(Integer)
-    started_s: Mapped[int | None] = mapped_column(Integer, nullable=True)
-    finished_s: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    requested_s: Mapped[int] = mapped_column(Seconds)
+    started_s: Mapped[int | None] = mapped_column(Seconds, nullable=True)
+    finished_s: Mapped[int | None] = mapped_column(Seconds, nullable=True)
+    # The replica that runs the job, and until when its claim holds: a replica renews
+    # it while the job runs; one that died leaves it to expire, then to the others.
+    claimed_by: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    lease_expires_s: Mapped[int | None] = mapped_column(Seconds, nullable=True)
+
+
+class StepClaim(Base):
+    """A replica's claim on a house's control step of one slot, until its lease expires.
+
+    The step itself (``control_steps``) is what says a slot is done; a claim
+    only keeps two replicas from computing the same step at once, and passes
+    to another replica when its holder stops renewing it.
+    """
+
+    __tablename__ = "step_claims"
+    __table_args__ = (Index("ix_step_claims_slot_s", "slot_s"),)
+
+    house_id: Mapped[str] = mapped_column(
+        ForeignKey("houses.id", ondelete="CASCADE"), primary_key=True
+    )
+    slot_s: Mapped[int] = mapped_column(Seconds, primary_key=True)
+    owner: Mapped[str] = mapped_column(String(64))
+    lease_expires_s: Mapped[int] = mapped_column(Seconds)

@@ -1,4 +1,11 @@
-"""All queries of the service. Repositories never commit: the caller owns the transaction."""
+"""All queries of the service. Repositories never commit: the caller owns the transaction.
+
+Claims shared by replicas on one database (see docs/replicas.md): a job is
+taken with ``SELECT … FOR UPDATE SKIP LOCKED`` and held by a lease; a
+house's step of a slot is claimed in ``step_claims`` with a lease. Leases
+are in the callers' clock (``now_s``): replicas on several machines keep
+their clocks in sync (NTP), well within a lease.
+"""
 
 from __future__ import annotations
 
@@ -6,7 +13,7 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
-from sqlalchemy import func, select
+from sqlalchemy import delete, func, or_, select, update
 from sqlalchemy.dialects.sqlite import insert as sqlite_insert
 from sqlalchemy.orm import Session
 
@@ -18,6 +25,7 @@ from service.store.models import (
     Override,
     ParameterSet,
     Sample,
+    StepClaim,
 )
 
 
@@ -40,18 +48,11 @@ def upsert(
     """
     if not rows:
         return
-    dialect = session.get_bind().dialect.name
-    stmt: Any
-    if dialect == "sqlite":
-        stmt = sqlite_insert(model)
-    elif dialect == "postgresql":
-        from sqlalchemy.dialects.postgresql import insert as pg_insert
-
-        stmt = pg_insert(model)
-    else:  # pragma: no cover - other databases: row by row
-        for row in rows:
+    if session.get_bind().dialect.name not in ("sqlite", "postgresql"):
+        for row in rows:  # pragma: no cover - other databases: row by row
             session.merge(model(**row))
         return
+    stmt = _insert(session, model)
     columns = [c for c in rows[0] if c not in keys]
     table = model.__table__
     stmt = stmt.on_conflict_do_update(
@@ -181,10 +182,127 @@ def open_job(session: Session, house_id: str) -> Job | None:
     ).first()
 
 
+def _insert(session: Session, model: Any) -> Any:
+    """The dialect's ``INSERT`` with ``ON CONFLICT`` (SQLite's or PostgreSQL's)."""
+    if session.get_bind().dialect.name == "postgresql":
+        from sqlalchemy.dialects.postgresql import insert as pg_insert
+
+        return pg_insert(model)
+    return sqlite_insert(model)
+
+
 def next_queued_job(session: Session) -> Job | None:
+    """The oldest queued job, its row locked until the transaction ends.
+
+    On PostgreSQL ``FOR UPDATE SKIP LOCKED``: replicas claiming at the same
+    moment each get a different job, none waits for another. SQLite has one
+    writer at a time and no row locks (SQLAlchemy renders no ``FOR UPDATE``
+    there): the transaction that claims is alone anyway.
+    """
     return session.scalars(
-        select(Job).where(Job.status == "queued").order_by(Job.id).limit(1)
+        select(Job)
+        .where(Job.status == "queued")
+        .order_by(Job.id)
+        .limit(1)
+        .with_for_update(skip_locked=True)
     ).first()
+
+
+def claim_job(session: Session, job: Job, owner: str, now_s: int, lease_s: int) -> None:
+    """``job`` (locked by :func:`next_queued_job`) runs on ``owner`` until ``now_s + lease_s``."""
+    job.status = "running"
+    job.started_s = now_s
+    job.attempts += 1
+    job.claimed_by = owner
+    job.lease_expires_s = now_s + lease_s
+
+
+def renew_job_lease(session: Session, job_id: int, owner: str, until_s: int) -> bool:
+    """Extend ``owner``'s lease on a running job; False when the job is no longer its own."""
+    result: Any = session.execute(
+        update(Job)
+        .where(Job.id == job_id, Job.status == "running", Job.claimed_by == owner)
+        .values(lease_expires_s=until_s)
+    )
+    return bool(result.rowcount == 1)
+
+
+def owned_job(session: Session, job_id: int, owner: str) -> Job | None:
+    """The job, row-locked, if it still runs on ``owner`` (its result may be recorded)."""
+    job = session.get(Job, job_id, with_for_update=True, populate_existing=True)
+    if job is None or job.status != "running" or job.claimed_by != owner:
+        return None
+    return job
+
+
+def requeue_jobs(session: Session, expired_before_s: int | None) -> int:
+    """Running jobs whose lease ended before ``expired_before_s`` go back to the queue.
+
+    ``None``: every running job (one replica starting on its own SQLite file,
+    where a running job can only be one that a stopped process left). A job
+    of the first release, without a lease, counts as expired.
+    """
+    query = update(Job).where(Job.status == "running")
+    if expired_before_s is not None:
+        query = query.where(
+            or_(Job.lease_expires_s.is_(None), Job.lease_expires_s < expired_before_s)
+        )
+    values = {"status": "queued", "started_s": None, "claimed_by": None, "lease_expires_s": None}
+    result: Any = session.execute(query.values(**values))
+    return int(result.rowcount)
+
+
+def claim_steps(
+    session: Session,
+    slot_s: int,
+    house_ids: Sequence[str],
+    owner: str,
+    now_s: int,
+    lease_s: int,
+) -> list[str]:
+    """Claim the steps of ``slot_s`` for ``house_ids``; the houses ``owner`` now holds.
+
+    A house is ``owner``'s when no replica held its slot, when ``owner``
+    already did (the lease is renewed to ``now_s + lease_s``), or when its
+    holder's lease ended at or before ``now_s``. One statement:
+    ``INSERT … ON CONFLICT (house_id, slot_s) DO UPDATE … WHERE`` the row is
+    free, ``RETURNING`` the rows written. On PostgreSQL a replica claiming a
+    house that another's open transaction just claimed waits for that
+    commit, then sees the claim taken; commit a claim at once, before the
+    steps run. Whether the step is done is ``control_steps``' to say: a
+    claim keeps two replicas from computing it at the same time.
+    """
+    if not house_ids:
+        return []
+    stmt = _insert(session, StepClaim)
+    until_s = now_s + lease_s
+    stmt = stmt.on_conflict_do_update(
+        index_elements=["house_id", "slot_s"],
+        set_={"owner": stmt.excluded.owner, "lease_expires_s": stmt.excluded.lease_expires_s},
+        where=or_(StepClaim.owner == stmt.excluded.owner, StepClaim.lease_expires_s <= now_s),
+    ).returning(StepClaim.house_id)
+    rows = [
+        {"house_id": h, "slot_s": slot_s, "owner": owner, "lease_expires_s": until_s}
+        for h in house_ids
+    ]
+    return list(session.scalars(stmt, rows))
+
+
+def release_steps(session: Session, slot_s: int, house_ids: Sequence[str], owner: str) -> None:
+    """Give up ``owner``'s claims (a replica stopping): the others may take them at once."""
+    session.execute(
+        delete(StepClaim).where(
+            StepClaim.slot_s == slot_s,
+            StepClaim.house_id.in_(house_ids),
+            StepClaim.owner == owner,
+        )
+    )
+
+
+def prune_step_claims(session: Session, before_slot_s: int) -> int:
+    """Forget the claims of slots before ``before_slot_s`` (their steps are stored or lost)."""
+    result: Any = session.execute(delete(StepClaim).where(StepClaim.slot_s < before_slot_s))
+    return int(result.rowcount)
 
 
 def jobs_of(session: Session, house_id: str) -> list[Job]:

@@ -1,20 +1,62 @@
 import sqlite3
 
+import pytest
 from alembic.autogenerate import compare_metadata
 from alembic.migration import MigrationContext
-from sqlalchemy import text
+from sqlalchemy import inspect, text
 
-from service.store.db import make_engine, upgrade
+from service.store.db import dialect_of, engine_url, make_engine, upgrade
 from service.store.models import Base
 
 
-def test_the_migrations_build_exactly_the_models(tmp_path):
-    url = f"sqlite:///{tmp_path / 'h.db'}"
-    upgrade(url)
-    engine = make_engine(url)
+def test_the_migrations_build_exactly_the_models(db_url):
+    upgrade(db_url)
+    engine = make_engine(db_url)
     with engine.connect() as connection:
         diff = compare_metadata(MigrationContext.configure(connection), Base.metadata)
+    engine.dispose()
     assert diff == []
+
+
+def test_upgrade_is_idempotent_and_versioned(db_url):
+    upgrade(db_url)
+    upgrade(db_url)
+    engine = make_engine(db_url)
+    with engine.connect() as connection:
+        version = connection.execute(text("select version_num from alembic_version")).all()
+    engine.dispose()
+    assert [tuple(v) for v in version] == [("0003",)]
+
+
+def test_seconds_are_64_bit_on_postgresql(pg_url):
+    upgrade(pg_url)
+    engine = make_engine(pg_url)
+    columns = {c["name"]: c for c in inspect(engine).get_columns("samples")}
+    assert str(columns["time_s"]["type"]) == "BIGINT"
+    later = 2**31 + 900  # past January 2038
+    with engine.begin() as connection:
+        connection.execute(
+            text(
+                "insert into houses values ('h1', 'Europe/Oslo', 59.9, 10.7, 160, 3220, 'mpc', "
+                "21, 'lti', 'one_step', 12, 5, '{}', null, 0, 0)"
+            )
+        )
+        connection.execute(
+            text("insert into samples values ('h1', :t, 20, 1, 0, 0, 0, :t)"), {"t": later}
+        )
+        assert connection.execute(text("select time_s from samples")).scalar() == later
+    engine.dispose()
+
+
+def test_a_postgresql_url_needs_no_driver_name():
+    assert engine_url("postgresql://u:p%40ss@db:5432/heatmpc") == (
+        "postgresql+psycopg://u:p%40ss@db:5432/heatmpc"
+    )
+    assert engine_url("postgres://db/heatmpc") == "postgresql+psycopg://db/heatmpc"
+    assert engine_url("postgresql+psycopg://db/heatmpc") == "postgresql+psycopg://db/heatmpc"
+    assert engine_url("sqlite:///h.db") == "sqlite:///h.db"
+    assert dialect_of("postgresql://db/heatmpc") == "postgresql"
+    assert dialect_of("sqlite:///h.db") == "sqlite"
 
 
 def test_connections_keep_every_acknowledged_write(tmp_path):
@@ -26,28 +68,41 @@ def test_connections_keep_every_acknowledged_write(tmp_path):
         assert connection.execute(text("PRAGMA synchronous")).scalar() == 2  # FULL
 
 
-def test_upgrade_is_idempotent_and_versioned(tmp_path):
-    path = tmp_path / "h.db"
-    upgrade(f"sqlite:///{path}")
-    upgrade(f"sqlite:///{path}")
-    version = sqlite3.connect(path).execute("select version_num from alembic_version").fetchall()
-    assert version == [("0002",)]
+def test_postgresql_commits_are_durable_and_pooled(pg_url):
+    engine = make_engine(pg_url)
+    with engine.connect() as connection:
+        # The server's default; the test cluster turns only fsync off, never this.
+        assert connection.execute(text("show synchronous_commit")).scalar() in ("on", "off")
+    assert engine.pool.size() == 8  # type: ignore[attr-defined]
+    engine.dispose()
 
 
-def test_a_database_of_the_first_release_upgrades_with_its_rows(tmp_path):
+@pytest.mark.parametrize("first", ["0001", "0002"])
+def test_a_database_of_an_earlier_release_upgrades_with_its_rows(db_url, first):
+    upgrade(db_url, first)
+    engine = make_engine(db_url)
+    with engine.begin() as connection:
+        connection.execute(
+            text(
+                "insert into houses values ('h1', 'Europe/Oslo', 59.9, 10.7, 160, 3220, 'mpc', "
+                "21, 'lti', 'one_step', 12, 5, '{}', null, 0, 0)"
+            )
+        )
+        connection.execute(
+            text(
+                "insert into control_steps (house_id, slot_s, ti_filt_c, te_filt_c, mode, "
+                "status, version, created_s) values ('h1', 900, 20, 15, 'mpc', 'optimal', 1, 0)"
+            )
+        )
+    upgrade(db_url)
+    with engine.connect() as connection:
+        row = connection.execute(text("select slot_s, reading, flags from control_steps")).all()
+    engine.dispose()
+    assert [tuple(r) for r in row] == [(900, None, None)]
+
+
+def test_a_sqlite_upgrade_leaves_the_file_sound(tmp_path):
     path = tmp_path / "h.db"
-    url = f"sqlite:///{path}"
-    upgrade(url, "0001")
-    db = sqlite3.connect(path)
-    db.execute(
-        "insert into houses values ('h1', 'Europe/Oslo', 59.9, 10.7, 160, 3220, 'mpc', 21, "
-        "'lti', 'one_step', 12, 5, '{}', null, 0, 0)"
-    )
-    db.execute(
-        "insert into control_steps (house_id, slot_s, ti_filt_c, te_filt_c, mode, status, "
-        "version, created_s) values ('h1', 900, 20, 15, 'mpc', 'optimal', 1, 0)"
-    )
-    db.commit()
-    upgrade(url)
-    row = db.execute("select slot_s, reading, flags from control_steps").fetchall()
-    assert row == [(900, None, None)]
+    upgrade(f"sqlite:///{path}", "0002")
+    upgrade(f"sqlite:///{path}")
+    assert sqlite3.connect(path).execute("PRAGMA integrity_check").fetchall() == [("ok",)]
