@@ -8,9 +8,10 @@ TOKEN = "s3cret-token"
 
 
 @pytest.fixture
-def client(tmp_path):
+def client(db_url):
+    """The service (no bus, sim clock) on each engine: SQLite, then PostgreSQL."""
     settings = Settings(
-        db_url=f"sqlite:///{tmp_path / 'heatmpc.db'}",
+        db_url=db_url,
         zenoh_enabled=False,
         clock="sim",
         api_token=TOKEN,

@@ -9,8 +9,8 @@ from tests.api.conftest import sample_rows
 from tests.api.test_rest import START, wait_job
 
 
-def test_a_job_interrupted_by_a_crash_is_queued_again_and_finishes(tmp_path):
-    settings = Settings(db_url=f"sqlite:///{tmp_path / 'h.db'}", zenoh_enabled=False, clock="sim")
+def test_a_job_interrupted_by_a_crash_is_queued_again_and_finishes(db_url):
+    settings = Settings(db_url=db_url, zenoh_enabled=False, clock="sim")
     data = example_series(7.0, seed=4, start_s=START)
     rows = sample_rows(data, with_gains=False)
     with TestClient(create_app(settings)) as client:
@@ -40,3 +40,4 @@ def test_a_job_interrupted_by_a_crash_is_queued_again_and_finishes(tmp_path):
         assert job["result_version"] == 2
     with sessions() as db:
         assert db.get(Job, 1).attempts == 2
+    sessions.kw["bind"].dispose()
