@@ -81,11 +81,13 @@ def run_serve(args: argparse.Namespace) -> int:
 
 
 def run_upgrade(args: argparse.Namespace) -> int:
+    from sqlalchemy.engine import make_url
+
     from service.store.db import upgrade
 
     settings = _settings(args)
     upgrade(settings.db_url)
-    print(f"{settings.db_url}: at the latest schema")
+    print(f"{make_url(settings.db_url).render_as_string(hide_password=True)}: at the latest schema")
     return EXIT_OK
 
 

@@ -17,15 +17,19 @@ TOKEN = "t0ken"
 
 
 class Service:
-    def __init__(self, tmp_path):
-        self.db = f"sqlite:///{tmp_path / 'heatmpc.db'}"
+    """``heatmpc serve --clock sim --no-zenoh`` on ``db``; ``env`` adds ``HEATMPC_…`` settings."""
+
+    def __init__(self, tmp_path, db, name="serve", env=None):
+        self.db = db
         self.port = free_port()
-        self.log = open(tmp_path / "serve.log", "ab")  # noqa: SIM115 - kept across restarts
+        self.log_path = tmp_path / f"{name}.log"
+        self.log = open(self.log_path, "ab")  # noqa: SIM115 - kept across restarts
         self.process: subprocess.Popen[bytes] | None = None
         self.url = f"http://127.0.0.1:{self.port}"
+        self.env = env or {}
 
     def start(self) -> httpx.Client:
-        env = {**os.environ, "HEATMPC_API_TOKEN": TOKEN}
+        env = {**os.environ, "HEATMPC_API_TOKEN": TOKEN, **self.env}
         self.process = subprocess.Popen(
             [
                 heatmpc_executable(),
@@ -45,6 +49,7 @@ class Service:
         client = httpx.Client(base_url=self.url, headers={"Authorization": f"Bearer {TOKEN}"})
         deadline = time.monotonic() + 30
         while time.monotonic() < deadline:
+            assert self.process.poll() is None, self.log_path.read_text()
             try:
                 if client.get("/health").status_code == 200:
                     return client
@@ -65,8 +70,8 @@ class Service:
 
 
 @pytest.fixture
-def service(tmp_path):
-    svc = Service(tmp_path)
+def service(tmp_path, db_url):
+    svc = Service(tmp_path, db_url)
     yield svc
     svc.stop()
 
@@ -135,3 +140,12 @@ def test_db_upgrade_migrates_a_fresh_file(heatmpc, tmp_path):
     done = heatmpc("db", "upgrade", "--db", f"sqlite:///{tmp_path / 'new.db'}")
     assert done.returncode == 0, done.stderr
     assert (tmp_path / "new.db").exists()
+
+
+def test_db_upgrade_migrates_a_postgresql_database_from_a_plain_url(heatmpc, pg_url):
+    assert pg_url.startswith("postgresql://")  # as a user writes it, without the driver
+    done = heatmpc("db", "upgrade", "--db", pg_url)
+    assert done.returncode == 0, done.stderr
+    again = heatmpc("db", "upgrade", "--db", pg_url)
+    assert again.returncode == 0, again.stderr
+    assert "at the latest schema" in again.stdout
