@@ -1,11 +1,15 @@
 # The demo as an integrator deploys it: a Zenoh router, the service, the
-# radiator gateway and the simulated house, each in its own container.
+# radiator gateway and the simulated house, each in its own container. The
+# service runs the simulated clock (a slot as soon as the house has sent it);
+# compose.home.yaml is the same for a real home, on the wall clock.
 #
+#   cp docker/example.env docker/.env    # then fill in the secrets
 #   docker compose -f docker/compose.yaml up
 #
-# The REST API is on http://localhost:8000 (token: HEATMPC_API_TOKEN, default
-# "demo-token"). A real installation drops the "house" service and runs the
-# gateway in the house with a real radiator driver, connected to the router.
+# The REST API is on http://localhost:8000 (token: HEATMPC_API_TOKEN from
+# docker/.env; compose refuses to start without it). A real installation drops
+# the "house" service and runs the gateway in the house with a real radiator
+# driver, connected to the router.
 #
 # Zenoh access control (docker/zenoh/router.json5): every client logs in
 # (docker/zenoh/credentials.txt); the service may use heatmpc/**, house
@@ -24,6 +28,7 @@ services:
     build:
       context: ..
       dockerfile: docker/Dockerfile
+      target: service
     image: heatmpc:latest
     command:
       - serve
@@ -35,12 +40,14 @@ services:
       - --zenoh-connect=tcp/router:7447
       - --zenoh-config=/etc/heatmpc/zenoh/service.json5
     environment:
-      HEATMPC_API_TOKEN: ${HEATMPC_API_TOKEN:-demo-token}
+      HEATMPC_API_TOKEN: ${HEATMPC_API_TOKEN:?set HEATMPC_API_TOKEN in docker/.env (see docker/example.env)}
+      HEATMPC_COMMAND_KEY: ${HEATMPC_COMMAND_KEY:?set HEATMPC_COMMAND_KEY in docker/.env (see docker/example.env)}
     volumes:
       - heatmpc-data:/data
       - ./zenoh:/etc/heatmpc/zenoh:ro
     ports:
       - "8000:8000"
+    # The service serves REST before the router listens and connects when it does.
     depends_on:
       - router
     restart: unless-stopped
@@ -53,15 +60,23 @@ services:
       - --zenoh-mode=client
       - --connect=tcp/router:7447
       - --zenoh-config=/etc/heatmpc/zenoh/house-demo.json5
+    environment:
+      HEATMPC_COMMAND_KEY: ${HEATMPC_COMMAND_KEY:?set HEATMPC_COMMAND_KEY in docker/.env (see docker/example.env)}
     volumes:
       - ./zenoh:/etc/heatmpc/zenoh:ro
+    healthcheck:
+      disable: true
     depends_on:
-      - router
-      - service
+      service:
+        condition: service_healthy
     restart: unless-stopped
 
   house:
-    image: heatmpc:latest
+    build:
+      context: ..
+      dockerfile: docker/Dockerfile
+      target: emulator
+    image: heatmpc-emulator:latest
     command:
       - emulate
       - --mode=external
@@ -74,13 +89,15 @@ services:
       - --register=http://service:8000
       - --stats=/data/house_stats.json
     environment:
-      HEATMPC_API_TOKEN: ${HEATMPC_API_TOKEN:-demo-token}
+      HEATMPC_API_TOKEN: ${HEATMPC_API_TOKEN:?set HEATMPC_API_TOKEN in docker/.env (see docker/example.env)}
     volumes:
       - heatmpc-data:/data
       - ./zenoh:/etc/heatmpc/zenoh:ro
     depends_on:
-      - service
-      - gateway
+      service:
+        condition: service_healthy
+      gateway:
+        condition: service_started
 
 volumes:
   heatmpc-data:

@@ -103,12 +103,14 @@ class Chain(Processes):
 
     With ``router``, a Zenoh router and every other process its client (the
     compose topology); without, the service listens and the others are its
-    peers. SQLite in ``workdir``, an API token of its own.
+    peers. The service's database at ``db_url`` (SQLite in ``workdir`` by
+    default), an API token of its own.
     """
 
-    def __init__(self, workdir: Path, *, router: bool = False):
+    def __init__(self, workdir: Path, *, router: bool = False, db_url: str | None = None):
         super().__init__(workdir)
         self.router = router
+        self.db_url = db_url or f"sqlite:///{workdir / 'heatmpc.db'}"
         self.token = secrets.token_hex(16)
         self.port = free_port()
         self.endpoint = f"tcp/127.0.0.1:{free_port()}"
@@ -141,7 +143,6 @@ class Chain(Processes):
             zenoh = ["--zenoh-mode", "client", "--zenoh-connect", self.endpoint]
         else:
             zenoh = ["--zenoh-listen", self.endpoint]
-        database = f"sqlite:///{self.workdir / 'heatmpc.db'}"
         self.start(
             "service",
             [
@@ -149,7 +150,7 @@ class Chain(Processes):
                 "--clock",
                 "sim",
                 "--db",
-                database,
+                self.db_url,
                 "--port",
                 str(self.port),
                 *zenoh,

@@ -20,6 +20,7 @@ import httpx
 import zenoh
 
 from service.bus.zenoh_bus import make_config
+from service.control.jobs import JOB_LEASE_S
 from service.demo import HOUSE, START, Chain, prepare_house
 from service.io.timeseries import parse_time
 from service.schemas import from_s
@@ -68,9 +69,9 @@ class Writer(threading.Thread):
                 time.sleep(0.05)  # the service is down: the sample was not acknowledged
 
 
-def test_repeated_sigkills_lose_nothing_acknowledged_and_command_no_slot_twice(tmp_path):
+def test_repeated_sigkills_lose_nothing_acknowledged_and_command_no_slot_twice(tmp_path, db_url):
     rng = random.Random(7)
-    chain = Chain(tmp_path, router=True)
+    chain = Chain(tmp_path, router=True, db_url=db_url)
     commands: list[str] = []
     try:
         chain.start_router()
@@ -112,8 +113,9 @@ def test_repeated_sigkills_lose_nothing_acknowledged_and_command_no_slot_twice(t
         stored = client.get(f"/api/v1/houses/{PROBE}/samples", params={"limit": 100000}).json()
         times = {parse_time(s["time"]) for s in stored}
         assert writer.acknowledged and set(writer.acknowledged) <= times
-        # Every acknowledged job ran to its end, interrupted or not.
-        deadline = time.monotonic() + 60
+        # Every acknowledged job ran to its end, interrupted or not (on PostgreSQL, a killed
+        # service's job waits for its lease to end: another replica could be running it).
+        deadline = time.monotonic() + 60 + JOB_LEASE_S
         while any(
             client.get(f"/api/v1/jobs/{j}").json()["status"] in ("queued", "running")
             for j in writer.jobs
@@ -141,8 +143,9 @@ def test_repeated_sigkills_lose_nothing_acknowledged_and_command_no_slot_twice(t
         watcher.close()
     finally:
         chain.stop()
-    database = sqlite3.connect(tmp_path / "heatmpc.db")
-    assert database.execute("PRAGMA integrity_check").fetchall() == [("ok",)]
+    if db_url.startswith("sqlite"):
+        database = sqlite3.connect(tmp_path / "heatmpc.db")
+        assert database.execute("PRAGMA integrity_check").fetchall() == [("ok",)]
     restarts = chain.log("service").read_text().count("heatmpc serving")
     assert restarts == KILLS + 1
     summary = {
@@ -152,6 +155,6 @@ def test_repeated_sigkills_lose_nothing_acknowledged_and_command_no_slot_twice(t
         "commands": len(commands),
         "slots_without_command": missed,
         "steps_not_published": len(unpublished),
-        "integrity_check": "ok",
+        "db": db_url.split(":", 1)[0],
     }
     print(json.dumps(summary))  # pytest -s shows it: the figures of docs/reliability.md
