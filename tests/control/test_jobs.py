@@ -6,11 +6,12 @@ import time
 import pytest
 from sqlalchemy import func, select
 
+from service.control.jobs import JOB_LEASE_S
 from service.sim.rc_plant import example_series
 from service.store.db import make_engine, make_sessions
 from service.store.models import Job, ParameterSet
 from tests.api.conftest import sample_rows
-from tests.api.test_rest import START
+from tests.api.test_rest import START, wait_job
 from tests.cli.test_serve import Service
 
 HOUSES = 6
@@ -77,3 +78,42 @@ def test_two_replicas_share_the_queue_and_do_every_job_exactly_once(replicas, pg
     # job_workers = 2: a replica runs two jobs at once, never more.
     assert max(most_at_once.values()) == WORKERS
     print(json.dumps({"jobs": len(done), "by_replica": most_at_once}))
+
+
+def test_a_job_of_a_replica_killed_mid_fit_is_finished_by_the_other(tmp_path, pg_url):
+    """The killed replica's lease runs out; the other queues the job again and runs it."""
+    both = [Service(tmp_path, pg_url, name=f"replica-{i}") for i in (1, 2)]
+    try:
+        first, second = (replica.start() for replica in both)
+        history = sample_rows(example_series(7.0, seed=4, start_s=START))
+        assert first.post("/api/v1/houses", json={"id": "h1"}).status_code == 201
+        assert first.post("/api/v1/houses/h1/samples", json={"samples": history}).status_code == 200
+        job_id = first.post("/api/v1/houses/h1/jobs", json={"strategy": "full"}).json()["id"]
+        engine = make_engine(pg_url)
+        sessions = make_sessions(engine)
+        deadline = time.monotonic() + 60
+        while True:
+            with sessions() as db:
+                owner = db.get(Job, job_id).claimed_by
+            if owner is not None:
+                break
+            assert time.monotonic() < deadline, "nobody claimed the job"
+            time.sleep(0.05)
+        pids = [replica.process.pid for replica in both]
+        victim = pids.index(int(owner.split(":")[1]))
+        both[victim].kill()  # mid-fit: a full re-identification takes seconds
+        survivor = (first, second)[1 - victim]
+        job = wait_job(survivor, job_id, timeout=JOB_LEASE_S + 120)
+        with sessions() as db:
+            stored = db.get(Job, job_id)
+            versions = db.scalar(
+                select(func.count()).select_from(ParameterSet).where(ParameterSet.version > 1)
+            )
+        engine.dispose()
+        assert job["status"] == "done"
+        assert stored.attempts == 2 and stored.claimed_by != owner
+        assert int(stored.claimed_by.split(":")[1]) == pids[1 - victim]
+        assert versions == 1
+    finally:
+        for replica in both:
+            replica.stop()
