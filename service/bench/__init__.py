@@ -46,6 +46,12 @@ def record(
 
 
 def registry() -> dict[str, Bench]:
-    from service.bench import control, emulator, identification, service
+    from service.bench import control, emulator, identification, service, store
 
-    return {**identification.BENCHES, **control.BENCHES, **service.BENCHES, **emulator.BENCHES}
+    return {
+        **identification.BENCHES,
+        **control.BENCHES,
+        **service.BENCHES,
+        **store.BENCHES,
+        **emulator.BENCHES,
+    }

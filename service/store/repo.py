@@ -288,6 +288,27 @@ def claim_steps(
     return list(session.scalars(stmt, rows))
 
 
+def houses_to_step(session: Session, slot_s: int, now_s: int, limit: int) -> list[str]:
+    """Up to ``limit`` houses (by id) with a model, no step at ``slot_s`` and no live claim on it.
+
+    The candidates a replica offers to :func:`claim_steps`: a house that
+    another replica holds is left out until that claim's lease ends.
+    """
+    stepped = select(ControlStep.house_id).where(ControlStep.slot_s == slot_s)
+    held = select(StepClaim.house_id).where(
+        StepClaim.slot_s == slot_s, StepClaim.lease_expires_s > now_s
+    )
+    return list(
+        session.scalars(
+            select(House.id)
+            .where(House.active_version.is_not(None))
+            .where(House.id.not_in(stepped), House.id.not_in(held))
+            .order_by(House.id)
+            .limit(limit)
+        )
+    )
+
+
 def release_steps(session: Session, slot_s: int, house_ids: Sequence[str], owner: str) -> None:
     """Give up ``owner``'s claims (a replica stopping): the others may take them at once."""
     session.execute(

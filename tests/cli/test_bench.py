@@ -30,3 +30,15 @@ def test_mpc_bench_compares_with_clarabel_on_the_same_instances(heatmpc):
         assert rec["optimal_fraction"] == 1.0
         assert rec["max_energy_gap_kwh"] < 1e-3
         assert rec["ratio"] > 0 and rec["cvxpy_ratio"] > 0
+
+
+def test_step_claims_bench_claims_every_house_on_each_engine(heatmpc, pg_url, monkeypatch):
+    monkeypatch.setenv("HEATMPC_BENCH_PG_URL", pg_url)
+    done = heatmpc("bench", "step_claims", "--runs", "1")
+    assert done.returncode == 0, done.stderr
+    records = [json.loads(line) for line in done.stdout.splitlines()]
+    assert [(r["bench"], r["db"]) for r in records] == [
+        ("step_claims_10000_houses", "sqlite"),
+        ("step_claims_10000_houses", "postgresql"),
+    ]
+    assert all(r["runs"] == 1 and r["median_s"] > 0 for r in records)

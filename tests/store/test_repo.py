@@ -6,7 +6,7 @@ import pytest
 
 from service.store import repo
 from service.store.db import make_engine, make_sessions, upgrade
-from service.store.models import House, Job
+from service.store.models import ControlStep, House, Job
 
 
 def house_row(house_id):
@@ -159,3 +159,27 @@ def test_released_and_pruned_claims_free_their_slots(sessions):
         assert repo.claim_steps(db, 1800, ["h1"], "a", 1001, 30) == ["h1"]
         assert repo.prune_step_claims(db, 1800) == 2
         assert repo.prune_step_claims(db, 1800) == 0
+
+
+def test_the_houses_left_to_step_are_those_neither_stepped_nor_held(sessions):
+    with sessions.begin() as db:
+        for house in db.query(House):
+            house.active_version = 1
+        db.add(
+            ControlStep(
+                house_id="h1",
+                slot_s=900,
+                ti_filt_c=20,
+                te_filt_c=15,
+                mode="mpc",
+                status="optimal",
+                version=1,
+                created_s=0,
+            )
+        )
+        assert repo.houses_to_step(db, 900, 1000, 10) == ["h2", "h3"]
+        assert repo.claim_steps(db, 900, ["h2"], "a", 1000, 30) == ["h2"]
+        assert repo.houses_to_step(db, 900, 1000, 10) == ["h3"]
+        assert repo.houses_to_step(db, 900, 1030, 10) == ["h2", "h3"]  # a's lease ended
+        assert repo.houses_to_step(db, 900, 1030, 1) == ["h2"]
+        assert repo.houses_to_step(db, 1800, 1000, 10) == ["h1", "h2", "h3"]
