@@ -6,10 +6,11 @@ UPDATE SKIP LOCKED`` and holds it by a lease (``JOB_LEASE_S``) that it renews
 while the job runs. A job whose lease ran out (its replica died) is queued
 again by whichever replica looks next; one replica on its own SQLite file
 queues every ``running`` job again at start-up, since only it could have
-left them. A result is recorded only by the replica that still holds the
-job, so a job is done once. ``workers`` jobs run at once, each in its own
-process of the pool. The worker process receives plain data (the parameter set and the training
-series) and returns plain data; the result becomes a new parameter-set
+left them. A result is recorded only under the claim that still holds the
+job (the replica and the attempt), so a job is done once. ``workers`` jobs
+run at once, each in its own process of the pool. The worker process
+receives plain data (the parameter set and the training series) and
+returns plain data; the result becomes a new parameter-set
 version, ``accepted`` (and active from the next control step) or
 ``rejected`` with its reason. Either way the house's ErrorS window
 restarts (see :mod:`service.core.adaptation`).
@@ -27,6 +28,7 @@ import uuid
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -51,6 +53,14 @@ IDLE_POLL_S = 5.0
 def replica_id() -> str:
     """This process among the replicas: host, process id and a random tag (≤ 64 characters)."""
     return f"{socket.gethostname()[:40]}:{os.getpid()}:{uuid.uuid4().hex[:8]}"
+
+
+@dataclass(frozen=True)
+class Claim:
+    """A job as this replica claimed it: the attempt tells this claim from a later one."""
+
+    job_id: int
+    attempt: int
 
 
 def run_reidentification(payload: dict[str, Any]) -> dict[str, Any]:
@@ -120,29 +130,29 @@ class JobRunner:
     async def _work(self) -> None:
         """One worker: claim, run, record. A failure ends the job, never the worker."""
         while True:
-            job_id = None
+            claim = None
             try:
-                job_id = await asyncio.to_thread(self._claim)
-                if job_id is None:
+                claim = await asyncio.to_thread(self._claim)
+                if claim is None:
                     self._wake.clear()
                     with contextlib.suppress(TimeoutError):
                         await asyncio.wait_for(self._wake.wait(), timeout=IDLE_POLL_S)
                     continue
-                await self._run_one(job_id)
+                await self._run_one(claim)
             except asyncio.CancelledError:
                 raise
             except Exception as err:
                 self.failures += 1
-                log.exception("job %s could not be run or recorded", job_id)
-                if job_id is not None:
+                log.exception("job %s could not be run or recorded", claim and claim.job_id)
+                if claim is not None:
                     with contextlib.suppress(Exception):
-                        await asyncio.to_thread(self._fail, job_id, f"{type(err).__name__}: {err}")
+                        await asyncio.to_thread(self._fail, claim, f"{type(err).__name__}: {err}")
                 await asyncio.sleep(1.0)
 
-    async def _run_one(self, job_id: int) -> None:
-        payload = await asyncio.to_thread(self._payload, job_id)
+    async def _run_one(self, claim: Claim) -> None:
+        payload = await asyncio.to_thread(self._payload, claim.job_id)
         pool = self.pool
-        renewal = asyncio.create_task(self._keep_lease(job_id))
+        renewal = asyncio.create_task(self._keep_lease(claim))
         try:
             loop = asyncio.get_running_loop()
             result = await loop.run_in_executor(pool, run_reidentification, payload)
@@ -150,44 +160,44 @@ class JobRunner:
             if self.pool is pool:  # once, whichever of the jobs in it noticed first
                 pool.shutdown(wait=False, cancel_futures=True)
                 self.pool = self._new_pool()
-            await asyncio.to_thread(self._fail, job_id, f"the worker process died: {err}")
+            await asyncio.to_thread(self._fail, claim, f"the worker process died: {err}")
             return
         except Exception as err:  # the fit itself failed: the job says why
-            log.exception("job %s failed", job_id)
-            await asyncio.to_thread(self._fail, job_id, f"{type(err).__name__}: {err}")
+            log.exception("job %s failed", claim.job_id)
+            await asyncio.to_thread(self._fail, claim, f"{type(err).__name__}: {err}")
             return
         finally:
             renewal.cancel()
         lock = self.house_lock(payload["house"]) if self.house_lock else contextlib.nullcontext()
         async with lock:
-            await asyncio.to_thread(self._finish, job_id, result, payload["parent"])
-        self.finished += 1
+            if await asyncio.to_thread(self._finish, claim, result, payload["parent"]):
+                self.finished += 1
 
-    async def _keep_lease(self, job_id: int) -> None:
+    async def _keep_lease(self, claim: Claim) -> None:
         """While the job runs: renew its lease every third of it (a lost lease is logged once)."""
         while True:
             await asyncio.sleep(JOB_LEASE_S / 3)
-            if not await asyncio.to_thread(self._renew, job_id):
-                log.warning("job %s: its lease passed to another replica", job_id)
+            if not await asyncio.to_thread(self._renew, claim):
+                log.warning("job %s: its lease ran out and passed on", claim.job_id)
                 return
 
-    def _renew(self, job_id: int) -> bool:
+    def _renew(self, claim: Claim) -> bool:
         with self.sessions.begin() as db:
-            return repo.renew_job_lease(db, job_id, self.replica, repo.now_s() + JOB_LEASE_S)
+            until_s = repo.now_s() + JOB_LEASE_S
+            return repo.renew_job_lease(db, claim.job_id, self.replica, claim.attempt, until_s)
 
-    def _claim(self) -> int | None:
+    def _claim(self) -> Claim | None:
         """Queue again the jobs of replicas that died, then claim the oldest queued job."""
         with self.sessions.begin() as db:
-            now = repo.now_s()
-            requeued = repo.requeue_jobs(db, now)
+            requeued = repo.requeue_jobs(db, repo.now_s())
             if requeued:
-                log.info("re-queued %d job(s) whose replica stopped renewing them", requeued)
+                log.info("re-queued %d job(s) whose lease ran out", requeued)
         with self.sessions.begin() as db:
             job = repo.next_queued_job(db)
             if job is None:
                 return None
             repo.claim_job(db, job, self.replica, repo.now_s(), JOB_LEASE_S)
-            return job.id
+            return Claim(job.id, job.attempts)
 
     def _payload(self, job_id: int) -> dict[str, Any]:
         with self.sessions() as db:
@@ -217,12 +227,13 @@ class JobRunner:
                 },
             }
 
-    def _finish(self, job_id: int, result: dict[str, Any], parent: int) -> None:
+    def _finish(self, claim: Claim, result: dict[str, Any], parent: int) -> bool:
+        """Record the result if the claim still holds; False (and nothing written) if not."""
         with self.sessions.begin() as db:
-            job = repo.owned_job(db, job_id, self.replica)
+            job = repo.owned_job(db, claim.job_id, self.replica, claim.attempt)
             if job is None:
-                log.warning("job %s: another replica holds it now; this result is dropped", job_id)
-                return
+                log.warning("job %s: claimed anew since; this result is dropped", claim.job_id)
+                return False
             house = db.get(House, job.house_id, with_for_update=True)
             assert house is not None
             job.finished_s = repo.now_s()
@@ -231,7 +242,7 @@ class JobRunner:
             if result["params"] is None:
                 job.status = "done"
                 job.error = result["reason"]
-                return
+                return True
             version = repo.next_version(db, house.id)
             accepted = bool(result["accepted"])
             reason = result["reason"]
@@ -260,10 +271,11 @@ class JobRunner:
                 house.active_version = version
             job.status = "done"
             job.result_version = version
+            return True
 
-    def _fail(self, job_id: int, error: str) -> None:
+    def _fail(self, claim: Claim, error: str) -> None:
         with self.sessions.begin() as db:
-            job = repo.owned_job(db, job_id, self.replica)
+            job = repo.owned_job(db, claim.job_id, self.replica, claim.attempt)
             if job is None:
                 return  # re-queued for another replica, whose outcome counts
             job.status = "failed"

@@ -217,22 +217,27 @@ def claim_job(session: Session, job: Job, owner: str, now_s: int, lease_s: int) 
     job.lease_expires_s = now_s + lease_s
 
 
-def renew_job_lease(session: Session, job_id: int, owner: str, until_s: int) -> bool:
-    """Extend ``owner``'s lease on a running job; False when the job is no longer its own."""
+def renew_job_lease(session: Session, job_id: int, owner: str, attempt: int, until_s: int) -> bool:
+    """Extend a running job's lease; False when the job is no longer ``owner``'s ``attempt``.
+
+    The attempt tells one claim from the next: a job queued again after its
+    lease ran out and claimed anew, even by the same replica, is another claim.
+    """
     result: Any = session.execute(
         update(Job)
-        .where(Job.id == job_id, Job.status == "running", Job.claimed_by == owner)
+        .where(Job.id == job_id, Job.status == "running")
+        .where(Job.claimed_by == owner, Job.attempts == attempt)
         .values(lease_expires_s=until_s)
     )
     return bool(result.rowcount == 1)
 
 
-def owned_job(session: Session, job_id: int, owner: str) -> Job | None:
-    """The job, row-locked, if it still runs on ``owner`` (its result may be recorded)."""
+def owned_job(session: Session, job_id: int, owner: str, attempt: int) -> Job | None:
+    """The job, row-locked, if it still runs as ``owner``'s ``attempt`` (its result counts)."""
     job = session.get(Job, job_id, with_for_update=True, populate_existing=True)
-    if job is None or job.status != "running" or job.claimed_by != owner:
+    if job is None or job.status != "running":
         return None
-    return job
+    return job if (job.claimed_by, job.attempts) == (owner, attempt) else None
 
 
 def requeue_jobs(session: Session, expired_before_s: int | None) -> int:

@@ -77,10 +77,10 @@ def test_a_job_is_claimed_renewed_and_recorded_only_by_its_replica(sessions):
     assert claim(sessions, "a", 1000) == 1
     assert claim(sessions, "b", 1000) is None
     with sessions.begin() as db:
-        assert repo.renew_job_lease(db, 1, "a", 1100)
-        assert not repo.renew_job_lease(db, 1, "b", 1100)
-        assert repo.owned_job(db, 1, "b") is None
-        job = repo.owned_job(db, 1, "a")
+        assert repo.renew_job_lease(db, 1, "a", 1, 1100)
+        assert not repo.renew_job_lease(db, 1, "b", 1, 1100)
+        assert repo.owned_job(db, 1, "b", 1) is None
+        job = repo.owned_job(db, 1, "a", 1)
         assert job is not None and job.attempts == 1 and job.lease_expires_s == 1100
 
 
@@ -89,14 +89,16 @@ def test_a_job_whose_lease_ran_out_is_queued_again_for_another_replica(sessions)
     assert claim(sessions, "a", 1000) == 1
     assert claim(sessions, "b", 1000) == 2
     with sessions.begin() as db:
-        repo.renew_job_lease(db, 2, "b", 2000)
+        repo.renew_job_lease(db, 2, "b", 1, 2000)
         assert repo.requeue_jobs(db, 1030) == 0  # a's lease ends at 1030: not before
         assert repo.requeue_jobs(db, 1031) == 1
     assert claim(sessions, "b", 1031) == 1
     with sessions.begin() as db:
-        assert repo.owned_job(db, 1, "a") is None  # a's late result will not count
-        job = repo.owned_job(db, 1, "b")
+        assert repo.owned_job(db, 1, "a", 1) is None  # a's late result will not count
+        assert repo.owned_job(db, 1, "b", 1) is None  # nor one of b's own first claim
+        job = repo.owned_job(db, 1, "b", 2)
         assert job is not None and job.attempts == 2
+        assert not repo.renew_job_lease(db, 1, "a", 1, 2000)
         assert repo.requeue_jobs(db, None) == 2  # alone on a file: every running job
 
 
