@@ -5,7 +5,15 @@ from alembic.autogenerate import compare_metadata
 from alembic.migration import MigrationContext
 from sqlalchemy import inspect, text
 
-from service.store.db import dialect_of, engine_url, make_engine, upgrade
+from service.store.db import (
+    PG_MAX_OVERFLOW,
+    PG_POOL_RECYCLE_S,
+    PG_POOL_SIZE,
+    dialect_of,
+    engine_url,
+    make_engine,
+    upgrade,
+)
 from service.store.models import Base
 
 
@@ -68,12 +76,15 @@ def test_connections_keep_every_acknowledged_write(tmp_path):
         assert connection.execute(text("PRAGMA synchronous")).scalar() == 2  # FULL
 
 
-def test_postgresql_commits_are_durable_and_pooled(pg_url):
+def test_a_postgresql_engine_is_driven_by_psycopg_with_a_bounded_pool(pg_url):
     engine = make_engine(pg_url)
     with engine.connect() as connection:
-        # The server's default; the test cluster turns only fsync off, never this.
-        assert connection.execute(text("show synchronous_commit")).scalar() in ("on", "off")
-    assert engine.pool.size() == 8  # type: ignore[attr-defined]
+        assert connection.execute(text("select 1")).scalar() == 1
+    assert engine.dialect.driver == "psycopg"
+    pool = engine.pool
+    assert pool.size() == PG_POOL_SIZE  # type: ignore[attr-defined]
+    assert pool._max_overflow == PG_MAX_OVERFLOW  # type: ignore[attr-defined]
+    assert pool._pre_ping and pool._recycle == PG_POOL_RECYCLE_S
     engine.dispose()
 
 
