@@ -46,12 +46,13 @@ def record(
 
 
 def registry() -> dict[str, Bench]:
-    from service.bench import control, emulator, identification, mpc, service
+    from service.bench import control, emulator, identification, mpc, service, store
 
     return {
         **identification.BENCHES,
         **mpc.BENCHES,
         **control.BENCHES,
         **service.BENCHES,
+        **store.BENCHES,
         **emulator.BENCHES,
     }

@@ -40,3 +40,15 @@ def test_mpc_bench_puts_each_solver_beside_clarabel_on_the_same_instances(heatmp
             assert rows[name]["failures"] == rows[name]["stress_failures"] == 0
     (build,) = [r for r in records if r["bench"] == "mpc_build"]
     assert build["runs"] == 10
+
+
+def test_step_claims_bench_claims_every_house_on_each_engine(heatmpc, pg_url, monkeypatch):
+    monkeypatch.setenv("HEATMPC_BENCH_PG_URL", pg_url)
+    done = heatmpc("bench", "step_claims", "--runs", "1")
+    assert done.returncode == 0, done.stderr
+    records = [json.loads(line) for line in done.stdout.splitlines()]
+    assert [(r["bench"], r["db"]) for r in records] == [
+        ("step_claims_10000_houses", "sqlite"),
+        ("step_claims_10000_houses", "postgresql"),
+    ]
+    assert all(r["runs"] == 1 and r["median_s"] > 0 for r in records)
