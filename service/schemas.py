@@ -95,12 +95,25 @@ class Strict(BaseModel):
 class SampleIn(Strict):
     """One slot's readings; ``q_heat_w`` is the power applied over the slot from ``time``."""
 
-    time: SlotTime
-    t_in_c: Annotated[float | None, Field(ge=-30.0, le=60.0)] = None
-    t_out_c: Annotated[float, Field(ge=-60.0, le=60.0)]
-    ghi_wm2: Annotated[float, Field(ge=0.0, le=1500.0)] = 0.0
-    q_heat_w: Annotated[float | None, Field(ge=0.0, le=100_000.0)] = None
-    q_int_w: Annotated[float | None, Field(ge=0.0, le=50_000.0)] = None
+    time: Annotated[
+        SlotTime, Field(description="start of the 15-min slot, RFC 3339 with its offset")
+    ]
+    t_in_c: Annotated[
+        float | None,
+        Field(ge=-30.0, le=60.0, description="indoor temperature, °C; null: no reading"),
+    ] = None
+    t_out_c: Annotated[float, Field(ge=-60.0, le=60.0, description="outdoor temperature, °C")]
+    ghi_wm2: Annotated[
+        float, Field(ge=0.0, le=1500.0, description="global horizontal irradiance, W/m²")
+    ] = 0.0
+    q_heat_w: Annotated[
+        float | None,
+        Field(ge=0.0, le=100_000.0, description="heating power applied over the slot, W"),
+    ] = None
+    q_int_w: Annotated[
+        float | None,
+        Field(ge=0.0, le=50_000.0, description="internal gains (people, appliances), W"),
+    ] = None
 
 
 class SampleBatch(Strict):
@@ -129,10 +142,15 @@ class IngestResult(BaseModel):
 
 
 class ForecastPointIn(Strict):
-    time: Time
-    t_out_c: Annotated[float, Field(ge=-60.0, le=60.0)]
-    ghi_wm2: Annotated[float, Field(ge=0.0, le=1500.0)] = 0.0
-    q_int_w: Annotated[float | None, Field(ge=0.0, le=50_000.0)] = None
+    time: Annotated[Time, Field(description="the instant forecast, RFC 3339 with its offset")]
+    t_out_c: Annotated[float, Field(ge=-60.0, le=60.0, description="outdoor temperature, °C")]
+    ghi_wm2: Annotated[
+        float, Field(ge=0.0, le=1500.0, description="global horizontal irradiance, W/m²")
+    ] = 0.0
+    q_int_w: Annotated[
+        float | None,
+        Field(ge=0.0, le=50_000.0, description="internal gains expected, W; null: the profile's"),
+    ] = None
 
 
 class ForecastIn(Strict):

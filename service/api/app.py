@@ -17,10 +17,12 @@ from service.api.routes import data, houses, models
 from service.control.jobs import JobRunner
 from service.control.service import ControlService, StepResult
 from service.control.status import alarms as house_alarms
+from service.observability import routes as observability
 from service.schemas import HealthOut
 from service.settings import Settings
 from service.store import repo
 from service.store.db import make_engine, make_sessions, upgrade
+from service.ui import routes as ui
 
 log = logging.getLogger(__name__)
 API_PREFIX = "/api/v1"
@@ -95,6 +97,8 @@ def create_app(settings: Settings, *, start_services: bool = True) -> FastAPI:
         version="0.1.0",
         description="Supervisory MPC of home heating with adaptive 3R2C grey-box models.",
         lifespan=lifespan,
+        docs_url=None,  # served by service.ui from the package's files, not a CDN
+        redoc_url=None,
     )
     app.state.settings = settings
     errors.install(app)
@@ -104,6 +108,8 @@ def create_app(settings: Settings, *, start_services: bool = True) -> FastAPI:
     api.include_router(data.router)
     api.include_router(models.router)
     app.include_router(api)
+    app.include_router(observability.router)
+    app.include_router(ui.router)
 
     @app.get("/health", operation_id="health", tags=["health"])
     def health(request: Request) -> HealthOut:

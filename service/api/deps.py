@@ -5,7 +5,8 @@ from __future__ import annotations
 import hmac
 from typing import Annotated
 
-from fastapi import Depends, Header, HTTPException, Path, Request
+from fastapi import Depends, HTTPException, Path, Request
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from pydantic import SecretStr
 from sqlalchemy.orm import Session, sessionmaker
 
@@ -30,35 +31,42 @@ def get_settings(request: Request) -> Settings:
     return settings
 
 
-def _check_bearer(authorization: str | None, tokens: list[SecretStr]) -> None:
+# Declares the scheme in the OpenAPI document (Swagger's Authorize button); the checks are ours.
+BEARER = HTTPBearer(auto_error=False, description="the API token, or the read token for reads")
+Credentials = Annotated[HTTPAuthorizationCredentials | None, Depends(BEARER)]
+
+
+def _check_bearer(
+    credentials: HTTPAuthorizationCredentials | None, tokens: list[SecretStr]
+) -> None:
     """401 without a bearer token, 403 unless it is one of ``tokens``.
 
     Every token is compared, in constant time, whatever matched: the time
     taken says nothing about which one, or how much of it, was right.
     """
-    if authorization is None or not authorization.startswith("Bearer "):
+    if credentials is None:
         raise HTTPException(401, "a bearer token is required", {"WWW-Authenticate": "Bearer"})
-    given = authorization.removeprefix("Bearer ").encode()
+    given = credentials.credentials.encode()
     matches = [hmac.compare_digest(given, t.get_secret_value().encode()) for t in tokens]
     if not any(matches):
         raise HTTPException(403, "the token is not valid")
 
 
-def require_writer(request: Request, authorization: Annotated[str | None, Header()] = None) -> None:
+def require_writer(request: Request, credentials: Credentials) -> None:
     """Writes need ``Authorization: Bearer <token>`` when an API token is set."""
     settings: Settings = request.app.state.settings
     if settings.api_token is not None:
-        _check_bearer(authorization, [settings.api_token])
+        _check_bearer(credentials, [settings.api_token])
 
 
-def require_reader(request: Request, authorization: Annotated[str | None, Header()] = None) -> None:
+def require_reader(request: Request, credentials: Credentials) -> None:
     """With a read token set, every call of the API needs it (or the write token)."""
     settings: Settings = request.app.state.settings
     if settings.read_token is not None:
         tokens = [settings.read_token]
         if settings.api_token is not None:
             tokens.append(settings.api_token)
-        _check_bearer(authorization, tokens)
+        _check_bearer(credentials, tokens)
 
 
 StoreDep = Annotated[sessionmaker[Session], Depends(get_store)]

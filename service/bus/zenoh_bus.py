@@ -29,6 +29,7 @@ from service.control.ingest import store_forecast, store_samples
 from service.control.service import ControlService, StepResult
 from service.control.status import house_status
 from service.io.timeseries import format_time
+from service.observability.metrics import record_drop, record_samples
 from service.schemas import ForecastMessage, MeasurementMessage
 from service.settings import Settings
 from service.store.models import House
@@ -210,6 +211,7 @@ class ZenohBus:
 
     def _drop(self, kind: str, key: str, why: str) -> None:
         self.dropped[kind] += 1
+        record_drop(kind)
         if self.dropped[kind] == 1:
             log.warning("dropped a %s payload on %s: %s (counted from now on)", kind, key, why)
 
@@ -288,6 +290,7 @@ class ZenohBus:
                     with db.begin_nested():  # one bad message does not take the others down
                         if isinstance(message, MeasurementMessage):
                             last = store_samples(db, house_id, message.samples)[1]
+                            record_samples("zenoh", len(message.samples))
                             newest[house_id] = max(last, newest.get(house_id, last))
                         else:
                             store_forecast(db, house_id, message.forecast)

@@ -27,6 +27,8 @@ from service.control.data import series_from_rows
 from service.core.adaptation import AdaptationSettings, Strategy, reidentify
 from service.core.series import Series
 from service.io.params_json import params_from_dict, params_to_dict
+from service.observability.logs import log_job
+from service.observability.metrics import JobOutcome, record_job, record_version
 from service.store import repo
 from service.store.models import House, Job, ParameterSet
 
@@ -170,6 +172,13 @@ class JobRunner:
             }
 
     def _finish(self, job_id: int, result: dict[str, Any], parent: int) -> None:
+        house_id, outcome, reason = self._record(job_id, result, parent)
+        _report(house_id, job_id, outcome, reason)
+
+    def _record(
+        self, job_id: int, result: dict[str, Any], parent: int
+    ) -> tuple[str, JobOutcome, str]:
+        """The job's result as a new version (or none); the house, the outcome and why."""
         with self.sessions.begin() as db:
             job = db.get(Job, job_id)
             assert job is not None
@@ -181,7 +190,7 @@ class JobRunner:
             if result["params"] is None:
                 job.status = "done"
                 job.error = result["reason"]
-                return
+                return house.id, "no_candidate", job.error
             version = repo.next_version(db, house.id)
             accepted = bool(result["accepted"])
             reason = result["reason"]
@@ -210,6 +219,7 @@ class JobRunner:
                 house.active_version = version
             job.status = "done"
             job.result_version = version
+            return house.id, "accepted" if accepted else "rejected", reason
 
     def _fail(self, job_id: int, error: str) -> None:
         with self.sessions.begin() as db:
@@ -218,10 +228,20 @@ class JobRunner:
             job.status = "failed"
             job.error = error
             job.finished_s = repo.now_s()
-            house = db.get(House, job.house_id)
+            house_id = job.house_id
+            house = db.get(House, house_id)
             if house is not None:
                 last = repo.last_step(db, house.id)
                 house.window_start_s = last.slot_s if last else 0
+        _report(house_id, job_id, "failed", error)
 
     def close(self) -> None:
         self.pool.shutdown(wait=False, cancel_futures=True)
+
+
+def _report(house_id: str, job_id: int, outcome: JobOutcome, reason: str) -> None:
+    """Once the job's end is committed: its metrics and its log line."""
+    record_job(outcome)
+    if outcome in ("accepted", "rejected"):
+        record_version(outcome == "accepted")
+    log_job(house_id, job_id, outcome, reason)

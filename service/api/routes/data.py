@@ -8,6 +8,7 @@ from service.api.deps import ControlDep, SettingsDep, StoreDep, Writer
 from service.api.errors import InvalidError
 from service.api.routes.houses import ERRORS, house_or_404
 from service.control.ingest import store_forecast, store_samples
+from service.observability.metrics import record_samples
 from service.schemas import (
     ForecastIn,
     ForecastPointIn,
@@ -46,6 +47,7 @@ async def post_samples(
     import asyncio
 
     first, last = await asyncio.to_thread(write)
+    record_samples("rest", len(body.samples))
     await control.samples_arrived(house_id, last)
     return IngestResult(
         house=house_id, stored=len(body.samples), first=from_s(first), last=from_s(last)

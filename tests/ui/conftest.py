@@ -1,0 +1,50 @@
+"""A real ``heatmpc serve`` with a house that has stepped, re-identified and planned."""
+
+import time
+
+import pytest
+
+from service.schemas import from_s, sample_rows
+from service.sim.rc_plant import example_series
+from tests.cli.test_serve import Service
+
+READ_TOKEN = "reader-t0ken"
+HOUSE = "h1"
+STEPPED = 8  # samples sent one by one at the end: one control step each
+
+
+def forecast_from(start_s, hours=30):
+    return [
+        {"time": from_s(start_s + 900 * k).isoformat(), "t_out_c": -3.0, "ghi_wm2": 0.0}
+        for k in range(hours * 4)
+    ]
+
+
+@pytest.fixture(scope="module")
+def served(tmp_path_factory):
+    """The service, its client (write token) and the samples it holds, once per module."""
+    folder = tmp_path_factory.mktemp("served")
+    service = Service(folder)
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv("HEATMPC_READ_TOKEN", READ_TOKEN)
+        client = service.start()
+    try:
+        series = example_series(days=8)
+        rows = sample_rows(series)
+        assert client.post("/api/v1/houses", json={"id": HOUSE}).status_code == 201
+        batch = {"samples": rows[:-STEPPED]}
+        assert client.post(f"/api/v1/houses/{HOUSE}/samples", json=batch).status_code == 200
+        forecast = {"forecast": forecast_from(int(series.time_s[-STEPPED]))}
+        assert client.post(f"/api/v1/houses/{HOUSE}/forecasts", json=forecast).status_code == 200
+        for row in rows[-STEPPED:]:
+            r = client.post(f"/api/v1/houses/{HOUSE}/samples", json={"samples": [row]})
+            assert r.status_code == 200
+        job = client.post(f"/api/v1/houses/{HOUSE}/jobs", json={"strategy": "partial"}).json()
+        deadline = time.monotonic() + 120
+        while client.get(f"/api/v1/jobs/{job['id']}").json()["status"] not in ("done", "failed"):
+            assert time.monotonic() < deadline, "the job did not finish"
+            time.sleep(0.5)
+        yield service, client, rows
+    finally:
+        client.close()
+        service.stop()
