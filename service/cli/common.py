@@ -6,11 +6,22 @@ import os
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 ZENOH_CONFIG = "Zenoh configuration file (JSON5): credentials, access control, TLS"
 EXIT_OK = 0
 EXIT_FAILED = 1
 EXIT_BAD_INPUT = 2
+
+
+def add_log_format(parser: Any) -> None:
+    """``--log-format text|json``: lines for people, or one JSON object a line for collectors."""
+    parser.add_argument(
+        "--log-format",
+        choices=("text", "json"),
+        default="text",
+        help="text for people, json (one object a line) for log collectors (default: %(default)s)",
+    )
 
 
 class CommandError(Exception):

@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from service.cli.common import ZENOH_CONFIG
+from service.cli.common import ZENOH_CONFIG, add_log_format
 
 
 def register(sub: Any) -> None:
@@ -20,6 +20,7 @@ def register(sub: Any) -> None:
     parser.add_argument(
         "--idle-exit-s", type=float, default=None, help="stop after this long without a slot"
     )
+    add_log_format(parser)
     parser.set_defaults(run=run)
 
 

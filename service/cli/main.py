@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import logging
 import sys
 from collections.abc import Sequence
 
 from service.cli import bench, demo, emulate, example, gateway, identify, plan, router, serve
 from service.cli.common import CommandError
+from service.observability.logs import configure_logging
 
 COMMANDS = (serve, demo, gateway, router, identify, plan, emulate, example, bench)
 
@@ -28,12 +28,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    logging.basicConfig(
-        level=logging.DEBUG if args.verbose else logging.INFO,
-        format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-        stream=sys.stderr,
-    )
-    logging.getLogger("httpx").setLevel(logging.WARNING)
+    configure_logging(getattr(args, "log_format", "text"), verbose=args.verbose)
     try:
         status: int = args.run(args)
     except CommandError as err:

@@ -8,7 +8,7 @@ from typing import Any
 
 from pydantic import ValidationError
 
-from service.cli.common import EXIT_OK, ZENOH_CONFIG, CommandError
+from service.cli.common import EXIT_OK, ZENOH_CONFIG, CommandError, add_log_format
 
 
 def register(sub: Any) -> None:
@@ -23,6 +23,7 @@ def register(sub: Any) -> None:
     serve.add_argument("--zenoh-listen", action="append", help="endpoint, e.g. tcp/127.0.0.1:7447")
     serve.add_argument("--zenoh-connect", action="append", help="endpoint to connect to")
     serve.add_argument("--zenoh-config", dest="zenoh_config_file", type=Path, help=ZENOH_CONFIG)
+    add_log_format(serve)
     serve.set_defaults(run=run_serve)
 
     db = sub.add_parser("db", help="database maintenance")
@@ -76,7 +77,8 @@ def run_serve(args: argparse.Namespace) -> int:
             zenoh_config(settings)
         except zenoh.ZError as err:
             raise CommandError(f"the Zenoh configuration: {err}") from err
-    uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_level="info")
+    # log_config=None: uvicorn's loggers propagate to the root one, in --log-format.
+    uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_config=None)
     return EXIT_OK
 
 
