@@ -19,9 +19,10 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable
-from datetime import date, timedelta
+from datetime import UTC, date, datetime, timedelta
 from pathlib import Path
 from typing import Any
+from zoneinfo import ZoneInfo
 
 import httpx
 import numpy as np
@@ -29,14 +30,16 @@ import numpy as np
 from service.core.comfort import ComfortSchedule
 from service.core.identify import identify
 from service.core.mpc import discomfort_kh
-from service.emulator.epw import generated_oslo_epw
+from service.emulator.epw import generated_oslo_epw, read_epw
 from service.emulator.plant import EnergyPlusPlant, emulate, prbs_controller
 from service.io.params_json import params_to_dict
 from service.io.timeseries import parse_time
 from service.schemas import from_s, sample_rows
 
 HOUSE = "demo"
-START = date(2025, 11, 1)
+# Mid-January: the heart of the heating season on the weather file (a typical year), so a
+# first run shows the house heating; the week before it is the history of the first model.
+START = date(2025, 1, 15)
 
 
 def free_port() -> int:
@@ -69,10 +72,17 @@ class Processes:
         self.children[name].kill()
         self.children[name].wait(10)
 
-    def wait_for(self, names: list[str], timeout_s: float) -> None:
-        """Until the children ``names`` have ended well; any other one ending is an error."""
+    def wait_for(
+        self, names: list[str], timeout_s: float, tick: Callable[[], None] | None = None
+    ) -> None:
+        """Until the children ``names`` have ended well; any other one ending is an error.
+
+        ``tick`` is called about twice a second meanwhile (to show progress).
+        """
         deadline = time.monotonic() + timeout_s
         while any(self.children[name].poll() is None for name in names):
+            if tick is not None:
+                tick()
             for name, child in self.children.items():
                 if name not in names and child.poll() is not None:
                     raise RuntimeError(f"{name} stopped early: see {self.log(name)}")
@@ -215,9 +225,20 @@ def prepare_house(client: httpx.Client, house: str, epw: Path, start: date) -> N
 
 
 def run_demo(
-    days: int, workdir: Path, epw: Path | None = None, *, router: bool = False
+    days: int,
+    workdir: Path,
+    epw: Path | None = None,
+    *,
+    start: date = START,
+    router: bool = False,
+    progress: bool = True,
 ) -> dict[str, Any]:
-    """The demo; with ``router`` every process is a Zenoh client of a router, as in compose."""
+    """The demo from ``start``; with ``router`` every process is a Zenoh client of a router.
+
+    With ``progress``, a bar on stderr counts the slots stepped (tqdm: off
+    by itself when stderr is not a terminal). The run's figure is written
+    to ``{workdir}/demo.png`` (and ``.svg``).
+    """
     workdir.mkdir(parents=True, exist_ok=True)
     for old in [*workdir.glob("heatmpc.db*"), *workdir.glob("*.log")]:  # each demo afresh
         old.unlink()
@@ -232,17 +253,131 @@ def run_demo(
         if router:
             chain.start_router()
         client = chain.start_service()
-        prepare_house(client, HOUSE, epw, START)
+        prepare_house(client, HOUSE, epw, start)
         chain.start_gateway(HOUSE, "--idle-exit-s", "120")
-        chain.start_house(HOUSE, epw, START, days, "--stats", str(workdir / "house_stats.json"))
-        chain.wait_for(["house"], timeout_s=120 + days * 120)  # far beyond a healthy run
+        chain.start_house(HOUSE, epw, start, days, "--stats", str(workdir / "house_stats.json"))
+        first_s = run_start_s(epw, start)
+        with SlotProgress(client, HOUSE, first_s, days * 96, enabled=progress) as bar:
+            chain.wait_for(["house"], timeout_s=120 + days * 120, tick=bar.update)
         wait_stored(client, HOUSE, json.loads((workdir / "house_stats.json").read_text()))
         kpis = _kpis(client, workdir, days)
+        kpis["figure"] = str(write_figure(client, workdir, days))
     finally:
         chain.stop()
     kpis["wall_s"] = time.perf_counter() - started
     kpis["errors"] = _errors(workdir)
     return kpis
+
+
+def run_start_s(epw: Path, start: date) -> int:
+    """The emulated house's first slot: ``start``'s midnight in the weather's standard time."""
+    midnight = datetime.combine(start, datetime.min.time(), UTC)
+    return int(midnight.timestamp() - read_epw(epw).utc_offset_h * 3600)
+
+
+class SlotProgress:
+    """A progress bar of the slots the service has stepped, read from the house's status."""
+
+    def __init__(
+        self, client: httpx.Client, house: str, first_s: int, slots: int, *, enabled: bool
+    ):
+        from tqdm import tqdm
+
+        self.client, self.house, self.first_s = client, house, first_s
+        self.bar = tqdm(
+            total=slots,
+            unit="slot",
+            desc="simulated slots",
+            disable=None if enabled else True,  # None: off when stderr is not a terminal
+            dynamic_ncols=True,
+        )
+
+    def update(self) -> None:
+        if self.bar.disable:
+            return
+        try:
+            last = self.client.get(f"/api/v1/houses/{self.house}/status").json()["last_slot"]
+        except (httpx.HTTPError, KeyError, ValueError):
+            return  # the bar waits for the next tick
+        if last is not None:
+            done = (parse_time(last) - self.first_s) // 900 + 1
+            self.bar.update(max(0, min(done, int(self.bar.total)) - self.bar.n))
+
+    def __enter__(self) -> SlotProgress:
+        return self
+
+    def __exit__(self, *_: object) -> None:
+        self.bar.close()
+
+
+def write_figure(client: httpx.Client, workdir: Path, days: int) -> Path:
+    """``{workdir}/demo.png`` and ``.svg``: indoor against the band, heating, ErrorS, versions."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.dates import DateFormatter
+
+    begin, end = _run_span(workdir, days)
+    params = {"start": from_s(begin).isoformat(), "end": from_s(end).isoformat()}
+    steps = client.get(f"/api/v1/houses/{HOUSE}/steps", params={**params, "limit": 10000}).json()
+    samples = client.get(f"/api/v1/houses/{HOUSE}/samples", params=params).json()
+    versions = client.get(f"/api/v1/houses/{HOUSE}/parameter-sets").json()
+    zone = ZoneInfo(client.get(f"/api/v1/houses/{HOUSE}").json()["time_zone"])
+    time_s = np.array([parse_time(s["time"]) for s in samples], dtype=np.int64)
+    when = [datetime.fromtimestamp(int(t), zone) for t in time_s]
+    low, high = ComfortSchedule().band(time_s, zone.key)
+    t_in = [np.nan if s["t_in_c"] is None else s["t_in_c"] for s in samples]
+    q_kw = [(s["q_heat_w"] or 0.0) / 1000 for s in samples]
+    step_at = [datetime.fromtimestamp(parse_time(s["slot"]), zone) for s in steps]
+    error_s = [np.nan if s["error_s"] is None else s["error_s"] for s in steps]
+    threshold = client.get(f"/api/v1/houses/{HOUSE}").json()["error_threshold_k"]
+
+    fig, (ax_t, ax_q, ax_e) = plt.subplots(3, 1, figsize=(11, 8), sharex=True)
+    ax_t.fill_between(when, low, high, step="post", color="tab:green", alpha=0.15, label="band")
+    ax_t.plot(when, t_in, color="tab:red", lw=1.2, label="indoor")
+    ax_t.set_ylabel("temperature (°C)")
+    ax_q.step(when, q_kw, where="post", color="tab:orange", lw=1.0, label="heating applied")
+    ax_q.set_ylabel("heating (kW)")
+    ax_e.plot(step_at, error_s, color="tab:purple", lw=1.2, label="ErrorS")
+    ax_e.axhline(threshold, color="tab:red", ls="--", lw=1.0, label="threshold")
+    ax_e.set_ylabel("ErrorS (K)")
+    for version in versions:
+        made = version["training_end"]
+        if made is None or not begin <= parse_time(made) <= end:
+            continue
+        moment = datetime.fromtimestamp(parse_time(made), zone)
+        accepted = version["status"] == "accepted"
+        for ax in (ax_t, ax_q, ax_e):
+            ax.axvline(moment, color="tab:blue" if accepted else "tab:gray", ls=":", lw=1.0)
+        ax_e.annotate(
+            f"v{version['version']} {version['status']}",
+            (moment, 1.0),
+            xycoords=("data", "axes fraction"),
+            rotation=90,
+            va="top",
+            ha="right",
+            fontsize=8,
+        )
+    for ax in (ax_t, ax_q, ax_e):
+        ax.grid(alpha=0.3)
+        ax.legend(loc="upper left", fontsize=8)
+    ax_e.set_xlabel(f"local time ({zone.key})")
+    ax_e.xaxis.set_major_formatter(DateFormatter("%d %b %H:%M", tz=zone))  # type: ignore[no-untyped-call]
+    fig.suptitle(f"heatmpc demo: {days} simulated days of house {HOUSE!r}")
+    fig.tight_layout()
+    path = workdir / "demo.png"
+    fig.savefig(path, dpi=110)
+    fig.savefig(path.with_suffix(".svg"))
+    plt.close(fig)
+    return path
+
+
+def _run_span(workdir: Path, days: int) -> tuple[int, int]:
+    """The run's first slot and its end (UTC seconds), from the house's own record."""
+    stats = json.loads((workdir / "house_stats.json").read_text())
+    begin = parse_time(stats["start"])
+    return begin, begin + days * 86400
 
 
 def wait_stored(client: httpx.Client, house: str, stats: dict[str, Any]) -> None:
@@ -281,8 +416,7 @@ def wait_healthy(
 
 def _kpis(client: httpx.Client, workdir: Path, days: int) -> dict[str, Any]:
     stats = json.loads((workdir / "house_stats.json").read_text())
-    begin = parse_time(stats["start"])
-    end = begin + days * 86400
+    begin, end = _run_span(workdir, days)
     params = {"start": from_s(begin).isoformat(), "end": from_s(end).isoformat()}
     steps = client.get(f"/api/v1/houses/{HOUSE}/steps", params={**params, "limit": 10000}).json()
     samples = client.get(f"/api/v1/houses/{HOUSE}/samples", params=params).json()
@@ -293,6 +427,7 @@ def _kpis(client: httpx.Client, workdir: Path, days: int) -> dict[str, Any]:
     low, high = ComfortSchedule().band(time_s, "Europe/Oslo")
     return {
         "days": days,
+        "start": stats["start"],
         "control_steps": len(steps),
         "commands_applied": stats["commands_applied"],
         "slots": stats["slots"],

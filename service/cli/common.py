@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import os
 import tempfile
 from collections.abc import Callable
@@ -14,13 +15,23 @@ EXIT_FAILED = 1
 EXIT_BAD_INPUT = 2
 
 
+class ShownDefaults(argparse.HelpFormatter):
+    """Help that ends with the default, where there is one worth showing and none is told."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        text = action.help or ""
+        if action.default in (None, False, argparse.SUPPRESS) or "default" in text:
+            return text
+        return f"{text} (default: %(default)s)"
+
+
 def add_log_format(parser: Any) -> None:
     """``--log-format text|json``: lines for people, or one JSON object a line for collectors."""
     parser.add_argument(
         "--log-format",
         choices=("text", "json"),
         default="text",
-        help="text for people, json (one object a line) for log collectors (default: %(default)s)",
+        help="text for people, json (one object a line) for log collectors",
     )
 
 

@@ -5,19 +5,36 @@ from __future__ import annotations
 import argparse
 import json
 import tempfile
+from datetime import date
 from pathlib import Path
 from typing import Any
 
-from service.cli.common import EXIT_OK, CommandError
+from service.cli.common import EXIT_OK, CommandError, ShownDefaults
 
 
 def register(sub: Any) -> None:
-    parser = sub.add_parser("demo", help="run the service with a simulated house and its gateway")
-    parser.add_argument("--days", type=int, default=7)
-    parser.add_argument("--json", action="store_true", help="end with one JSON line of KPIs")
-    parser.add_argument("--workdir", type=Path, help="folder for the database, logs and data")
+    parser = sub.add_parser(
+        "demo",
+        help="run the service with a simulated house and its gateway",
+        formatter_class=ShownDefaults,
+    )
+    parser.add_argument("--days", type=int, default=7, help="simulated days, 1 to 61")
     parser.add_argument(
-        "--epw", type=Path, help="weather file; default: a generated Oslo-like year"
+        "--start",
+        type=_day,
+        help="first simulated day, YYYY-MM-DD (default: mid-January, in the heating season); "
+        "the week before it trains the first model",
+    )
+    parser.add_argument(
+        "--json", action="store_true", help="print only one JSON line of KPIs (no progress)"
+    )
+    parser.add_argument(
+        "--workdir",
+        type=Path,
+        help="folder for the database, logs, data and figure (default: a new temporary one)",
+    )
+    parser.add_argument(
+        "--epw", type=Path, help="weather file (default: a generated Oslo-like year)"
     )
     parser.add_argument(
         "--router", action="store_true", help="a Zenoh router in the middle, everyone its client"
@@ -25,13 +42,30 @@ def register(sub: Any) -> None:
     parser.set_defaults(run=run)
 
 
+def _day(text: str) -> date:
+    try:
+        return date.fromisoformat(text)
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(f"not a day as YYYY-MM-DD: {text!r}") from err
+
+
 def run(args: argparse.Namespace) -> int:
-    from service.demo import run_demo
+    from service.demo import START, run_demo
 
     if not 1 <= args.days <= 61:
         raise CommandError(f"--days: between 1 and 61, got {args.days}")
     workdir = args.workdir or Path(tempfile.mkdtemp(prefix="heatmpc-demo-"))
-    kpis = run_demo(args.days, workdir, args.epw, router=args.router)
+    kpis = run_demo(
+        args.days,
+        workdir,
+        args.epw,
+        start=args.start or START,
+        router=args.router,
+        progress=not args.json,
+    )
+    if args.json:
+        print(json.dumps(kpis))
+        return EXIT_OK
     rows = [
         ("control steps", f"{kpis['control_steps']} of {kpis['slots']} slots"),
         ("commands applied", str(kpis["commands_applied"])),
@@ -42,11 +76,10 @@ def run(args: argparse.Namespace) -> int:
         ("errors logged", str(kpis["errors"])),
         ("wall time", f"{kpis['wall_s']:.0f} s"),
         ("data and logs", kpis["workdir"]),
+        ("figure", kpis["figure"]),
     ]
     width = max(len(name) for name, _ in rows)
-    print(f"heatmpc demo: {kpis['days']} simulated days")
+    print(f"heatmpc demo: {kpis['days']} simulated days from {kpis['start']}")
     for name, value in rows:
         print(f"  {name:<{width}}  {value}")
-    if args.json:
-        print(json.dumps(kpis))
     return EXIT_OK

@@ -58,6 +58,7 @@ def register(sub: Any) -> None:
         help="external mode: hours the house's own PI thermostat heats before the service does",
     )
     emulate.add_argument("--seed", type=int, default=1, help="PRBS seed")
+    emulate.add_argument("--quiet", action="store_true", help="no progress bar on stderr")
     emulate.set_defaults(run=run_emulate)
 
     experiment = sub.add_parser("experiment", help="the paper's virtual experiment")
@@ -89,6 +90,7 @@ def register(sub: Any) -> None:
         help="the results.json of another run: print whether the two agree "
         "(energy within 1 %%, discomfort within 5 %% or 1 Kh); exit 1 if not",
     )
+    paper.add_argument("--quiet", action="store_true", help="no progress on stderr")
     paper.set_defaults(run=run_experiment)
 
 
@@ -132,7 +134,7 @@ def run_emulate(args: argparse.Namespace) -> int:
             )
         else:
             controller = prbs_controller(plant.start_s, seed=args.seed)
-        series = emulate(plant, controller)
+        series = emulate(plant, controller, progress=None if args.quiet else "emulated slots")
     finally:
         plant.close()
     write_atomically(args.out, lambda path: write_series_csv(path, series))
@@ -201,6 +203,7 @@ def run_experiment(args: argparse.Namespace) -> int:
         jobs=args.jobs,
         forecast_error=args.forecast_error,
         via=args.via,
+        progress=not args.quiet,
     )
     results = run_paper_experiment(args.out, settings)
     print(f"{'controller':<20}{'energy kWh':>12}{'discomfort Kh':>15}{'updates':>9}")

@@ -6,19 +6,33 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from service.cli.common import ZENOH_CONFIG, add_log_format
+from service.cli.common import ZENOH_CONFIG, ShownDefaults, add_log_format
 
 
 def register(sub: Any) -> None:
-    parser = sub.add_parser("gateway", help="run the radiator gateway of a house on Zenoh")
-    parser.add_argument("--house", required=True)
-    parser.add_argument("--connect", dest="zenoh_connect", action="append", default=[])
-    parser.add_argument("--zenoh-mode", default="peer", choices=("peer", "client"))
-    parser.add_argument("--zenoh-config", type=Path, help=ZENOH_CONFIG)
-    parser.add_argument("--prefix", default="heatmpc")
-    parser.add_argument("--wait-s", type=float, default=5.0, help="how long to wait for a command")
+    parser = sub.add_parser(
+        "gateway",
+        help="run the radiator gateway of a house on Zenoh",
+        formatter_class=ShownDefaults,
+    )
+    parser.add_argument("--house", required=True, help="the house's id, as in the service")
     parser.add_argument(
-        "--idle-exit-s", type=float, default=None, help="stop after this long without a slot"
+        "--connect",
+        dest="zenoh_connect",
+        action="append",
+        default=[],
+        help="Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable)",
+    )
+    parser.add_argument(
+        "--zenoh-mode", default="peer", choices=("peer", "client"), help="Zenoh mode"
+    )
+    parser.add_argument("--zenoh-config", type=Path, help=ZENOH_CONFIG)
+    parser.add_argument("--prefix", default="heatmpc", help="the service's Zenoh key prefix")
+    parser.add_argument(
+        "--wait-s", type=float, default=5.0, help="how long to wait for a command, s"
+    )
+    parser.add_argument(
+        "--idle-exit-s", type=float, default=None, help="stop after this long without a slot, s"
     )
     add_log_format(parser)
     parser.set_defaults(run=run)

@@ -8,18 +8,42 @@ from typing import Any
 
 from pydantic import ValidationError
 
-from service.cli.common import EXIT_OK, ZENOH_CONFIG, CommandError, add_log_format
+from service.cli.common import (
+    EXIT_OK,
+    ZENOH_CONFIG,
+    CommandError,
+    ShownDefaults,
+    add_log_format,
+)
 
 
 def register(sub: Any) -> None:
-    serve = sub.add_parser("serve", help="run the service: REST API, Zenoh, control loop, jobs")
+    serve = sub.add_parser(
+        "serve",
+        help="run the service: REST API, Zenoh, control loop, jobs",
+        description="Options override HEATMPC_* environment variables, which override --config.",
+        formatter_class=ShownDefaults,
+    )
     serve.add_argument("--config", type=Path, help="settings file (JSON)")
-    serve.add_argument("--db", dest="db_url", help="database URL (default sqlite:///heatmpc.db)")
-    serve.add_argument("--host")
-    serve.add_argument("--port", type=int)
-    serve.add_argument("--clock", choices=("wall", "sim"))
-    serve.add_argument("--no-zenoh", dest="zenoh_enabled", action="store_false", default=None)
-    serve.add_argument("--zenoh-mode", choices=("peer", "client", "router"))
+    serve.add_argument("--db", dest="db_url", help="database URL (default: sqlite:///heatmpc.db)")
+    serve.add_argument("--host", help="address the REST API listens on (default: 127.0.0.1)")
+    serve.add_argument("--port", type=int, help="port of the REST API (default: 8000)")
+    serve.add_argument(
+        "--clock",
+        choices=("wall", "sim"),
+        help="wall: a step at each slot boundary; sim: as soon as a slot's sample arrives "
+        "(default: wall)",
+    )
+    serve.add_argument(
+        "--no-zenoh",
+        dest="zenoh_enabled",
+        action="store_false",
+        default=None,
+        help="REST only: no Zenoh session",
+    )
+    serve.add_argument(
+        "--zenoh-mode", choices=("peer", "client", "router"), help="Zenoh mode (default: peer)"
+    )
     serve.add_argument("--zenoh-listen", action="append", help="endpoint, e.g. tcp/127.0.0.1:7447")
     serve.add_argument("--zenoh-connect", action="append", help="endpoint to connect to")
     serve.add_argument("--zenoh-config", dest="zenoh_config_file", type=Path, help=ZENOH_CONFIG)

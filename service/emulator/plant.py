@@ -226,14 +226,29 @@ def prbs_controller(
     return control
 
 
-def emulate(plant: EnergyPlusPlant, controller: Controller, slots: int | None = None) -> Series:
-    """Run ``controller`` on ``plant`` slot by slot; the record in the CSV's columns."""
+def emulate(
+    plant: EnergyPlusPlant,
+    controller: Controller,
+    slots: int | None = None,
+    *,
+    progress: str | None = None,
+) -> Series:
+    """Run ``controller`` on ``plant`` slot by slot; the record in the CSV's columns.
+
+    With ``progress`` (its label), a bar of the slots on stderr, shown only
+    when stderr is a terminal.
+    """
+    from tqdm import tqdm
+
     rows: list[tuple[int, float, float, float, float, float]] = []
     limit = slots if slots is not None else (plant.end_s - plant.start_s) // SLOT_S
-    while len(rows) < limit:
-        m = plant.measure()  # the period holds ``limit`` slots: an early end is an error
-        applied = plant.apply(controller(m))
-        rows.append((m.time_s, m.t_in_c, m.t_out_c, m.ghi_wm2, applied, m.q_int_w))
+    shown = None if progress is not None else True  # tqdm: None is "off unless a terminal"
+    with tqdm(total=limit, desc=progress, unit="slot", disable=shown, leave=False) as bar:
+        while len(rows) < limit:
+            m = plant.measure()  # the period holds ``limit`` slots: an early end is an error
+            applied = plant.apply(controller(m))
+            rows.append((m.time_s, m.t_in_c, m.t_out_c, m.ghi_wm2, applied, m.q_int_w))
+            bar.update()
     data = np.array(rows, dtype=float)
     return Series(
         time_s=data[:, 0].astype(np.int64),

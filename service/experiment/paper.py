@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from tqdm import tqdm
 
 from service.core.adaptation import AdaptationSettings
 from service.core.closed_loop import LoopSettings, run_closed_loop
@@ -61,6 +62,7 @@ class ExperimentSettings:
     primary_error_mode: str = "open_loop"
     forecast_error: bool = False
     via: str = "process"  # or "service": the MPCs run through ``heatmpc serve``
+    progress: bool = True  # on stderr, when it is a terminal
 
 
 def run_controller(task: dict[str, Any]) -> dict[str, Any]:
@@ -124,9 +126,9 @@ def run_controller(task: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def _progress(message: str) -> None:
-    if sys.stderr.isatty():
-        print(message, file=sys.stderr, flush=True)
+def _progress(message: str, settings: ExperimentSettings) -> None:
+    if settings.progress and sys.stderr.isatty():
+        tqdm.write(message, file=sys.stderr)
 
 
 def run_paper_experiment(out: Path, settings: ExperimentSettings) -> dict[str, Any]:
@@ -136,18 +138,21 @@ def run_paper_experiment(out: Path, settings: ExperimentSettings) -> dict[str, A
     (out / "models").mkdir(exist_ok=True)
     schedule = ComfortSchedule()
 
-    _progress("training data: FullWinter (Nov 1 - Mar 31, local thermostat) ...")
+    label = "emulated slots" if settings.progress else None
+    _progress("training data: FullWinter (Nov 1 - Mar 31, local thermostat) ...", settings)
     plant = EnergyPlusPlant(settings.epw, date(YEAR, 11, 1), date(YEAR + 1, 3, 31))
     try:
         full_winter = emulate(
-            plant, thermostat_controller(schedule, TIME_ZONE, pi_hours=12, start_s=plant.start_s)
+            plant,
+            thermostat_controller(schedule, TIME_ZONE, pi_hours=12, start_s=plant.start_s),
+            progress=label,
         )
     finally:
         plant.close()
-    _progress("training data: PRBSNOV (PRBS week from Nov 23) ...")
+    _progress("training data: PRBSNOV (PRBS week from Nov 23) ...", settings)
     plant = EnergyPlusPlant(settings.epw, date(YEAR, 11, 23), date(YEAR, 11, 29))
     try:
-        prbs_week = emulate(plant, prbs_controller(plant.start_s))
+        prbs_week = emulate(plant, prbs_controller(plant.start_s), progress=label)
     finally:
         plant.close()
     models: dict[str, Any] = {}
@@ -158,7 +163,8 @@ def run_paper_experiment(out: Path, settings: ExperimentSettings) -> dict[str, A
         models[name] = {"params": params_to_dict(fit.params), "fit": fit.fit.as_dict()}
         _progress(
             f"identified {name}: one-step {fit.fit.rmse_one_step_c:.3f} K, "
-            f"24 h {fit.fit.rmse_24h_c:.3f} K"
+            f"24 h {fit.fit.rmse_24h_c:.3f} K",
+            settings,
         )
 
     base = {
@@ -205,16 +211,24 @@ def run_paper_experiment(out: Path, settings: ExperimentSettings) -> dict[str, A
         if settings.via == "service":
             from service.experiment.via_service import run_via_service
 
-            _progress(f"{len(tasks) - 1} MPC houses through heatmpc serve ...")
+            _progress(f"{len(tasks) - 1} MPC houses through heatmpc serve ...", settings)
             runs.update(
                 run_via_service(tasks[1:], out, settings.epw, date(YEAR, 11, 1), settings.days)
             )
-        for done, future in enumerate(as_completed(futures), start=1):
+        finished = tqdm(
+            as_completed(futures),
+            total=len(futures),
+            desc="controllers",
+            unit="run",
+            disable=None if settings.progress else True,
+        )
+        for future in finished:
             run = future.result()
             runs[run["name"]] = run
             _progress(
-                f"[{done}/{len(in_pool)}] {run['name']} in {run['wall_s']:.0f} s: "
-                f"{run['kpis']['energy_kwh']:.0f} kWh, {run['kpis']['discomfort_kh']:.1f} Kh"
+                f"{run['name']} in {run['wall_s']:.0f} s: "
+                f"{run['kpis']['energy_kwh']:.0f} kWh, {run['kpis']['discomfort_kh']:.1f} Kh",
+                settings,
             )
 
     controllers: dict[str, Any] = {}

@@ -18,13 +18,18 @@ def test_two_days_of_the_demo_command_every_slot_once_and_log_no_error(heatmpc, 
         timeout=300,
     )
     assert done.returncode == 0, done.stderr[-2000:]
-    kpis = json.loads(done.stdout.strip().splitlines()[-1])
+    (line,) = done.stdout.strip().splitlines()  # --json: the JSON line only
+    kpis = json.loads(line)
+    assert kpis["start"].startswith("2025-01-14T23:00")  # mid-January by default, Oslo time
+    assert kpis["energy_kwh"] > 5  # in the heating season the house heats
+    assert kpis["figure"] == str(tmp_path / "demo.png")
+    assert (tmp_path / "demo.png").stat().st_size > 20_000 and (tmp_path / "demo.svg").exists()
     assert kpis["slots"] == 192
     assert kpis["control_steps"] == 192  # one step per slot, none twice
     assert kpis["commands_applied"] == 192  # every slot's command reached the radiators
     assert kpis["gateway_fallback_slots"] == 0
     assert kpis["errors"] == 0
-    assert kpis["energy_kwh"] >= 0 and kpis["discomfort_kh"] >= 0
+    assert kpis["discomfort_kh"] >= 0
     for log in ("service.log", "gateway.log", "house.log"):
         assert (tmp_path / log).exists()
 
@@ -35,6 +40,8 @@ def test_the_compose_topology_as_processes_a_router_and_its_clients(heatmpc, tmp
         "--days",
         "1",
         "--router",
+        "--start",
+        "2025-11-01",
         "--json",
         "--workdir",
         str(tmp_path),
@@ -44,6 +51,7 @@ def test_the_compose_topology_as_processes_a_router_and_its_clients(heatmpc, tmp
     )
     assert done.returncode == 0, done.stderr[-2000:]
     kpis = json.loads(done.stdout.strip().splitlines()[-1])
+    assert kpis["start"].startswith("2025-10-31T23:00")
     assert kpis["control_steps"] == kpis["commands_applied"] == 96
     assert kpis["errors"] == 0
     assert (tmp_path / "router.log").exists()
