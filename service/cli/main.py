@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Sequence
+from importlib.metadata import version
 
 from service.cli import bench, demo, emulate, example, gateway, identify, plan, router, serve
 from service.cli.common import CommandError
@@ -19,6 +21,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Model predictive control of home heating with adaptive 3R2C grey-box models.",
     )
     parser.add_argument("-v", "--verbose", action="store_true", help="log more")
+    parser.add_argument("--version", action="version", version=f"heatmpc {version('heatmpc')}")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for command in COMMANDS:
         command.register(sub)
@@ -36,6 +39,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         return err.status
     except KeyboardInterrupt:
         return 130
+    except BrokenPipeError:
+        # The reader went away (``heatmpc openapi | head``): what it read was right, and the
+        # rest goes nowhere instead of failing again when Python flushes stdout at exit.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     return status
 
 

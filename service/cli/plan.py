@@ -41,9 +41,23 @@ def register(sub: Any) -> None:
     )
     parser.add_argument("--at", help="the slot to plan from (ISO 8601); default: the last row")
     parser.add_argument("--out", type=Path, required=True, help="plan JSON to write")
-    parser.add_argument("--time-zone", default="Europe/Oslo", help="the house's time zone")
+    parser.add_argument(
+        "--time-zone", type=_time_zone, default="Europe/Oslo", help="the house's time zone (IANA)"
+    )
     parser.add_argument("--q-max-w", type=float, default=3220.0, help="heating power limit (W)")
     parser.set_defaults(run=run)
+
+
+def _time_zone(name: str) -> str:
+    from zoneinfo import ZoneInfo, ZoneInfoNotFoundError
+
+    try:
+        ZoneInfo(name)
+    except (ZoneInfoNotFoundError, ValueError):
+        raise argparse.ArgumentTypeError(
+            f"{name!r} is not an IANA time zone such as Europe/Oslo"
+        ) from None
+    return name
 
 
 def run(args: argparse.Namespace) -> int:

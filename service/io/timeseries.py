@@ -75,7 +75,7 @@ def _number(text: str, line: int, column: str) -> float:
 
 def read_series_csv(path: str | Path) -> Series:
     """Read a CSV file into a :class:`Series`; raises :class:`SeriesFormatError`."""
-    with open(path, newline="", encoding="utf-8") as handle:
+    with open(path, newline="", encoding="utf-8-sig") as handle:  # a spreadsheet's BOM too
         return parse_series_rows(csv.reader(handle))
 
 
@@ -94,8 +94,12 @@ def _timed_rows(
         raise SeriesFormatError("the file is empty; expected a header line", 1) from None
     missing = [name for name in required if name not in header]
     if missing:
+        hint = ""
+        if len(header) == 1 and ";" in header[0]:
+            hint = " (the columns are separated by ';': save the file with ',' as the separator)"
         raise SeriesFormatError(
-            f"missing required column(s) {', '.join(missing)}; the header has {', '.join(header)}",
+            f"missing required column(s) {', '.join(missing)}; the header has "
+            f"{', '.join(header)}{hint}",
             1,
         )
     index = {name: header.index(name) for name in ("time", *columns) if name in header}
@@ -200,7 +204,7 @@ def read_forecast_csv(path: str | Path) -> Forecast:
     optional = ("q_int_w",)
     times: list[int] = []
     values: dict[str, list[float]] = {}
-    with open(path, newline="", encoding="utf-8") as handle:
+    with open(path, newline="", encoding="utf-8-sig") as handle:
         rows = _timed_rows(csv.reader(handle), FORECAST_REQUIRED, ("t_out_c", "ghi_wm2", *optional))
         for line, moment, row, index in rows:
             times.append(moment)

@@ -18,3 +18,20 @@ def test_operations_have_stable_ids_and_documented_errors():
     assert "post_samples" in ids and "create_house" in ids
     post_samples = spec["paths"]["/api/v1/houses/{house_id}/samples"]["post"]
     assert {"404", "422"} <= set(post_samples["responses"])
+
+
+def test_a_reader_that_stops_early_ends_no_command_in_a_traceback(tmp_path):
+    import subprocess
+
+    from tests.conftest import heatmpc_executable
+
+    done = subprocess.run(
+        f"'{heatmpc_executable()}' openapi | head -n 1",
+        shell=True,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert done.stdout == "{\n"
+    assert done.stderr == ""

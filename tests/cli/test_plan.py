@@ -94,6 +94,7 @@ def test_without_forecast_the_plan_says_it_used_persistence(heatmpc, files, tmp_
         (["--at", "2031-01-01T00:00:00Z"], "must be a slot of"),
         (["--at", "tomorrow"], "--at: 'tomorrow' is not an ISO 8601 time"),
         (["--q-max-w", "0"], "--q-max-w: must be positive"),
+        (["--time-zone", "Mars/X"], "'Mars/X' is not an IANA time zone"),
     ],
 )
 def test_bad_plan_options_exit_2(heatmpc, files, tmp_path, args, message):
@@ -111,6 +112,7 @@ def test_bad_plan_options_exit_2(heatmpc, files, tmp_path, args, message):
     )
     assert done.returncode == 2
     assert message in done.stderr
+    assert "Traceback" not in done.stderr
     assert not out.exists()
 
 

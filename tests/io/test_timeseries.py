@@ -88,3 +88,17 @@ def test_an_empty_file_is_refused(tmp_path):
         read_series_csv(write(tmp_path, ""))
     with pytest.raises(SeriesFormatError, match="no rows"):
         read_series_csv(write(tmp_path, HEADER))
+
+
+def test_a_csv_saved_by_a_spreadsheet_with_a_bom_reads_as_any_other(tmp_path):
+    path = tmp_path / "data.csv"
+    path.write_bytes(
+        "\ufefftime,t_in_c,t_out_c,q_heat_w\n2025-11-23T00:00:00Z,20.0,3.0,500\n".encode()
+    )
+    assert list(read_series_csv(path).t_in_c) == [20.0]
+
+
+def test_a_csv_with_semicolons_is_refused_with_a_hint_at_the_separator(tmp_path):
+    path = write(tmp_path, "time;t_in_c;t_out_c;q_heat_w\n2025-11-23T00:00:00Z;20,0;3,0;500\n")
+    with pytest.raises(SeriesFormatError, match="separated by ';'"):
+        read_series_csv(path)
