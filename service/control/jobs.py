@@ -16,7 +16,7 @@ import contextlib
 import logging
 import multiprocessing
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any
 
@@ -73,6 +73,7 @@ class JobRunner:
         self._loop: asyncio.AbstractEventLoop | None = None
         self.finished = 0
         self.failures = 0
+        self._fit: Future[dict[str, Any]] | None = None  # the fit in the pool, if any
 
     def _new_pool(self) -> ProcessPoolExecutor:
         return ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"))
@@ -117,8 +118,8 @@ class JobRunner:
     async def _run_one(self, job_id: int) -> None:
         payload = await asyncio.to_thread(self._payload, job_id)
         try:
-            loop = asyncio.get_running_loop()
-            result = await loop.run_in_executor(self.pool, run_reidentification, payload)
+            self._fit = self.pool.submit(run_reidentification, payload)
+            result = await asyncio.wrap_future(self._fit)
         except BrokenProcessPool as err:  # a worker died: a new pool for the next job
             self.pool.shutdown(wait=False, cancel_futures=True)
             self.pool = self._new_pool()
@@ -236,7 +237,9 @@ class JobRunner:
         _report(house_id, job_id, "failed", error)
 
     def close(self) -> None:
-        self.pool.shutdown(wait=False, cancel_futures=True)
+        """Stop the pool. Idle, its workers are waited for, so that they release their
+        semaphores; a fit still running is not (its job is queued again at start-up)."""
+        self.pool.shutdown(wait=self._fit is None or self._fit.done(), cancel_futures=True)
 
 
 def _report(house_id: str, job_id: int, outcome: JobOutcome, reason: str) -> None:
