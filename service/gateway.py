@@ -232,10 +232,10 @@ class Gateway:
 
 
 def run_gateway(args: Any) -> int:
-    from service.bus.zenoh_bus import make_config
+    from service.bus.zenoh_bus import make_config, open_retrying
 
     config = make_config(args.zenoh_mode, connect=args.zenoh_connect, file=args.zenoh_config)
-    with zenoh.open(config) as session:
+    with open_retrying(config, f"gateway of {args.house}") as session:
         gateway = Gateway(
             session,
             args.house,

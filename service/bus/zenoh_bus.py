@@ -17,6 +17,7 @@ import asyncio
 import json
 import logging
 import threading
+import time
 from collections import Counter
 from pathlib import Path
 from typing import Any
@@ -103,6 +104,30 @@ def make_config(
 
 RETRY_FIRST_S = 0.5  # the back-off of a session that could not open
 RETRY_MAX_S = 15.0
+
+
+def open_retrying(config: zenoh.Config, what: str) -> zenoh.Session:
+    """A session, once its endpoints answer: retried with the service's back-off meanwhile.
+
+    For the processes that can do nothing without the bus (the gateway):
+    a router that starts later, or restarts, is waited for, with a warning
+    at the first attempt and then at the longest back-off.
+    """
+    delay = RETRY_FIRST_S
+    attempts = 0
+    while True:
+        try:
+            session = zenoh.open(config)
+        except zenoh.ZError as err:
+            attempts += 1
+            level = logging.WARNING if attempts == 1 or delay >= RETRY_MAX_S else logging.DEBUG
+            log.log(level, "%s: Zenoh not reachable (%s); next attempt in %.1f s", what, err, delay)
+            time.sleep(delay)
+            delay = min(2 * delay, RETRY_MAX_S)
+            continue
+        if attempts:
+            log.info("%s: Zenoh session open after %d attempt(s)", what, attempts + 1)
+        return session
 
 
 class ZenohBus:

@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from service.cli.common import ZENOH_CONFIG, ShownDefaults, add_log_format
+from service.cli.common import ZENOH_CONFIG, CommandError, ShownDefaults, add_log_format
 
 
 def register(sub: Any) -> None:
@@ -39,6 +39,13 @@ def register(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import zenoh
+
+    from service.bus.zenoh_bus import make_config
     from service.gateway import run_gateway
 
+    try:  # a bad configuration would not get better with retries: refuse it now
+        make_config(args.zenoh_mode, connect=args.zenoh_connect, file=args.zenoh_config)
+    except zenoh.ZError as err:
+        raise CommandError(f"the Zenoh configuration: {err}") from err
     return run_gateway(args)

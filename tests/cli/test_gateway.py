@@ -1,0 +1,50 @@
+"""``heatmpc gateway`` as a user starts it: before its router, or with a broken configuration."""
+
+import subprocess
+import time
+
+from service.demo import free_port
+from tests.conftest import heatmpc_executable
+
+
+def test_a_gateway_started_before_its_router_waits_for_it_and_then_runs(tmp_path):
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    log = tmp_path / "gateway.log"
+    with open(log, "wb") as out:
+        gateway = subprocess.Popen(
+            [
+                *(heatmpc_executable(), "gateway", "--house", "h1", "--zenoh-mode", "client"),
+                *("--connect", endpoint, "--idle-exit-s", "1", "--wait-s", "0.2"),
+            ],
+            stdout=out,
+            stderr=out,
+        )
+    router = None
+    try:
+        deadline = time.monotonic() + 30
+        while "Zenoh not reachable" not in log.read_text():
+            assert gateway.poll() is None, log.read_text()  # no traceback, no exit: it waits
+            assert time.monotonic() < deadline, log.read_text()
+            time.sleep(0.2)
+        router = subprocess.Popen(
+            [heatmpc_executable(), "router", "--listen", endpoint],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+        assert gateway.wait(60) == 0, log.read_text()
+    finally:
+        for process in (gateway, router):
+            if process is not None and process.poll() is None:
+                process.terminate()
+                process.wait(10)
+    text = log.read_text()
+    assert "Traceback" not in text
+    assert "gateway of h1 up" in text and "gateway of h1 stops" in text
+
+
+def test_a_broken_zenoh_configuration_stops_the_gateway_with_a_message(heatmpc, tmp_path):
+    config = tmp_path / "zenoh.json5"
+    config.write_text("{ mode: ")
+    done = heatmpc("gateway", "--house", "h1", "--zenoh-config", str(config))
+    assert done.returncode == 2
+    assert "the Zenoh configuration" in done.stderr and "Traceback" not in done.stderr
