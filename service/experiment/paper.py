@@ -82,6 +82,7 @@ def run_controller(task: dict[str, Any]) -> dict[str, Any]:
                 "name": task["name"],
                 "time_s": series.time_s.tolist(),
                 "t_in_c": series.t_in_c.tolist(),
+                "t_out_c": series.t_out_c.tolist(),
                 "q_heat_w": series.q_heat_w.tolist(),
                 "t_low_c": low.tolist(),
                 "t_up_c": high.tolist(),

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
-from datetime import UTC, datetime
+from datetime import datetime
 from pathlib import Path
 from typing import Any
+from zoneinfo import ZoneInfo
 
 import numpy as np
+
+from service.experiment.paper import TIME_ZONE
 
 ORDER = ("FullWinter", "PRBSNOV", "PartiallyAdaptive", "FullyAdaptive")
 COLOURS = {
@@ -18,8 +21,20 @@ COLOURS = {
 }
 
 
+LOCAL = ZoneInfo(TIME_ZONE)
+TIME_AXIS = f"local time ({TIME_ZONE})"
+
+
 def _dates(time_s: list[int]) -> list[datetime]:
-    return [datetime.fromtimestamp(t, tz=UTC) for t in time_s]
+    """UTC seconds as the house's wall-clock times: the figures' axes are local."""
+    return [datetime.fromtimestamp(int(t), tz=LOCAL) for t in time_s]
+
+
+def _save(fig: Any, out: Path, stem: str) -> str:
+    """``stem.png`` for the report and ``stem.svg`` beside it (text kept as text)."""
+    fig.savefig(out / f"{stem}.png", dpi=110)
+    fig.savefig(out / f"{stem}.svg")
+    return f"{stem}.png"
 
 
 def write_figures(
@@ -35,27 +50,44 @@ def write_figures(
         run: dict[str, Any] = runs[name] if name in runs else runs[f"{name}:{primary}"]
         return run
 
+    plt.rcParams["svg.fonttype"] = "none"
     files = []
-    # Fig. 4: the indoor temperature of the four MPCs with the comfort band.
-    fig, axes = plt.subplots(len(ORDER), 1, figsize=(12, 9), sharex=True, sharey=True)
-    for ax, name in zip(axes, ORDER, strict=True):
+    # Fig. 4: the outdoor temperature, then the indoor temperature of the four MPCs and of
+    # the household's thermostat against the comfort band.
+    panels = (*ORDER, "Thermostat")
+    fig, axes = plt.subplots(
+        len(panels) + 1,
+        1,
+        figsize=(12, 12),
+        sharex=True,
+        gridspec_kw={"height_ratios": [0.8] + [1.0] * len(panels)},
+    )
+    weather = run_of("Thermostat")
+    axes[0].plot(_dates(weather["time_s"]), weather["t_out_c"], color="tab:cyan", lw=0.7)
+    axes[0].set_ylabel("outdoor (°C)")
+    axes[0].set_title(
+        "outdoor temperature (the weather file, as the engine applies it)", fontsize=9
+    )
+    for ax, name in zip(axes[1:], panels, strict=True):
         run = run_of(name)
         when = _dates(run["time_s"])
         ax.fill_between(
             when, run["t_low_c"], run["t_up_c"], color="0.9", step="post", label="comfort band"
         )
-        ax.plot(when, run["t_in_c"], color=COLOURS[name], lw=0.7, label=f"{name} MPC")
+        label = "household thermostat" if name == "Thermostat" else f"{name} MPC"
+        ax.plot(when, run["t_in_c"], color=COLOURS[name], lw=0.7, label=label)
         ax.set_ylabel("indoor (°C)")
         ax.set_ylim(14, 26)
         ax.legend(loc="upper right", fontsize=8)
-    axes[-1].xaxis.set_major_formatter(mdates.DateFormatter("%d %b"))
+    axes[-1].xaxis.set_major_formatter(mdates.DateFormatter("%d %b", tz=LOCAL))
+    axes[-1].set_xlabel(TIME_AXIS)
     fig.suptitle(
-        "Volume-averaged indoor temperature under the four MPC controllers (EnergyPlus house, Oslo)"
+        "Volume-averaged indoor temperature under the four MPCs and the thermostat "
+        "(EnergyPlus house, Oslo)"
     )
     fig.tight_layout()
-    fig.savefig(out / "fig4_indoor_temperature.png", dpi=110)
+    files.append(_save(fig, out, "fig4_indoor_temperature"))
     plt.close(fig)
-    files.append("fig4_indoor_temperature.png")
 
     # Fig. 5: a close-up of four days, temperatures and heating power.
     first, last = run_of("FullWinter")["time_s"][0], run_of("FullWinter")["time_s"][-1]
@@ -91,17 +123,20 @@ def write_figures(
     top.set_ylabel("indoor (°C)")
     bottom.set_ylabel("heating (kW)")
     top.legend(loc="upper right", fontsize=8, ncol=3)
-    bottom.xaxis.set_major_formatter(mdates.DateFormatter("%d %b %H:%M"))
+    bottom.xaxis.set_major_formatter(mdates.DateFormatter("%d %b %H:%M", tz=LOCAL))
+    bottom.set_xlabel(TIME_AXIS)
     fig.suptitle("Close-up: indoor temperature and heating power over four days")
     fig.tight_layout()
-    fig.savefig(out / "fig5_closeup.png", dpi=110)
+    files.append(_save(fig, out, "fig5_closeup"))
     plt.close(fig)
-    files.append("fig5_closeup.png")
 
-    # Fig. 6: the history of Ai, and ErrorS with the update markers.
-    fig, axes = plt.subplots(2, 1, figsize=(12, 7), sharex=True)
+    # Fig. 6: the history of Ai; below, ErrorS of each adaptive controller on a panel of its
+    # own (both error modes), against the threshold, with its accepted updates marked.
+    adaptive = ("PartiallyAdaptive", "FullyAdaptive")
+    fig, axes = plt.subplots(1 + len(adaptive), 1, figsize=(12, 9), sharex=True)
+    ceiling = 10.0
     for mode, style in zip(modes, ("-", "--"), strict=False):
-        for name in ("PartiallyAdaptive", "FullyAdaptive"):
+        for ax, name in zip(axes[1:], adaptive, strict=True):
             run = runs[f"{name}:{mode}"]
             accepted = [u for u in run["updates"] if u["accepted"]]
             times = [run["time_s"][0]] + [u["time_s"] for u in accepted] + [run["time_s"][-1]]
@@ -116,28 +151,41 @@ def write_figures(
                 label=f"{name} ({mode})",
             )
             error_s = np.array([np.nan if v is None else v for v in run["error_s"]])
-            axes[1].plot(
+            if np.isfinite(error_s).any():
+                ceiling = max(ceiling, float(np.nanpercentile(error_s, 99.5)) * 1.1)
+            ax.plot(
                 _dates(run["time_s"]),
                 error_s,
                 ls=style,
                 color=COLOURS[name],
-                lw=0.6,
-                label=f"{name} ({mode})",
+                lw=1.0,
+                alpha=0.85,
+                label=f"ErrorS, {mode} prediction",
             )
             marks = [u["time_s"] for u in accepted]
-            axes[1].plot(_dates(marks), [5.5] * len(marks), "v", color=COLOURS[name], ms=5)
+            ax.plot(
+                _dates(marks),
+                [5.0] * len(marks),
+                "v",
+                color=COLOURS[name],
+                mec="k",
+                ms=7,
+                label=f"accepted update ({mode})",
+            )
     axes[0].set_ylabel("Ai (m²)")
-    axes[0].legend(fontsize=8)
-    axes[1].axhline(5.0, color="k", lw=0.8, ls=":", label="threshold")
-    axes[1].set_ylabel("ErrorS (K)")
-    axes[1].set_ylim(0, 15)
-    axes[1].legend(fontsize=8, loc="upper right")
-    axes[1].xaxis.set_major_formatter(mdates.DateFormatter("%d %b"))
+    axes[0].legend(fontsize=8, loc="upper left")
+    for ax, name in zip(axes[1:], adaptive, strict=True):
+        ax.axhline(5.0, color="k", lw=1.0, ls=":", label="threshold 5 K")
+        ax.set_ylabel(f"ErrorS (K)\n{name}")
+        ax.set_ylim(0, ceiling)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8, loc="upper left", ncol=3)
+    axes[-1].xaxis.set_major_formatter(mdates.DateFormatter("%d %b", tz=LOCAL))
+    axes[-1].set_xlabel(TIME_AXIS)
     fig.suptitle("Adaptive controllers: effective window area Ai and ErrorS (▼ accepted updates)")
     fig.tight_layout()
-    fig.savefig(out / "fig6_ai_and_errors.png", dpi=110)
+    files.append(_save(fig, out, "fig6_ai_and_errors"))
     plt.close(fig)
-    files.append("fig6_ai_and_errors.png")
     return files
 
 

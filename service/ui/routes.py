@@ -81,9 +81,11 @@ def _page(request: Request, template: str, context: dict[str, Any]) -> HTMLRespo
     return templates.TemplateResponse(request, template, {"refresh_s": REFRESH_S, **context})
 
 
+@router.get("/", response_class=RedirectResponse)
 @router.get("/ui", response_class=RedirectResponse)
 def ui_root() -> RedirectResponse:
-    return RedirectResponse("/ui/", status_code=308)
+    """The service's root is its dashboard."""
+    return RedirectResponse("/ui/", status_code=307)
 
 
 @router.get("/ui/", response_class=HTMLResponse)

@@ -53,6 +53,12 @@ def test_a_page_without_the_read_token_sends_the_browser_to_the_form(app_client)
     assert app_client.get("/metrics").status_code == 401  # the read token rules there too
 
 
+def test_the_root_of_the_service_is_its_dashboard(app_client):
+    for path in ("/", "/ui"):
+        r = app_client.get(path, follow_redirects=False)
+        assert r.status_code == 307 and r.headers["location"] == "/ui/"
+
+
 def test_a_wrong_token_is_refused_and_sets_no_cookie(app_client):
     r = sign_in(app_client, token="guess")
     assert r.status_code == 403 and "not valid" in r.text
