@@ -175,6 +175,7 @@ def _run_external(args: argparse.Namespace) -> int:
         timeout_s=args.slot_timeout_s,
         warmup_h=args.warmup_h,
         stats_path=args.stats,
+        progress=not args.quiet,
     )
     print(json.dumps(stats))
     return EXIT_OK

@@ -67,7 +67,10 @@ def run_external_house(
     timeout_s: float = 20.0,
     warmup_h: float = 0.0,
     stats_path: Path | None = None,
+    progress: bool = False,
 ) -> dict[str, Any]:
+    from tqdm import tqdm
+
     plant = EnergyPlusPlant(epw, start, start + timedelta(days=days - 1))
     thermostat = PIController(q_max_w=plant.spec.q_max_w)
     warmup_slots, integral_kh = round(warmup_h * 4), 0.0
@@ -91,7 +94,9 @@ def run_external_house(
             forecasts = session.declare_publisher(f"{base}/forecast", congestion_control=block)
             time.sleep(1.0)  # let the peers find each other
             previous: dict[str, Any] | None = None
-            for k in range(days * 96):
+            # The bar shows only on a terminal (tqdm's disable=None), never in a log file.
+            slots = tqdm(range(days * 96), unit="slot", disable=None if progress else True)
+            for k in slots:
                 m = plant.measure()
                 if k % 16 == 0:
                     f = plant.forecast(m.time_s, 192)

@@ -1,9 +1,15 @@
+import fcntl
 import json
+import os
+import pty
+import struct
+import subprocess
+import termios
 
 import numpy as np
 
 from service.io.timeseries import read_series_csv
-from tests.conftest import OSLO_EPW
+from tests.conftest import OSLO_EPW, heatmpc_executable
 
 
 def test_emulate_writes_training_data_in_the_csv_of_design_md(heatmpc, tmp_path):
@@ -22,9 +28,40 @@ def test_emulate_writes_training_data_in_the_csv_of_design_md(heatmpc, tmp_path)
         str(out),
     )
     assert done.returncode == 0, done.stderr
+    assert "slot/s" not in done.stderr  # no progress bar where stderr is not a terminal
     series = read_series_csv(out)
     assert len(series) == 192
     assert set(np.unique(series.q_heat_w)) <= {0.0, 1600.0}
+
+
+def on_a_terminal(*args):
+    """``heatmpc ARGS`` with stderr on a pseudo-terminal, as a person runs it; what it showed."""
+    master, slave = pty.openpty()
+    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 24, 100, 0, 0))  # 24 x 100
+    process = subprocess.Popen(
+        [heatmpc_executable(), *args], stdout=subprocess.DEVNULL, stderr=slave
+    )
+    os.close(slave)
+    shown = b""
+    while True:
+        try:
+            chunk = os.read(master, 4096)
+        except OSError:  # the terminal's other end closed: the process is done
+            break
+        if not chunk:
+            break
+        shown += chunk
+    os.close(master)
+    assert process.wait(120) == 0, shown.decode(errors="replace")
+    return shown.decode(errors="replace")
+
+
+def test_emulate_shows_its_progress_on_a_terminal_unless_quiet(tmp_path):
+    args = ("emulate", "--mode", "prbs", "--start", "2025-11-23", "--end", "2025-11-23")
+    args += ("--epw", str(OSLO_EPW), "--out", str(tmp_path / "prbs.csv"))
+    shown = on_a_terminal(*args)
+    assert "emulated slots" in shown and "/96 [" in shown
+    assert "emulated slots" not in on_a_terminal(*args, "--quiet")
 
 
 def test_without_a_weather_file_a_generated_oslo_year_is_used(heatmpc, tmp_path):
