@@ -236,7 +236,8 @@ def house_page(db: Session, house: House, days: int) -> HousePage:
             if slot + SLOT_S in index:  # predicted at the end of slot k
                 series["t_in_planned_c"][index[slot + SLOT_S]] = t_c
     low, high = _band(db, house, grid)
-    series["t_low_c"], series["t_up_c"] = list[float | None](low), list[float | None](high)
+    series["t_low_c"] = [*low]
+    series["t_up_c"] = [*high]
     series["error_threshold_k"] = [house.error_threshold_k] * n
 
     jobs = repo.jobs_of(db, house.id)
