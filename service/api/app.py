@@ -11,7 +11,7 @@ from typing import Any
 from fastapi import APIRouter, FastAPI, Request
 
 from service.api import errors
-from service.api.deps import Reader
+from service.api.deps import Reader, optional_for_reads
 from service.api.limits import BodyLimit
 from service.api.routes import data, houses, models
 from service.control.jobs import JobRunner
@@ -110,6 +110,12 @@ def create_app(settings: Settings, *, start_services: bool = True) -> FastAPI:
     app.include_router(api)
     app.include_router(observability.router)
     app.include_router(ui.router)
+    document = app.openapi
+
+    def openapi() -> dict[str, Any]:
+        return optional_for_reads(document()) if app.openapi_schema is None else app.openapi_schema
+
+    app.openapi = openapi  # type: ignore[method-assign]
 
     @app.get("/health", operation_id="health", tags=["health"])
     def health(request: Request) -> HealthOut:

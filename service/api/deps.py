@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import hmac
-from typing import Annotated
+from typing import Annotated, Any
 
 from fastapi import Depends, HTTPException, Path, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
@@ -34,6 +34,17 @@ def get_settings(request: Request) -> Settings:
 # Declares the scheme in the OpenAPI document (Swagger's Authorize button); the checks are ours.
 BEARER = HTTPBearer(auto_error=False, description="the API token, or the read token for reads")
 Credentials = Annotated[HTTPAuthorizationCredentials | None, Depends(BEARER)]
+
+
+def optional_for_reads(document: dict[str, Any]) -> dict[str, Any]:
+    """The OpenAPI document with the bearer token optional on reads (``GET``): they need it
+    only when a read token is set; writes keep it required. ``{}`` beside the scheme is
+    OpenAPI's "or none"."""
+    for operations in document.get("paths", {}).values():
+        for method, operation in operations.items():
+            if method == "get" and operation.get("security"):
+                operation["security"] = [{}, *operation["security"]]
+    return document
 
 
 def _check_bearer(

@@ -18,7 +18,9 @@ def test_the_bearer_scheme_is_declared_and_asked_by_the_api():
         "description": "the API token, or the read token for reads",
     }
     create = doc["paths"]["/api/v1/houses"]["post"]
-    assert {"HTTPBearer": []} in create["security"]
+    assert create["security"] == [{"HTTPBearer": []}]  # a write: the token is required
+    reads = doc["paths"]["/api/v1/houses"]["get"]
+    assert reads["security"] == [{}, {"HTTPBearer": []}]  # only with a read token set
     assert all(p["name"].lower() != "authorization" for p in create.get("parameters", []))
 
 

@@ -9,6 +9,8 @@ import shutil
 
 import pytest
 
+from tests.cli.test_serve import Service
+from tests.conftest import OSLO_EPW
 from tests.ui.conftest import HOUSE, READ_TOKEN, STEPPED
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
@@ -117,3 +119,40 @@ def test_swagger_and_redoc_work_offline_with_the_authorize_button(page, served, 
     page.wait_for_selector("[data-section-id]", state="attached")
     page.screenshot(path=str(tmp_path / "redoc.png"))
     assert page.problems == []
+
+
+def test_the_pages_of_a_service_started_on_a_demos_database(browser, heatmpc, tmp_path):
+    """The first hour: a demo, then ``heatmpc serve`` on its database, looked at in a browser."""
+    done = heatmpc(
+        *("demo", "--days", "1", "--json", "--workdir", str(tmp_path), "--epw", str(OSLO_EPW)),
+        timeout=300,
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    service = Service(tmp_path)  # the demo's tmp_path/heatmpc.db, no read token
+    service.start()
+    page = browser.new_page(viewport={"width": 1400, "height": 1000})
+    problems = []
+    page.on("console", lambda m: m.type == "error" and problems.append(m.text))
+    page.on("pageerror", lambda err: problems.append(str(err)))
+    try:
+        page.goto(f"{service.url}/ui/")
+        assert page.locator("#fleet tbody tr td").first.inner_text() == "demo"
+        page.goto(f"{service.url}/ui/houses/demo?days=1")
+        page.wait_for_function("window.heatmpcCharts !== undefined")
+        measured, commanded = page.evaluate(
+            """() => {
+                const c = window.heatmpcCharts;
+                return [c.temperature.data[3], c.heating.data[1]]
+                    .map(d => d.filter(v => v !== null).length);
+            }"""
+        )
+        assert measured == commanded == 96  # the demo's day, each slot measured and commanded
+        page.screenshot(path=str(tmp_path / "demo-house.png"), full_page=True)
+        page.goto(f"{service.url}/docs")
+        page.wait_for_selector(".swagger-ui .btn.authorize")
+        metrics = page.goto(f"{service.url}/metrics")
+        assert metrics.status == 200 and "heatmpc_bus_connected" in page.content()
+    finally:
+        page.close()
+        service.stop()
+    assert problems == []
