@@ -159,6 +159,12 @@ def static(name: str) -> Response:
     return FileResponse(str(folder / name), headers=cache)
 
 
+@router.get("/favicon.ico")
+def favicon() -> Response:
+    """What a browser asks for on any page, /metrics' text included."""
+    return static("favicon.png")
+
+
 @router.get("/docs", response_class=HTMLResponse)
 def swagger(request: Request) -> HTMLResponse:
     return get_swagger_ui_html(
