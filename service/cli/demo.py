@@ -55,11 +55,12 @@ def run(args: argparse.Namespace) -> int:
     if not 1 <= args.days <= 61:
         raise CommandError(f"--days: between 1 and 61, got {args.days}")
     workdir = args.workdir or Path(tempfile.mkdtemp(prefix="heatmpc-demo-"))
+    start = args.start or START
     kpis = run_demo(
         args.days,
         workdir,
         args.epw,
-        start=args.start or START,
+        start=start,
         router=args.router,
         progress=not args.json,
     )
@@ -79,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
         ("figure", kpis["figure"]),
     ]
     width = max(len(name) for name, _ in rows)
-    print(f"heatmpc demo: {kpis['days']} simulated days from {kpis['start']}")
+    print(f"heatmpc demo: {kpis['days']} simulated days from {start.isoformat()}")
     for name, value in rows:
         print(f"  {name:<{width}}  {value}")
     return EXIT_OK
