@@ -64,11 +64,23 @@ def sign_in(page, url):
 
 def test_the_fleet_and_a_house_with_its_charts(page, served, tmp_path):
     service, client, rows = served
+    if client.get("/api/v1/houses/a2").status_code == 404:  # a second house, never stepped
+        assert client.post("/api/v1/houses", json={"id": "a2"}).status_code == 201
     sign_in(page, service.url)
-    cells = page.locator("#fleet tbody tr").first.locator("td").all_inner_texts()
+    row = page.locator(f"#fleet tbody tr:has(a[href='/ui/houses/{HOUSE}'])")
+    cells = row.locator("td").all_inner_texts()
     assert cells[0] == HOUSE and cells[1] == "mpc"
     assert cells[3] in ("optimal", "inaccurate")
     page.screenshot(path=str(tmp_path / "fleet.png"), full_page=True)
+    houses = (
+        "() => [...document.querySelectorAll('#fleet tbody tr')].map(r => r.cells[0].innerText)"
+    )
+    for order in (["a2", HOUSE], [HOUSE, "a2"]):  # a click sorts, a second reverses
+        page.click("#fleet th:has-text('house')")
+        assert page.evaluate(houses) == order
+    page.click("#fleet th:has-text('last step')")
+    assert page.evaluate(houses) == ["a2", HOUSE]  # never stepped first
+    assert page.locator("meta[http-equiv=refresh]").get_attribute("content") == "60"
 
     page.click(f"a[href='/ui/houses/{HOUSE}']")
     page.wait_for_function("window.heatmpcCharts !== undefined")
