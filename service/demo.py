@@ -253,6 +253,8 @@ def run_demo(
         if router:
             chain.start_router()
         client = chain.start_service()
+        if progress and sys.stderr.isatty():
+            print("the house: a week of history and a first model ...", file=sys.stderr)
         prepare_house(client, HOUSE, epw, start)
         chain.start_gateway(HOUSE, "--idle-exit-s", "120")
         chain.start_house(HOUSE, epw, start, days, "--stats", str(workdir / "house_stats.json"))
