@@ -17,6 +17,7 @@ import asyncio
 import json
 import logging
 import threading
+import time
 from collections import Counter
 from pathlib import Path
 from typing import Any
@@ -29,6 +30,7 @@ from service.control.ingest import store_forecast, store_samples
 from service.control.service import ControlService, StepResult
 from service.control.status import house_status
 from service.io.timeseries import format_time
+from service.observability.metrics import record_drop, record_samples
 from service.schemas import ForecastMessage, MeasurementMessage
 from service.settings import Settings
 from service.store.models import House
@@ -102,6 +104,30 @@ def make_config(
 
 RETRY_FIRST_S = 0.5  # the back-off of a session that could not open
 RETRY_MAX_S = 15.0
+
+
+def open_retrying(config: zenoh.Config, what: str) -> zenoh.Session:
+    """A session, once its endpoints answer: retried with the service's back-off meanwhile.
+
+    For the processes that can do nothing without the bus (the gateway):
+    a router that starts later, or restarts, is waited for, with a warning
+    at the first attempt and then at the longest back-off.
+    """
+    delay = RETRY_FIRST_S
+    attempts = 0
+    while True:
+        try:
+            session = zenoh.open(config)
+        except zenoh.ZError as err:
+            attempts += 1
+            level = logging.WARNING if attempts == 1 or delay >= RETRY_MAX_S else logging.DEBUG
+            log.log(level, "%s: Zenoh not reachable (%s); next attempt in %.1f s", what, err, delay)
+            time.sleep(delay)
+            delay = min(2 * delay, RETRY_MAX_S)
+            continue
+        if attempts:
+            log.info("%s: Zenoh session open after %d attempt(s)", what, attempts + 1)
+        return session
 
 
 class ZenohBus:
@@ -210,6 +236,7 @@ class ZenohBus:
 
     def _drop(self, kind: str, key: str, why: str) -> None:
         self.dropped[kind] += 1
+        record_drop(kind)
         if self.dropped[kind] == 1:
             log.warning("dropped a %s payload on %s: %s (counted from now on)", kind, key, why)
 
@@ -288,6 +315,7 @@ class ZenohBus:
                     with db.begin_nested():  # one bad message does not take the others down
                         if isinstance(message, MeasurementMessage):
                             last = store_samples(db, house_id, message.samples)[1]
+                            record_samples("zenoh", len(message.samples))
                             newest[house_id] = max(last, newest.get(house_id, last))
                         else:
                             store_forecast(db, house_id, message.forecast)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import os
 import tempfile
 from collections.abc import Callable
@@ -16,6 +17,26 @@ WEATHER = (
     "weather file (EPW), or 'generated' for a synthetic Oslo-like year; "
     "default: the Oslo Blindern typical year (TMYx) shipped with heatmpc"
 )
+
+
+class ShownDefaults(argparse.HelpFormatter):
+    """Help that ends with the default, where there is one worth showing and none is told."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        text = action.help or ""
+        if action.default in (None, False, argparse.SUPPRESS) or "default" in text:
+            return text
+        return f"{text} (default: %(default)s)"
+
+
+def add_log_format(parser: Any) -> None:
+    """``--log-format text|json``: lines for people, or one JSON object a line for collectors."""
+    parser.add_argument(
+        "--log-format",
+        choices=("text", "json"),
+        default="text",
+        help="text for people, json (one object a line) for log collectors",
+    )
 
 
 class CommandError(Exception):
@@ -38,6 +59,7 @@ def write_atomically(path: str | Path, write: Callable[[Path], object]) -> None:
     os.close(handle)
     try:
         write(Path(temporary))
+        os.chmod(temporary, _mode_for(target))
         os.replace(temporary, target)
     except BaseException:
         Path(temporary).unlink(missing_ok=True)
@@ -57,3 +79,13 @@ def weather(choice: str | None, folder: Path) -> Path:
         return weather_file(choice, folder)
     except WeatherFileError as err:
         raise CommandError(f"--epw: {err}") from err
+
+
+def _mode_for(target: Path) -> int:
+    """The file's mode as a plain ``open`` would give it (not mkstemp's 0600): the mode of the
+    file it replaces, else 0666 less the umask."""
+    if target.exists():
+        return target.stat().st_mode & 0o777
+    umask = os.umask(0)
+    os.umask(umask)
+    return 0o666 & ~umask

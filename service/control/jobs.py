@@ -26,7 +26,7 @@ import os
 import socket
 import uuid
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from typing import Any
@@ -38,6 +38,8 @@ from service.control.data import series_from_rows
 from service.core.adaptation import AdaptationSettings, Strategy, reidentify
 from service.core.series import Series
 from service.io.params_json import params_from_dict, params_to_dict
+from service.observability.logs import log_job
+from service.observability.metrics import JobOutcome, record_job, record_version
 from service.store import repo
 from service.store.models import House, Job, ParameterSet
 
@@ -102,6 +104,7 @@ class JobRunner:
         self.replica = replica_id()
         self.finished = 0
         self.failures = 0
+        self._fits: set[Future[dict[str, Any]]] = set()  # the fits running in the pool
 
     def _new_pool(self) -> ProcessPoolExecutor:
         return ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"))
@@ -153,8 +156,10 @@ class JobRunner:
         pool = self.pool
         renewal = asyncio.create_task(self._keep_lease(claim))
         try:
-            loop = asyncio.get_running_loop()
-            result = await loop.run_in_executor(pool, run_reidentification, payload)
+            fit = pool.submit(run_reidentification, payload)
+            self._fits.add(fit)
+            fit.add_done_callback(self._fits.discard)
+            result = await asyncio.wrap_future(fit)
         except BrokenProcessPool as err:  # a worker died: a new pool for the next jobs
             if self.pool is pool:  # once, whichever of the jobs in it noticed first
                 pool.shutdown(wait=False, cancel_futures=True)
@@ -169,8 +174,10 @@ class JobRunner:
             renewal.cancel()
         lock = self.house_lock(payload["house"]) if self.house_lock else contextlib.nullcontext()
         async with lock:
-            if await asyncio.to_thread(self._finish, claim, result, payload["parent"]):
-                self.finished += 1
+            outcome = await asyncio.to_thread(self._finish, claim, result, payload["parent"])
+        if outcome is not None:
+            self.finished += 1
+            _report(payload["house"], claim.job_id, *outcome)
 
     async def _keep_lease(self, claim: Claim) -> None:
         """While the job runs: renew its lease every third of it (a lost lease is logged once)."""
@@ -227,13 +234,16 @@ class JobRunner:
                 },
             }
 
-    def _finish(self, claim: Claim, result: dict[str, Any], parent: int) -> bool:
-        """Record the result if the claim still holds; False (and nothing written) if not."""
+    def _finish(
+        self, claim: Claim, result: dict[str, Any], parent: int
+    ) -> tuple[JobOutcome, str] | None:
+        """Record the result if the claim still holds: the outcome and why; ``None`` (and
+        nothing written) if not."""
         with self.sessions.begin() as db:
             job = repo.owned_job(db, claim.job_id, self.replica, claim.attempt)
             if job is None:
                 log.warning("job %s: claimed anew since; this result is dropped", claim.job_id)
-                return False
+                return None
             house = db.get(House, job.house_id, with_for_update=True)
             assert house is not None
             job.finished_s = repo.now_s()
@@ -242,7 +252,7 @@ class JobRunner:
             if result["params"] is None:
                 job.status = "done"
                 job.error = result["reason"]
-                return True
+                return "no_candidate", job.error
             version = repo.next_version(db, house.id)
             accepted = bool(result["accepted"])
             reason = result["reason"]
@@ -271,7 +281,7 @@ class JobRunner:
                 house.active_version = version
             job.status = "done"
             job.result_version = version
-            return True
+            return ("accepted" if accepted else "rejected"), reason
 
     def _fail(self, claim: Claim, error: str) -> None:
         with self.sessions.begin() as db:
@@ -281,10 +291,22 @@ class JobRunner:
             job.status = "failed"
             job.error = error
             job.finished_s = repo.now_s()
-            house = db.get(House, job.house_id)
+            house_id = job.house_id
+            house = db.get(House, house_id)
             if house is not None:
                 last = repo.last_step(db, house.id)
                 house.window_start_s = last.slot_s if last else 0
+        _report(house_id, claim.job_id, "failed", error)
 
     def close(self) -> None:
-        self.pool.shutdown(wait=False, cancel_futures=True)
+        """Stop the pool. Idle, its workers are waited for, so that they release their
+        semaphores; a fit still running is not (its job is queued again)."""
+        self.pool.shutdown(wait=not self._fits, cancel_futures=True)
+
+
+def _report(house_id: str, job_id: int, outcome: JobOutcome, reason: str) -> None:
+    """Once the job's end is committed: its metrics and its log line."""
+    record_job(outcome)
+    if outcome in ("accepted", "rejected"):
+        record_version(outcome == "accepted")
+    log_job(house_id, job_id, outcome, reason)

@@ -66,6 +66,8 @@ from service.core.step import (
     initial_state,
 )
 from service.io.params_json import params_from_dict
+from service.observability.logs import log_step
+from service.observability.metrics import record_step
 from service.schemas import CommandMessage, from_s
 from service.settings import Settings
 from service.store import repo
@@ -173,6 +175,9 @@ class ControlService:
         if result is None:
             return None
         decision = result.decision
+        solve_time_s = None if decision.plan is None else decision.plan.solve_time_s
+        record_step(house_id, decision.status, decision.flags, solve_time_s, decision.error_s)
+        log_step(house_id, at, decision.status, decision.command_w, decision.error_s, solve_time_s)
         if decision.status in (OPTIMAL, INACCURATE, MANUAL):
             self.incidents.cleared(f"mpc:{house_id}", at)
         else:
