@@ -8,6 +8,7 @@ import pytest
 
 from service.emulator.epw import bundled_epw
 
+REPO = Path(__file__).resolve().parents[1]
 OSLO_EPW = bundled_epw()
 
 
