@@ -26,11 +26,13 @@ from typing import Any
 import httpx
 import numpy as np
 
+from service.bus.signing import house_key
 from service.core.comfort import ComfortSchedule
 from service.core.identify import identify
 from service.core.mpc import discomfort_kh
 from service.emulator.epw import generated_oslo_epw
 from service.emulator.plant import EnergyPlusPlant, emulate, prbs_controller
+from service.gateway import KEY_ENV
 from service.io.params_json import params_to_dict
 from service.io.timeseries import parse_time
 from service.schemas import from_s, sample_rows
@@ -103,13 +105,15 @@ class Chain(Processes):
 
     With ``router``, a Zenoh router and every other process its client (the
     compose topology); without, the service listens and the others are its
-    peers. SQLite in ``workdir``, an API token of its own.
+    peers. SQLite in ``workdir``, an API token and a command secret of its
+    own; each gateway holds its house's command key.
     """
 
     def __init__(self, workdir: Path, *, router: bool = False):
         super().__init__(workdir)
         self.router = router
         self.token = secrets.token_hex(16)
+        self.secret = secrets.token_hex(32)
         self.port = free_port()
         self.endpoint = f"tcp/127.0.0.1:{free_port()}"
         self.zenoh = ["--zenoh-mode", "client" if router else "peer", "--connect", self.endpoint]
@@ -155,7 +159,7 @@ class Chain(Processes):
                 *zenoh,
                 *options,
             ],
-            env={"HEATMPC_API_TOKEN": self.token},
+            env={"HEATMPC_API_TOKEN": self.token, "HEATMPC_COMMAND_SECRET": self.secret},
         )
         client = httpx.Client(
             base_url=f"http://127.0.0.1:{self.port}",
@@ -166,7 +170,8 @@ class Chain(Processes):
         return client
 
     def start_gateway(self, house: str, *options: str, name: str = "gateway") -> None:
-        self.start(name, ["gateway", "--house", house, *self.zenoh, *options])
+        key = house_key(self.secret.encode(), house).hex()
+        self.start(name, ["gateway", "--house", house, *self.zenoh, *options], {KEY_ENV: key})
 
     def start_house(
         self, house: str, epw: Path, start: date, days: int, *options: str, name: str = "house"
@@ -206,7 +211,7 @@ def prepare_house(client: httpx.Client, house: str, epw: Path, start: date) -> N
     finally:
         plant.close()
     model = identify(history, seed=0)
-    new = {"id": house, "strategy": "full", "error_mode": "open_loop"}
+    new = {"id": house, "mode": "mpc", "strategy": "full", "error_mode": "open_loop"}
     client.post("/api/v1/houses", json=new).raise_for_status()
     first_model = {**params_to_dict(model.params), "fit": model.fit.as_dict()}
     client.post(f"/api/v1/houses/{house}/parameter-sets", json=first_model).raise_for_status()

@@ -11,6 +11,14 @@ power for that one slot; after two slots without a valid command it falls
 back to a local on-off thermostat at the comfort band's lower limit (+1 K),
 says so in its heartbeat and log, and resumes as soon as commands return.
 
+Refusals. The gateway is the last line before the radiators: it applies
+only commands signed with its house's key (:mod:`service.bus.signing`), of
+its own house, with a finite power within 0…``q_max_w`` (its own maximum)
+or a manual setpoint within 5–28 °C. Anything else is refused, never
+clamped: it is counted by reason, logged once per reason, reported on the
+heartbeat, and the slot goes as one without a command (hold, then the
+local thermostat).
+
 A driver is anything with ``apply(slot_s, q_heat_w, source)``. The one here
 publishes the power on ``{prefix}/{house}/actuator``, where the simulated
 house takes it; a real driver would set the radiators' part-load ratio
@@ -21,17 +29,31 @@ from __future__ import annotations
 
 import json
 import logging
+import math
+import os
 import queue
+import threading
 import time
-from dataclasses import dataclass
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
 import zenoh
+from pydantic import ValidationError
 
+from service.bus.signing import SignatureError, canonical, parse_key, verify
 from service.core.comfort import ComfortSchedule
 from service.core.local_control import OnOffThermostat
-from service.schemas import CommandMessage, MeasurementMessage, from_s, to_s
+from service.schemas import (
+    SETPOINT_MAX_C,
+    SETPOINT_MIN_C,
+    CommandMessage,
+    MeasurementMessage,
+    from_s,
+    to_s,
+)
 
 log = logging.getLogger(__name__)
 
@@ -60,6 +82,74 @@ class GatewayState:
     heating: bool = False
     applied: int = 0
     fallback_slots: int = 0
+    refused: Counter[str] = field(default_factory=Counter)
+    last_refusal: str | None = None
+
+
+KEY_ENV = "HEATMPC_GATEWAY_KEY"
+
+
+class RefusedCommandError(ValueError):
+    """A command the gateway does not apply; the message says why."""
+
+    def __init__(self, reason: str, detail: str = ""):
+        super().__init__(f"{reason}: {detail}" if detail else reason)
+        self.reason = reason
+
+
+def check_command(payload: bytes, house: str, key: bytes, q_max_w: float) -> CommandMessage:
+    """The command in ``payload`` if the gateway of ``house`` may apply it; else refused.
+
+    Signed with ``key``, of ``house``, an ``mpc`` power finite within
+    ``[0, q_max_w]`` W or a ``manual`` setpoint finite within 5–28 °C.
+    """
+    try:
+        document = json.loads(payload)
+    except (ValueError, RecursionError) as err:
+        raise RefusedCommandError("malformed", str(err)) from None
+    if not isinstance(document, dict):
+        raise RefusedCommandError("malformed", "not a JSON object")
+    try:
+        canonical(document)
+    except SignatureError as err:  # NaN or ±∞ somewhere: never signed by the service
+        raise RefusedCommandError("non-finite number", str(err)) from None
+    try:
+        verify(document, key)
+    except SignatureError as err:
+        reason = "unsigned" if str(err) == "unsigned" else "wrong signature"
+        raise RefusedCommandError(reason, str(err)) from None
+    try:
+        command = CommandMessage.model_validate(document)
+    except ValidationError as err:
+        raise RefusedCommandError("malformed", str(err.errors()[0]["msg"])) from None
+    if command.house != house:
+        raise RefusedCommandError("another house", repr(command.house))
+    if command.mode == "mpc":
+        power = command.q_heat_w
+        if power is None or not math.isfinite(power) or not 0.0 <= power <= q_max_w:
+            raise RefusedCommandError("power out of range", f"{power} W, not within 0…{q_max_w} W")
+    elif command.mode == "manual":
+        setpoint = command.setpoint_c
+        if setpoint is None or not SETPOINT_MIN_C <= setpoint <= SETPOINT_MAX_C:
+            raise RefusedCommandError(
+                "setpoint out of range",
+                f"{setpoint} °C, not within {SETPOINT_MIN_C}…{SETPOINT_MAX_C} °C",
+            )
+    else:
+        raise RefusedCommandError("not a command", f"mode {command.mode}")
+    return command
+
+
+def load_key(key_file: Path | None) -> bytes:
+    """The house's command key: from ``key_file``, else ``HEATMPC_GATEWAY_KEY`` (hex)."""
+    if key_file is not None:
+        return parse_key(key_file.read_text(encoding="utf-8"))
+    if KEY_ENV in os.environ:
+        return parse_key(os.environ[KEY_ENV])
+    raise ValueError(
+        f"the gateway needs its house's command key: --key-file FILE or {KEY_ENV}, "
+        "as printed by `heatmpc gateway-key --house ID` where the service's secret is set"
+    )
 
 
 class Gateway:
@@ -69,6 +159,7 @@ class Gateway:
         house: str,
         driver: RadiatorDriver,
         *,
+        key: bytes,
         prefix: str = "heatmpc",
         q_max_w: float = 3220.0,
         wait_s: float = 5.0,
@@ -77,6 +168,7 @@ class Gateway:
         self.session = session
         self.house = house
         self.driver = driver
+        self.key = key
         self.prefix = prefix
         self.q_max_w = q_max_w
         self.wait_s = wait_s
@@ -84,6 +176,7 @@ class Gateway:
         self.schedule = ComfortSchedule()
         self.thermostat = OnOffThermostat()
         self.state = GatewayState()
+        self._refusals = threading.Lock()  # counted on Zenoh's threads, read on the gateway's
         self.commands: queue.Queue[CommandMessage] = queue.Queue()
         self.slots: queue.Queue[tuple[int, float | None]] = queue.Queue()
         self._early: dict[int, CommandMessage] = {}
@@ -96,17 +189,22 @@ class Gateway:
         ]
         self.heartbeat = session.declare_publisher(f"{base}/gateway")
 
-    # Zenoh threads: decode and hand on.
+    # Zenoh threads: check and hand on.
     def _on_command(self, sample: zenoh.Sample) -> None:
         try:
-            command = CommandMessage.model_validate_json(sample.payload.to_bytes())
-        except ValueError:
-            log.warning("dropped a malformed command on %s", sample.key_expr)
-            return
-        if command.house != self.house:
-            log.warning("dropped a command for house %r on %s", command.house, sample.key_expr)
+            command = check_command(sample.payload.to_bytes(), self.house, self.key, self.q_max_w)
+        except RefusedCommandError as refused:
+            self._refuse(refused)
             return
         self.commands.put(command)
+
+    def _refuse(self, refused: RefusedCommandError) -> None:
+        with self._refusals:
+            self.state.refused[refused.reason] += 1
+            self.state.last_refusal = str(refused)
+            first = self.state.refused[refused.reason] == 1
+        if first:
+            log.warning("refused a command (%s); counted from now on", refused)
 
     def _on_measurement(self, sample: zenoh.Sample) -> None:
         try:
@@ -194,6 +292,8 @@ class Gateway:
                 state.fallback_slots += 1
         self.driver.apply(slot_s, power, source)
         state.applied += source == "command"
+        with self._refusals:
+            refused, last_refusal = dict(state.refused), state.last_refusal
         self.heartbeat.put(
             json.dumps(
                 {
@@ -203,6 +303,8 @@ class Gateway:
                     "source": source,
                     "fail_safe": source == "fallback",
                     "commands_applied": state.applied,
+                    "commands_refused": refused,
+                    "last_refusal": last_refusal,
                 }
             )
         )
@@ -232,18 +334,21 @@ class Gateway:
 
 
 def run_gateway(args: Any) -> int:
-    from service.bus.zenoh_bus import make_config
+    from service.bus.zenoh_bus import listening, make_config
 
+    key = load_key(args.key_file)
     config = make_config(args.zenoh_mode, connect=args.zenoh_connect, file=args.zenoh_config)
     with zenoh.open(config) as session:
         gateway = Gateway(
             session,
             args.house,
             ZenohActuator(session, f"{args.prefix}/{args.house}/actuator"),
+            key=key,
             prefix=args.prefix,
+            q_max_w=args.q_max_w,
             wait_s=args.wait_s,
         )
-        log.info("gateway of %s up", args.house)
+        log.info("gateway of %s up; Zenoh listening on %s", args.house, listening(config))
         gateway.run(stop_after_idle_s=args.idle_exit_s)
         log.info(
             "gateway of %s stops: %d commands applied, %d fail-safe slots",

@@ -8,11 +8,12 @@ offset (converted to UTC), on the 15-min grid for samples.
 
 from __future__ import annotations
 
+import functools
 import math
 import re
 from datetime import UTC, datetime
 from typing import Annotated, Any, Literal
-from zoneinfo import ZoneInfo, ZoneInfoNotFoundError
+from zoneinfo import available_timezones
 
 from fastapi import Query
 from pydantic import (
@@ -27,6 +28,10 @@ from pydantic import (
 
 SCHEMA_VERSION = 1
 SLOT_S = 900
+MAX_BATCH = 20_000
+"""Samples in one REST batch or Zenoh message at most (``max_batch``), by default."""
+SETPOINT_MIN_C, SETPOINT_MAX_C = 5.0, 28.0
+"""A manual setpoint the gateway applies: frost protection to a warm room, nothing hotter."""
 
 HouseId = Annotated[str, Field(pattern=r"^[a-z0-9][a-z0-9_-]{0,63}$", examples=["house-1"])]
 Strategy = Literal["lti", "partial", "full"]
@@ -103,6 +108,11 @@ class SampleIn(Strict):
     q_int_w: Annotated[float | None, Field(ge=0.0, le=50_000.0)] = None
 
 
+def batch_too_long(count: int, limit: int) -> str | None:
+    """Why a batch of ``count`` samples is refused under ``limit``, if it is: REST and Zenoh."""
+    return f"samples: at most {limit} per batch, got {count}" if count > limit else None
+
+
 class SampleBatch(Strict):
     samples: list[SampleIn] = Field(min_length=1)
 
@@ -147,36 +157,33 @@ class ForecastIn(Strict):
         return points
 
 
-class MeasurementMessage(Strict):
-    """Zenoh ``{prefix}/{house}/measurements``: one or more samples of one house."""
+class MeasurementMessage(SampleBatch):
+    """Zenoh ``{prefix}/{house}/measurements``: a batch of one house, by the rules of REST."""
 
     schema_version: Literal[1] = 1
     house: HouseId
-    samples: list[SampleIn] = Field(min_length=1)
-
-    @field_validator("samples")
-    @classmethod
-    def _unique_times(cls, samples: list[SampleIn]) -> list[SampleIn]:
-        return SampleBatch._unique_times(samples)
 
 
-class ForecastMessage(Strict):
-    """Zenoh ``{prefix}/{house}/forecast``."""
+class ForecastMessage(ForecastIn):
+    """Zenoh ``{prefix}/{house}/forecast``: a forecast by the rules of REST."""
 
     schema_version: Literal[1] = 1
     house: HouseId
-    forecast: list[ForecastPointIn] = Field(min_length=1)
+
+
+@functools.cache
+def _zones() -> frozenset[str]:
+    return frozenset(available_timezones())
 
 
 def _time_zone(value: str) -> str:
-    try:
-        ZoneInfo(value)
-    except (ZoneInfoNotFoundError, ValueError):
-        raise ValueError(f"{value!r} is not an IANA time zone such as Europe/Oslo") from None
+    """A zone of the tz database by name: not a folder of it (``Europe``), nor a path."""
+    if value not in _zones():
+        raise ValueError("not an IANA time zone such as Europe/Oslo")
     return value
 
 
-TimeZone = Annotated[str, AfterValidator(_time_zone)]
+TimeZone = Annotated[str, Field(max_length=64), AfterValidator(_time_zone)]
 
 
 class HouseSettings(Strict):
@@ -187,8 +194,11 @@ class HouseSettings(Strict):
     longitude_deg: Annotated[float, Field(ge=-180, le=180)] = 10.72
     floor_area_m2: Annotated[float, Field(ge=1, le=10_000)] = 160.0
     q_max_w: Annotated[float, Field(ge=1, le=100_000)] = 3220.0
-    mode: Mode = "mpc"
-    manual_setpoint_c: Annotated[float, Field(ge=5, le=30)] = 21.0
+    mode: Mode = Field(
+        "shadow",
+        description="not given: shadow until the house's first own accepted identification",
+    )
+    manual_setpoint_c: Annotated[float, Field(ge=SETPOINT_MIN_C, le=SETPOINT_MAX_C)] = 21.0
     strategy: Strategy = "lti"
     error_mode: ErrorMode = "one_step"
     error_window: Annotated[int, Field(ge=1, le=96)] = 12
@@ -206,7 +216,7 @@ class HouseUpdate(Strict):
     floor_area_m2: Annotated[float | None, Field(ge=1, le=10_000)] = None
     q_max_w: Annotated[float | None, Field(ge=1, le=100_000)] = None
     mode: Mode | None = None
-    manual_setpoint_c: Annotated[float | None, Field(ge=5, le=30)] = None
+    manual_setpoint_c: Annotated[float | None, Field(ge=SETPOINT_MIN_C, le=SETPOINT_MAX_C)] = None
     strategy: Strategy | None = None
     error_mode: ErrorMode | None = None
     error_window: Annotated[int | None, Field(ge=1, le=96)] = None
@@ -217,14 +227,29 @@ class HouseOut(HouseCreate):
     model_config = ConfigDict(strict=False)  # built by the service from its own rows
 
     active_version: int | None
+    shadow_until_identified: bool = Field(
+        False, description="in shadow until its first own accepted identification"
+    )
+
+
+ClockTime = Annotated[str, Field(pattern=r"^[0-9]{2}:[0-9]{2}$")]
 
 
 class PeriodIn(Strict):
-    start: str = Field(examples=["23:00"])
-    end: str = Field(examples=["07:00"])
+    start: ClockTime = Field(examples=["23:00"])
+    end: ClockTime = Field(examples=["07:00"])
     low_c: Finite
     high_c: Finite
-    days: list[Annotated[int, Field(ge=0, le=6)]] = Field(default=[0, 1, 2, 3, 4, 5, 6])
+    days: list[Annotated[int, Field(ge=0, le=6)]] = Field(
+        default=[0, 1, 2, 3, 4, 5, 6], min_length=1, max_length=7
+    )
+
+    @field_validator("days")
+    @classmethod
+    def _distinct(cls, days: list[int]) -> list[int]:
+        if len(set(days)) != len(days):
+            raise ValueError("days must be distinct")
+        return days
 
 
 class ComfortIn(Strict):
@@ -249,7 +274,11 @@ class OverrideOut(OverrideIn):
 
 
 class ParameterSetIn(Strict):
-    """A parameter set in the JSON of DESIGN.md; ``K`` may be left out."""
+    """A parameter set in the JSON of DESIGN.md; ``K`` may be left out.
+
+    Other fields are metadata (``fit``, ``training``, notes), kept as they
+    are within bounds of depth and size (:mod:`service.control.houses`).
+    """
 
     model_config = ConfigDict(extra="allow", allow_inf_nan=False)
 
@@ -343,6 +372,9 @@ class CommandMessage(BaseModel):
     setpoint_c: float | None
     status: str
     parameter_version: int
+    signature: str | None = Field(
+        None, description="HMAC-SHA256 of the rest of the message with the house's command key"
+    )
 
 
 class StatusOut(BaseModel):
@@ -356,16 +388,25 @@ class StatusOut(BaseModel):
     error_s: float | None
     job: str | None
     alarms: list[str]
+    mode_reason: str | None = Field(None, description="why the house is in its mode, if chosen")
+    dropped: dict[str, int] = Field(
+        default_factory=dict, description="the house's bus payloads dropped, by reason"
+    )
 
 
 class HealthOut(BaseModel):
+    """Anonymous callers, with a read token set, get the status alone."""
+
     status: Literal["ok", "degraded"]
-    database: bool
-    zenoh: bool | None
-    clock: str
-    houses: int
-    jobs_queued: int
-    alarms: list[str]
+    database: bool | None = None
+    zenoh: bool | None = None
+    clock: str | None = None
+    houses: int | None = None
+    jobs_queued: int | None = None
+    alarms: list[str] | None = None
+    dropped: dict[str, int] | None = Field(
+        None, description="bus payloads dropped since start, by reason"
+    )
 
 
 class ErrorOut(BaseModel):

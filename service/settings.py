@@ -15,6 +15,8 @@ from typing import Any, Literal
 from pydantic import Field, SecretStr, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from service.schemas import MAX_BATCH
+
 
 class Settings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="HEATMPC_", extra="forbid")
@@ -40,8 +42,16 @@ class Settings(BaseSettings):
     zenoh_config_file: Path | None = Field(
         None, description="Zenoh's own configuration (JSON5): credentials, TLS; the base"
     )
+    zenoh_user: str | None = Field(None, description="the service's Zenoh login at the router")
+    zenoh_password: SecretStr | None = Field(None, description="its password")
+    command_secret: SecretStr | None = Field(
+        None,
+        min_length=32,
+        description="signs every command; a gateway holds its house's key derived from it "
+        "(heatmpc gateway-key). Unset: a key of this run only, which no gateway holds",
+    )
     job_workers: int = Field(1, ge=1, le=32)
-    max_batch: int = Field(20000, ge=1, description="samples per REST batch")
+    max_batch: int = Field(MAX_BATCH, ge=1, description="samples per REST batch or Zenoh message")
     mpc_time_limit_s: float = Field(
         2.0, gt=0.0, le=60.0, description="past it the solve stops and the safe command goes out"
     )
@@ -70,6 +80,8 @@ class Settings(BaseSettings):
     def _tokens(self) -> Settings:
         if self.read_token is not None and self.api_token is None:
             raise ValueError("read_token needs an api_token: else anyone could write")
+        if (self.zenoh_user is None) != (self.zenoh_password is None):
+            raise ValueError("zenoh_user and zenoh_password go together")
         return self
 
     @field_validator("db_url")

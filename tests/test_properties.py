@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 from service.api.app import create_app
 from service.bus.zenoh_bus import decode_payload
 from service.io.timeseries import SeriesFormatError, parse_time, read_series_csv
-from service.schemas import ForecastMessage, MeasurementMessage, from_s
+from service.schemas import MAX_BATCH, ForecastMessage, MeasurementMessage, from_s
 from service.settings import Settings
 
 START = 1763856000
@@ -133,7 +133,7 @@ def payloads():
 @settings(max_examples=400, deadline=None)
 @given(kind=st.sampled_from(["measurements", "forecast"]), payload=payloads())
 def test_a_zenoh_payload_decodes_or_is_dropped_with_a_reason_never_an_exception(kind, payload):
-    message, why = decode_payload(kind, f"heatmpc/h1/{kind}", payload)
+    message, why = decode_payload(kind, f"heatmpc/h1/{kind}", payload, MAX_BATCH)
     assert (message is None) != (why is None)
     if message is not None:
         assert message.house == "h1"  # a payload for another house never passes

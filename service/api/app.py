@@ -6,12 +6,12 @@ import asyncio
 import contextlib
 import logging
 from collections.abc import AsyncIterator
-from typing import Any
+from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, FastAPI, Request
+from fastapi import APIRouter, FastAPI, Header, Request
 
 from service.api import errors
-from service.api.deps import Reader
+from service.api.deps import Reader, may_read
 from service.api.limits import BodyLimit
 from service.api.routes import data, houses, models
 from service.control.jobs import JobRunner
@@ -105,9 +105,15 @@ def create_app(settings: Settings, *, start_services: bool = True) -> FastAPI:
     api.include_router(models.router)
     app.include_router(api)
 
-    @app.get("/health", operation_id="health", tags=["health"])
-    def health(request: Request) -> HealthOut:
-        """Whether the database answers, the bus is open, and what needs attention."""
+    @app.get("/health", operation_id="health", tags=["health"], response_model_exclude_unset=True)
+    def health(
+        request: Request, authorization: Annotated[str | None, Header()] = None
+    ) -> HealthOut:
+        """Whether the database answers, the bus is open, and what needs attention.
+
+        With a read token set, a caller without a token learns the status
+        alone (liveness); a token holder gets the detail.
+        """
         sessions = request.app.state.sessions
         alarms: list[str] = []
         try:
@@ -133,14 +139,18 @@ def create_app(settings: Settings, *, start_services: bool = True) -> FastAPI:
         if zenoh is False:
             alarms.append("the Zenoh session is not open: connecting")
         healthy = database and not alarms and zenoh is not False
+        status: Literal["ok", "degraded"] = "ok" if healthy else "degraded"
+        if not may_read(settings, authorization):
+            return HealthOut(status=status)
         return HealthOut(
-            status="ok" if healthy else "degraded",
+            status=status,
             database=database,
             zenoh=zenoh,
             clock=settings.clock,
             houses=count,
             jobs_queued=queued,
             alarms=alarms,
+            dropped=dict(bus.dropped) if bus is not None else {},
         )
 
     return app

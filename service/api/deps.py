@@ -30,18 +30,40 @@ def get_settings(request: Request) -> Settings:
     return settings
 
 
-def _check_bearer(authorization: str | None, tokens: list[SecretStr]) -> None:
-    """401 without a bearer token, 403 unless it is one of ``tokens``.
+def _bearer(authorization: str | None) -> str | None:
+    """The credentials of a bearer ``Authorization`` header (the scheme in any case, RFC 9110)."""
+    scheme, _, credentials = (authorization or "").partition(" ")
+    if scheme.lower() != "bearer" or not credentials.strip(" "):
+        return None
+    return credentials.strip(" ")
 
-    Every token is compared, in constant time, whatever matched: the time
-    taken says nothing about which one, or how much of it, was right.
-    """
-    if authorization is None or not authorization.startswith("Bearer "):
+
+def _matches(given: str, tokens: list[SecretStr]) -> bool:
+    """Every token is compared, in constant time, whatever matched: the time
+    taken says nothing about which one, or how much of it, was right."""
+    matches = [hmac.compare_digest(given.encode(), t.get_secret_value().encode()) for t in tokens]
+    return any(matches)
+
+
+def _check_bearer(authorization: str | None, tokens: list[SecretStr]) -> None:
+    """401 without a bearer token, 403 unless it is one of ``tokens``."""
+    given = _bearer(authorization)
+    if given is None:
         raise HTTPException(401, "a bearer token is required", {"WWW-Authenticate": "Bearer"})
-    given = authorization.removeprefix("Bearer ").encode()
-    matches = [hmac.compare_digest(given, t.get_secret_value().encode()) for t in tokens]
-    if not any(matches):
+    if not _matches(given, tokens):
         raise HTTPException(403, "the token is not valid")
+
+
+def _read_tokens(settings: Settings) -> list[SecretStr]:
+    return [t for t in (settings.read_token, settings.api_token) if t is not None]
+
+
+def may_read(settings: Settings, authorization: str | None) -> bool:
+    """Whether the caller may read: anyone without a read token, else a token holder."""
+    if settings.read_token is None:
+        return True
+    given = _bearer(authorization)
+    return given is not None and _matches(given, _read_tokens(settings))
 
 
 def require_writer(request: Request, authorization: Annotated[str | None, Header()] = None) -> None:
@@ -55,10 +77,7 @@ def require_reader(request: Request, authorization: Annotated[str | None, Header
     """With a read token set, every call of the API needs it (or the write token)."""
     settings: Settings = request.app.state.settings
     if settings.read_token is not None:
-        tokens = [settings.read_token]
-        if settings.api_token is not None:
-            tokens.append(settings.api_token)
-        _check_bearer(authorization, tokens)
+        _check_bearer(authorization, _read_tokens(settings))
 
 
 StoreDep = Annotated[sessionmaker[Session], Depends(get_store)]

@@ -146,7 +146,7 @@ def bench_step_latency(runs: int) -> Iterator[Record]:
         zenoh_port = free_port()
         served = _Served(Path(folder), "sim", zenoh_port)
         try:
-            served.client.post("/api/v1/houses", json={"id": "h1"})
+            served.client.post("/api/v1/houses", json={"id": "h1", "mode": "mpc"})
             session = _zenoh_peer(zenoh_port)
             commands: queue.Queue[bytes] = queue.Queue()
             session.declare_subscriber(
@@ -198,7 +198,9 @@ def run_fleet(houses: int, slots: int) -> dict[str, Any]:
         try:
             ids = [f"house-{i:04d}" for i in range(houses)]
             for house in ids:
-                served.client.post("/api/v1/houses", json={"id": house}).raise_for_status()
+                served.client.post(
+                    "/api/v1/houses", json={"id": house, "mode": "mpc"}
+                ).raise_for_status()
             session = _zenoh_peer(zenoh_port)
             arrived: dict[str, float] = {}
             session.declare_subscriber(

@@ -7,8 +7,14 @@ queryable). Payloads are JSON of the models in :mod:`service.schemas`.
 
 Zenoh calls the callbacks on its own threads, where blocking work is
 forbidden: they only hand the sample (or the query) to the service's queue.
-A malformed payload, or one whose house does not match its key, is counted,
-logged once per kind, and dropped.
+Payloads are held to the rules of REST (the same models and the same batch
+limit); one that breaks them, or whose house does not match its key, is
+counted by reason and house (``/health``, status), logged once per reason,
+and dropped. Each command is signed with its house's key
+(:mod:`service.bus.signing`) as it is published.
+
+Safe by default: a session given no endpoint listens on loopback only (a
+client not at all), and the start-up log says where it listens.
 """
 
 from __future__ import annotations
@@ -16,6 +22,8 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
+import os
+import secrets
 import threading
 from collections import Counter
 from pathlib import Path
@@ -25,11 +33,12 @@ import zenoh
 from pydantic import ValidationError
 from sqlalchemy.orm import Session, sessionmaker
 
+from service.bus.signing import house_key, sign
 from service.control.ingest import store_forecast, store_samples
 from service.control.service import ControlService, StepResult
 from service.control.status import house_status
 from service.io.timeseries import format_time
-from service.schemas import ForecastMessage, MeasurementMessage
+from service.schemas import ForecastMessage, MeasurementMessage, batch_too_long
 from service.settings import Settings
 from service.store.models import House
 
@@ -45,13 +54,18 @@ def _kind(message: MeasurementMessage | ForecastMessage) -> str:
 ANOTHER_HOUSE = "the payload names another house than its key"
 
 
+TOO_LONG = "too many samples"
+
+
 def decode_payload(
-    kind: str, key: str, payload: bytes
+    kind: str, key: str, payload: bytes, max_batch: int
 ) -> tuple[MeasurementMessage | ForecastMessage | None, str | None]:
     """``(message, None)``, or ``(None, why)``: never an exception, whatever the bytes.
 
-    A payload whose house is not its key's (``heatmpc/{house}/...``) is
-    refused: one house's keys cannot carry another's data.
+    The rules are those of REST: the same models, the batch limit
+    ``max_batch``. A payload whose house is not its key's
+    (``heatmpc/{house}/...``) is refused: one house's keys cannot carry
+    another's data.
     """
     model = MeasurementMessage if kind == "measurements" else ForecastMessage
     try:
@@ -63,18 +77,37 @@ def decode_payload(
     parts = key.split("/")
     if len(parts) < 2 or message.house != parts[-2]:
         return None, ANOTHER_HOUSE
+    if isinstance(message, MeasurementMessage):
+        too_long = batch_too_long(len(message.samples), max_batch)
+        if too_long is not None:
+            return None, f"{TOO_LONG}: {too_long}"
     return message, None
 
 
 def zenoh_config(settings: Settings) -> zenoh.Config:
     """The service's Zenoh configuration, from its settings."""
+    login = None
+    if settings.zenoh_user is not None and settings.zenoh_password is not None:
+        login = (settings.zenoh_user, settings.zenoh_password.get_secret_value())
     return make_config(
         settings.zenoh_mode,
         listen=settings.zenoh_listen,
         connect=settings.zenoh_connect,
         multicast=settings.zenoh_multicast_scouting,
         file=settings.zenoh_config_file,
+        login=login,
     )
+
+
+LOOPBACK = ["tcp/127.0.0.1:0"]
+"""Where a peer or router listens when nobody named an endpoint: this machine only."""
+USER_ENV, PASSWORD_ENV = "HEATMPC_ZENOH_USER", "HEATMPC_ZENOH_PASSWORD"
+
+
+def env_login() -> tuple[str, str] | None:
+    """The Zenoh login of every heatmpc process, from the environment, if both are set."""
+    user, password = os.environ.get(USER_ENV), os.environ.get(PASSWORD_ENV)
+    return (user, password) if user and password else None
 
 
 def make_config(
@@ -84,20 +117,43 @@ def make_config(
     connect: list[str] | None = None,
     multicast: bool = False,
     file: Path | None = None,
+    login: tuple[str, str] | None = None,
 ) -> zenoh.Config:
     """The one place a Zenoh configuration is built (service, gateway, house, router).
 
     ``file`` (JSON5, Zenoh's own format) is the base: credentials, access
-    control, TLS. The mode, scouting and any endpoints given override it.
+    control, TLS. The mode, scouting, any endpoints given and the login
+    (given, else ``HEATMPC_ZENOH_USER``/``HEATMPC_ZENOH_PASSWORD``) override
+    it. A peer or router with no endpoint to listen on, here or in the file,
+    listens on loopback only (Zenoh's own default is every interface).
     """
     config = zenoh.Config.from_file(str(file)) if file is not None else zenoh.Config()
     config.insert_json5("mode", json.dumps(mode))
     config.insert_json5("scouting/multicast/enabled", json.dumps(multicast))
     if listen:
         config.insert_json5("listen/endpoints", json.dumps(listen))
+    elif mode != "client" and config.get_json("listen/endpoints") == _ZENOH_DEFAULT_LISTEN:
+        config.insert_json5("listen/endpoints", json.dumps(LOOPBACK))
     if connect:
         config.insert_json5("connect/endpoints", json.dumps(connect))
+    login = login or env_login()
+    if login is not None:
+        config.insert_json5("transport/auth/usrpwd/user", json.dumps(login[0]))
+        config.insert_json5("transport/auth/usrpwd/password", json.dumps(login[1]))
     return config
+
+
+def listening(config: zenoh.Config) -> str:
+    """Where a session of ``config`` listens, for the start-up log."""
+    if json.loads(config.get_json("mode")) == "client":
+        return "nowhere (a client)"
+    endpoints = json.loads(config.get_json("listen/endpoints"))
+    if endpoints == LOOPBACK:
+        return "loopback only, tcp/127.0.0.1 on a port of the system's choice"
+    return ", ".join(endpoints) if isinstance(endpoints, list) else json.dumps(endpoints)
+
+
+_ZENOH_DEFAULT_LISTEN = zenoh.Config().get_json("listen/endpoints")
 
 
 RETRY_FIRST_S = 0.5  # the back-off of a session that could not open
@@ -118,7 +174,17 @@ class ZenohBus:
         self.loop = loop
         self.prefix = settings.zenoh_prefix
         self.queue: asyncio.Queue[tuple[str, str, Any]] = asyncio.Queue()
-        self.dropped: Counter[str] = Counter()
+        self.dropped: Counter[str] = Counter()  # by reason
+        self._dropped_by_house: dict[str, Counter[str]] = {}
+        self._keys: dict[str, bytes] = {}
+        if settings.command_secret is not None:
+            self.secret = settings.command_secret.get_secret_value().encode()
+        else:
+            self.secret = secrets.token_bytes(32)
+            log.warning(
+                "no command_secret (HEATMPC_COMMAND_SECRET) set: commands are signed with a key "
+                "of this run only, which no gateway holds, so no gateway applies them"
+            )
         self.received = 0
         self.session: zenoh.Session | None = None
         self._declared: list[Any] = []
@@ -138,7 +204,9 @@ class ZenohBus:
         Runs in a worker thread, so a close that came meanwhile closes the
         session this opened instead of leaving it behind.
         """
-        session = zenoh.open(config if config is not None else zenoh_config(self.settings))
+        config = config if config is not None else zenoh_config(self.settings)
+        where = listening(config)
+        session = zenoh.open(config)
         try:
             declared: list[Any] = [
                 session.declare_subscriber(f"{self.prefix}/*/{kind}", self._handler(kind))
@@ -152,6 +220,7 @@ class ZenohBus:
         with self._state:
             if not self._closing:
                 self.session, self._declared = session, declared
+                log.info("Zenoh session open; listening on %s", where)
                 return
         session.close()  # type: ignore[no-untyped-call]
 
@@ -178,7 +247,6 @@ class ZenohBus:
             delay = min(2 * delay, RETRY_MAX_S)
             try:
                 await asyncio.to_thread(self.open)
-                log.info("Zenoh session open")
             except zenoh.ZError as err:
                 # Said at each attempt once the back-off is at its longest.
                 level = logging.WARNING if delay >= RETRY_MAX_S else logging.DEBUG
@@ -210,8 +278,15 @@ class ZenohBus:
 
     def _drop(self, kind: str, key: str, why: str) -> None:
         self.dropped[kind] += 1
+        parts = key.split("/")
+        house = parts[-2] if len(parts) >= 2 else ""
+        self._dropped_by_house.setdefault(house, Counter())[kind] += 1
         if self.dropped[kind] == 1:
             log.warning("dropped a %s payload on %s: %s (counted from now on)", kind, key, why)
+
+    def dropped_of(self, house_id: str) -> dict[str, int]:
+        """The payloads dropped on the keys of ``house_id``, by reason."""
+        return dict(self._dropped_by_house.get(house_id, {}))
 
     async def consume(self) -> None:
         """Take what the callbacks handed on; what has piled up is stored in one transaction."""
@@ -259,13 +334,15 @@ class ZenohBus:
     def _decode(
         self, kind: str, key: str, payload: bytes
     ) -> MeasurementMessage | ForecastMessage | None:
-        message, why = decode_payload(kind, key, payload)
+        message, why = decode_payload(kind, key, payload, self.settings.max_batch)
         if message is None:
-            self._drop(
-                f"{kind} of another house" if why == ANOTHER_HOUSE else f"malformed {kind}",
-                key,
-                str(why),
-            )
+            if why == ANOTHER_HOUSE:
+                reason = f"{kind} of another house"
+            elif str(why).startswith(TOO_LONG):
+                reason = f"{kind} with {TOO_LONG}"
+            else:
+                reason = f"malformed {kind}"
+            self._drop(reason, key, str(why))
         return message
 
     def _store(
@@ -311,7 +388,13 @@ class ZenohBus:
                 query.reply_err(json.dumps({"error": f"no house {house_id!r}"}))
                 return
             status = house_status(db, house)
-        query.reply(key, json.dumps(status))
+        query.reply(key, json.dumps({**status, "dropped": self.dropped_of(house_id)}))
+
+    def command_key(self, house_id: str) -> bytes:
+        key = self._keys.get(house_id)
+        if key is None:
+            key = self._keys[house_id] = house_key(self.secret, house_id)
+        return key
 
     def publish_step(self, result: StepResult) -> None:
         if self.session is None:
@@ -328,9 +411,10 @@ class ZenohBus:
         base = f"{self.prefix}/{result.house_id}"
         # A command is never dropped for congestion: the publisher waits instead.
         if result.command is not None:
+            command = sign(result.command, self.command_key(result.house_id))
             self.session.put(
                 f"{base}/command",
-                result.command.model_dump_json(),
+                command.model_dump_json(),
                 congestion_control=zenoh.CongestionControl.BLOCK,
             )
         if result.plan is not None:

@@ -1,4 +1,4 @@
-"""``heatmpc gateway --house ID``: the reference Zenoh radiator gateway."""
+"""``heatmpc gateway --house ID`` (the reference Zenoh radiator gateway) and its key."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import argparse
 from pathlib import Path
 from typing import Any
 
-from service.cli.common import ZENOH_CONFIG
+from service.cli.common import EXIT_OK, ZENOH_CONFIG, CommandError
 
 
 def register(sub: Any) -> None:
@@ -16,14 +16,57 @@ def register(sub: Any) -> None:
     parser.add_argument("--zenoh-mode", default="peer", choices=("peer", "client"))
     parser.add_argument("--zenoh-config", type=Path, help=ZENOH_CONFIG)
     parser.add_argument("--prefix", default="heatmpc")
+    parser.add_argument(
+        "--key-file",
+        type=Path,
+        help="the house's command key (hex; else HEATMPC_GATEWAY_KEY): see heatmpc gateway-key",
+    )
+    parser.add_argument(
+        "--q-max-w", type=float, default=3220.0, help="the radiators' power: more is refused"
+    )
     parser.add_argument("--wait-s", type=float, default=5.0, help="how long to wait for a command")
     parser.add_argument(
         "--idle-exit-s", type=float, default=None, help="stop after this long without a slot"
     )
     parser.set_defaults(run=run)
 
+    key = sub.add_parser(
+        "gateway-key",
+        help="print a house's command key, from the service's secret (HEATMPC_COMMAND_SECRET)",
+    )
+    key.add_argument("--house", required=True)
+    key.add_argument("--config", type=Path, help="the service's settings file (JSON)")
+    key.set_defaults(run=run_key)
+
 
 def run(args: argparse.Namespace) -> int:
-    from service.gateway import run_gateway
+    from service.gateway import load_key, run_gateway
 
+    if not args.q_max_w > 0:
+        raise CommandError(f"--q-max-w: expected a positive power, got {args.q_max_w}")
+    try:
+        load_key(args.key_file)  # refused before anything connects
+    except (OSError, ValueError) as err:
+        raise CommandError(str(err)) from err
     return run_gateway(args)
+
+
+def run_key(args: argparse.Namespace) -> int:
+    from pydantic import ValidationError
+
+    from service.bus.signing import house_key
+    from service.schemas import HouseCreate
+    from service.settings import load_settings
+
+    try:
+        HouseCreate(id=args.house)
+        settings = load_settings(args.config)
+    except ValidationError as err:
+        first = err.errors()[0]
+        raise CommandError(f"{'.'.join(map(str, first['loc']))}: {first['msg']}") from err
+    except (OSError, ValueError) as err:
+        raise CommandError(str(err)) from err
+    if settings.command_secret is None:
+        raise CommandError("HEATMPC_COMMAND_SECRET (or command_secret in --config) is not set")
+    print(house_key(settings.command_secret.get_secret_value().encode(), args.house).hex())
+    return EXIT_OK

@@ -23,12 +23,13 @@ from typing import Any
 import numpy as np
 from sqlalchemy.orm import Session, sessionmaker
 
+from service.control import houses
 from service.control.data import series_from_rows
 from service.core.adaptation import AdaptationSettings, Strategy, reidentify
 from service.core.series import Series
 from service.io.params_json import params_from_dict, params_to_dict
 from service.store import repo
-from service.store.models import House, Job, ParameterSet
+from service.store.models import House, Job
 
 log = logging.getLogger(__name__)
 
@@ -176,13 +177,11 @@ class JobRunner:
             house = db.get(House, job.house_id)
             assert house is not None
             job.finished_s = repo.now_s()
-            last = repo.last_step(db, house.id)
-            house.window_start_s = last.slot_s if last else 0
+            houses.restart_error_window(db, house)
             if result["params"] is None:
                 job.status = "done"
                 job.error = result["reason"]
                 return
-            version = repo.next_version(db, house.id)
             accepted = bool(result["accepted"])
             reason = result["reason"]
             if accepted and house.active_version != parent:
@@ -191,25 +190,22 @@ class JobRunner:
                     f"superseded: version {house.active_version} was activated while the job "
                     f"judged against version {parent} ({reason})"
                 )
-            db.add(
-                ParameterSet(
-                    house_id=house.id,
-                    version=version,
-                    params=result["params"],
-                    status="accepted" if accepted else "rejected",
-                    parent_version=parent,
-                    trigger=job.trigger,
-                    reason=reason,
-                    training_start_s=job.training_start_s,
-                    training_end_s=job.training_end_s,
-                    fit=result["fit"],
-                    created_s=repo.now_s(),
-                )
+            row = houses.add_parameter_set(
+                db,
+                house,
+                params=result["params"],
+                status="accepted" if accepted else "rejected",
+                parent_version=parent,
+                trigger=job.trigger,
+                reason=reason,
+                training_start_s=job.training_start_s,
+                training_end_s=job.training_end_s,
+                fit=result["fit"],
             )
             if accepted:
-                house.active_version = version
+                houses.adopt_identified(db, house, row.version)
             job.status = "done"
-            job.result_version = version
+            job.result_version = row.version
 
     def _fail(self, job_id: int, error: str) -> None:
         with self.sessions.begin() as db:
@@ -220,8 +216,7 @@ class JobRunner:
             job.finished_s = repo.now_s()
             house = db.get(House, job.house_id)
             if house is not None:
-                last = repo.last_step(db, house.id)
-                house.window_start_s = last.slot_s if last else 0
+                houses.restart_error_window(db, house)
 
     def close(self) -> None:
         self.pool.shutdown(wait=False, cancel_futures=True)

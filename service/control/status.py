@@ -14,6 +14,7 @@ from typing import Any
 
 from sqlalchemy.orm import Session
 
+from service.control.houses import mode_reason
 from service.control.readings import MISSING, OK, SENSOR_LIMIT
 from service.core.horizon import HELD_LAST_VALUE, PERSISTENCE
 from service.core.series import SLOT_S
@@ -59,6 +60,7 @@ def house_status(db: Session, house: House) -> dict[str, Any]:
         "schema_version": 1,
         "house": house.id,
         "mode": house.mode,
+        "mode_reason": mode_reason(house),
         "active_version": house.active_version,
         "last_slot": from_s(last.slot_s).isoformat() if last else None,
         "last_status": last.status if last else None,

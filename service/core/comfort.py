@@ -10,6 +10,7 @@ Local time is the house's time zone, daylight saving included.
 
 from __future__ import annotations
 
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
@@ -28,13 +29,17 @@ class ComfortError(ValueError):
     """A schedule or override that cannot be used."""
 
 
+CLOCK = re.compile(r"([0-9]{2}):([0-9]{2})")
+"""``HH:MM`` in ASCII digits: not ``-0:30``, ``7:00`` or other scripts' digits."""
+
+
 def _minutes(clock: str) -> int:
-    try:
-        hours, minutes = clock.split(":")
-        value = int(hours) * 60 + int(minutes)
-    except ValueError:
-        raise ComfortError(f"{clock!r} is not a clock time HH:MM") from None
-    if not 0 <= value <= 24 * 60 or not 0 <= int(minutes) < 60:
+    match = CLOCK.fullmatch(clock)
+    if match is None:
+        raise ComfortError(f"{clock!r} is not a clock time HH:MM")
+    hours, minutes = int(match[1]), int(match[2])
+    value = hours * 60 + minutes
+    if not value <= 24 * 60 or not minutes < 60:
         raise ComfortError(f"{clock!r} is not a clock time between 00:00 and 24:00")
     return value
 
@@ -61,9 +66,13 @@ class Period:
     def __post_init__(self) -> None:
         if _minutes(self.start) == _minutes(self.end):
             raise ComfortError(f"period {self.start}–{self.end}: start and end are the same")
-        if not self.days or any(d not in ALL_DAYS for d in self.days):
+        if (
+            not self.days
+            or any(d not in ALL_DAYS for d in self.days)
+            or len(set(self.days)) != len(self.days)
+        ):
             raise ComfortError(
-                f"period {self.start}–{self.end}: days must be among 0..6 (Mon..Sun)"
+                f"period {self.start}–{self.end}: days must be distinct, among 0..6 (Mon..Sun)"
             )
         _check_band(self.low_c, self.high_c, f"period {self.start}–{self.end}")
 

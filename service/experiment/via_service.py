@@ -60,7 +60,12 @@ def run_via_service(
         client = chain.start_service()
         houses = {house_id(task["name"]): task for task in tasks}
         for house, task in houses.items():
-            new = {"id": house, "strategy": task["strategy"], "error_mode": task["error_mode"]}
+            new = {
+                "id": house,
+                "mode": "mpc",
+                "strategy": task["strategy"],
+                "error_mode": task["error_mode"],
+            }
             client.post("/api/v1/houses", json=new).raise_for_status()
             client.post(
                 f"/api/v1/houses/{house}/parameter-sets", json=task["params"]

@@ -7,8 +7,22 @@ from __future__ import annotations
 
 from typing import Any, ClassVar
 
-from sqlalchemy import JSON, Float, ForeignKey, Index, Integer, String, Text, UniqueConstraint
+from sqlalchemy import (
+    JSON,
+    Boolean,
+    Float,
+    ForeignKey,
+    Index,
+    Integer,
+    String,
+    Text,
+    UniqueConstraint,
+    false,
+    text,
+)
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
+
+OPEN_JOB = "status IN ('queued', 'running')"
 
 
 class Base(DeclarativeBase):
@@ -35,6 +49,10 @@ class House(Base):
     # ErrorS counts control steps after this slot only (set when a job ends).
     window_start_s: Mapped[int] = mapped_column(Integer, default=0)
     created_s: Mapped[int] = mapped_column(Integer)
+    # Created without a mode: shadow until its first own accepted identification.
+    shadow_until_identified: Mapped[bool] = mapped_column(
+        Boolean, default=False, server_default=false()
+    )
 
 
 class Sample(Base):
@@ -123,7 +141,17 @@ class ControlStep(Base):
 
 class Job(Base):
     __tablename__ = "jobs"
-    __table_args__ = (Index("ix_jobs_status", "status"),)
+    __table_args__ = (
+        Index("ix_jobs_status", "status"),
+        # One open job per house, enforced by the database against racing requests.
+        Index(
+            "uq_jobs_open_per_house",
+            "house_id",
+            unique=True,
+            sqlite_where=text(OPEN_JOB),
+            postgresql_where=text(OPEN_JOB),
+        ),
+    )
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
     house_id: Mapped[str] = mapped_column(ForeignKey("houses.id", ondelete="CASCADE"), index=True)

@@ -150,6 +150,12 @@ def overrides_over(session: Session, house_id: str, start_s: int, end_s: int) ->
     )
 
 
+def override(session: Session, house_id: str, override_id: int) -> Override | None:
+    return session.scalars(
+        select(Override).where(Override.house_id == house_id, Override.id == override_id)
+    ).first()
+
+
 def parameter_set(session: Session, house_id: str, version: int) -> ParameterSet | None:
     return session.scalars(
         select(ParameterSet).where(

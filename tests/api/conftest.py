@@ -22,7 +22,7 @@ def client(tmp_path):
 
 @pytest.fixture
 def house(client):
-    assert client.post("/api/v1/houses", json={"id": "h1"}).status_code == 201
+    assert client.post("/api/v1/houses", json={"id": "h1", "mode": "mpc"}).status_code == 201
     return "h1"
 
 

@@ -201,7 +201,9 @@ def rushed(tmp_path):
     )
     with TestClient(create_app(settings)) as test_client:
         test_client.headers["Authorization"] = f"Bearer {TOKEN}"
-        assert test_client.post("/api/v1/houses", json={"id": HOUSE}).status_code == 201
+        assert (
+            test_client.post("/api/v1/houses", json={"id": HOUSE, "mode": "mpc"}).status_code == 201
+        )
         yield test_client
 
 

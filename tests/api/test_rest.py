@@ -185,6 +185,7 @@ def test_health(client, house):
         "houses": 1,
         "jobs_queued": 0,
         "alarms": [],
+        "dropped": {},
     }
 
 

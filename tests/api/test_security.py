@@ -94,7 +94,7 @@ def test_with_a_read_token_reads_need_it_and_it_cannot_write(guarded):
     )
     assert refused.status_code == 403
     house = guarded.get("/api/v1/houses/h1", headers=bearer(READ_TOKEN)).json()
-    assert house["mode"] == "mpc"
+    assert house["mode"] == "shadow"
     assert guarded.get("/health").status_code == 200  # liveness stays open, and says little
 
 

@@ -45,7 +45,9 @@ def deployment(tmp_path):
         chain.start_router("--zenoh-config", str(tmp_path / "router.json5"))
         client = chain.start_service("--zenoh-config", str(ZENOH / "service.json5"))
         for house in ("demo", "other"):
-            assert client.post("/api/v1/houses", json={"id": house}).status_code == 201
+            assert (
+                client.post("/api/v1/houses", json={"id": house, "mode": "mpc"}).status_code == 201
+            )
         yield chain, client
     finally:
         chain.stop()

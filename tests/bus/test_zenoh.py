@@ -7,12 +7,15 @@ import zenoh
 from fastapi.testclient import TestClient
 
 from service.api.app import create_app
-from service.bus.zenoh_bus import make_config
+from service.bus.signing import house_key, verify
+from service.bus.zenoh_bus import LOOPBACK, make_config, zenoh_config
 from service.demo import free_port
 from service.schemas import from_s
 from service.settings import Settings
 
 START = 1763856000
+SECRET = "the secret of the service under test, 32+ characters"
+MAX_BATCH = 50
 
 
 def peer(connect: str) -> zenoh.Session:
@@ -23,11 +26,15 @@ def peer(connect: str) -> zenoh.Session:
 def service(tmp_path):
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     settings = Settings(
-        db_url=f"sqlite:///{tmp_path / 'h.db'}", clock="sim", zenoh_listen=[endpoint]
+        db_url=f"sqlite:///{tmp_path / 'h.db'}",
+        clock="sim",
+        zenoh_listen=[endpoint],
+        command_secret=SECRET,
+        max_batch=MAX_BATCH,
     )
     app = create_app(settings)
     with TestClient(app) as client:
-        assert client.post("/api/v1/houses", json={"id": "h1"}).status_code == 201
+        assert client.post("/api/v1/houses", json={"id": "h1", "mode": "mpc"}).status_code == 201
         session = peer(endpoint)
         time.sleep(0.3)  # let the peers meet
         yield client, session, app
@@ -57,6 +64,7 @@ def test_a_measurement_on_zenoh_gets_a_command_on_zenoh(service):
     assert command["valid_until"].startswith("2025-11-23T00:15:00")
     assert command["mode"] == "mpc" and command["status"] == "optimal"
     assert 0 <= command["q_heat_w"] <= 3220
+    verify(command, house_key(SECRET.encode(), "h1"))  # signed with the house's key
     plan = json.loads(wait_for(plans))
     assert len(plan["q_heat_w"]) == 96 and plan["house"] == "h1"
     # The step was persisted before the command went out.
@@ -104,3 +112,71 @@ def test_shadow_plans_without_commanding_and_manual_commands_a_setpoint(service)
     steps = client.get("/api/v1/houses/h1/steps").json()
     assert [s["mode"] for s in steps] == ["shadow", "manual"]
     assert steps[0]["command_w"] is None
+
+
+def rows(n, start=0):
+    return [
+        {"time": from_s(START + 900 * (start + k)).isoformat(), "t_in_c": 20.0, "t_out_c": 1.0}
+        for k in range(n)
+    ]
+
+
+def forecast(times):
+    points = [{"time": from_s(t).isoformat(), "t_out_c": 1.0} for t in times]
+    return json.dumps({"schema_version": 1, "house": "h1", "forecast": points})
+
+
+def test_the_bus_holds_payloads_to_the_rules_of_rest_and_counts_what_it_drops(service):
+    client, session, app = service
+    too_many = {"samples": rows(MAX_BATCH + 1)}
+    refused = client.post("/api/v1/houses/h1/samples", json=too_many)
+    assert refused.status_code == 422 and f"at most {MAX_BATCH}" in refused.text
+    session.put("heatmpc/h1/measurements", json.dumps({"house": "h1", **too_many}))
+    for times in ([START, START], [START + 900, START]):  # repeated, then decreasing
+        assert (
+            client.post("/api/v1/houses/h1/forecasts", json=json.loads(forecast(times))).status_code
+            == 422
+        )
+        session.put("heatmpc/h1/forecast", forecast(times))
+    session.put("heatmpc/h1/forecast", forecast([START, START + 900]))  # as REST takes it
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline and not client.get("/api/v1/houses/h1/forecasts").json():
+        time.sleep(0.05)
+    time.sleep(0.3)
+    assert client.get("/api/v1/houses/h1/samples").json() == []
+    assert len(client.get("/api/v1/houses/h1/forecasts").json()) == 2
+    expected = {"measurements with too many samples": 1, "malformed forecast": 2}
+    assert app.state.bus.dropped == expected
+    assert client.get("/health").json()["dropped"] == expected
+    assert client.get("/api/v1/houses/h1/status").json()["dropped"] == expected
+    replies = list(session.get("heatmpc/h1/status"))
+    assert json.loads(replies[0].ok.payload.to_bytes())["dropped"] == expected
+    # A full batch goes through on both paths.
+    assert (
+        client.post("/api/v1/houses/h1/samples", json={"samples": rows(MAX_BATCH)}).status_code
+        == 200
+    )
+
+
+def test_a_session_given_no_endpoint_listens_on_loopback_only(tmp_path):
+    def listens(config):
+        return json.loads(config.get_json("listen/endpoints"))
+
+    assert listens(make_config("peer")) == LOOPBACK
+    assert listens(make_config("router")) == LOOPBACK
+    assert listens(make_config("peer", listen=["tcp/0.0.0.0:7447"])) == ["tcp/0.0.0.0:7447"]
+    named = tmp_path / "zenoh.json5"
+    named.write_text('{"listen": {"endpoints": ["tcp/192.0.2.1:7447"]}}')
+    assert listens(make_config("peer", file=named)) == ["tcp/192.0.2.1:7447"]
+    assert "client" not in json.loads(make_config("client").get_json("listen/endpoints"))
+
+
+def test_the_zenoh_login_is_one_setting_away(tmp_path):
+    settings = Settings(
+        db_url=f"sqlite:///{tmp_path / 'h.db'}", zenoh_user="heatmpc-service", zenoh_password="pw"
+    )
+    config = zenoh_config(settings)
+    assert json.loads(config.get_json("transport/auth/usrpwd/user")) == "heatmpc-service"
+    assert json.loads(config.get_json("transport/auth/usrpwd/password")) == "pw"
+    with pytest.raises(ValueError, match="go together"):
+        Settings(zenoh_user="heatmpc-service")

@@ -151,7 +151,7 @@ def test_a_service_started_before_its_router_serves_rest_and_connects_when_it_li
         health = client.get("/health").json()
         assert (health["status"], health["zenoh"]) == ("degraded", False)
         assert "the Zenoh session is not open: connecting" in health["alarms"]
-        assert client.post("/api/v1/houses", json={"id": HOUSE}).status_code == 201
+        assert client.post("/api/v1/houses", json={"id": HOUSE, "mode": "mpc"}).status_code == 201
 
         chain.start_router()
         wait_healthy(client)

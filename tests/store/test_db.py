@@ -31,7 +31,7 @@ def test_upgrade_is_idempotent_and_versioned(tmp_path):
     upgrade(f"sqlite:///{path}")
     upgrade(f"sqlite:///{path}")
     version = sqlite3.connect(path).execute("select version_num from alembic_version").fetchall()
-    assert version == [("0002",)]
+    assert version == [("0003",)]
 
 
 def test_a_database_of_the_first_release_upgrades_with_its_rows(tmp_path):

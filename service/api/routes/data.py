@@ -15,6 +15,7 @@ from service.schemas import (
     QueryTime,
     SampleBatch,
     SampleOut,
+    batch_too_long,
     from_s,
     to_s,
 )
@@ -33,10 +34,9 @@ async def post_samples(
     house_id: str, body: SampleBatch, store: StoreDep, control: ControlDep, settings: SettingsDep
 ) -> IngestResult:
     """Store a batch of samples (idempotent on house and time); on disk when this returns."""
-    if len(body.samples) > settings.max_batch:
-        raise InvalidError(
-            f"samples: at most {settings.max_batch} per batch, got {len(body.samples)}"
-        )
+    too_long = batch_too_long(len(body.samples), settings.max_batch)
+    if too_long is not None:
+        raise InvalidError(too_long, ("body", "samples"))
 
     def write() -> tuple[int, int]:
         with store.begin() as db:

@@ -4,16 +4,16 @@ from __future__ import annotations
 
 from typing import Any, cast
 
-from fastapi import APIRouter, Query
+from fastapi import APIRouter, Query, Request
 from sqlalchemy.orm import Session
 
-from service.api.deps import StoreDep, Writer
-from service.api.errors import ConflictError, InvalidError, NotFoundError
+from service.api.deps import RowId, StoreDep, Writer
+from service.api.errors import InvalidError, NotFoundError
+from service.control import houses
 from service.control.data import comfort_schedule
 from service.control.status import house_status
 from service.core.comfort import ComfortError
 from service.core.comfort import Override as CoreOverride
-from service.io.params_json import params_to_dict
 from service.schemas import (
     ComfortIn,
     ErrorMode,
@@ -31,19 +31,15 @@ from service.schemas import (
     from_s,
     to_s,
 )
-from service.sim.rc_plant import EXAMPLE_HOUSE
 from service.store import repo
-from service.store.models import House, Override, ParameterSet
+from service.store.models import House, Override
 
 router = APIRouter(prefix="/houses", tags=["houses"])
 ERRORS: dict[int | str, dict[str, Any]] = {404: {"description": "no such house"}}
 
 
 def house_or_404(db: Session, house_id: str) -> House:
-    house = db.get(House, house_id)
-    if house is None:
-        raise NotFoundError(f"house {house_id!r} does not exist")
-    return house
+    return houses.get_house(db, house_id)
 
 
 def house_out(house: House) -> HouseOut:
@@ -63,6 +59,7 @@ def house_out(house: House) -> HouseOut:
         error_window=house.error_window,
         error_threshold_k=house.error_threshold_k,
         active_version=house.active_version,
+        shadow_until_identified=house.shadow_until_identified,
     )
 
 
@@ -78,32 +75,18 @@ def create_house(body: HouseCreate, store: StoreDep) -> HouseOut:
 
     Its first parameter set (version 1, trigger ``default``) is the
     project's example passive house of 160 m², until an upload or an
-    identification replaces it.
+    identification replaces it. Without a ``mode`` it starts in ``shadow``
+    and commands nothing until its first own accepted identification.
     """
+    settings = body.model_dump(exclude={"id"})
     with store.begin() as db:
-        if db.get(House, body.id) is not None:
-            raise ConflictError(f"house {body.id!r} already exists")
-        house = House(
-            **body.model_dump(),
-            comfort=ComfortIn().model_dump(),
-            active_version=1,
-            window_start_s=0,
-            created_s=repo.now_s(),
+        house = houses.create_house(
+            db,
+            body.id,
+            settings,
+            ComfortIn().model_dump(),
+            mode_set="mode" in body.model_fields_set,
         )
-        db.add(house)
-        db.add(
-            ParameterSet(
-                house_id=body.id,
-                version=1,
-                params=params_to_dict(EXAMPLE_HOUSE),
-                status="accepted",
-                parent_version=None,
-                trigger="default",
-                reason="the default model of a new house",
-                created_s=repo.now_s(),
-            )
-        )
-        db.flush()
         return house_out(house)
 
 
@@ -123,9 +106,7 @@ def get_house(house_id: str, store: StoreDep) -> HouseOut:
 def update_house(house_id: str, body: HouseUpdate, store: StoreDep) -> HouseOut:
     """Change settings; ``mode`` switches between ``mpc``, ``shadow`` and ``manual``."""
     with store.begin() as db:
-        house = house_or_404(db, house_id)
-        for key, value in body.model_dump(exclude_none=True).items():
-            setattr(house, key, value)
+        house = houses.update_house(house_or_404(db, house_id), body.model_dump(exclude_none=True))
         return house_out(house)
 
 
@@ -174,30 +155,41 @@ def create_override(house_id: str, body: OverrideIn, store: StoreDep) -> Overrid
         )
         db.add(row)
         db.flush()
-        return OverrideOut(
-            id=row.id,
-            start=from_s(row.start_s),
-            end=from_s(row.end_s),
-            low_c=row.low_c,
-            high_c=row.high_c,
-        )
+        return override_out(row)
+
+
+def override_out(row: Override) -> OverrideOut:
+    return OverrideOut(
+        id=row.id,
+        start=from_s(row.start_s),
+        end=from_s(row.end_s),
+        low_c=row.low_c,
+        high_c=row.high_c,
+    )
 
 
 @router.get("/{house_id}/overrides", operation_id="list_overrides", responses=ERRORS)
 def list_overrides(house_id: str, store: StoreDep) -> list[OverrideOut]:
     with store() as db:
         house_or_404(db, house_id)
-        rows = repo.overrides_over(db, house_id, 0, 2**62)
-        return [
-            OverrideOut(
-                id=r.id,
-                start=from_s(r.start_s),
-                end=from_s(r.end_s),
-                low_c=r.low_c,
-                high_c=r.high_c,
-            )
-            for r in rows
-        ]
+        return [override_out(r) for r in repo.overrides_over(db, house_id, 0, 2**62)]
+
+
+@router.delete(
+    "/{house_id}/overrides/{override_id}",
+    status_code=204,
+    operation_id="delete_override",
+    dependencies=[Writer],
+    responses={404: {"description": "no such house or override"}},
+)
+def delete_override(house_id: str, override_id: RowId, store: StoreDep) -> None:
+    """End an override now: the schedule's band applies again from the next step."""
+    with store.begin() as db:
+        house_or_404(db, house_id)
+        row = repo.override(db, house_id, override_id)
+        if row is None:
+            raise NotFoundError(f"house {house_id!r} has no override {override_id}")
+        db.delete(row)
 
 
 @router.get(
@@ -216,10 +208,13 @@ def get_plan(house_id: str, store: StoreDep) -> PlanOut:
 
 
 @router.get("/{house_id}/status", operation_id="get_status", responses=ERRORS)
-def get_status(house_id: str, store: StoreDep) -> StatusOut:
+def get_status(house_id: str, store: StoreDep, request: Request) -> StatusOut:
     """Mode, last step, open job and alarms: what ``heatmpc/{house}/status`` answers on Zenoh."""
     with store() as db:
-        return StatusOut(**house_status(db, house_or_404(db, house_id)))
+        house = house_or_404(db, house_id)
+        status = house_status(db, house)
+    bus = request.app.state.bus
+    return StatusOut(**status, dropped=bus.dropped_of(house_id) if bus is not None else {})
 
 
 @router.get("/{house_id}/steps", operation_id="list_steps", responses=ERRORS)

@@ -5,10 +5,9 @@ from __future__ import annotations
 from fastapi import APIRouter, Request
 
 from service.api.deps import RowId, StoreDep, Writer
-from service.api.errors import InvalidError, NotFoundError
+from service.api.errors import NotFoundError
 from service.api.routes.houses import ERRORS, house_or_404
-from service.control.service import queue_job
-from service.io.params_json import ParamsFileError, params_from_dict, params_to_dict
+from service.control import houses
 from service.schemas import JobOut, JobRequest, ParameterSetIn, ParameterSetOut, from_s
 from service.store import repo
 from service.store.models import House, Job, ParameterSet
@@ -26,7 +25,7 @@ def set_out(row: ParameterSet, house: House) -> ParameterSetOut:
         reason=row.reason,
         training_start=from_s(row.training_start_s) if row.training_start_s is not None else None,
         training_end=from_s(row.training_end_s) if row.training_end_s is not None else None,
-        params=row.params,
+        params=houses.shown_params(row.params),
         fit=row.fit,
         created=from_s(row.created_s),
     )
@@ -84,29 +83,10 @@ def upload_parameter_set(
     house_id: str, body: ParameterSetIn, store: StoreDep, activate: bool = True
 ) -> ParameterSetOut:
     """A parameter set from elsewhere (an energy audit, an offline fit), as a new version."""
-    try:
-        params, metadata = params_from_dict(body.model_dump(exclude_none=True))
-    except ParamsFileError as err:
-        raise InvalidError(f"parameter set: {err}") from err
+    document = body.model_dump(exclude_none=True)
     with store.begin() as db:
         house = house_or_404(db, house_id)
-        row = ParameterSet(
-            house_id=house_id,
-            version=repo.next_version(db, house_id),
-            params=params_to_dict(params, metadata),
-            status="accepted",
-            parent_version=house.active_version,
-            trigger="upload",
-            reason="uploaded",
-            fit=metadata.get("fit") if isinstance(metadata.get("fit"), dict) else None,
-            created_s=repo.now_s(),
-        )
-        db.add(row)
-        db.flush()
-        if activate:
-            house.active_version = row.version
-            last = repo.last_step(db, house_id)
-            house.window_start_s = last.slot_s if last else 0
+        row = houses.upload_parameter_set(db, house, document, activate=activate)
         return set_out(row, house)
 
 
@@ -120,17 +100,7 @@ def activate_parameter_set(house_id: str, version: RowId, store: StoreDep) -> Pa
     """Make a version the active one (a roll-back), from the next control step on."""
     with store.begin() as db:
         house = house_or_404(db, house_id)
-        row = repo.parameter_set(db, house_id, version)
-        if row is None:
-            raise NotFoundError(f"house {house_id!r} has no parameter set {version}")
-        if row.status != "accepted":
-            from service.api.errors import ConflictError
-
-            raise ConflictError(f"version {version} was rejected: {row.reason}")
-        house.active_version = version
-        last = repo.last_step(db, house_id)
-        house.window_start_s = last.slot_s if last else 0
-        return set_out(row, house)
+        return set_out(houses.activate(db, house, version), house)
 
 
 @router.get("/houses/{house_id}/jobs", operation_id="list_jobs", responses=ERRORS)
@@ -149,17 +119,8 @@ def list_jobs(house_id: str, store: StoreDep) -> list[JobOut]:
 )
 def request_job(house_id: str, body: JobRequest, store: StoreDep, request: Request) -> JobOut:
     """Ask for a re-identification on the last 7 days now."""
-    from service.api.errors import ConflictError
-
     with store.begin() as db:
-        house = house_or_404(db, house_id)
-        if repo.open_job(db, house_id) is not None:
-            raise ConflictError(f"house {house_id!r} has a job queued or running")
-        last = repo.last_step(db, house_id)
-        end = (last.slot_s + 900) if last else repo.now_s() // 900 * 900
-        strategy = body.strategy or (house.strategy if house.strategy != "lti" else "full")
-        job = queue_job(db, house, end, trigger="request", strategy=strategy)
-        out = job_out(job)
+        out = job_out(houses.request_job(db, house_or_404(db, house_id), body.strategy))
     request.app.state.jobs.wake()
     return out
 
