@@ -80,8 +80,6 @@ class Settings(BaseSettings):
     def _tokens(self) -> Settings:
         if self.read_token is not None and self.api_token is None:
             raise ValueError("read_token needs an api_token: else anyone could write")
-        if (self.zenoh_user is None) != (self.zenoh_password is None):
-            raise ValueError("zenoh_user and zenoh_password go together")
         return self
 
     @field_validator("db_url")

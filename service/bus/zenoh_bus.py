@@ -86,28 +86,21 @@ def decode_payload(
 
 def zenoh_config(settings: Settings) -> zenoh.Config:
     """The service's Zenoh configuration, from its settings."""
-    login = None
-    if settings.zenoh_user is not None and settings.zenoh_password is not None:
-        login = (settings.zenoh_user, settings.zenoh_password.get_secret_value())
+    password = settings.zenoh_password
     return make_config(
         settings.zenoh_mode,
         listen=settings.zenoh_listen,
         connect=settings.zenoh_connect,
         multicast=settings.zenoh_multicast_scouting,
         file=settings.zenoh_config_file,
-        login=login,
+        user=settings.zenoh_user,
+        password=None if password is None else password.get_secret_value(),
     )
 
 
 LOOPBACK = ["tcp/127.0.0.1:0"]
 """Where a peer or router listens when nobody named an endpoint: this machine only."""
 USER_ENV, PASSWORD_ENV = "HEATMPC_ZENOH_USER", "HEATMPC_ZENOH_PASSWORD"
-
-
-def env_login() -> tuple[str, str] | None:
-    """The Zenoh login of every heatmpc process, from the environment, if both are set."""
-    user, password = os.environ.get(USER_ENV), os.environ.get(PASSWORD_ENV)
-    return (user, password) if user and password else None
 
 
 def make_config(
@@ -117,15 +110,18 @@ def make_config(
     connect: list[str] | None = None,
     multicast: bool = False,
     file: Path | None = None,
-    login: tuple[str, str] | None = None,
+    user: str | None = None,
+    password: str | None = None,
 ) -> zenoh.Config:
     """The one place a Zenoh configuration is built (service, gateway, house, router).
 
     ``file`` (JSON5, Zenoh's own format) is the base: credentials, access
     control, TLS. The mode, scouting, any endpoints given and the login
-    (given, else ``HEATMPC_ZENOH_USER``/``HEATMPC_ZENOH_PASSWORD``) override
-    it. A peer or router with no endpoint to listen on, here or in the file,
-    listens on loopback only (Zenoh's own default is every interface).
+    (``user`` and ``password`` given, else ``HEATMPC_ZENOH_USER`` and
+    ``HEATMPC_ZENOH_PASSWORD`` from the environment: a password need not be
+    in a file) override it. A peer or router with no endpoint to listen on,
+    here or in the file, listens on loopback only (Zenoh's own default is
+    every interface).
     """
     config = zenoh.Config.from_file(str(file)) if file is not None else zenoh.Config()
     config.insert_json5("mode", json.dumps(mode))
@@ -136,10 +132,13 @@ def make_config(
         config.insert_json5("listen/endpoints", json.dumps(LOOPBACK))
     if connect:
         config.insert_json5("connect/endpoints", json.dumps(connect))
-    login = login or env_login()
-    if login is not None:
-        config.insert_json5("transport/auth/usrpwd/user", json.dumps(login[0]))
-        config.insert_json5("transport/auth/usrpwd/password", json.dumps(login[1]))
+    login = {
+        "user": user or os.environ.get(USER_ENV),
+        "password": password or os.environ.get(PASSWORD_ENV),
+    }
+    for field, value in login.items():
+        if value:
+            config.insert_json5(f"transport/auth/usrpwd/{field}", json.dumps(value))
     return config
 
 

@@ -1,13 +1,17 @@
 """The deployment's Zenoh router configuration (docker/zenoh): a house reaches only its own keys.
 
 The router runs ``docker/zenoh/router.json5`` as shipped (only its
-listening port and the path of its credentials moved), the service logs in
-with ``service.json5``, and this test is house "demo" with ``house-demo.json5``.
+listening port and the path of its credentials moved), with a credentials
+file made as the operator makes it, from ``credentials.example.txt`` with
+fresh passwords. The service logs in with ``service.json5`` and its login in
+its settings, and this test is house "demo" with ``house-demo.json5`` and its
+own login (a gateway takes it from ``HEATMPC_ZENOH_USER`` and
+``HEATMPC_ZENOH_PASSWORD``, see tests/bus/test_zenoh.py).
 """
 
 import json
 import queue
-import shutil
+import secrets
 import time
 from pathlib import Path
 
@@ -34,16 +38,40 @@ def measurement(house: str, k: int = 0) -> str:
     return json.dumps({"schema_version": 1, "house": house, "samples": [row]})
 
 
+PASSWORDS = {"heatmpc-service": secrets.token_hex(12), "house-demo": secrets.token_hex(12)}
+
+
+def test_no_password_is_committed():
+    assert not (ZENOH / "credentials.txt").exists()
+    for name in ("service.json5", "house-demo.json5", "router.json5"):
+        assert "password" not in json.dumps(json5_as_json(ZENOH / name)), name
+    users = [
+        line.split(":")[0] for line in (ZENOH / "credentials.example.txt").read_text().splitlines()
+    ]
+    assert users == list(PASSWORDS)
+
+
 @pytest.fixture
 def deployment(tmp_path):
     router = json5_as_json(ZENOH / "router.json5")
-    shutil.copy(ZENOH / "credentials.txt", tmp_path / "credentials.txt")
+    credentials = "".join(f"{user}:{password}\n" for user, password in PASSWORDS.items())
+    (tmp_path / "credentials.txt").write_text(credentials)
     router["transport"]["auth"]["usrpwd"]["dictionary_file"] = str(tmp_path / "credentials.txt")
     (tmp_path / "router.json5").write_text(json.dumps(router))
+    (tmp_path / "settings.json").write_text(
+        json.dumps(
+            {"zenoh_user": "heatmpc-service", "zenoh_password": PASSWORDS["heatmpc-service"]}
+        )
+    )
     chain = Chain(tmp_path, router=True)
     try:
         chain.start_router("--zenoh-config", str(tmp_path / "router.json5"))
-        client = chain.start_service("--zenoh-config", str(ZENOH / "service.json5"))
+        client = chain.start_service(
+            "--zenoh-config",
+            str(ZENOH / "service.json5"),
+            "--config",
+            str(tmp_path / "settings.json"),
+        )
         for house in ("demo", "other"):
             assert (
                 client.post("/api/v1/houses", json={"id": house, "mode": "mpc"}).status_code == 201
@@ -53,8 +81,12 @@ def deployment(tmp_path):
         chain.stop()
 
 
-def login(chain: Chain, file: str) -> zenoh.Session:
-    return zenoh.open(make_config("client", connect=[chain.endpoint], file=ZENOH / file))
+def login(chain: Chain, file: str, user: str | None = None) -> zenoh.Session:
+    password = PASSWORDS[user] if user else None
+    config = make_config(
+        "client", connect=[chain.endpoint], file=ZENOH / file, user=user, password=password
+    )
+    return zenoh.open(config)
 
 
 def listen(session: zenoh.Session, key: str) -> queue.Queue:
@@ -69,8 +101,8 @@ def stored(client, house: str) -> list:
 
 def test_a_house_writes_and_hears_only_its_own_keys(deployment):
     chain, client = deployment
-    house = login(chain, "house-demo.json5")
-    watcher = login(chain, "service.json5")  # sees what the router lets through
+    house = login(chain, "house-demo.json5", "house-demo")
+    watcher = login(chain, "service.json5", "heatmpc-service")  # sees what passes
     try:
         own_commands = listen(house, "heatmpc/demo/command")
         others_commands = listen(house, "heatmpc/other/command")
@@ -99,12 +131,16 @@ def test_a_house_writes_and_hears_only_its_own_keys(deployment):
         watcher.close()
 
 
-def test_a_wrong_password_is_refused_at_the_door(deployment, tmp_path):
+@pytest.mark.parametrize(("user", "password"), [("house-demo", "guess"), (None, None)])
+def test_a_wrong_or_missing_password_is_refused_at_the_door(deployment, user, password):
     chain, _ = deployment
-    wrong = json5_as_json(ZENOH / "house-demo.json5")
-    wrong["transport"]["auth"]["usrpwd"]["password"] = "guess"
-    (tmp_path / "wrong.json5").write_text(json.dumps(wrong))
-    config = make_config("client", connect=[chain.endpoint], file=tmp_path / "wrong.json5")
+    config = make_config(
+        "client",
+        connect=[chain.endpoint],
+        file=ZENOH / "house-demo.json5",
+        user=user,
+        password=password,
+    )
     config.insert_json5("connect/timeout_ms", "2000")
     with pytest.raises(zenoh.ZError):
         zenoh.open(config)

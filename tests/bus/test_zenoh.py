@@ -171,12 +171,15 @@ def test_a_session_given_no_endpoint_listens_on_loopback_only(tmp_path):
     assert "client" not in json.loads(make_config("client").get_json("listen/endpoints"))
 
 
-def test_the_zenoh_login_is_one_setting_away(tmp_path):
+def test_the_zenoh_login_is_one_setting_away(tmp_path, monkeypatch):
     settings = Settings(
         db_url=f"sqlite:///{tmp_path / 'h.db'}", zenoh_user="heatmpc-service", zenoh_password="pw"
     )
     config = zenoh_config(settings)
     assert json.loads(config.get_json("transport/auth/usrpwd/user")) == "heatmpc-service"
     assert json.loads(config.get_json("transport/auth/usrpwd/password")) == "pw"
-    with pytest.raises(ValueError, match="go together"):
-        Settings(zenoh_user="heatmpc-service")
+    monkeypatch.setenv("HEATMPC_ZENOH_USER", "house-demo")  # a gateway's, or a house's
+    monkeypatch.setenv("HEATMPC_ZENOH_PASSWORD", "its-own")
+    config = make_config("client")
+    assert json.loads(config.get_json("transport/auth/usrpwd/user")) == "house-demo"
+    assert json.loads(config.get_json("transport/auth/usrpwd/password")) == "its-own"
