@@ -141,15 +141,15 @@ def add_parameter_set(db: Session, house: House, **fields: Any) -> ParameterSet:
 
 
 def _bounded(value: Any, where: str, depth: int = 0) -> int:
-    """The number of items in ``value``; ``InvalidError`` past the depth or size limits."""
-    if depth > METADATA_MAX_DEPTH:
-        raise InvalidError(f"nested deeper than {METADATA_MAX_DEPTH} levels", where)
+    """The number of values in ``value``; ``InvalidError`` past the depth or size limits."""
     if isinstance(value, dict):
         items = list(value.items())
     elif isinstance(value, list):
         items = list(enumerate(value))
     else:
         return 1
+    if depth >= METADATA_MAX_DEPTH:
+        raise InvalidError(f"nested deeper than {METADATA_MAX_DEPTH} levels", where)
     count = len(items)
     for key, item in items:
         count += _bounded(item, f"{where}.{key}", depth + 1)
