@@ -115,9 +115,8 @@ def check_command(payload: bytes, house: str, key: bytes, q_max_w: float) -> Com
         raise RefusedCommandError("non-finite number", str(err)) from None
     try:
         verify(document, key)
-    except SignatureError as err:
-        reason = "unsigned" if str(err) == "unsigned" else "wrong signature"
-        raise RefusedCommandError(reason, str(err)) from None
+    except SignatureError as err:  # "unsigned" or "wrong signature": the reason itself
+        raise RefusedCommandError(str(err)) from None
     try:
         command = CommandMessage.model_validate(document)
     except ValidationError as err:
