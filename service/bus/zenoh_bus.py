@@ -45,6 +45,8 @@ from service.store.models import House
 log = logging.getLogger(__name__)
 MAX_COALESCED = 200
 """Messages stored in one transaction at most, when they pile up."""
+MAX_HOUSES_COUNTED = 10_000
+"""Houses whose dropped payloads are counted each apart (all are counted by reason)."""
 
 
 def _kind(message: MeasurementMessage | ForecastMessage) -> str:
@@ -279,7 +281,9 @@ class ZenohBus:
         self.dropped[kind] += 1
         parts = key.split("/")
         house = parts[-2] if len(parts) >= 2 else ""
-        self._dropped_by_house.setdefault(house, Counter())[kind] += 1
+        # Keys are the sender's to choose: the houses counted apart are bounded.
+        if house in self._dropped_by_house or len(self._dropped_by_house) < MAX_HOUSES_COUNTED:
+            self._dropped_by_house.setdefault(house, Counter())[kind] += 1
         if self.dropped[kind] == 1:
             log.warning("dropped a %s payload on %s: %s (counted from now on)", kind, key, why)
 
