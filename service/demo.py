@@ -276,7 +276,9 @@ def wait_healthy(
             alive()
         try:
             response = client.get("/health")
-            if response.status_code == 200 and (not bus or response.json()["zenoh"] is not False):
+            if response.status_code == 200 and (
+                not bus or response.json().get("zenoh") is not False
+            ):
                 return
         except httpx.TransportError:
             pass

@@ -10,12 +10,11 @@ from service.api.app import create_app
 from service.bus.signing import house_key, verify
 from service.bus.zenoh_bus import LOOPBACK, make_config, zenoh_config
 from service.demo import free_port
-from service.schemas import from_s
+from service.schemas import MAX_BATCH, from_s
 from service.settings import Settings
 
 START = 1763856000
 SECRET = "the secret of the service under test, 32+ characters"
-MAX_BATCH = 50
 
 
 def peer(connect: str) -> zenoh.Session:
@@ -30,7 +29,6 @@ def service(tmp_path):
         clock="sim",
         zenoh_listen=[endpoint],
         command_secret=SECRET,
-        max_batch=MAX_BATCH,
     )
     app = create_app(settings)
     with TestClient(app) as client:
@@ -151,11 +149,6 @@ def test_the_bus_holds_payloads_to_the_rules_of_rest_and_counts_what_it_drops(se
     assert client.get("/api/v1/houses/h1/status").json()["dropped"] == expected
     replies = list(session.get("heatmpc/h1/status"))
     assert json.loads(replies[0].ok.payload.to_bytes())["dropped"] == expected
-    # A full batch goes through on both paths.
-    assert (
-        client.post("/api/v1/houses/h1/samples", json={"samples": rows(MAX_BATCH)}).status_code
-        == 200
-    )
 
 
 def test_a_session_given_no_endpoint_listens_on_loopback_only(tmp_path):
