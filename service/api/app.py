@@ -6,12 +6,12 @@ import asyncio
 import contextlib
 import logging
 from collections.abc import AsyncIterator
-from typing import Any
+from typing import Any, Literal
 
 from fastapi import APIRouter, FastAPI, Request
 
 from service.api import errors
-from service.api.deps import Reader, optional_for_reads
+from service.api.deps import Credentials, Reader, may_read, optional_for_reads
 from service.api.limits import BodyLimit
 from service.api.routes import data, houses, models
 from service.control.jobs import JobRunner
@@ -117,9 +117,13 @@ def create_app(settings: Settings, *, start_services: bool = True) -> FastAPI:
 
     app.openapi = openapi  # type: ignore[method-assign]
 
-    @app.get("/health", operation_id="health", tags=["health"])
-    def health(request: Request) -> HealthOut:
-        """Whether the database answers, the bus is open, and what needs attention."""
+    @app.get("/health", operation_id="health", tags=["health"], response_model_exclude_unset=True)
+    def health(request: Request, credentials: Credentials) -> HealthOut:
+        """Whether the database answers, the bus is open, and what needs attention.
+
+        With a read token set, a caller without a token learns the status
+        alone (liveness); a token holder gets the detail.
+        """
         sessions = request.app.state.sessions
         alarms: list[str] = []
         try:
@@ -127,9 +131,10 @@ def create_app(settings: Settings, *, start_services: bool = True) -> FastAPI:
                 every = repo.houses(db)
                 count = len(every)
                 queued = repo.count_jobs(db, "queued")
+                last = repo.last_steps(db)  # one query for the fleet, not one a house
                 for house in every:
-                    last = repo.last_step(db, house.id)
-                    alarms += [f"house {house.id}: {a}" for a in house_alarms(db, house, last)]
+                    found = house_alarms(db, house, last.get(house.id))
+                    alarms += [f"house {house.id}: {a}" for a in found]
             database = True
         except Exception:  # the database itself is what failed: say so, don't raise
             database, count, queued = False, 0, 0
@@ -144,14 +149,18 @@ def create_app(settings: Settings, *, start_services: bool = True) -> FastAPI:
         if zenoh is False:
             alarms.append("the Zenoh session is not open: connecting")
         healthy = database and not alarms and zenoh is not False
+        status: Literal["ok", "degraded"] = "ok" if healthy else "degraded"
+        if not may_read(settings, credentials):
+            return HealthOut(status=status)
         return HealthOut(
-            status="ok" if healthy else "degraded",
+            status=status,
             database=database,
             zenoh=zenoh,
             clock=settings.clock,
             houses=count,
             jobs_queued=queued,
             alarms=alarms,
+            dropped=dict(bus.dropped) if bus is not None else {},
         )
 
     return app

@@ -32,6 +32,7 @@ def get_settings(request: Request) -> Settings:
 
 
 # Declares the scheme in the OpenAPI document (Swagger's Authorize button); the checks are ours.
+# HTTPBearer matches the scheme in any case (RFC 9110) and gives None without credentials.
 BEARER = HTTPBearer(auto_error=False, description="the API token, or the read token for reads")
 Credentials = Annotated[HTTPAuthorizationCredentials | None, Depends(BEARER)]
 
@@ -47,20 +48,33 @@ def optional_for_reads(document: dict[str, Any]) -> dict[str, Any]:
     return document
 
 
+def _matches(credentials: HTTPAuthorizationCredentials, tokens: list[SecretStr]) -> bool:
+    """Every token is compared, in constant time, whatever matched: the time
+    taken says nothing about which one, or how much of it, was right."""
+    given = credentials.credentials.strip(" ").encode()
+    matches = [hmac.compare_digest(given, t.get_secret_value().encode()) for t in tokens]
+    return bool(given) and any(matches)
+
+
 def _check_bearer(
     credentials: HTTPAuthorizationCredentials | None, tokens: list[SecretStr]
 ) -> None:
-    """401 without a bearer token, 403 unless it is one of ``tokens``.
-
-    Every token is compared, in constant time, whatever matched: the time
-    taken says nothing about which one, or how much of it, was right.
-    """
-    if credentials is None:
+    """401 without a bearer token, 403 unless it is one of ``tokens``."""
+    if credentials is None or not credentials.credentials.strip(" "):
         raise HTTPException(401, "a bearer token is required", {"WWW-Authenticate": "Bearer"})
-    given = credentials.credentials.encode()
-    matches = [hmac.compare_digest(given, t.get_secret_value().encode()) for t in tokens]
-    if not any(matches):
+    if not _matches(credentials, tokens):
         raise HTTPException(403, "the token is not valid")
+
+
+def _read_tokens(settings: Settings) -> list[SecretStr]:
+    return [t for t in (settings.read_token, settings.api_token) if t is not None]
+
+
+def may_read(settings: Settings, credentials: HTTPAuthorizationCredentials | None) -> bool:
+    """Whether the caller may read: anyone without a read token, else a token holder."""
+    if settings.read_token is None:
+        return True
+    return credentials is not None and _matches(credentials, _read_tokens(settings))
 
 
 def require_writer(request: Request, credentials: Credentials) -> None:
@@ -74,10 +88,7 @@ def require_reader(request: Request, credentials: Credentials) -> None:
     """With a read token set, every call of the API needs it (or the write token)."""
     settings: Settings = request.app.state.settings
     if settings.read_token is not None:
-        tokens = [settings.read_token]
-        if settings.api_token is not None:
-            tokens.append(settings.api_token)
-        _check_bearer(credentials, tokens)
+        _check_bearer(credentials, _read_tokens(settings))
 
 
 StoreDep = Annotated[sessionmaker[Session], Depends(get_store)]

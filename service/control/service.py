@@ -50,6 +50,7 @@ from service.control.data import (
     step_row,
     step_rules,
 )
+from service.control.houses import queue_job
 from service.control.incidents import Incidents
 from service.core.comfort import Override as CoreOverride
 from service.core.horizon import Forecast, HorizonInputs, build_inputs
@@ -71,7 +72,7 @@ from service.observability.metrics import record_step
 from service.schemas import CommandMessage, from_s
 from service.settings import Settings
 from service.store import repo
-from service.store.models import ControlStep, House, Job
+from service.store.models import ControlStep, House
 
 log = logging.getLogger(__name__)
 
@@ -288,9 +289,10 @@ class ControlService:
             db.add(step_row(house, decision))
             job_id = None
             if decision.reidentify:
-                job_id = queue_job(
+                job = queue_job(
                     db, house, slot_s + SLOT_S, trigger="error_s", strategy=house.strategy
-                ).id
+                )
+                job_id = None if job is None else job.id  # None: REST opened one meanwhile
             command = None
             if house.mode in ("mpc", "manual"):
                 command = CommandMessage(
@@ -398,22 +400,3 @@ class ControlService:
 
 def _cause(err: BaseException) -> str:
     return f"{type(err).__name__}: {err}"
-
-
-def queue_job(db: Session, house: House, end_s: int, *, trigger: str, strategy: str) -> Job:
-    """Persist a re-identification job on the house's training days before ``end_s``."""
-    job = Job(
-        house_id=house.id,
-        kind="identify",
-        trigger=trigger,
-        strategy=strategy,
-        status="queued",
-        training_start_s=end_s - round(house.training_days * DAY_S),
-        training_end_s=end_s,
-        requested_s=repo.now_s(),
-        error="",
-        attempts=0,
-    )
-    db.add(job)
-    db.flush()
-    return job

@@ -12,6 +12,7 @@ from typing import Any, ClassVar
 from sqlalchemy import (
     JSON,
     BigInteger,
+    Boolean,
     Float,
     ForeignKey,
     Index,
@@ -19,11 +20,15 @@ from sqlalchemy import (
     String,
     Text,
     UniqueConstraint,
+    false,
+    text,
 )
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 
 # Seconds since the epoch: BIGINT on PostgreSQL, SQLite's (64-bit) INTEGER there.
 Seconds = BigInteger().with_variant(Integer(), "sqlite")
+
+OPEN_JOB = "status IN ('queued', 'running')"
 
 
 class Base(DeclarativeBase):
@@ -52,6 +57,10 @@ class House(Base):
     # ErrorS counts control steps after this slot only (set when a job ends).
     window_start_s: Mapped[int] = mapped_column(Seconds, default=0)
     created_s: Mapped[int] = mapped_column(Seconds)
+    # Created without a mode: shadow until its first own accepted identification.
+    shadow_until_identified: Mapped[bool] = mapped_column(
+        Boolean, default=False, server_default=false()
+    )
 
 
 class Sample(Base):
@@ -127,7 +136,10 @@ class ControlStep(Base):
     command_w: Mapped[float | None] = mapped_column(Float, nullable=True)
     mode: Mapped[str] = mapped_column(String(16))
     status: Mapped[str] = mapped_column(String(32))
-    plan: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True, deferred=True)
+    # None is SQL NULL (not JSON null), so that "has a plan" is ``plan IS NOT NULL``.
+    plan: Mapped[dict[str, Any] | None] = mapped_column(
+        JSON(none_as_null=True), nullable=True, deferred=True
+    )
     version: Mapped[int] = mapped_column(Integer)
     solve_time_s: Mapped[float | None] = mapped_column(Float, nullable=True)
     created_s: Mapped[int] = mapped_column(Seconds)
@@ -140,7 +152,17 @@ class ControlStep(Base):
 
 class Job(Base):
     __tablename__ = "jobs"
-    __table_args__ = (Index("ix_jobs_status", "status"),)
+    __table_args__ = (
+        Index("ix_jobs_status", "status"),
+        # One open job per house, enforced by the database against racing requests.
+        Index(
+            "uq_jobs_open_per_house",
+            "house_id",
+            unique=True,
+            sqlite_where=text(OPEN_JOB),
+            postgresql_where=text(OPEN_JOB),
+        ),
+    )
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True, autoincrement=True)
     house_id: Mapped[str] = mapped_column(ForeignKey("houses.id", ondelete="CASCADE"), index=True)

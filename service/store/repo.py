@@ -122,6 +122,22 @@ def last_step(session: Session, house_id: str, before_s: int | None = None) -> C
     return session.scalars(query.order_by(ControlStep.slot_s.desc()).limit(1)).first()
 
 
+def last_steps(session: Session) -> dict[str, ControlStep]:
+    """Every house's newest step, in one query."""
+    newest = (
+        select(ControlStep.house_id, func.max(ControlStep.slot_s).label("slot_s"))
+        .group_by(ControlStep.house_id)
+        .subquery()
+    )
+    rows = session.scalars(
+        select(ControlStep).join(
+            newest,
+            (ControlStep.house_id == newest.c.house_id) & (ControlStep.slot_s == newest.c.slot_s),
+        )
+    )
+    return {step.house_id: step for step in rows}
+
+
 def steps_between(
     session: Session, house_id: str, start_s: int, end_s: int, limit: int | None = None
 ) -> list[ControlStep]:
@@ -158,6 +174,12 @@ def overrides_over(session: Session, house_id: str, start_s: int, end_s: int) ->
             )
         )
     )
+
+
+def override(session: Session, house_id: str, override_id: int) -> Override | None:
+    return session.scalars(
+        select(Override).where(Override.house_id == house_id, Override.id == override_id)
+    ).first()
 
 
 def parameter_set(session: Session, house_id: str, version: int) -> ParameterSet | None:

@@ -23,7 +23,7 @@ def client(db_url):
 
 @pytest.fixture
 def house(client):
-    assert client.post("/api/v1/houses", json={"id": "h1"}).status_code == 201
+    assert client.post("/api/v1/houses", json={"id": "h1", "mode": "mpc"}).status_code == 201
     return "h1"
 
 

@@ -203,6 +203,7 @@ def test_health(client, house):
         "houses": 1,
         "jobs_queued": 0,
         "alarms": [],
+        "dropped": {},
     }
 
 
@@ -240,3 +241,33 @@ def test_a_later_report_of_the_applied_power_keeps_the_reading(client, house):
     assert r.status_code == 200
     stored = client.get(f"/api/v1/houses/{house}/samples").json()
     assert stored[0]["t_in_c"] == 20.5 and stored[0]["q_heat_w"] == 1200.0
+
+
+def test_plan_now_steps_a_house_just_registered_without_waiting_for_the_slot(tmp_path):
+    from fastapi.testclient import TestClient
+
+    from service.api.app import create_app
+    from service.settings import Settings
+    from tests.api.conftest import TOKEN
+
+    settings = Settings(
+        db_url=f"sqlite:///{tmp_path / 'h.db'}", zenoh_enabled=False, clock="wall", api_token=TOKEN
+    )
+    with TestClient(create_app(settings)) as client:
+        client.headers["Authorization"] = f"Bearer {TOKEN}"
+        assert client.post("/api/v1/houses", json={"id": "new"}).status_code == 201
+        assert client.get("/api/v1/houses/new/plan").status_code == 404
+        before = time.time()
+        planned = client.post("/api/v1/houses/new/plan")
+        assert planned.status_code == 200, planned.text
+        plan = planned.json()
+        assert parse_time(plan["start"]) == int(before) // 900 * 900  # the slot now
+        assert plan["status"] == "optimal" and len(plan["q_heat_w"]) == 96
+        assert "no_measurement" in plan["fallbacks"]  # no reading yet: from the default state
+        again = client.post("/api/v1/houses/new/plan").json()
+        assert again == plan  # the slot is not stepped twice
+        assert len(client.get("/api/v1/houses/new/steps").json()) == 1
+        client.patch("/api/v1/houses/new", json={"mode": "manual"}).raise_for_status()
+        refused = client.post("/api/v1/houses/new/plan")
+        assert refused.status_code == 409 and "manual" in refused.text
+        assert client.post("/api/v1/houses/nobody/plan").status_code == 404

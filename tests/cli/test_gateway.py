@@ -1,50 +1,81 @@
-"""``heatmpc gateway`` as a user starts it: before its router, or with a broken configuration."""
+"""``heatmpc gateway`` and ``heatmpc gateway-key`` as an operator runs them."""
 
+import json
+import os
 import subprocess
 import time
 
+import httpx
+
+from service.bus.signing import house_key
 from service.demo import free_port
 from tests.conftest import heatmpc_executable
 
+SECRET = "an operator's command secret of 32 characters or more"
 
-def test_a_gateway_started_before_its_router_waits_for_it_and_then_runs(tmp_path):
+
+def test_the_key_printed_for_a_house_is_the_one_its_commands_are_signed_with(heatmpc, tmp_path):
+    env_done = subprocess.run(
+        [heatmpc_executable(), "gateway-key", "--house", "demo"],
+        capture_output=True,
+        text=True,
+        env={**os.environ, "HEATMPC_COMMAND_SECRET": SECRET},
+        check=False,
+    )
+    assert env_done.returncode == 0, env_done.stderr
+    assert env_done.stdout.strip() == house_key(SECRET.encode(), "demo").hex()
+    config = tmp_path / "settings.json"
+    config.write_text(json.dumps({"command_secret": SECRET}))
+    from_file = heatmpc("gateway-key", "--house", "demo", "--config", str(config))
+    assert from_file.stdout == env_done.stdout
+    other = heatmpc("gateway-key", "--house", "other", "--config", str(config))
+    assert other.stdout != env_done.stdout  # each house its own key
+    unset = heatmpc("gateway-key", "--house", "demo")
+    assert unset.returncode == 2 and "HEATMPC_COMMAND_SECRET" in unset.stderr
+    bad = heatmpc("gateway-key", "--house", "Bad House!", "--config", str(config))
+    assert bad.returncode == 2 and "id" in bad.stderr
+
+
+def test_a_gateway_without_its_key_does_not_start(heatmpc, tmp_path):
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    log = tmp_path / "gateway.log"
+    done = heatmpc("gateway", "--house", "demo", "--connect", endpoint, "--idle-exit-s", "1")
+    assert done.returncode == 2
+    assert "--key-file" in done.stderr and "heatmpc gateway-key" in done.stderr
+    (tmp_path / "key").write_text("abc")
+    short = heatmpc("gateway", "--house", "demo", "--key-file", str(tmp_path / "key"))
+    assert short.returncode == 2 and "64 hex digits" in short.stderr
+
+
+def test_serve_with_no_zenoh_settings_listens_on_loopback_and_says_so(tmp_path):
+    port = free_port()
+    log = tmp_path / "serve.log"
     with open(log, "wb") as out:
-        gateway = subprocess.Popen(
+        process = subprocess.Popen(
             [
-                *(heatmpc_executable(), "gateway", "--house", "h1", "--zenoh-mode", "client"),
-                *("--connect", endpoint, "--idle-exit-s", "1", "--wait-s", "0.2"),
+                heatmpc_executable(),
+                "serve",
+                "--db",
+                f"sqlite:///{tmp_path / 'h.db'}",
+                "--port",
+                str(port),
+                "--clock",
+                "sim",
             ],
             stdout=out,
             stderr=out,
         )
-    router = None
-    try:
-        deadline = time.monotonic() + 30
-        while "Zenoh not reachable" not in log.read_text():
-            assert gateway.poll() is None, log.read_text()  # no traceback, no exit: it waits
-            assert time.monotonic() < deadline, log.read_text()
-            time.sleep(0.2)
-        router = subprocess.Popen(
-            [heatmpc_executable(), "router", "--listen", endpoint],
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.DEVNULL,
-        )
-        assert gateway.wait(60) == 0, log.read_text()
-    finally:
-        for process in (gateway, router):
-            if process is not None and process.poll() is None:
-                process.terminate()
-                process.wait(10)
+        try:
+            deadline = time.monotonic() + 60
+            while time.monotonic() < deadline:
+                try:
+                    if httpx.get(f"http://127.0.0.1:{port}/health").json()["zenoh"]:
+                        break
+                except httpx.TransportError:
+                    pass
+                time.sleep(0.2)
+        finally:
+            process.terminate()
+            process.wait(15)
     text = log.read_text()
-    assert "Traceback" not in text
-    assert "gateway of h1 up" in text and "gateway of h1 stops" in text
-
-
-def test_a_broken_zenoh_configuration_stops_the_gateway_with_a_message(heatmpc, tmp_path):
-    config = tmp_path / "zenoh.json5"
-    config.write_text("{ mode: ")
-    done = heatmpc("gateway", "--house", "h1", "--zenoh-config", str(config))
-    assert done.returncode == 2
-    assert "the Zenoh configuration" in done.stderr and "Traceback" not in done.stderr
+    assert "listening on loopback only" in text
+    assert "no command_secret" in text  # and no gateway would apply its commands
