@@ -18,7 +18,9 @@ x-replica: &replica
   image: heatmpc:latest
   environment:
     HEATMPC_API_TOKEN: ${HEATMPC_API_TOKEN:?set HEATMPC_API_TOKEN in docker/.env (see docker/example.env)}
-    HEATMPC_COMMAND_KEY: ${HEATMPC_COMMAND_KEY:?set HEATMPC_COMMAND_KEY in docker/.env (see docker/example.env)}
+    HEATMPC_COMMAND_SECRET: ${HEATMPC_COMMAND_SECRET:?set HEATMPC_COMMAND_SECRET in docker/.env (see docker/example.env)}
+    HEATMPC_ZENOH_USER: heatmpc-service
+    HEATMPC_ZENOH_PASSWORD: ${HEATMPC_ZENOH_SERVICE_PASSWORD:?set HEATMPC_ZENOH_SERVICE_PASSWORD in docker/.env (see docker/example.env)}
     HEATMPC_JOB_WORKERS: "2"
     PGPASSWORD: ${HEATMPC_PG_PASSWORD:?set HEATMPC_PG_PASSWORD in docker/.env (see docker/example.env)}
   volumes:

@@ -3,7 +3,8 @@
 # There is no simulated house: the house's own sensors publish on
 # heatmpc/<house>/measurements, and its gateway (heatmpc gateway, or your own
 # with a real radiator driver) runs in the house, connected to the router on
-# port 7447 with the house's login and the same HEATMPC_COMMAND_KEY.
+# port 7447 with the house's login and its command key
+# (heatmpc gateway-key --house ID, from the service's HEATMPC_COMMAND_SECRET).
 #
 #   cp docker/example.env docker/.env    # then fill in the secrets
 #   docker compose -f docker/compose.home.yaml up -d
@@ -37,7 +38,9 @@ services:
       - --zenoh-config=/etc/heatmpc/zenoh/service.json5
     environment:
       HEATMPC_API_TOKEN: ${HEATMPC_API_TOKEN:?set HEATMPC_API_TOKEN in docker/.env (see docker/example.env)}
-      HEATMPC_COMMAND_KEY: ${HEATMPC_COMMAND_KEY:?set HEATMPC_COMMAND_KEY in docker/.env (see docker/example.env)}
+      HEATMPC_COMMAND_SECRET: ${HEATMPC_COMMAND_SECRET:?set HEATMPC_COMMAND_SECRET in docker/.env (see docker/example.env)}
+      HEATMPC_ZENOH_USER: heatmpc-service
+      HEATMPC_ZENOH_PASSWORD: ${HEATMPC_ZENOH_SERVICE_PASSWORD:?set HEATMPC_ZENOH_SERVICE_PASSWORD in docker/.env (see docker/example.env)}
     volumes:
       - heatmpc-data:/data
       - ./zenoh:/etc/heatmpc/zenoh:ro

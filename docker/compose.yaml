@@ -41,7 +41,9 @@ services:
       - --zenoh-config=/etc/heatmpc/zenoh/service.json5
     environment:
       HEATMPC_API_TOKEN: ${HEATMPC_API_TOKEN:?set HEATMPC_API_TOKEN in docker/.env (see docker/example.env)}
-      HEATMPC_COMMAND_KEY: ${HEATMPC_COMMAND_KEY:?set HEATMPC_COMMAND_KEY in docker/.env (see docker/example.env)}
+      HEATMPC_COMMAND_SECRET: ${HEATMPC_COMMAND_SECRET:?set HEATMPC_COMMAND_SECRET in docker/.env (see docker/example.env)}
+      HEATMPC_ZENOH_USER: heatmpc-service
+      HEATMPC_ZENOH_PASSWORD: ${HEATMPC_ZENOH_SERVICE_PASSWORD:?set HEATMPC_ZENOH_SERVICE_PASSWORD in docker/.env (see docker/example.env)}
     volumes:
       - heatmpc-data:/data
       - ./zenoh:/etc/heatmpc/zenoh:ro
@@ -61,7 +63,9 @@ services:
       - --connect=tcp/router:7447
       - --zenoh-config=/etc/heatmpc/zenoh/house-demo.json5
     environment:
-      HEATMPC_COMMAND_KEY: ${HEATMPC_COMMAND_KEY:?set HEATMPC_COMMAND_KEY in docker/.env (see docker/example.env)}
+      HEATMPC_GATEWAY_KEY: ${HEATMPC_GATEWAY_KEY:?set HEATMPC_GATEWAY_KEY in docker/.env (see docker/example.env)}
+      HEATMPC_ZENOH_USER: house-demo
+      HEATMPC_ZENOH_PASSWORD: ${HEATMPC_ZENOH_HOUSE_PASSWORD:?set HEATMPC_ZENOH_HOUSE_PASSWORD in docker/.env (see docker/example.env)}
     volumes:
       - ./zenoh:/etc/heatmpc/zenoh:ro
     healthcheck:
@@ -81,7 +85,7 @@ services:
       - emulate
       - --mode=external
       - --house=demo
-      - --start=2025-11-01
+      - --start=2025-01-15
       - --days=7
       - --zenoh-mode=client
       - --connect=tcp/router:7447
@@ -90,6 +94,8 @@ services:
       - --stats=/data/house_stats.json
     environment:
       HEATMPC_API_TOKEN: ${HEATMPC_API_TOKEN:?set HEATMPC_API_TOKEN in docker/.env (see docker/example.env)}
+      HEATMPC_ZENOH_USER: house-demo
+      HEATMPC_ZENOH_PASSWORD: ${HEATMPC_ZENOH_HOUSE_PASSWORD:?set HEATMPC_ZENOH_HOUSE_PASSWORD in docker/.env (see docker/example.env)}
     volumes:
       - heatmpc-data:/data
       - ./zenoh:/etc/heatmpc/zenoh:ro

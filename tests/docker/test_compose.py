@@ -22,7 +22,14 @@ COMPOSE = DOCKER / "compose.yaml"
 HOME = DOCKER / "compose.home.yaml"
 FLEET = DOCKER / "compose.fleet.yaml"
 FILES = [COMPOSE, HOME, FLEET]
-SECRETS = ("HEATMPC_API_TOKEN", "HEATMPC_COMMAND_KEY", "HEATMPC_PG_PASSWORD")
+SECRETS = (
+    "HEATMPC_API_TOKEN",
+    "HEATMPC_COMMAND_SECRET",
+    "HEATMPC_GATEWAY_KEY",
+    "HEATMPC_ZENOH_SERVICE_PASSWORD",
+    "HEATMPC_ZENOH_HOUSE_PASSWORD",
+    "HEATMPC_PG_PASSWORD",
+)
 compose_cli = pytest.mark.skipif(
     shutil.which("docker-compose") is None, reason="docker-compose not installed"
 )
@@ -104,8 +111,12 @@ def test_every_demo_container_runs_a_valid_heatmpc_command_on_the_router():
     # What needs the service waits until it is healthy, not merely started.
     for name in ("gateway", "house"):
         assert services[name]["depends_on"]["service"] == {"condition": "service_healthy"}
-    for name in ("service", "gateway"):
-        assert "HEATMPC_COMMAND_KEY" in services[name]["environment"]
+    # The service signs with its secret, the gateway checks with its house's key;
+    # each logs in to the router with its own password.
+    assert "HEATMPC_COMMAND_SECRET" in services["service"]["environment"]
+    assert "HEATMPC_GATEWAY_KEY" in services["gateway"]["environment"]
+    for name in ("service", "gateway", "house"):
+        assert "HEATMPC_ZENOH_PASSWORD" in services[name]["environment"]
 
 
 def test_the_home_variant_runs_the_wall_clock_without_a_simulated_house():
@@ -114,7 +125,7 @@ def test_the_home_variant_runs_the_wall_clock_without_a_simulated_house():
     args = parse(services["service"]["command"])
     assert args.clock == "wall"
     assert args.db_url == "sqlite:////data/heatmpc.db"
-    assert "HEATMPC_COMMAND_KEY" in services["service"]["environment"]
+    assert "HEATMPC_COMMAND_SECRET" in services["service"]["environment"]
 
 
 def test_the_fleet_runs_two_replicas_on_postgresql_once_it_is_healthy():
@@ -133,7 +144,7 @@ def test_the_fleet_runs_two_replicas_on_postgresql_once_it_is_healthy():
         assert args.zenoh_connect == ["tcp/router:7447"]
         assert replica["depends_on"]["postgres"] == {"condition": "service_healthy"}
         assert replica["build"]["target"] == "service"
-        assert "HEATMPC_COMMAND_KEY" in replica["environment"]
+        assert "HEATMPC_COMMAND_SECRET" in replica["environment"]
         ports |= set(replica["ports"])
     assert len(ports) == 2  # each replica its own port on the host
 
