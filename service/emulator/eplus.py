@@ -121,6 +121,7 @@ class LockStep:
         self._step = 0
         self._ready = False
         self._stopping = False
+        self._ended = False  # the caller has received the run's end (None)
         self.error: BaseException | None = None
         self.return_code: int | None = None
         self.state = self.api.stateNewPython()
@@ -145,18 +146,26 @@ class LockStep:
 
     def start(self) -> Observation | None:
         self._thread.start()
-        return self._observations.get()
+        return self._receive()
 
     def advance(self, q_heat_w: float) -> Observation | None:
         """Heat with ``q_heat_w`` over the current slot; the next slot's observation, or None."""
         self._commands.put(float(q_heat_w))
-        return self._observations.get()
+        return self._receive()
+
+    def _receive(self) -> Observation | None:
+        observation = self._observations.get()
+        self._ended = observation is None
+        return observation
 
     def close(self) -> None:
         """Stop the run if it is still going, wait for the engine and free its state."""
-        if self._thread.is_alive():
+        # Whether the run is over is what the caller has received, not whether the
+        # thread is still alive: it may be in its last instructions after sending
+        # the end, and waiting for a second end would block for ever.
+        if self._thread.is_alive() and not self._ended:
             self._commands.put(None)
-            while self._observations.get() is not None:
+            while self._receive() is not None:
                 self._commands.put(None)
         self._thread.join()
         self.api.stateDelete(self.state)
