@@ -106,8 +106,8 @@ def test_a_deeply_nested_parameter_set_is_refused_whole_and_nothing_activated(
     assert send(client, "/api/v1/houses/h1/parameter-sets", text).status_code in (400, 422)
 
 
-def test_a_set_stored_nested_before_the_bounds_held_stays_readable(client, house, tmp_path):
-    engine = make_engine(f"sqlite:///{tmp_path / 'heatmpc.db'}")
+def test_a_set_stored_nested_before_the_bounds_held_stays_readable(client, house, db_url):
+    engine = make_engine(db_url)
     with engine.begin() as connection:  # as an earlier release let it in
         connection.execute(
             ParameterSet.__table__.insert().values(

@@ -185,9 +185,11 @@ def test_an_accepted_identification_brings_a_waiting_house_to_mpc_where_the_job_
         ]
     runner = JobRunner(sessions)  # the pool's workers start only when a job is submitted
     try:
-        for job_id in jobs:
+        claims = [runner._claim() for _ in jobs]  # as a worker claims them, oldest first
+        assert [c.job_id for c in claims] == jobs
+        for claim in claims:
             runner._finish(
-                job_id,
+                claim,
                 {"accepted": True, "reason": "better", "params": PARAMS, "fit": None},
                 parent=1,
             )

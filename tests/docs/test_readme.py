@@ -31,7 +31,7 @@ def documents(text):
 def test_the_rest_api_in_five_curl_calls_runs_as_written(tmp_path):
     (script,) = re.findall(r"```bash\n(.*?)```", section("The REST API in five curl calls"), re.S)
     assert script.count("curl ") == 5
-    service = Service(tmp_path)
+    service = Service(tmp_path, f"sqlite:///{tmp_path / 'heatmpc.db'}")
     service.start()
     try:
         done = subprocess.run(

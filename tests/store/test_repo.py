@@ -105,7 +105,7 @@ def test_a_job_whose_lease_ran_out_is_queued_again_for_another_replica(sessions)
 def test_replicas_claiming_at_once_take_different_jobs_without_waiting(pg_url):
     """PostgreSQL: the first claim's row stays locked; the second skips it."""
     engine, sessions = migrated(pg_url)
-    queue(sessions, "h1", "h1")
+    queue(sessions, "h1", "h2")  # one open job a house: two houses
     first = sessions()
     first.begin()
     held = repo.next_queued_job(first)

@@ -24,7 +24,12 @@ def app_client(tmp_path):
     )
     with TestClient(create_app(settings)) as client:
         writer = {"Authorization": f"Bearer {WRITE}"}
-        assert client.post("/api/v1/houses", json={"id": "h1"}, headers=writer).status_code == 201
+        assert (
+            client.post(
+                "/api/v1/houses", json={"id": "h1", "mode": "mpc"}, headers=writer
+            ).status_code
+            == 201
+        )
         rows = [
             {
                 "time": from_s(START + 900 * k).isoformat(),
