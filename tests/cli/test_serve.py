@@ -46,7 +46,10 @@ class Service:
             stderr=self.log,
             env=env,
         )
-        client = httpx.Client(base_url=self.url, headers={"Authorization": f"Bearer {TOKEN}"})
+        # A sample's POST waits for its step; a fresh process's first builds its MPC.
+        client = httpx.Client(
+            base_url=self.url, headers={"Authorization": f"Bearer {TOKEN}"}, timeout=30.0
+        )
         deadline = time.monotonic() + 30
         while time.monotonic() < deadline:
             assert self.process.poll() is None, self.log_path.read_text()

@@ -24,14 +24,14 @@ def forecast_from(start_s, hours=30):
 def served(tmp_path_factory):
     """The service, its client (write token) and the samples it holds, once per module."""
     folder = tmp_path_factory.mktemp("served")
-    service = Service(folder)
+    service = Service(folder, f"sqlite:///{folder / 'heatmpc.db'}")
     with pytest.MonkeyPatch.context() as patch:
         patch.setenv("HEATMPC_READ_TOKEN", READ_TOKEN)
         client = service.start()
     try:
         series = example_series(days=8)
         rows = sample_rows(series)
-        assert client.post("/api/v1/houses", json={"id": HOUSE}).status_code == 201
+        assert client.post("/api/v1/houses", json={"id": HOUSE, "mode": "mpc"}).status_code == 201
         batch = {"samples": rows[:-STEPPED]}
         assert client.post(f"/api/v1/houses/{HOUSE}/samples", json=batch).status_code == 200
         forecast = {"forecast": forecast_from(int(series.time_s[-STEPPED]))}

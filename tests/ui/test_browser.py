@@ -140,7 +140,8 @@ def test_the_pages_of_a_service_started_on_a_demos_database(browser, heatmpc, tm
         timeout=300,
     )
     assert done.returncode == 0, done.stderr[-2000:]
-    service = Service(tmp_path)  # the demo's tmp_path/heatmpc.db, no read token
+    # The demo's database (its workdir's heatmpc.db), no read token.
+    service = Service(tmp_path, f"sqlite:///{tmp_path / 'heatmpc.db'}")
     service.start()
     page = browser.new_page(viewport={"width": 1400, "height": 1000})
     problems = []
