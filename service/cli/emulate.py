@@ -1,4 +1,4 @@
-"""``heatmpc emulate`` and ``heatmpc experiment paper``: the EnergyPlus house at work."""
+"""``heatmpc emulate`` and ``heatmpc experiment paper|beyond``: the EnergyPlus house at work."""
 
 from __future__ import annotations
 
@@ -90,6 +90,31 @@ def register(sub: Any) -> None:
     )
     paper.add_argument("--quiet", action="store_true", help="no progress on stderr")
     paper.set_defaults(run=run_experiment)
+
+    beyond = which.add_parser(
+        "beyond", help="thermostat, paper MPCs, learned back-off and prices, on a named house"
+    )
+    beyond.add_argument(
+        "--out", type=Path, required=True, help="folder for results, report, figures"
+    )
+    add_weather_option(beyond)
+    beyond.add_argument(
+        "--prices",
+        type=Path,
+        metavar="FILE",
+        help="CSV time,price_per_kwh (default: a documented synthetic day-ahead series)",
+    )
+    beyond.add_argument("--house", default="passive", help="emulated house: passive, brick1970")
+    beyond.add_argument("--days", type=int, default=61, help="length of the experiment (days)")
+    beyond.add_argument("--jobs", type=int, default=2, help="controllers run in parallel processes")
+    beyond.add_argument(
+        "--preheat-h",
+        type=float,
+        default=1.0,
+        help="hours before the day the household thermostat switches to 21 C",
+    )
+    beyond.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    beyond.set_defaults(run=run_beyond)
 
 
 def run_emulate(args: argparse.Namespace) -> int:
@@ -219,3 +244,50 @@ def run_experiment(args: argparse.Namespace) -> int:
     with (args.out / "report.md").open("a", encoding="utf-8") as report:
         report.write("\n".join(agreement_lines(results["agreement"])) + "\n")
     return EXIT_OK if all(v["agrees"] for v in verdicts.values()) else EXIT_FAILED
+
+
+def run_beyond(args: argparse.Namespace) -> int:
+    from service.emulator.house import HOUSES
+    from service.experiment.beyond import CONTROLLERS, BeyondSettings, run_beyond_experiment
+    from service.io.prices_csv import read_prices_csv
+    from service.io.timeseries import SeriesFormatError
+
+    if not 2 <= args.days <= 61:
+        raise CommandError(f"--days: between 2 and 61, got {args.days}")
+    if args.jobs < 1:
+        raise CommandError(f"--jobs: at least 1, got {args.jobs}")
+    if args.house not in HOUSES:
+        raise CommandError(f"--house: one of {', '.join(HOUSES)}, got {args.house!r}")
+    if not 0.0 <= args.preheat_h <= 6.0:
+        raise CommandError(f"--preheat-h: between 0 and 6, got {args.preheat_h}")
+    prices, source = None, ""
+    if args.prices is not None:
+        try:
+            prices = read_prices_csv(args.prices)
+        except (OSError, SeriesFormatError, ValueError) as err:
+            raise CommandError(f"--prices: {args.prices}: {err}") from err
+        source = f"from {args.prices.name}"
+    args.out.mkdir(parents=True, exist_ok=True)
+    settings = BeyondSettings(
+        epw=weather(args.epw, args.out),
+        house=args.house,
+        days=args.days,
+        jobs=args.jobs,
+        prices=prices,
+        prices_source=source,
+        preheat_h=args.preheat_h,
+        progress=not args.quiet,
+    )
+    results = run_beyond_experiment(args.out, settings)
+    print(f"{'controller':<16}{'energy kWh':>12}{'discomfort Kh':>15}{'cost':>10}{'peak kW':>9}")
+    for name in CONTROLLERS:
+        k = results["controllers"][name]
+        print(
+            f"{name:<16}{k['energy_kwh']:>12.1f}{k['discomfort_kh']:>15.2f}"
+            f"{k['cost']:>10.1f}{k['peak_kw']:>9.2f}"
+        )
+    print(
+        f"wrote {args.out / 'results.json'} and {args.out / 'report.md'} "
+        f"({results['wall_time_s']['total']:.0f} s)"
+    )
+    return EXIT_OK

@@ -13,6 +13,16 @@ instead); an accepted set becomes the active version from the next slot,
 its state re-estimated by running its predictor over the training window
 from its own fitted ``Te0``.
 
+Beyond the paper, two options. With ``backoff`` the lower limit is raised
+by the back-off learned from the loop's own records
+(:func:`service.core.backoff.learned_backoff`, the active version's
+open-loop errors over the last ``history_days``), learned again every
+``update_every_h`` and whenever a new version comes in; the prior holds
+until there is history. With ``prices`` the MPC sees each slot's price as
+the day-ahead market would have published it by then
+(:func:`service.core.prices.known_until_s`; ``price_publish_hour=None``
+knows the whole series).
+
 Key performance indicators, over the whole run and from the measured
 indoor temperature, as a household would see them: energy (kWh), discomfort
 (Kh outside the band at each slot start, each slot standing for 15 min),
@@ -30,12 +40,21 @@ import numpy as np
 from numpy.typing import NDArray
 
 from service.core.adaptation import AdaptationSettings, reidentify
+from service.core.backoff import BackoffSettings, learned_backoff, prior_backoff
 from service.core.comfort import ComfortSchedule
-from service.core.horizon import build_inputs
+from service.core.horizon import build_inputs, slot_starts
 from service.core.local_control import PIController
 from service.core.model import Params3R2C
 from service.core.mpc import MPC, MPCSettings, discomfort_kh
 from service.core.plant import Plant
+from service.core.prices import (
+    PUBLISH_HOUR,
+    PriceSeries,
+    horizon_prices,
+    known_until_s,
+    peak_hour_kw,
+    run_cost,
+)
 from service.core.series import SLOT_S, Series
 from service.core.step import (
     HouseState,
@@ -60,6 +79,12 @@ class LoopSettings:
     schedule: ComfortSchedule = field(default_factory=ComfortSchedule)
     warmup: PIController = field(default_factory=PIController)
     seed: int = 0
+    backoff: BackoffSettings | None = None
+    """Learn a back-off of the lower limit from the loop's records; None: the paper's limit."""
+    prices: PriceSeries | None = None
+    """Prices the MPC plans with; None: least energy, as the paper."""
+    price_publish_hour: int | None = PUBLISH_HOUR
+    """Local hour the next day's prices become known; None: all are known at once."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -88,6 +113,9 @@ class LoopResult:
     plan_status: tuple[str, ...]
     updates: tuple[Update, ...]
     wall_time_s: float
+    backoff_k: FloatArray | None = None
+    """The back-off of each step's first slot (K), when the loop learned one."""
+    prices: PriceSeries | None = None
 
     @property
     def versions(self) -> list[Params3R2C]:
@@ -103,6 +131,10 @@ class LoopResult:
             "mpc_solve_ms_median": float(np.median(solved) * 1000) if solved.size else None,
             "mpc_steps": int(solved.size),
             "not_optimal_steps": sum(s not in ("optimal", "warmup") for s in self.plan_status),
+            "peak_kw": peak_hour_kw(self.time_s, self.q_heat_w),
+            "cost": None
+            if self.prices is None
+            else run_cost(self.prices, self.time_s, self.q_heat_w),
             "wall_time_s": self.wall_time_s,
         }
 
@@ -124,6 +156,12 @@ def run_closed_loop(plant: Plant, params: Params3R2C, settings: LoopSettings) ->
     rec_low, rec_high = np.full(n, np.nan), np.full(n, np.nan)
     solve_time = np.full(n, np.nan)
     version_at = np.zeros(n, dtype=np.int64)
+    backoff_at = np.full(n, np.nan)
+    relearn_slots = (
+        max(1, round(settings.backoff.update_every_h * 3600 / SLOT_S)) if settings.backoff else 0
+    )
+    backoff_k = prior_backoff(horizon, settings.backoff) if settings.backoff else None
+    learned_for = 0
     times = np.zeros(n, dtype=np.int64)
     statuses: list[str] = []
     updates: list[Update] = []
@@ -144,6 +182,23 @@ def run_closed_loop(plant: Plant, params: Params3R2C, settings: LoopSettings) ->
             schedule=settings.schedule,
             forecast=plant.forecast(m.time_s, horizon),
         )
+        if settings.backoff is not None:
+            due = learned_for != version.version or (k - warmup) % relearn_slots == 0
+            if k >= warmup and due:
+                recent = _records_as_series(times, rec, k, settings.backoff.history_days)
+                backoff_k = learned_backoff(version.params, recent, horizon, settings.backoff)
+                learned_for = version.version
+            inputs = replace(inputs, backoff_k=backoff_k)
+            assert backoff_k is not None
+            backoff_at[k] = backoff_k[0]
+        if settings.prices is not None:
+            until = (
+                None
+                if settings.price_publish_hour is None
+                else known_until_s(m.time_s, settings.time_zone, settings.price_publish_hour)
+            )
+            starts = slot_starts(m.time_s, horizon)
+            inputs = replace(inputs, price_per_kwh=horizon_prices(settings.prices, starts, until))
         low_now, high_now = settings.schedule.band(np.array([m.time_s]), settings.time_zone)
         rec_low[k], rec_high[k] = low_now[0], high_now[0]
         state, decision = control_step(
@@ -202,6 +257,8 @@ def run_closed_loop(plant: Plant, params: Params3R2C, settings: LoopSettings) ->
         plan_status=tuple(statuses),
         updates=tuple(updates),
         wall_time_s=time.perf_counter() - started,
+        backoff_k=backoff_at if settings.backoff is not None else None,
+        prices=settings.prices,
     )
 
 

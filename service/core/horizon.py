@@ -8,6 +8,14 @@ the house's own history; where the history does not reach back either, the
 last value known is held. A plan built on either says so in its fallbacks.
 Internal gains come from the forecast when it carries them, else from the
 residential profile.
+
+Two optional inputs go beyond the paper. ``backoff_k`` (K, one per slot) is
+the margin the MPC keeps above the lower comfort limit, a chance constraint
+learned from the model's own errors (:mod:`service.core.backoff`); the
+limit the plan holds is then ``min(T_low + backoff, T_up)``
+(:attr:`HorizonInputs.t_low_effective_c`). ``price_per_kwh`` (one per slot,
+NaN where unknown) turns the energy term into a cost where prices are known
+(:mod:`service.core.prices`). Without either, the inputs are the paper's.
 """
 
 from __future__ import annotations
@@ -61,10 +69,38 @@ class HorizonInputs:
     t_low_c: FloatArray
     t_up_c: FloatArray
     fallbacks: tuple[str, ...] = ()
+    backoff_k: FloatArray | None = None
+    """The margin above ``t_low_c`` (K, ≥ 0, shape (N,)), or None for the paper's limit."""
+    price_per_kwh: FloatArray | None = None
+    """The price of energy in each slot (shape (N,), NaN where unknown), or None."""
+
+    def __post_init__(self) -> None:
+        n = self.slots
+        for name in ("backoff_k", "price_per_kwh"):
+            value = getattr(self, name)
+            if value is not None and value.shape != (n,):
+                raise ValueError(f"{name}: expected shape ({n},), got {value.shape}")
+        if self.backoff_k is not None and not (
+            np.isfinite(self.backoff_k).all() and (self.backoff_k >= 0).all()
+        ):
+            raise ValueError("backoff_k: values must be finite and non-negative")
+        if self.price_per_kwh is not None and np.isinf(self.price_per_kwh).any():
+            raise ValueError("price_per_kwh: values must be finite or NaN (unknown)")
 
     @property
     def slots(self) -> int:
         return int(self.t_out_c.shape[0])
+
+    @property
+    def t_low_effective_c(self) -> FloatArray:
+        """The lower limit the MPC holds: ``min(T_low + backoff, T_up)`` (°C, shape (N,)).
+
+        The band is never inverted, so the reference's one slack per slot
+        still serves both limits.
+        """
+        if self.backoff_k is None:
+            return self.t_low_c
+        return np.minimum(self.t_low_c + self.backoff_k, self.t_up_c)
 
     def disturbances(self) -> FloatArray:
         """Model inputs other than heating, ``[Ta, Qint kW, Isol]``, shape (N, 3)."""

@@ -72,6 +72,21 @@ by up to 4e-4 there. PIQP agreed too, at 3.4 times Clarabel's time; OSQP
 stopped at its iteration limit on most instances and proxsuite missed the
 energy by up to 9 %. Building a version's MPC, its check included: 9.6 ms.
 
+Beyond the paper, two optional inputs of :class:`HorizonInputs`, the same in
+both formulations (each test checks one against the other):
+
+- a back-off ``b[j] ≥ 0`` (K) raises the lower limit to
+  ``T_low'[j] = min(T_low[j] + b[j], T_up[j])``, a chance constraint on the
+  model's own errors (:mod:`service.core.backoff`); the plan reports that
+  limit (``t_low_effective_c``) and judges its discomfort on the real band;
+- prices ``p[j]`` (NaN where unknown) weigh each slot's energy by
+  ``w[j] = p[j] / p̄`` (``p̄`` the mean magnitude of the known prices,
+  ``w = 1`` where unknown: those slots cost the typical known price), so the
+  energy term ``s dt 1ᵀQh`` becomes ``s dt wᵀQh``: cost where prices are
+  known, energy where not, with the comfort penalty's priority unchanged
+  (:func:`service.core.prices.energy_weights`). Without prices ``w = 1``
+  and the problem is the paper's, exactly.
+
 Solver outcomes are values: a failed or timed-out solve (either path, each
 with ``time_limit_s``) returns a plan whose status says so and whose command
 is the safe fallback of :func:`fallback_power_w`.
@@ -92,6 +107,7 @@ from numpy.typing import NDArray
 from service.core.horizon import HorizonInputs
 from service.core.lsim import lsim2
 from service.core.model import DiscreteModel, Params3R2C
+from service.core.prices import energy_weights, slot_cost
 
 log = logging.getLogger(__name__)
 
@@ -157,6 +173,10 @@ class Plan:
     fallbacks: tuple[str, ...]
     detail: str = ""
     """Why the solver failed, when it raised; the caller logs it (once, not every slot)."""
+    t_low_effective_c: FloatArray | None = None
+    """The lower limit the plan held, with the back-off (°C); None without one."""
+    cost: float | None = None
+    """``Σ p[j] dt Qh[j]`` over the slots with a known price; None without prices."""
 
     @property
     def command_w(self) -> float:
@@ -179,7 +199,16 @@ class Plan:
             "discomfort_kh": self.discomfort_kh,
             "parameter_version": self.parameter_version,
             "fallbacks": list(self.fallbacks),
-        }
+        } | self._beyond_paper()
+
+    def _beyond_paper(self) -> dict[str, Any]:
+        """The keys of the optional inputs, present only when the plan had them."""
+        out: dict[str, Any] = {}
+        if self.t_low_effective_c is not None:
+            out["t_low_effective_c"] = [round(float(v), 4) for v in self.t_low_effective_c]
+        if self.cost is not None:
+            out["cost"] = self.cost
+        return out
 
 
 def discomfort_kh(t_in_c: FloatArray, low: FloatArray, high: FloatArray, dt_h: float) -> float:
@@ -276,6 +305,7 @@ class FastSolver:
         n = qp.gamma.shape[0]
         self._hessian = settings.regularisation * np.eye(n)
         self._cost = np.full(n, qp.cost_per_kw)
+        """The linear cost the workspace holds: ``s dt w`` (module docstring)."""
         self._sense = np.r_[np.zeros(n), np.full(n, 8)].astype(np.intc)  # 8: soft
         self._rho = np.r_[np.zeros(n), np.full(n, qp.soft_rho)]
         self._time_limit_s = settings.time_limit_s
@@ -294,16 +324,20 @@ class FastSolver:
         n = free.shape[0]
         upper, lower = self._upper, self._lower
         np.subtract(inputs.t_up_c, free, out=upper[n:])
-        np.subtract(inputs.t_low_c, free, out=lower[n:])
+        np.subtract(inputs.t_low_effective_c, free, out=lower[n:])
+        cost = qp.cost_per_kw * energy_weights(inputs.price_per_kwh, n)
         if self._model is None:
             model = daqp.Model()
             model.settings = {"time_limit": self._time_limit_s}
-            if model.setup(self._hessian, self._cost, qp.gamma, upper, lower, self._sense)[0] < 0:
+            if model.setup(self._hessian, cost, qp.gamma, upper, lower, self._sense)[0] < 0:
                 return None, FAILED
             model.soft_weights(rho_l=self._rho, rho_u=self._rho)
             self._model = model
-        else:
+        elif np.array_equal(cost, self._cost):
             self._model.update(bupper=upper, blower=lower)
+        else:
+            self._model.update(f=cost, bupper=upper, blower=lower)
+        self._cost = cost
         q_kw, _, flag, _ = self._model.solve()
         status = _DAQP_STATUS.get(int(flag), FAILED)
         if status != OPTIMAL:
@@ -316,10 +350,12 @@ class ReferenceQP:
     """Eq. 2–8 in cvxpy, the readable reference: one problem for every house with these settings.
 
     Everything that differs between houses or steps is a Parameter: the
-    model (``F``, ``G_h``), ``Qmax``, the objective's scale, the state, the
-    disturbance term ``G_d d`` and the band. Solves go one at a time, under
-    :attr:`lock`, each from cold (no warm start: the solver would otherwise
-    start from whichever house solved last).
+    model (``F``, ``G_h``), ``Qmax``, the objective's scale, the cost of a
+    kW in each slot (``s dt w``, prices included), the state, the
+    disturbance term ``G_d d`` and the band (its lower limit with the
+    back-off). Solves go one at a time, under :attr:`lock`, each from cold
+    (no warm start: the solver would otherwise start from whichever house
+    solved last).
     """
 
     def __init__(self, horizon: int, dt_h: float, weight: float):
@@ -330,6 +366,7 @@ class ReferenceQP:
         self.G_heat = cp.Parameter(2, name="G_heat")
         self.q_max_kw = cp.Parameter(nonneg=True, name="q_max_kw")
         self.scale = cp.Parameter(nonneg=True, name="scale")
+        self.cost_per_kw = cp.Parameter(n, name="cost_per_kw")
         self.x0 = cp.Parameter(2, name="x0")
         self.disturbance = cp.Parameter((n, 2), name="disturbance")
         self.low = cp.Parameter(n, name="t_low_c")
@@ -346,8 +383,9 @@ class ReferenceQP:
             ti >= self.low - SLACK_UNIT_K * slack,
             ti <= self.high + SLACK_UNIT_K * slack,
         ]
-        energy = dt_h * cp.sum(self.q) + weight * SLACK_UNIT_K**2 * cp.sum_squares(slack)
-        self.problem = cp.Problem(cp.Minimize(self.scale * energy), constraints)
+        discomfort = weight * SLACK_UNIT_K**2 * cp.sum_squares(slack)
+        objective = self.cost_per_kw @ self.q + self.scale * discomfort
+        self.problem = cp.Problem(cp.Minimize(objective), constraints)
         self.lock = threading.Lock()
 
     def solve(
@@ -373,9 +411,14 @@ class ReferenceQP:
             self.G_heat.value = model.G[:, 1]
             self.q_max_kw.value = settings.q_max_w / 1000.0
             self.scale.value = settings.objective_scale
+            self.cost_per_kw.value = (
+                settings.objective_scale
+                * settings.dt_h
+                * energy_weights(inputs.price_per_kwh, settings.horizon)
+            )
             self.x0.value = x0
             self.disturbance.value = disturbances @ model.G[:, [0, 2, 3]].T
-            self.low.value = inputs.t_low_c
+            self.low.value = inputs.t_low_effective_c
             self.high.value = inputs.t_up_c
             with warnings.catch_warnings():  # an inaccurate solve is the status below
                 warnings.simplefilter("ignore", UserWarning)
@@ -439,6 +482,10 @@ def disagreement(fast: Plan, reference: Plan) -> str | None:
             f"energy: {fast.energy_kwh:.4f} kWh against the reference's "
             f"{reference.energy_kwh:.4f} kWh, beyond {ENERGY_AGREEMENT_REL:.1%}"
         )
+    if fast.cost is not None and reference.cost is not None:
+        gap = abs(fast.cost - reference.cost)
+        if gap > ENERGY_AGREEMENT_REL * abs(reference.cost) + 1e-6:
+            return f"cost: {fast.cost:.4f} against the reference's {reference.cost:.4f}"
     if fast.discomfort_kh > reference.discomfort_kh + DISCOMFORT_AGREEMENT_KH:
         return (
             f"discomfort: {fast.discomfort_kh:.4f} Kh against the reference's "
@@ -529,6 +576,8 @@ class MPC:
             parameter_version=self.version,
             fallbacks=tuple(fallbacks),
             detail=detail,
+            t_low_effective_c=None if inputs.backoff_k is None else inputs.t_low_effective_c,
+            cost=slot_cost(inputs.price_per_kwh, q_w, s.dt_h),
         )
 
     def predict(self, x0: FloatArray, q_heat_w: FloatArray, inputs: HorizonInputs) -> FloatArray:

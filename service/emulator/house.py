@@ -23,6 +23,15 @@ choices that matter to the experiment:
 - The radiators are ``OtherEquipment`` (30 % radiant) whose power the
   controller sets through the API; their schedule is off, so nothing else
   heats the house.
+
+The same generator builds other houses on the same plan from an
+:class:`Envelope` (materials, constructions, glazing) and the air and
+radiator figures of :class:`HouseSpec`; :data:`HOUSES` names them:
+``passive`` (the default, above) and ``brick1970``, a 1970s cavity-brick
+house with concrete floors: heavier, insulated to the 1969 building code
+(walls U ≈ 0.34, roof ≈ 0.26, slab ≈ 0.55, double glazing U 2.7, g 0.7),
+leaky (0.35 ACH) with natural ventilation (0.25 ACH, no heat recovery) and
+12 kW of radiators.
 """
 
 from __future__ import annotations
@@ -43,6 +52,48 @@ ZONES: dict[str, tuple[float, float, float, float]] = {
 FLOOR_AREA_M2 = 2 * X * Y
 
 
+Material = tuple[str, str, float, float, float, float]
+"""name, roughness, thickness m, k W/mK, density kg/m³, cp J/kgK."""
+
+PASSIVE_MATERIALS: tuple[Material, ...] = (
+    ("WoodCladding", "MediumRough", 0.022, 0.13, 500, 1600),
+    ("WallInsulation", "MediumRough", 0.340, 0.042, 60, 1000),  # timber frame, studs included
+    ("Gypsum", "Smooth", 0.0125, 0.25, 900, 1000),
+    ("OSB", "MediumSmooth", 0.018, 0.13, 600, 1700),
+    ("RoofInsulation", "MediumRough", 0.450, 0.042, 40, 1000),
+    ("RoofMembrane", "Rough", 0.005, 0.20, 1100, 1500),
+    ("EPS", "MediumRough", 0.450, 0.036, 20, 1450),
+    ("ConcreteSlab", "MediumRough", 0.100, 1.70, 2300, 900),
+    ("Parquet", "Smooth", 0.014, 0.14, 650, 1600),
+    ("FloorWool", "MediumRough", 0.200, 0.040, 30, 1000),
+    ("Chipboard", "MediumSmooth", 0.022, 0.13, 650, 1700),
+    ("PartitionWool", "MediumRough", 0.070, 0.040, 30, 1000),
+    ("FurnitureWood", "MediumSmooth", 0.025, 0.13, 600, 1600),
+)
+PASSIVE_CONSTRUCTIONS: dict[str, tuple[str, ...]] = {  # layers from outside in
+    "ExtWall": ("WoodCladding", "WallInsulation", "Gypsum"),
+    "Roof": ("RoofMembrane", "OSB", "RoofInsulation", "Gypsum"),
+    "SlabOnGround": ("EPS", "ConcreteSlab", "Parquet"),
+    "IntFloor": ("Gypsum", "FloorWool", "Chipboard"),
+    "IntFloor_Rev": ("Chipboard", "FloorWool", "Gypsum"),
+    "Partition": ("Gypsum", "PartitionWool", "Gypsum"),
+    "Furniture": ("FurnitureWood",),
+}
+
+
+@dataclass(frozen=True, slots=True)
+class Envelope:
+    """What the house is built of: materials, constructions by role, and its glazing."""
+
+    materials: tuple[Material, ...] = PASSIVE_MATERIALS
+    constructions: dict[str, tuple[str, ...]] = field(
+        default_factory=lambda: dict(PASSIVE_CONSTRUCTIONS)
+    )
+    window_u_w_m2k: float = 0.8
+    window_g: float = 0.50
+    window_vt: float = 0.70
+
+
 @dataclass(frozen=True, slots=True)
 class HouseSpec:
     q_max_w: float = 3220.0
@@ -58,6 +109,45 @@ class HouseSpec:
     longitude_deg: float = 10.72
     utc_offset_h: float = 1.0
     radiator_share: dict[str, float] = field(default_factory=lambda: {zone: 0.25 for zone in ZONES})
+    envelope: Envelope = field(default_factory=Envelope)
+
+
+BRICK_1970 = HouseSpec(
+    q_max_w=12000.0,
+    infiltration_ach=0.35,
+    ventilation_ach=0.25,
+    heat_recovery=0.0,
+    envelope=Envelope(
+        materials=(
+            ("Brick", "Rough", 0.108, 0.84, 1800, 800),
+            ("CavityWool", "MediumRough", 0.100, 0.040, 30, 1000),
+            ("Plaster", "Smooth", 0.013, 0.50, 1300, 1000),
+            ("OSB", "MediumSmooth", 0.018, 0.13, 600, 1700),
+            ("Gypsum", "Smooth", 0.0125, 0.25, 900, 1000),
+            ("RoofInsulation", "MediumRough", 0.150, 0.042, 40, 1000),
+            ("RoofMembrane", "Rough", 0.005, 0.20, 1100, 1500),
+            ("EPS", "MediumRough", 0.050, 0.036, 20, 1450),
+            ("ConcreteSlab", "MediumRough", 0.150, 1.70, 2300, 900),
+            ("ConcreteDeck", "MediumRough", 0.160, 1.70, 2300, 900),
+            ("Parquet", "Smooth", 0.014, 0.14, 650, 1600),
+            ("FurnitureWood", "MediumSmooth", 0.025, 0.13, 600, 1600),
+        ),
+        constructions={
+            "ExtWall": ("Brick", "CavityWool", "Brick", "Plaster"),
+            "Roof": ("RoofMembrane", "OSB", "RoofInsulation", "Gypsum"),
+            "SlabOnGround": ("EPS", "ConcreteSlab", "Parquet"),
+            "IntFloor": ("Plaster", "ConcreteDeck", "Parquet"),
+            "IntFloor_Rev": ("Parquet", "ConcreteDeck", "Plaster"),
+            "Partition": ("Plaster", "Brick", "Plaster"),
+            "Furniture": ("FurnitureWood",),
+        },
+        window_u_w_m2k=2.7,
+        window_g=0.70,
+        window_vt=0.78,
+    ),
+)
+HOUSES: dict[str, HouseSpec] = {"passive": HouseSpec(), "brick1970": BRICK_1970}
+"""The named houses of the emulator (``--house NAME``)."""
 
 
 Point = tuple[float, float, float]
@@ -213,33 +303,19 @@ def house_idf(spec: HouseSpec, begin: date, end: date, timesteps_per_hour: int =
             0.0,
         ),
     ]
-    materials = [  # name, roughness, thickness m, k W/mK, density kg/m³, cp J/kgK
-        ("WoodCladding", "MediumRough", 0.022, 0.13, 500, 1600),
-        ("WallInsulation", "MediumRough", 0.340, 0.042, 60, 1000),  # timber frame, studs included
-        ("Gypsum", "Smooth", 0.0125, 0.25, 900, 1000),
-        ("OSB", "MediumSmooth", 0.018, 0.13, 600, 1700),
-        ("RoofInsulation", "MediumRough", 0.450, 0.042, 40, 1000),
-        ("RoofMembrane", "Rough", 0.005, 0.20, 1100, 1500),
-        ("EPS", "MediumRough", 0.450, 0.036, 20, 1450),
-        ("ConcreteSlab", "MediumRough", 0.100, 1.70, 2300, 900),
-        ("Parquet", "Smooth", 0.014, 0.14, 650, 1600),
-        ("FloorWool", "MediumRough", 0.200, 0.040, 30, 1000),
-        ("Chipboard", "MediumSmooth", 0.022, 0.13, 650, 1700),
-        ("PartitionWool", "MediumRough", 0.070, 0.040, 30, 1000),
-        ("FurnitureWood", "MediumSmooth", 0.025, 0.13, 600, 1600),
-    ]
-    o += [obj("Material", *m, 0.9, 0.6, 0.6) for m in materials]
-    o += [
-        obj("WindowMaterial:SimpleGlazingSystem", "Glazing", 0.8, 0.50, 0.70),
-        obj("Construction", "ExtWall", "WoodCladding", "WallInsulation", "Gypsum"),
-        obj("Construction", "Roof", "RoofMembrane", "OSB", "RoofInsulation", "Gypsum"),
-        obj("Construction", "SlabOnGround", "EPS", "ConcreteSlab", "Parquet"),
-        obj("Construction", "IntFloor", "Gypsum", "FloorWool", "Chipboard"),
-        obj("Construction", "IntFloor_Rev", "Chipboard", "FloorWool", "Gypsum"),
-        obj("Construction", "Partition", "Gypsum", "PartitionWool", "Gypsum"),
-        obj("Construction", "Furniture", "FurnitureWood"),
-        obj("Construction", "Win_U08", "Glazing"),
-    ]
+    envelope = spec.envelope
+    o += [obj("Material", *m, 0.9, 0.6, 0.6) for m in envelope.materials]
+    o.append(
+        obj(
+            "WindowMaterial:SimpleGlazingSystem",
+            "Glazing",
+            envelope.window_u_w_m2k,
+            envelope.window_g,
+            envelope.window_vt,
+        )
+    )
+    o += [obj("Construction", name, *layers) for name, layers in envelope.constructions.items()]
+    o.append(obj("Construction", "Win_U08", "Glazing"))
     outdoor_ach = round(spec.infiltration_ach, 4)
     balanced_ach = round(spec.ventilation_ach * (1 - spec.heat_recovery), 4)
     zone_area = X * (Y / 2)

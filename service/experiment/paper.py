@@ -28,11 +28,15 @@ import numpy as np
 from tqdm import tqdm
 
 from service.core.adaptation import AdaptationSettings
+from service.core.backoff import BackoffSettings
 from service.core.closed_loop import LoopSettings, run_closed_loop
 from service.core.comfort import ComfortSchedule
 from service.core.identify import identify
-from service.core.mpc import discomfort_kh
-from service.core.series import SLOT_S
+from service.core.local_control import PIController
+from service.core.mpc import MPCSettings, discomfort_kh
+from service.core.prices import PriceSeries
+from service.core.series import SLOT_S, Series
+from service.emulator.house import HOUSES, HouseSpec
 from service.emulator.plant import (
     EnergyPlusPlant,
     ForecastError,
@@ -65,47 +69,75 @@ class ExperimentSettings:
     progress: bool = True  # on stderr, when it is a terminal
 
 
-def run_controller(task: dict[str, Any]) -> dict[str, Any]:
-    """In a worker process: one controller over the experiment period."""
-    started = time.perf_counter()
+def local_run(name: str, series: Series, started: float) -> dict[str, Any]:
+    """The record of a run under a local controller, in the shape of an MPC run's."""
+    low, high = ComfortSchedule().band(series.time_s, TIME_ZONE)
+    return {
+        "name": name,
+        "time_s": series.time_s.tolist(),
+        "t_in_c": series.t_in_c.tolist(),
+        "t_out_c": series.t_out_c.tolist(),
+        "q_heat_w": series.q_heat_w.tolist(),
+        "t_low_c": low.tolist(),
+        "t_up_c": high.tolist(),
+        "kpis": {
+            "energy_kwh": float(series.q_heat_w.sum() * SLOT_S / 3.6e6),
+            "discomfort_kh": discomfort_kh(series.t_in_c, low, high, SLOT_S / 3600),
+            "parameter_updates": 0,
+            "mpc_solve_ms_median": None,
+        },
+        "wall_s": time.perf_counter() - started,
+    }
+
+
+def task_plant(task: dict[str, Any]) -> EnergyPlusPlant:
+    """The emulated house of a task over its period: ``task["house"]`` names it (passive)."""
     begin = date.fromisoformat(task.get("begin", f"{YEAR}-11-01"))
     end = begin + timedelta(days=task["days"] - 1)
     error = ForecastError(seed=1) if task.get("forecast_error") else None
-    plant = EnergyPlusPlant(Path(task["epw"]), begin, end, forecast_error=error)
-    schedule = ComfortSchedule()
+    spec = HOUSES[task.get("house", "passive")]
+    return EnergyPlusPlant(Path(task["epw"]), begin, end, spec=spec, forecast_error=error)
+
+
+def run_controller(task: dict[str, Any]) -> dict[str, Any]:
+    """In a worker process: one controller over the experiment period.
+
+    Beyond the paper's keys, an MPC task may name its ``house``, ask for the
+    learned ``backoff`` (true) and plan with ``prices`` (``{"time_s": [...],
+    "price_per_kwh": [...]}``).
+    """
+    started = time.perf_counter()
+    plant = task_plant(task)
+    q_max_w = plant.spec.q_max_w
     try:
         if task["kind"] == "thermostat":
-            control = thermostat_controller(schedule, TIME_ZONE, pi_hours=12, start_s=plant.start_s)
-            series = emulate(plant, control)
-            low, high = schedule.band(series.time_s, TIME_ZONE)
-            return {
-                "name": task["name"],
-                "time_s": series.time_s.tolist(),
-                "t_in_c": series.t_in_c.tolist(),
-                "t_out_c": series.t_out_c.tolist(),
-                "q_heat_w": series.q_heat_w.tolist(),
-                "t_low_c": low.tolist(),
-                "t_up_c": high.tolist(),
-                "kpis": {
-                    "energy_kwh": float(series.q_heat_w.sum() * SLOT_S / 3.6e6),
-                    "discomfort_kh": discomfort_kh(series.t_in_c, low, high, SLOT_S / 3600),
-                    "parameter_updates": 0,
-                    "mpc_solve_ms_median": None,
-                },
-                "wall_s": time.perf_counter() - started,
-            }
+            control = thermostat_controller(
+                ComfortSchedule(), TIME_ZONE, q_max_w=q_max_w, pi_hours=12, start_s=plant.start_s
+            )
+            return local_run(task["name"], emulate(plant, control), started)
         params, _ = params_from_dict(task["params"])
+        prices = task.get("prices")
         settings = LoopSettings(
             days=task["days"],
             time_zone=TIME_ZONE,
+            mpc=MPCSettings(q_max_w=q_max_w),
+            warmup=PIController(q_max_w=q_max_w),
             adaptation=AdaptationSettings(strategy=task["strategy"], error_mode=task["error_mode"]),
+            backoff=BackoffSettings() if task.get("backoff") else None,
+            prices=None
+            if prices is None
+            else PriceSeries(
+                time_s=np.array(prices["time_s"], dtype=np.int64),
+                price_per_kwh=np.array(prices["price_per_kwh"], dtype=float),
+            ),
         )
         result = run_closed_loop(plant, params, settings)
     finally:
         plant.close()
     kpis = result.kpis()
     kpis.pop("wall_time_s", None)
-    return {
+    extra = {} if result.backoff_k is None else {"backoff_k": result.backoff_k.tolist()}
+    return extra | {
         "name": task["name"],
         "time_s": result.time_s.tolist(),
         "t_in_c": result.t_in_c.tolist(),
@@ -127,6 +159,25 @@ def run_controller(task: dict[str, Any]) -> dict[str, Any]:
     }
 
 
+def full_winter_data(epw: Path, spec: HouseSpec, progress: str | None = None) -> Series:
+    """FullWinter's training data: Nov 1 – Mar 31 under the house's local thermostat."""
+    plant = EnergyPlusPlant(epw, date(YEAR, 11, 1), date(YEAR + 1, 3, 31), spec=spec)
+    try:
+        return emulate(
+            plant,
+            thermostat_controller(
+                ComfortSchedule(),
+                TIME_ZONE,
+                q_max_w=spec.q_max_w,
+                pi_hours=12,
+                start_s=plant.start_s,
+            ),
+            progress=progress,
+        )
+    finally:
+        plant.close()
+
+
 def _progress(message: str, settings: ExperimentSettings) -> None:
     if settings.progress and sys.stderr.isatty():
         tqdm.write(message, file=sys.stderr)
@@ -137,19 +188,10 @@ def run_paper_experiment(out: Path, settings: ExperimentSettings) -> dict[str, A
     out.mkdir(parents=True, exist_ok=True)
     (out / "training").mkdir(exist_ok=True)
     (out / "models").mkdir(exist_ok=True)
-    schedule = ComfortSchedule()
 
     label = "emulated slots" if settings.progress else None
     _progress("training data: FullWinter (Nov 1 - Mar 31, local thermostat) ...", settings)
-    plant = EnergyPlusPlant(settings.epw, date(YEAR, 11, 1), date(YEAR + 1, 3, 31))
-    try:
-        full_winter = emulate(
-            plant,
-            thermostat_controller(schedule, TIME_ZONE, pi_hours=12, start_s=plant.start_s),
-            progress=label,
-        )
-    finally:
-        plant.close()
+    full_winter = full_winter_data(settings.epw, HOUSES["passive"], label)
     _progress("training data: PRBSNOV (PRBS week from Nov 23) ...", settings)
     plant = EnergyPlusPlant(settings.epw, date(YEAR, 11, 23), date(YEAR, 11, 29))
     try:

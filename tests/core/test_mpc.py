@@ -16,6 +16,7 @@ from service.core.mpc import (
     SAFE_COMMAND,
     TIME_LIMIT,
     MPCSettings,
+    disagreement,
     discomfort_kh,
     fallback_power_w,
 )
@@ -250,3 +251,109 @@ def test_the_fallback_heats_a_cold_house_and_stops_in_a_warm_one():
     inputs = horizon(-10.0)
     assert fallback_power_w(EXAMPLE_HOUSE, 15.0, inputs, 3220.0) == 3220.0
     assert fallback_power_w(EXAMPLE_HOUSE, 25.0, inputs, 3220.0) == 0.0
+
+
+def with_options(inputs, backoff_k=None, price_per_kwh=None):
+    return replace(inputs, backoff_k=backoff_k, price_per_kwh=price_per_kwh)
+
+
+def cheap_nights(inputs):
+    """Prices 0.5 from 23:00 to 06:00 local time, 2.0 else, unknown after 20 h."""
+    from datetime import datetime
+    from zoneinfo import ZoneInfo
+
+    starts = inputs.start_s + 900 * np.arange(inputs.slots)
+    hour = np.array(
+        [datetime.fromtimestamp(int(t), tz=ZoneInfo("Europe/Oslo")).hour for t in starts]
+    )
+    price = np.where((hour >= 23) | (hour < 6), 0.5, 2.0)
+    price[80:] = np.nan
+    return price
+
+
+def test_without_prices_or_back_off_the_plan_is_the_papers_exactly(mpc):
+    inputs = horizon(-5.0, seed=8)
+    x0 = np.array([19.5, 15.0])
+    paper = MPC(EXAMPLE_HOUSE).solve(x0, inputs)
+    for options in (
+        {"price_per_kwh": np.full(96, np.nan)},  # no price known
+        {"price_per_kwh": np.full(96, 2.0)},  # one price: cost is energy times a constant
+        {"backoff_k": np.zeros(96)},
+    ):
+        plan = MPC(EXAMPLE_HOUSE).solve(x0, with_options(inputs, **options))
+        np.testing.assert_array_equal(plan.q_heat_w, paper.q_heat_w)
+        reference = mpc.solve(x0, with_options(inputs, **options), via_reference=True)
+        paper_reference = mpc.solve(x0, inputs, via_reference=True)
+        np.testing.assert_array_equal(reference.q_heat_w, paper_reference.q_heat_w)
+    assert "t_low_effective_c" not in paper.as_dict() and "cost" not in paper.as_dict()
+
+
+def test_the_back_off_raises_the_lower_limit_in_both_formulations(mpc):
+    inputs = horizon(-5.0, seed=9)
+    x0 = np.array([20.5, 16.0])
+    backoff = np.linspace(0.05, 0.6, 96)
+    held = with_options(inputs, backoff_k=backoff)
+    fast, reference = mpc.solve(x0, held), mpc.solve(x0, held, via_reference=True)
+    assert reference.status == OPTIMAL
+    assert disagreement(fast, reference) is None
+    effective = np.minimum(inputs.t_low_c + backoff, inputs.t_up_c)
+    np.testing.assert_array_equal(fast.t_low_effective_c, effective)
+    assert np.all(fast.t_in_c >= effective - 1e-3)  # reachable from here: held, not violated
+    plain = mpc.solve(x0, inputs)
+    assert fast.energy_kwh > plain.energy_kwh  # a margin costs energy
+    assert fast.discomfort_kh == 0.0  # judged on the real band
+    assert fast.as_dict()["t_low_effective_c"] == [round(float(v), 4) for v in effective]
+
+
+def test_a_back_off_never_inverts_the_band(mpc):
+    inputs = horizon(0.0, seed=10)
+    held = with_options(inputs, backoff_k=np.full(96, 10.0))
+    np.testing.assert_array_equal(held.t_low_effective_c, inputs.t_up_c)
+    plan = mpc.solve(np.array([22.0, 18.0]), held)
+    assert plan.status == OPTIMAL
+
+
+def test_with_prices_the_plan_is_cheaper_and_agrees_with_the_reference(mpc):
+    inputs = horizon(-5.0, seed=11)
+    x0 = np.array([20.5, 16.0])
+    price = cheap_nights(inputs)
+    priced = with_options(inputs, price_per_kwh=price, backoff_k=np.full(96, 0.2))
+    fast, reference = mpc.solve(x0, priced), mpc.solve(x0, priced, via_reference=True)
+    assert reference.status == OPTIMAL and disagreement(fast, reference) is None
+    energy_only = mpc.solve(x0, with_options(inputs, backoff_k=np.full(96, 0.2)))
+    known = np.isfinite(price)
+
+    def cost_of(plan):
+        return float(np.sum(price[known] * plan.q_heat_w[known]) * 0.25 / 1000)
+
+    assert fast.cost == pytest.approx(cost_of(fast))
+    assert fast.cost < 0.95 * cost_of(energy_only)  # it heats in the cheap hours instead
+    assert fast.discomfort_kh <= energy_only.discomfort_kh + 1e-3
+    assert fast.as_dict()["cost"] == fast.cost
+
+
+def test_warm_resolves_follow_changing_prices():
+    # The fast path's workspace keeps its cost vector; a new price must reach the solver.
+    mpc = MPC(EXAMPLE_HOUSE)
+    inputs = horizon(-5.0, seed=12)
+    x0 = np.array([20.5, 16.0])
+    for price in (cheap_nights(inputs), np.full(96, np.nan), cheap_nights(inputs)[::-1]):
+        priced = with_options(inputs, price_per_kwh=price)
+        fast = mpc.solve(x0, priced)
+        reference = mpc.solve(x0, priced, via_reference=True)
+        np.testing.assert_allclose(fast.q_heat_w, reference.q_heat_w, atol=5.0)
+
+
+@pytest.mark.parametrize(
+    "options",
+    [
+        {"backoff_k": np.full(95, 0.1)},
+        {"backoff_k": np.full(96, -0.1)},
+        {"backoff_k": np.full(96, np.nan)},
+        {"price_per_kwh": np.full(96, np.inf)},
+        {"price_per_kwh": np.ones(3)},
+    ],
+)
+def test_bad_options_of_the_horizon_are_refused(options):
+    with pytest.raises(ValueError, match="backoff_k|price_per_kwh"):
+        with_options(horizon(), **options)

@@ -1,0 +1,127 @@
+"""A back-off of the lower comfort limit learned from the house's own errors.
+
+The paper's MPC plans to the exact edge of the band, so every prediction
+that comes out warmer than the house is a cold room. A chance constraint
+asks instead that ``P(Ti[j] ≥ T_low[j]) ≥ q`` at each lead time ``j``; with
+the open-loop error ``e_h = Ti_predicted − Ti_measured`` at lead time ``h``
+(positive: the house came out colder than predicted) it is met by planning to
+
+    T_low[j] + b[j + 1],   b[h] = max(0, Q_q(e_h)),   h = 1..N
+
+with ``Q_q`` the empirical ``q``-quantile (default 95 %) of the errors at
+lead ``h``. The errors are those of adaptation's scorer
+(:mod:`service.core.adaptation`): over a :class:`Series` of the house's own
+records, from every slot the version's predictor (filtered up to that slot)
+runs open loop through the applied inputs, and each measured slot of the
+next ``N`` is compared with it (:class:`~service.core.identify.PredictionError`,
+``multi_step``, stride 1).
+
+With too little history (fewer than ``min_starts`` start points with a
+measurement at a lead time), the documented prior
+
+    b[h] = min(prior_cap_k, prior_k_per_sqrt_slot · √h)
+
+holds at that lead: 0.05 K·√h capped at 0.5 K, an error that grows like a
+random walk to about 0.5 K a day ahead, the size of the 24-h RMSE of the fits on
+the emulated house. The back-off shrinks as the model proves itself, and
+costs little energy on a good model.
+
+The margin is capped at ``cap_k`` (2 K): a model that far off is for the
+adaptation rule to replace, not for the comfort band to absorb.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from service.core.identify import IdentificationError, PredictionError, estimate_te0
+from service.core.model import Params3R2C
+from service.core.series import Series
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True, slots=True)
+class BackoffSettings:
+    """How the back-off is learned: the quantile, the prior, how much history."""
+
+    quantile: float = 0.95
+    min_starts: int = 96
+    prior_k_per_sqrt_slot: float = 0.05
+    prior_cap_k: float = 0.5
+    cap_k: float = 2.0
+    history_days: float = 7.0
+    """The records it learns from: the last ``history_days`` (the closed loop's)."""
+    update_every_h: float = 24.0
+    """How often the closed loop learns it again from its records."""
+
+    def __post_init__(self) -> None:
+        if not 0.5 <= self.quantile < 1.0:
+            raise ValueError(f"quantile: expected in [0.5, 1), got {self.quantile}")
+        if self.min_starts < 1 or self.history_days <= 0 or self.update_every_h <= 0:
+            raise ValueError("min_starts, history_days and update_every_h must be positive")
+        if not 0 <= self.prior_cap_k <= self.cap_k:
+            raise ValueError("prior_cap_k must lie between 0 and cap_k")
+
+
+def prior_backoff(horizon: int, settings: BackoffSettings) -> FloatArray:
+    """The prior ``b[h]`` (K), h = 1..horizon, shape (horizon,)."""
+    lead = np.arange(1, horizon + 1, dtype=float)
+    return np.asarray(
+        np.minimum(settings.prior_cap_k, settings.prior_k_per_sqrt_slot * np.sqrt(lead))
+    )
+
+
+def lead_time_errors(
+    params: Params3R2C, series: Series, horizon: int, te0_c: float | None = None
+) -> tuple[FloatArray, NDArray[np.int64]]:
+    """Open-loop errors ``predicted − measured`` (K) and their lead times (1..horizon).
+
+    From every slot of ``series`` (stride 1) the predictor of ``params``,
+    started at the first row with the envelope at ``te0_c`` (estimated from
+    ``series`` when None), runs ``horizon`` slots without correction; only
+    measured slots count. Empty arrays when the series is shorter than the horizon.
+    """
+    try:
+        errors = PredictionError(series, horizon=horizon, stride=1)
+    except IdentificationError:  # no indoor measurement at all
+        return np.empty(0), np.empty(0, dtype=np.int64)
+    if not errors.has_horizon:
+        return np.empty(0), np.empty(0, dtype=np.int64)
+    te0 = estimate_te0(params, series) if te0_c is None else te0_c
+    theta = np.r_[params.vector(), params.gain, te0]
+    measured_minus_predicted = errors.errors(theta, "multi_step")
+    # The errors come row by row of the (start, lead) windows where a measurement is.
+    lead = np.nonzero(errors.window_mask)[1].astype(np.int64) + 1
+    return -measured_minus_predicted, lead
+
+
+def learned_backoff(
+    params: Params3R2C,
+    series: Series | None,
+    horizon: int,
+    settings: BackoffSettings | None = None,
+) -> FloatArray:
+    """``b[h]`` (K, shape (horizon,)): the ``q``-quantile of the cold errors at each lead.
+
+    Leads with fewer than ``min_starts`` errors take the prior; every value
+    lies in ``[0, cap_k]``.
+    """
+    s = settings or BackoffSettings()
+    out = prior_backoff(horizon, s)
+    if series is None or len(series) <= horizon:
+        return out
+    cold, lead = lead_time_errors(params, series, horizon)
+    if cold.size == 0:
+        return out
+    order = np.argsort(lead, kind="stable")
+    cold, lead = cold[order], lead[order]
+    bounds = np.searchsorted(lead, np.arange(1, horizon + 2))
+    for h in range(horizon):
+        at_lead = cold[bounds[h] : bounds[h + 1]]
+        if at_lead.size >= s.min_starts:
+            out[h] = float(np.quantile(at_lead, s.quantile))
+    return np.clip(out, 0.0, s.cap_k)

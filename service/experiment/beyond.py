@@ -1,0 +1,406 @@
+"""Beyond the paper: comfort that holds and cost that falls, on more than one house.
+
+Over the paper's period (Nov 1 – Dec 31, the first 12 h under a PI
+thermostat), each controller against its own run of the EnergyPlus house
+named by ``--house`` (:data:`service.emulator.house.HOUSES`), in parallel
+processes, on the in-process loop (:mod:`service.core.closed_loop`):
+
+``Thermostat``
+    a household's: 21 °C by day and 17 °C by night on the band's setback
+    times, switched on ``preheat_h`` before the day begins (a household sets
+    its thermostat so that the house is warm when it gets up), with a
+    deadband of 0.5 K across which it heats in proportion (an electric
+    radiator's thermostat cycles faster than a slot; over 15 min that is a
+    duty cycle).
+``FullWinter``, ``FullyAdaptive``
+    the paper's, as its experiment makes them (:mod:`service.experiment.paper`):
+    the model identified on the house's Nov–Mar under its local thermostat,
+    fixed or re-fitted in full (ErrorS ``open_loop``).
+``Robust``
+    FullyAdaptive with the back-off learned from the loop's own errors
+    (:mod:`service.core.backoff`).
+``PriceAware``
+    Robust planning with prices as the day-ahead market publishes them
+    (:mod:`service.core.prices`): from ``--prices FILE``, else the
+    documented synthetic series :func:`~service.core.prices.synthetic_day_ahead`
+    (the report says which).
+
+``results.json`` holds ``controllers.NAME.{energy_kwh, discomfort_kh, cost,
+peak_kw, parameter_updates}`` and more, the targets and whether they hold;
+``report.md`` and ``fig_beyond.png`` beside it.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing
+import sys
+import time
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+from datetime import UTC, date, datetime, timedelta
+from pathlib import Path
+from typing import Any, Final
+from zoneinfo import ZoneInfo
+
+import numpy as np
+
+from service.core.backoff import BackoffSettings
+from service.core.comfort import ComfortSchedule
+from service.core.identify import identify
+from service.core.local_control import PIController
+from service.core.plant import Measurement
+from service.core.prices import PriceSeries, peak_hour_kw, run_cost, synthetic_day_ahead
+from service.core.series import SLOT_S
+from service.emulator.house import HOUSES
+from service.emulator.plant import emulate
+from service.experiment.paper import (
+    TIME_ZONE,
+    YEAR,
+    full_winter_data,
+    local_run,
+    run_controller,
+    task_plant,
+)
+from service.io.params_json import params_to_dict, write_params
+
+CONTROLLERS: Final = ("Thermostat", "FullWinter", "FullyAdaptive", "Robust", "PriceAware")
+ROBUST_ENERGY_SAVING: Final = 0.07
+"""Target: Robust uses at least 7 % less energy than Thermostat, no more discomfort."""
+PRICE_SAVING: Final = 0.10
+"""Target: PriceAware costs at least 10 % less than Robust at the same discomfort."""
+SAME_DISCOMFORT_KH: Final = 1.0
+"""'The same discomfort': within 1 Kh over the run, or 10 % of Robust's."""
+MORNING_HOURS: Final = (7, 10)
+"""Local hours of the morning warm-up after the setback, where discomfort gathers."""
+
+
+@dataclass(frozen=True, slots=True)
+class HouseholdThermostat:
+    """21/17 °C on the band's setback times, ``preheat_h`` early, proportional in a deadband.
+
+    The setpoint is the band's lower limit plus ``offset_k``, the day's from
+    ``preheat_h`` before the band's day starts; the power is full below
+    ``setpoint − deadband/2``, none above ``setpoint + deadband/2``, and in
+    proportion across the deadband.
+    """
+
+    q_max_w: float
+    offset_k: float = 1.0
+    deadband_k: float = 0.5
+    preheat_h: float = 1.0
+
+    def power_w(self, schedule: ComfortSchedule, time_s: int, t_in_c: float) -> float:
+        times = np.array([time_s, time_s + round(self.preheat_h * 3600)], dtype=np.int64)
+        low = float(schedule.band(times, TIME_ZONE)[0].max())
+        setpoint = low + self.offset_k
+        share = (setpoint + self.deadband_k / 2 - t_in_c) / self.deadband_k
+        return float(self.q_max_w * np.clip(share, 0.0, 1.0))
+
+
+def household_controller(
+    thermostat: HouseholdThermostat, start_s: int, pi_hours: float = 12.0
+) -> Callable[[Measurement], float]:
+    """The thermostat after the experiment's PI warm-up of ``pi_hours``."""
+    schedule, pi = ComfortSchedule(), PIController(q_max_w=thermostat.q_max_w)
+    integral = {"kh": 0.0}
+
+    def control(m: Measurement) -> float:
+        if m.time_s < start_s + pi_hours * 3600:
+            low = float(schedule.band(np.array([m.time_s]), TIME_ZONE)[0][0])
+            power, integral["kh"] = pi.step(integral["kh"], m.t_in_c, low, SLOT_S / 3600)
+            return power
+        return thermostat.power_w(schedule, m.time_s, m.t_in_c)
+
+    return control
+
+
+@dataclass(frozen=True, slots=True)
+class BeyondSettings:
+    epw: Path
+    house: str = "passive"
+    days: int = 61
+    jobs: int = 2
+    prices: PriceSeries | None = None
+    """From ``--prices FILE``; None: the synthetic day-ahead series."""
+    prices_source: str = ""
+    preheat_h: float = 1.0
+    progress: bool = True
+
+
+def run_task(task: dict[str, Any]) -> dict[str, Any]:
+    """In a worker process: the household thermostat here, an MPC through the paper's code."""
+    if task["kind"] != "household":
+        return run_controller(task)
+    started = time.perf_counter()
+    plant = task_plant(task)
+    try:
+        thermostat = HouseholdThermostat(q_max_w=plant.spec.q_max_w, preheat_h=task["preheat_h"])
+        series = emulate(plant, household_controller(thermostat, plant.start_s))
+    finally:
+        plant.close()
+    return local_run(task["name"], series, started)
+
+
+def _progress(message: str, settings: BeyondSettings) -> None:
+    if settings.progress and sys.stderr.isatty():
+        print(message, file=sys.stderr)
+
+
+def run_beyond_experiment(out: Path, settings: BeyondSettings) -> dict[str, Any]:
+    """Train, run the five controllers, and write results.json, report.md and the figure."""
+    if settings.house not in HOUSES:
+        raise ValueError(f"house: expected one of {', '.join(HOUSES)}, got {settings.house!r}")
+    started = time.perf_counter()
+    out.mkdir(parents=True, exist_ok=True)
+    spec = HOUSES[settings.house]
+    begin = date(YEAR, 11, 1)
+    start_s = int(datetime(YEAR, 11, 1, tzinfo=UTC).timestamp()) - 3600 * 2  # margin
+    prices = settings.prices or synthetic_day_ahead(start_s, settings.days + 3, TIME_ZONE)
+    source = settings.prices_source or (
+        "synthetic day-ahead-like series (service.core.prices.synthetic_day_ahead, seed 0): "
+        "not market data"
+    )
+
+    _progress(f"{settings.house}: FullWinter training data (Nov 1 - Mar 31) ...", settings)
+    training_started = time.perf_counter()
+    full_winter = full_winter_data(settings.epw, spec)
+    fit = identify(full_winter, seed=0)
+    write_params(out / "FullWinter.json", fit.params, {"fit": fit.fit.as_dict()})
+    training_s = time.perf_counter() - training_started
+    _progress(
+        f"identified FullWinter: one-step {fit.fit.rmse_one_step_c:.3f} K, "
+        f"24 h {fit.fit.rmse_24h_c:.3f} K ({training_s:.0f} s)",
+        settings,
+    )
+    params = params_to_dict(fit.params)
+    base = {"epw": str(settings.epw), "days": settings.days, "house": settings.house}
+    mpc = {**base, "kind": "mpc", "params": params, "error_mode": "open_loop"}
+    price_doc = {
+        "time_s": prices.time_s.tolist(),
+        "price_per_kwh": prices.price_per_kwh.tolist(),
+    }
+    tasks = [
+        {**base, "name": "Thermostat", "kind": "household", "preheat_h": settings.preheat_h},
+        {**mpc, "name": "FullWinter", "strategy": "lti"},
+        {**mpc, "name": "FullyAdaptive", "strategy": "full"},
+        {**mpc, "name": "Robust", "strategy": "full", "backoff": True},
+        {**mpc, "name": "PriceAware", "strategy": "full", "backoff": True, "prices": price_doc},
+    ]
+    runs: dict[str, dict[str, Any]] = {}
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(settings.jobs, mp_context=context) as pool:
+        futures = [pool.submit(run_task, task) for task in tasks]
+        for future in as_completed(futures):
+            run = future.result()
+            runs[run["name"]] = run
+            _progress(
+                f"{run['name']} in {run['wall_s']:.0f} s: {run['kpis']['energy_kwh']:.0f} kWh, "
+                f"{run['kpis']['discomfort_kh']:.1f} Kh",
+                settings,
+            )
+
+    controllers = {name: controller_kpis(runs[name], prices) for name in CONTROLLERS}
+    results = {
+        "house": settings.house,
+        "controllers": controllers,
+        "targets": targets(controllers),
+        "model": {"params": params, "fit": fit.fit.as_dict()},
+        "settings": {
+            "period": f"{begin} to {begin + timedelta(days=settings.days - 1)} "
+            f"({settings.days} days)",
+            "weather": Path(settings.epw).name,
+            "house": settings.house,
+            "q_max_w": spec.q_max_w,
+            "comfort": "20-24 C, 16 C lower limit 23:00-07:00 Europe/Oslo",
+            "thermostat": {
+                "day_c": 21.0,
+                "night_c": 17.0,
+                "deadband_k": 0.5,
+                "preheat_h": settings.preheat_h,
+            },
+            "backoff": {"quantile": BackoffSettings().quantile, "prior": "0.05 K sqrt(lead)"},
+            "prices": source,
+            "price_mean_per_kwh": float(prices.price_per_kwh.mean()),
+            "forecasts": "perfect, from the same weather file",
+        },
+        "wall_time_s": {
+            "total": time.perf_counter() - started,
+            "training_and_identification": training_s,
+            **{name: runs[name]["wall_s"] for name in CONTROLLERS},
+        },
+    }
+    (out / "results.json").write_text(json.dumps(results, indent=2) + "\n", encoding="utf-8")
+    (out / "runs.json").write_text(json.dumps(runs) + "\n", encoding="utf-8")
+    write_beyond_report(out, results, runs, prices)
+    return results
+
+
+def controller_kpis(run: dict[str, Any], prices: PriceSeries) -> dict[str, Any]:
+    """A run's KPIs, with its cost, peak, and where its discomfort lies."""
+    time_s = np.array(run["time_s"], dtype=np.int64)
+    q = np.array(run["q_heat_w"], dtype=float)
+    t_in = np.array(run["t_in_c"], dtype=float)
+    low, high = np.array(run["t_low_c"]), np.array(run["t_up_c"])
+    below = np.maximum(low - t_in, 0.0) * SLOT_S / 3600
+    above = np.maximum(t_in - high, 0.0) * SLOT_S / 3600
+    zone = ZoneInfo(TIME_ZONE)
+    hour = np.array([datetime.fromtimestamp(int(t), tz=zone).hour for t in time_s])
+    morning = (hour >= MORNING_HOURS[0]) & (hour < MORNING_HOURS[1])
+    kpis = dict(run["kpis"])
+    kpis.update(
+        cost=run_cost(prices, time_s, q),
+        peak_kw=peak_hour_kw(time_s, q),
+        discomfort_below_kh=float(below.sum()),
+        discomfort_above_kh=float(above.sum()),
+        discomfort_morning_kh=float((below + above)[morning].sum()),
+    )
+    if "backoff_k" in run:
+        backoff = np.array(run["backoff_k"], dtype=float)
+        backoff = backoff[np.isfinite(backoff)]
+        kpis["backoff_first_slot_k_median"] = float(np.median(backoff)) if backoff.size else None
+    return kpis
+
+
+def targets(controllers: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """The issue's targets, each with its figures and whether it holds."""
+    thermostat, robust, price = (controllers[n] for n in ("Thermostat", "Robust", "PriceAware"))
+    energy_saving = 1.0 - robust["energy_kwh"] / thermostat["energy_kwh"]
+    cost_saving = 1.0 - price["cost"] / robust["cost"] if robust["cost"] > 0 else 0.0
+    same = max(SAME_DISCOMFORT_KH, 0.1 * robust["discomfort_kh"])
+    not_optimal = {name: kpis.get("not_optimal_steps", 0) for name, kpis in controllers.items()}
+    return {
+        "robust_energy_saving": {
+            "value": energy_saving,
+            "target": ROBUST_ENERGY_SAVING,
+            "holds": energy_saving >= ROBUST_ENERGY_SAVING,
+        },
+        "robust_discomfort_vs_thermostat_kh": {
+            "value": robust["discomfort_kh"] - thermostat["discomfort_kh"],
+            "target": 0.0,
+            "holds": robust["discomfort_kh"] <= thermostat["discomfort_kh"],
+        },
+        "price_aware_cost_saving": {
+            "value": cost_saving,
+            "target": PRICE_SAVING,
+            "holds": cost_saving >= PRICE_SAVING,
+        },
+        "price_aware_discomfort_vs_robust_kh": {
+            "value": price["discomfort_kh"] - robust["discomfort_kh"],
+            "target": same,
+            "holds": price["discomfort_kh"] <= robust["discomfort_kh"] + same,
+        },
+        "every_step_optimal": {
+            "value": not_optimal,
+            "target": 0,
+            "holds": all(v == 0 for v in not_optimal.values()),
+        },
+    }
+
+
+def write_beyond_report(
+    out: Path, results: dict[str, Any], runs: dict[str, Any], prices: PriceSeries
+) -> None:
+    """``report.md``: the table, the targets with their margins, the figure."""
+    figure = write_beyond_figure(out, runs, prices)
+    c, t, s = results["controllers"], results["targets"], results["settings"]
+    lines = [
+        f"# Beyond the paper: the `{results['house']}` house",
+        "",
+        f"{s['period']}, weather {s['weather']}, radiators {s['q_max_w']:.0f} W; "
+        f"comfort {s['comfort']}. Prices: {s['prices']} "
+        f"(mean {s['price_mean_per_kwh']:.3f} per kWh). Forecasts {s['forecasts']}.",
+        "",
+        "| controller | energy kWh | discomfort Kh | below / above | 07-10 h | cost | "
+        "peak kW | updates | not optimal |",
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for name in CONTROLLERS:
+        k = c[name]
+        lines.append(
+            f"| {name} | {k['energy_kwh']:.1f} | {k['discomfort_kh']:.2f} | "
+            f"{k['discomfort_below_kh']:.2f} / {k['discomfort_above_kh']:.2f} | "
+            f"{k['discomfort_morning_kh']:.2f} | {k['cost']:.1f} | {k['peak_kw']:.2f} | "
+            f"{k['parameter_updates']} | {k.get('not_optimal_steps', '-')} |"
+        )
+    e, d = t["robust_energy_saving"], t["robust_discomfort_vs_thermostat_kh"]
+    p, pd = t["price_aware_cost_saving"], t["price_aware_discomfort_vs_robust_kh"]
+    verdict = {True: "holds", False: "missed"}
+    lines += [
+        "",
+        "## Targets",
+        "",
+        f"- Robust uses {e['value']:.1%} less energy than Thermostat (target "
+        f"{e['target']:.0%}): {verdict[e['holds']]}"
+        + ("" if e["holds"] else f", by {e['target'] - e['value']:.1%} points")
+        + ".",
+        f"- Robust's discomfort is {d['value']:+.2f} Kh against Thermostat's "
+        f"(target ≤ 0): {verdict[d['holds']]}.",
+        f"- PriceAware costs {p['value']:.1%} less than Robust (target {p['target']:.0%}): "
+        f"{verdict[p['holds']]}"
+        + ("" if p["holds"] else f", by {p['target'] - p['value']:.1%} points")
+        + ".",
+        f"- PriceAware's discomfort is {pd['value']:+.2f} Kh against Robust's (the same "
+        f"within {pd['target']:.1f} Kh): {verdict[pd['holds']]}.",
+        f"- Every MPC step optimal: {verdict[t['every_step_optimal']['holds']]} "
+        f"({t['every_step_optimal']['value']}).",
+        "",
+        f"Robust's back-off at the first slot: {c['Robust'].get('backoff_first_slot_k_median')} K "
+        "in the median over the run.",
+        "",
+        f"![indoor temperature, prices and back-off]({figure})",
+        "",
+        "Wall time (s): "
+        + ", ".join(f"{k} {v:.0f}" for k, v in results["wall_time_s"].items())
+        + ".",
+        "",
+    ]
+    (out / "report.md").write_text("\n".join(lines), encoding="utf-8")
+
+
+def write_beyond_figure(out: Path, runs: dict[str, Any], prices: PriceSeries) -> str:
+    """Indoor temperature of the five over a week in December, the prices and Robust's back-off."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from service.experiment.report import _dates, _save
+
+    base = runs["Thermostat"]
+    n = len(base["time_s"])
+    week = slice(max(0, n - 10 * 96), max(0, n - 3 * 96)) if n > 10 * 96 else slice(0, n)
+    fig, (ax_t, ax_p, ax_b) = plt.subplots(3, 1, figsize=(11, 8), sharex=True)
+    colours = {
+        "Thermostat": "tab:gray",
+        "FullWinter": "tab:blue",
+        "FullyAdaptive": "tab:red",
+        "Robust": "tab:green",
+        "PriceAware": "tab:purple",
+    }
+    times = _dates(base["time_s"][week])
+    ax_t.plot(times, base["t_low_c"][week], "k--", lw=0.8, label="band")
+    ax_t.plot(times, base["t_up_c"][week], "k--", lw=0.8)
+    for name in CONTROLLERS:
+        ax_t.plot(times, runs[name]["t_in_c"][week], lw=0.9, color=colours[name], label=name)
+    ax_t.set_ylabel("indoor °C")
+    ax_t.legend(ncol=3, fontsize=8)
+    for name in ("Robust", "PriceAware"):
+        q_kw = np.array(runs[name]["q_heat_w"][week]) / 1000
+        ax_p.step(times, q_kw, where="post", lw=0.8, color=colours[name], label=f"{name} kW")
+    ax_p.set_ylabel("heating kW")
+    ax_p.legend(fontsize=8, loc="upper left")
+    ax_price = ax_p.twinx()
+    price = prices.at(np.array(base["time_s"][week], dtype=np.int64))
+    ax_price.step(times, price, where="post", color="tab:orange", lw=0.8)
+    ax_price.set_ylabel("price per kWh (orange)")
+    backoff = runs["Robust"].get("backoff_k")
+    if backoff is not None:
+        ax_b.plot(times, np.array(backoff, dtype=float)[week], color="tab:green")
+    ax_b.set_ylabel("Robust back-off K\n(first slot)")
+    ax_b.set_xlabel(f"local time ({TIME_ZONE})")
+    fig.tight_layout()
+    name = _save(fig, out, "fig_beyond")
+    plt.close(fig)
+    return name

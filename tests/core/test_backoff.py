@@ -1,0 +1,101 @@
+"""The back-off learned from a version's own open-loop errors, against cases with known answers."""
+
+import numpy as np
+import pytest
+
+from service.core.backoff import (
+    BackoffSettings,
+    lead_time_errors,
+    learned_backoff,
+    prior_backoff,
+)
+from service.core.gains import GainsProfile
+from service.core.series import SLOT_S, Series
+from service.sim.rc_plant import EXAMPLE_HOUSE, EXAMPLE_START_S, RCPlant, example_series
+from service.sim.weather import synthetic_weather
+
+HORIZON = 96
+
+
+def noiseless_series(days: float) -> Series:
+    """The example house under a PRBS-free square wave of heating, with no noise at all."""
+    n = round(days * 96)
+    times = EXAMPLE_START_S + SLOT_S * np.arange(n + 1, dtype=np.int64)
+    rng = np.random.default_rng(2)
+    weather = synthetic_weather(times, rng)
+    q_int = GainsProfile().q_int_w(times, "Europe/Oslo")
+    plant = RCPlant(
+        EXAMPLE_HOUSE, weather, q_int, rng, disturbance_kw=(0.0, 0.0), measurement_std_c=0.0
+    )
+    heat = np.where((np.arange(n) // 16) % 2 == 0, 2000.0, 0.0)
+    t_in = np.empty(n)
+    for k in range(n):
+        t_in[k] = plant.measure().t_in_c
+        plant.apply(float(heat[k]))
+    return Series(
+        time_s=times[:n],
+        t_in_c=t_in,
+        t_out_c=weather.t_out_c[:n],
+        ghi_wm2=weather.ghi_wm2[:n],
+        q_heat_w=heat,
+        q_int_w=q_int[:n],
+    )
+
+
+def test_the_prior_grows_like_a_random_walk_to_its_cap():
+    prior = prior_backoff(HORIZON, BackoffSettings())
+    assert prior.shape == (HORIZON,)
+    assert prior[0] == pytest.approx(0.05)
+    assert prior[3] == pytest.approx(0.10)  # 0.05 K · √4
+    assert np.all(np.diff(prior) >= 0.0)
+    assert prior[-1] == pytest.approx(0.05 * np.sqrt(96))  # about 0.5 K a day ahead
+    assert np.all(prior_backoff(400, BackoffSettings()) <= 0.5)
+
+
+def test_without_history_the_prior_holds():
+    settings = BackoffSettings()
+    expected = prior_backoff(HORIZON, settings)
+    np.testing.assert_array_equal(learned_backoff(EXAMPLE_HOUSE, None, HORIZON), expected)
+    short = example_series(days=0.5)
+    np.testing.assert_array_equal(learned_backoff(EXAMPLE_HOUSE, short, HORIZON), expected)
+
+
+def test_a_model_that_is_the_house_needs_no_back_off():
+    series = noiseless_series(days=4.0)
+    cold, lead = lead_time_errors(EXAMPLE_HOUSE, series, HORIZON)
+    assert cold.size == (len(series) - HORIZON) * HORIZON
+    assert set(np.unique(lead)) == set(range(1, HORIZON + 1))
+    assert np.abs(cold).max() < 0.02  # only the estimated envelope's start is unknown
+    assert learned_backoff(EXAMPLE_HOUSE, series, HORIZON).max() < 0.02
+
+
+def test_a_model_that_predicts_too_warm_learns_a_back_off_that_covers_its_errors():
+    series = example_series(days=7.0, seed=3)
+    warm = EXAMPLE_HOUSE.with_values(UAinf=0.01, Ai=5.0)  # loses less heat, gains more sun
+    true_b = learned_backoff(EXAMPLE_HOUSE, series, HORIZON)
+    warm_b = learned_backoff(warm, series, HORIZON)
+    assert np.all(true_b >= 0.0) and np.all(warm_b <= BackoffSettings().cap_k)
+    assert warm_b[-1] > true_b[-1] + 0.2  # a day ahead, the wrong model is far too warm
+    assert warm_b[-1] > warm_b[0]  # and its error grows with the lead time
+    # The chance constraint: at each lead, about 95 % of the cold errors lie below b.
+    cold, lead = lead_time_errors(warm, series, HORIZON)
+    for h in (1, 12, 48, 96):
+        covered = np.mean(cold[lead == h] <= warm_b[h - 1])
+        assert covered == pytest.approx(0.95, abs=0.01)
+
+
+def test_the_quantile_is_a_setting():
+    series = example_series(days=7.0, seed=3)
+    median = learned_backoff(EXAMPLE_HOUSE, series, HORIZON, BackoffSettings(quantile=0.5))
+    high = learned_backoff(EXAMPLE_HOUSE, series, HORIZON, BackoffSettings(quantile=0.99))
+    assert np.all(median <= high)
+    assert high.mean() > median.mean()
+
+
+@pytest.mark.parametrize(
+    "changes",
+    [{"quantile": 0.3}, {"quantile": 1.0}, {"min_starts": 0}, {"prior_cap_k": 3.0}],
+)
+def test_settings_out_of_range_are_refused(changes):
+    with pytest.raises(ValueError, match="must|expected"):
+        BackoffSettings(**changes)
