@@ -108,10 +108,10 @@ def register(sub: Any) -> None:
     beyond.add_argument("--days", type=int, default=61, help="length of the experiment (days)")
     beyond.add_argument("--jobs", type=int, default=2, help="controllers run in parallel processes")
     beyond.add_argument(
-        "--preheat-h",
+        "--quantile",
         type=float,
-        default=1.0,
-        help="hours before the day the household thermostat switches to 21 C",
+        default=0.95,
+        help="the back-off's chance constraint: P(not below the limit) (default 0.95)",
     )
     beyond.add_argument("--quiet", action="store_true", help="no progress on stderr")
     beyond.set_defaults(run=run_beyond)
@@ -258,8 +258,8 @@ def run_beyond(args: argparse.Namespace) -> int:
         raise CommandError(f"--jobs: at least 1, got {args.jobs}")
     if args.house not in HOUSES:
         raise CommandError(f"--house: one of {', '.join(HOUSES)}, got {args.house!r}")
-    if not 0.0 <= args.preheat_h <= 6.0:
-        raise CommandError(f"--preheat-h: between 0 and 6, got {args.preheat_h}")
+    if not 0.5 <= args.quantile < 1.0:
+        raise CommandError(f"--quantile: in [0.5, 1), got {args.quantile}")
     prices, source = None, ""
     if args.prices is not None:
         try:
@@ -275,7 +275,7 @@ def run_beyond(args: argparse.Namespace) -> int:
         jobs=args.jobs,
         prices=prices,
         prices_source=source,
-        preheat_h=args.preheat_h,
+        quantile=args.quantile,
         progress=not args.quiet,
     )
     results = run_beyond_experiment(args.out, settings)

@@ -7,11 +7,9 @@ processes, on the in-process loop (:mod:`service.core.closed_loop`):
 
 ``Thermostat``
     a household's: 21 °C by day and 17 °C by night on the band's setback
-    times, switched on ``preheat_h`` before the day begins (a household sets
-    its thermostat so that the house is warm when it gets up), with a
-    deadband of 0.5 K across which it heats in proportion (an electric
-    radiator's thermostat cycles faster than a slot; over 15 min that is a
-    duty cycle).
+    times, switched to the day ``preheat_h`` before it begins (a household
+    sets its thermostat so that the house is warm when it gets up), a PI
+    with a deadband of 0.5 K, tuned for each house (:data:`THERMOSTATS`).
 ``FullWinter``, ``FullyAdaptive``
     the paper's, as its experiment makes them (:mod:`service.experiment.paper`):
     the model identified on the house's Nov–Mar under its local thermostat,
@@ -72,46 +70,68 @@ PRICE_SAVING: Final = 0.10
 """Target: PriceAware costs at least 10 % less than Robust at the same discomfort."""
 SAME_DISCOMFORT_KH: Final = 1.0
 """'The same discomfort': within 1 Kh over the run, or 10 % of Robust's."""
+DEADBAND_K: Final = 0.5
+"""The household thermostat's deadband."""
 MORNING_HOURS: Final = (7, 10)
 """Local hours of the morning warm-up after the setback, where discomfort gathers."""
 
 
 @dataclass(frozen=True, slots=True)
 class HouseholdThermostat:
-    """21/17 °C on the band's setback times, ``preheat_h`` early, proportional in a deadband.
+    """21/17 °C on the band's setback times, ``preheat_h`` early: a PI with a deadband.
 
     The setpoint is the band's lower limit plus ``offset_k``, the day's from
-    ``preheat_h`` before the band's day starts; the power is full below
-    ``setpoint − deadband/2``, none above ``setpoint + deadband/2``, and in
-    proportion across the deadband.
+    ``preheat_h`` before the band's day starts; within ``deadband_k / 2`` of
+    it the thermostat acts as if at the setpoint (its output holds); outside,
+    a PI (:class:`~service.core.local_control.PIController`) with a
+    proportional gain of ``kp_share_per_k · Qmax`` per kelvin and an integral
+    time of ``integral_h``.
     """
 
     q_max_w: float
+    kp_share_per_k: float
+    integral_h: float
+    preheat_h: float
     offset_k: float = 1.0
-    deadband_k: float = 0.5
-    preheat_h: float = 1.0
+    deadband_k: float = DEADBAND_K
 
-    def power_w(self, schedule: ComfortSchedule, time_s: int, t_in_c: float) -> float:
+    @property
+    def pi(self) -> PIController:
+        kp = self.kp_share_per_k * self.q_max_w
+        return PIController(
+            q_max_w=self.q_max_w,
+            kp_w_per_k=kp,
+            ki_w_per_kh=kp / self.integral_h,
+            offset_k=self.offset_k,
+        )
+
+    def setpoint_c(self, schedule: ComfortSchedule, time_s: int) -> float:
         times = np.array([time_s, time_s + round(self.preheat_h * 3600)], dtype=np.int64)
-        low = float(schedule.band(times, TIME_ZONE)[0].max())
-        setpoint = low + self.offset_k
-        share = (setpoint + self.deadband_k / 2 - t_in_c) / self.deadband_k
-        return float(self.q_max_w * np.clip(share, 0.0, 1.0))
+        return float(schedule.band(times, TIME_ZONE)[0].max()) + self.offset_k
 
 
-def household_controller(
-    thermostat: HouseholdThermostat, start_s: int, pi_hours: float = 12.0
-) -> Callable[[Measurement], float]:
-    """The thermostat after the experiment's PI warm-up of ``pi_hours``."""
-    schedule, pi = ComfortSchedule(), PIController(q_max_w=thermostat.q_max_w)
+THERMOSTATS: Final = {
+    "passive": {"kp_share_per_k": 0.5, "integral_h": 4.0, "preheat_h": 1.0},
+    "brick1970": {"kp_share_per_k": 0.1, "integral_h": 2.0, "preheat_h": 2.0},
+}
+"""Each house's thermostat as a household (its installer) would tune it: the least
+discomfort over Dec 1-14 on a small grid (gain 0.05-0.5 of Qmax per K, integral time 1-4 h,
+preheat 1-2 h), all of whose points used energy within 1 % of each other. With the gain of
+the passive house, the heavy house's radiators swing its air 5 K from slot to slot."""
+
+
+def household_controller(thermostat: HouseholdThermostat) -> Callable[[Measurement], float]:
+    """The thermostat as a controller of the emulated house, its integral carried."""
+    schedule, pi = ComfortSchedule(), thermostat.pi
     integral = {"kh": 0.0}
 
     def control(m: Measurement) -> float:
-        if m.time_s < start_s + pi_hours * 3600:
-            low = float(schedule.band(np.array([m.time_s]), TIME_ZONE)[0][0])
-            power, integral["kh"] = pi.step(integral["kh"], m.t_in_c, low, SLOT_S / 3600)
-            return power
-        return thermostat.power_w(schedule, m.time_s, m.t_in_c)
+        setpoint = thermostat.setpoint_c(schedule, m.time_s)
+        seen = m.t_in_c if abs(m.t_in_c - setpoint) > thermostat.deadband_k / 2 else setpoint
+        power, integral["kh"] = pi.step(
+            integral["kh"], seen, setpoint - thermostat.offset_k, SLOT_S / 3600
+        )
+        return power
 
     return control
 
@@ -125,7 +145,8 @@ class BeyondSettings:
     prices: PriceSeries | None = None
     """From ``--prices FILE``; None: the synthetic day-ahead series."""
     prices_source: str = ""
-    preheat_h: float = 1.0
+    quantile: float = BackoffSettings().quantile
+    """The chance constraint of Robust and PriceAware."""
     progress: bool = True
 
 
@@ -136,8 +157,8 @@ def run_task(task: dict[str, Any]) -> dict[str, Any]:
     started = time.perf_counter()
     plant = task_plant(task)
     try:
-        thermostat = HouseholdThermostat(q_max_w=plant.spec.q_max_w, preheat_h=task["preheat_h"])
-        series = emulate(plant, household_controller(thermostat, plant.start_s))
+        thermostat = HouseholdThermostat(q_max_w=plant.spec.q_max_w, **THERMOSTATS[task["house"]])
+        series = emulate(plant, household_controller(thermostat))
     finally:
         plant.close()
     return local_run(task["name"], series, started)
@@ -182,11 +203,17 @@ def run_beyond_experiment(out: Path, settings: BeyondSettings) -> dict[str, Any]
         "price_per_kwh": prices.price_per_kwh.tolist(),
     }
     tasks = [
-        {**base, "name": "Thermostat", "kind": "household", "preheat_h": settings.preheat_h},
+        {**base, "name": "Thermostat", "kind": "household"},
         {**mpc, "name": "FullWinter", "strategy": "lti"},
         {**mpc, "name": "FullyAdaptive", "strategy": "full"},
-        {**mpc, "name": "Robust", "strategy": "full", "backoff": True},
-        {**mpc, "name": "PriceAware", "strategy": "full", "backoff": True, "prices": price_doc},
+        {**mpc, "name": "Robust", "strategy": "full", "backoff": settings.quantile},
+        {
+            **mpc,
+            "name": "PriceAware",
+            "strategy": "full",
+            "backoff": settings.quantile,
+            "prices": price_doc,
+        },
     ]
     runs: dict[str, dict[str, Any]] = {}
     context = multiprocessing.get_context("spawn")
@@ -217,10 +244,10 @@ def run_beyond_experiment(out: Path, settings: BeyondSettings) -> dict[str, Any]
             "thermostat": {
                 "day_c": 21.0,
                 "night_c": 17.0,
-                "deadband_k": 0.5,
-                "preheat_h": settings.preheat_h,
+                "deadband_k": DEADBAND_K,
+                **THERMOSTATS[settings.house],
             },
-            "backoff": {"quantile": BackoffSettings().quantile, "prior": "0.05 K sqrt(lead)"},
+            "backoff": {"quantile": settings.quantile, "prior": "0.05 K sqrt(lead), at most 0.5 K"},
             "prices": source,
             "price_mean_per_kwh": float(prices.price_per_kwh.mean()),
             "forecasts": "perfect, from the same weather file",

@@ -103,7 +103,7 @@ def run_controller(task: dict[str, Any]) -> dict[str, Any]:
     """In a worker process: one controller over the experiment period.
 
     Beyond the paper's keys, an MPC task may name its ``house``, ask for the
-    learned ``backoff`` (true) and plan with ``prices`` (``{"time_s": [...],
+    learned ``backoff`` (its quantile) and plan with ``prices`` (``{"time_s": [...],
     "price_per_kwh": [...]}``).
     """
     started = time.perf_counter()
@@ -123,7 +123,7 @@ def run_controller(task: dict[str, Any]) -> dict[str, Any]:
             mpc=MPCSettings(q_max_w=q_max_w),
             warmup=PIController(q_max_w=q_max_w),
             adaptation=AdaptationSettings(strategy=task["strategy"], error_mode=task["error_mode"]),
-            backoff=BackoffSettings() if task.get("backoff") else None,
+            backoff=BackoffSettings(quantile=task["backoff"]) if task.get("backoff") else None,
             prices=None
             if prices is None
             else PriceSeries(

@@ -1,0 +1,116 @@
+"""``heatmpc experiment beyond``: its household thermostat, its bad options, and a short run."""
+
+import json
+from datetime import datetime
+from zoneinfo import ZoneInfo
+
+import numpy as np
+import pytest
+
+from service.core.comfort import ComfortSchedule
+from service.core.plant import Measurement
+from service.experiment.beyond import (
+    CONTROLLERS,
+    THERMOSTATS,
+    HouseholdThermostat,
+    household_controller,
+)
+
+OSLO = ZoneInfo("Europe/Oslo")
+
+
+def at(hour: int, minute: int = 0) -> int:
+    return int(datetime(2025, 12, 3, hour, minute, tzinfo=OSLO).timestamp())
+
+
+def reading(time_s: int, t_in_c: float) -> Measurement:
+    return Measurement(time_s=time_s, t_in_c=t_in_c, t_out_c=0.0, ghi_wm2=0.0, q_int_w=300.0)
+
+
+@pytest.mark.parametrize(
+    ("house", "hour", "minute", "setpoint"),
+    [
+        ("passive", 5, 45, 17.0),
+        ("passive", 6, 0, 21.0),  # an hour before the band's day
+        ("brick1970", 4, 45, 17.0),
+        ("brick1970", 5, 0, 21.0),  # two hours before
+        ("brick1970", 22, 45, 21.0),
+        ("brick1970", 23, 0, 17.0),  # the setback on the band's time
+    ],
+)
+def test_the_thermostat_is_21_by_day_and_17_by_night_warm_when_the_day_starts(
+    house, hour, minute, setpoint
+):
+    thermostat = HouseholdThermostat(q_max_w=5000.0, **THERMOSTATS[house])
+    assert thermostat.setpoint_c(ComfortSchedule(), at(hour, minute)) == setpoint
+
+
+def test_in_its_deadband_the_thermostat_holds_its_output():
+    thermostat = HouseholdThermostat(q_max_w=5000.0, **THERMOSTATS["passive"])
+    control = household_controller(thermostat)
+    cold = control(reading(at(12), 20.5))  # 0.5 K below 21: heats, and integrates
+    assert cold > 0.0
+    held = [control(reading(at(12, 15 * (i + 1)), t)) for i, t in enumerate((20.8, 21.2, 20.9))]
+    assert held == [held[0]] * 3  # within ±0.25 K: neither more nor less
+    assert 0.0 < held[0] < cold  # what the integral holds
+    assert control(reading(at(13), 22.5)) < held[0]
+    assert control(reading(at(13, 15), 30.0)) == 0.0
+
+
+@pytest.mark.parametrize(
+    ("options", "named"),
+    [
+        (["--house", "igloo"], "--house"),
+        (["--quantile", "1.5"], "--quantile"),
+        (["--days", "90"], "--days"),
+    ],
+)
+def test_bad_options_exit_2_naming_the_option_and_write_nothing(heatmpc, tmp_path, options, named):
+    out = tmp_path / "beyond"
+    done = heatmpc("experiment", "beyond", "--out", str(out), *options)
+    assert done.returncode == 2 and named in done.stderr
+    assert not out.exists()
+
+
+def test_a_bad_price_file_is_refused_with_its_line(heatmpc, tmp_path):
+    prices = tmp_path / "prices.csv"
+    prices.write_text("time,price_per_kwh\n2025-11-01T00:00:00Z,dear\n", encoding="utf-8")
+    out = tmp_path / "beyond"
+    done = heatmpc("experiment", "beyond", "--out", str(out), "--prices", str(prices))
+    assert done.returncode == 2
+    assert "--prices" in done.stderr and "line 2" in done.stderr
+    assert not out.exists()
+
+
+@pytest.mark.slow  # a winter of training data in EnergyPlus, then five 3-day runs
+def test_three_days_on_the_brick_house_with_a_price_file(heatmpc, tmp_path):
+    hours = int(datetime(2025, 11, 1, tzinfo=OSLO).timestamp()) + 3600 * np.arange(24 * 5)
+    local_hour = [datetime.fromtimestamp(int(t), tz=OSLO).hour for t in hours]
+    lines = ["time,price_per_kwh"] + [
+        f"{datetime.fromtimestamp(int(t), tz=OSLO).isoformat()},{0.4 if h < 6 else 1.6}"
+        for t, h in zip(hours, local_hour, strict=True)
+    ]
+    prices = tmp_path / "prices.csv"
+    prices.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    out = tmp_path / "beyond"
+    done = heatmpc(
+        "experiment", "beyond", "--out", str(out), "--days", "3", "--house", "brick1970",
+        "--prices", str(prices), "--quiet", timeout=900,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    results = json.loads((out / "results.json").read_text())
+    assert results["house"] == "brick1970" and results["settings"]["q_max_w"] == 12000.0
+    assert results["settings"]["prices"] == "from prices.csv"
+    controllers = results["controllers"]
+    assert set(controllers) == set(CONTROLLERS)
+    for kpis in controllers.values():
+        for key in ("energy_kwh", "discomfort_kh", "cost", "peak_kw", "parameter_updates"):
+            assert kpis[key] >= 0
+        assert kpis["peak_kw"] <= 12.0
+        assert kpis["cost"] <= 1.6 * kpis["energy_kwh"] + 1e-9
+    assert results["targets"]["every_step_optimal"]["holds"]
+    assert controllers["Robust"]["backoff_first_slot_k_median"] > 0.0
+    assert controllers["PriceAware"]["cost"] < controllers["Robust"]["cost"]
+    report = (out / "report.md").read_text()
+    assert "| PriceAware |" in report and "from prices.csv" in report
+    assert (out / "fig_beyond.png").stat().st_size > 10_000
