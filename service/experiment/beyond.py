@@ -425,6 +425,7 @@ def write_beyond_figure(out: Path, runs: dict[str, Any], prices: PriceSeries) ->
     backoff = runs["Robust"].get("backoff_k")
     if backoff is not None:
         ax_b.plot(times, np.array(backoff, dtype=float)[week], color="tab:green")
+    ax_b.ticklabel_format(axis="y", useOffset=False)
     ax_b.set_ylabel("Robust back-off K\n(first slot)")
     ax_b.set_xlabel(f"local time ({TIME_ZONE})")
     fig.tight_layout()
