@@ -26,6 +26,20 @@ random walk to about 0.5 K a day ahead, the size of the 24-h RMSE of the fits on
 the emulated house. The back-off shrinks as the model proves itself, and
 costs little energy on a good model.
 
+A quantile pooled over every start time dilutes an error that comes once
+a day at one moment: on the heavy brick house, the 3R2C model over-predicts
+the slot after the morning warm-up pulse by 0.3 K every day, while the
+pooled back-off at short leads is 0.1 K. So a second margin is learned by
+the time of day of the target slot: ``c[s]``, the ``q``-quantile of the
+errors at the short leads (1..``clock_leads``, 2 h) of the targets that end
+slot ``s`` of the day (UTC, 96 slots), and the back-off of a horizon is
+
+    b[j] = max(b_lead[j + 1], c[slot of the day at the end of slot j])
+
+each a quantile of the errors under a condition the slot meets, so the
+chance constraint holds under both (:class:`Backoff`). With fewer than
+``min_clock_errors`` errors at a time of day, ``c`` is 0 there.
+
 The margin is capped at ``cap_k`` (2 K): a model that far off is for the
 adaptation rule to replace, not for the comfort band to absorb.
 """
@@ -39,7 +53,7 @@ from numpy.typing import NDArray
 
 from service.core.identify import IdentificationError, PredictionError, estimate_te0
 from service.core.model import Params3R2C
-from service.core.series import Series
+from service.core.series import SLOT_S, Series
 
 FloatArray = NDArray[np.float64]
 
@@ -57,6 +71,10 @@ class BackoffSettings:
     """The records it learns from: the last ``history_days`` (the closed loop's)."""
     update_every_h: float = 24.0
     """How often the closed loop learns it again from its records."""
+    by_clock: bool = True
+    """Learn the time-of-day margin ``c`` too (module docstring)."""
+    clock_leads: int = 8
+    min_clock_errors: int = 28
 
     def __post_init__(self) -> None:
         if not 0.5 <= self.quantile < 1.0:
@@ -75,28 +93,51 @@ def prior_backoff(horizon: int, settings: BackoffSettings) -> FloatArray:
     )
 
 
+SLOTS_PER_DAY = 86400 // SLOT_S
+
+
+@dataclass(frozen=True, slots=True)
+class Backoff:
+    """The margins learned: by lead time ``b_lead`` (N,), and by time of day ``c`` (96,)."""
+
+    by_lead_k: FloatArray
+    by_clock_k: FloatArray | None = None
+
+    def for_horizon(self, start_s: int) -> FloatArray:
+        """``b[j]`` of the horizon from ``start_s`` (module docstring), shape (N,)."""
+        if self.by_clock_k is None:
+            return self.by_lead_k
+        n = self.by_lead_k.shape[0]
+        ends = start_s + SLOT_S * np.arange(1, n + 1, dtype=np.int64)
+        clock = self.by_clock_k[(ends // SLOT_S) % SLOTS_PER_DAY]
+        return np.asarray(np.maximum(self.by_lead_k, clock))
+
+
 def lead_time_errors(
     params: Params3R2C, series: Series, horizon: int, te0_c: float | None = None
-) -> tuple[FloatArray, NDArray[np.int64]]:
-    """Open-loop errors ``predicted − measured`` (K) and their lead times (1..horizon).
+) -> tuple[FloatArray, NDArray[np.int64], NDArray[np.int64]]:
+    """Open-loop errors ``predicted − measured`` (K), their lead times (1..horizon) and the
+    times of their targets (UTC seconds, the slot's start whose reading is compared).
 
     From every slot of ``series`` (stride 1) the predictor of ``params``,
     started at the first row with the envelope at ``te0_c`` (estimated from
     ``series`` when None), runs ``horizon`` slots without correction; only
     measured slots count. Empty arrays when the series is shorter than the horizon.
     """
+    empty = np.empty(0, dtype=np.int64)
     try:
         errors = PredictionError(series, horizon=horizon, stride=1)
     except IdentificationError:  # no indoor measurement at all
-        return np.empty(0), np.empty(0, dtype=np.int64)
+        return np.empty(0), empty, empty
     if not errors.has_horizon:
-        return np.empty(0), np.empty(0, dtype=np.int64)
+        return np.empty(0), empty, empty
     te0 = estimate_te0(params, series) if te0_c is None else te0_c
     theta = np.r_[params.vector(), params.gain, te0]
     measured_minus_predicted = errors.errors(theta, "multi_step")
     # The errors come row by row of the (start, lead) windows where a measurement is.
-    lead = np.nonzero(errors.window_mask)[1].astype(np.int64) + 1
-    return -measured_minus_predicted, lead
+    row, column = np.nonzero(errors.window_mask)
+    target = series.time_s[errors.window_index[row, column]].astype(np.int64)
+    return -measured_minus_predicted, column.astype(np.int64) + 1, target
 
 
 def learned_backoff(
@@ -110,13 +151,24 @@ def learned_backoff(
     Leads with fewer than ``min_starts`` errors take the prior; every value
     lies in ``[0, cap_k]``.
     """
+    return learned(params, series, horizon, settings).by_lead_k
+
+
+def learned(
+    params: Params3R2C,
+    series: Series | None,
+    horizon: int,
+    settings: BackoffSettings | None = None,
+) -> Backoff:
+    """Both margins of the module docstring from ``series``; the prior without history."""
     s = settings or BackoffSettings()
     out = prior_backoff(horizon, s)
     if series is None or len(series) <= horizon:
-        return out
-    cold, lead = lead_time_errors(params, series, horizon)
+        return Backoff(out)
+    cold, lead, target_s = lead_time_errors(params, series, horizon)
     if cold.size == 0:
-        return out
+        return Backoff(out)
+    clock = _by_clock(cold, lead, target_s, s) if s.by_clock else None
     order = np.argsort(lead, kind="stable")
     cold, lead = cold[order], lead[order]
     bounds = np.searchsorted(lead, np.arange(1, horizon + 2))
@@ -124,4 +176,23 @@ def learned_backoff(
         at_lead = cold[bounds[h] : bounds[h + 1]]
         if at_lead.size >= s.min_starts:
             out[h] = float(np.quantile(at_lead, s.quantile))
-    return np.clip(out, 0.0, s.cap_k)
+    return Backoff(np.clip(out, 0.0, s.cap_k), clock)
+
+
+def _by_clock(
+    cold: FloatArray, lead: NDArray[np.int64], target_s: NDArray[np.int64], s: BackoffSettings
+) -> FloatArray:
+    """``c`` (96,): the quantile of the short-lead errors by the target's slot of the day.
+
+    A reading at a slot's start is the temperature at the end of the slot
+    before, where the band of that slot applies: ``c`` is indexed by that instant.
+    """
+    short = lead <= s.clock_leads
+    slot = (target_s[short] // SLOT_S) % SLOTS_PER_DAY
+    values = cold[short]
+    out = np.zeros(SLOTS_PER_DAY)
+    for c in range(SLOTS_PER_DAY):
+        at = values[slot == c]
+        if at.size >= s.min_clock_errors:
+            out[c] = float(np.quantile(at, s.quantile))
+    return np.asarray(np.clip(out, 0.0, s.cap_k))

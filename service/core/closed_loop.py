@@ -40,7 +40,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from service.core.adaptation import AdaptationSettings, reidentify
-from service.core.backoff import BackoffSettings, learned_backoff, prior_backoff
+from service.core.backoff import Backoff, BackoffSettings, learned, prior_backoff
 from service.core.comfort import ComfortSchedule
 from service.core.horizon import build_inputs, slot_starts
 from service.core.local_control import PIController
@@ -160,7 +160,7 @@ def run_closed_loop(plant: Plant, params: Params3R2C, settings: LoopSettings) ->
     relearn_slots = (
         max(1, round(settings.backoff.update_every_h * 3600 / SLOT_S)) if settings.backoff else 0
     )
-    backoff_k = prior_backoff(horizon, settings.backoff) if settings.backoff else None
+    backoff = Backoff(prior_backoff(horizon, settings.backoff)) if settings.backoff else None
     learned_for = 0
     times = np.zeros(n, dtype=np.int64)
     statuses: list[str] = []
@@ -186,10 +186,11 @@ def run_closed_loop(plant: Plant, params: Params3R2C, settings: LoopSettings) ->
             due = learned_for != version.version or (k - warmup) % relearn_slots == 0
             if k >= warmup and due:
                 recent = _records_as_series(times, rec, k, settings.backoff.history_days)
-                backoff_k = learned_backoff(version.params, recent, horizon, settings.backoff)
+                backoff = learned(version.params, recent, horizon, settings.backoff)
                 learned_for = version.version
+            assert backoff is not None
+            backoff_k = backoff.for_horizon(m.time_s)
             inputs = replace(inputs, backoff_k=backoff_k)
-            assert backoff_k is not None
             backoff_at[k] = backoff_k[0]
         if settings.prices is not None:
             until = (

@@ -1,11 +1,14 @@
 """The back-off learned from a version's own open-loop errors, against cases with known answers."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from service.core.backoff import (
     BackoffSettings,
     lead_time_errors,
+    learned,
     learned_backoff,
     prior_backoff,
 )
@@ -62,7 +65,8 @@ def test_without_history_the_prior_holds():
 
 def test_a_model_that_is_the_house_needs_no_back_off():
     series = noiseless_series(days=4.0)
-    cold, lead = lead_time_errors(EXAMPLE_HOUSE, series, HORIZON)
+    cold, lead, target_s = lead_time_errors(EXAMPLE_HOUSE, series, HORIZON)
+    assert np.isin(target_s - 900 * lead, series.time_s).all()  # each from a start in the data
     assert cold.size == (len(series) - HORIZON) * HORIZON
     assert set(np.unique(lead)) == set(range(1, HORIZON + 1))
     assert np.abs(cold).max() < 0.02  # only the estimated envelope's start is unknown
@@ -78,7 +82,7 @@ def test_a_model_that_predicts_too_warm_learns_a_back_off_that_covers_its_errors
     assert warm_b[-1] > true_b[-1] + 0.2  # a day ahead, the wrong model is far too warm
     assert warm_b[-1] > warm_b[0]  # and its error grows with the lead time
     # The chance constraint: at each lead, about 95 % of the cold errors lie below b.
-    cold, lead = lead_time_errors(warm, series, HORIZON)
+    cold, lead, _ = lead_time_errors(warm, series, HORIZON)
     for h in (1, 12, 48, 96):
         covered = np.mean(cold[lead == h] <= warm_b[h - 1])
         assert covered == pytest.approx(0.95, abs=0.01)
@@ -99,3 +103,25 @@ def test_the_quantile_is_a_setting():
 def test_settings_out_of_range_are_refused(changes):
     with pytest.raises(ValueError, match="must|expected"):
         BackoffSettings(**changes)
+
+
+def test_an_error_that_comes_at_one_time_of_day_gets_its_own_margin():
+    # The house read 0.5 K colder than it is at 07:15 UTC each day: the model's
+    # predictions of that moment are too warm, from whatever start and lead.
+    series = noiseless_series(days=8.0)
+    dip = (series.time_s // 900) % 96 == 29  # 07:15 UTC
+    series = replace(series, t_in_c=np.where(dip, series.t_in_c - 0.5, series.t_in_c))
+    backoff = learned(EXAMPLE_HOUSE, series, HORIZON)
+    assert backoff.by_clock_k is not None
+    assert backoff.by_clock_k[29] == pytest.approx(0.5, abs=0.05)
+    others = np.delete(backoff.by_clock_k, 29)
+    assert others.max() < 0.15
+    assert backoff.by_lead_k.max() < 0.25  # pooled over the day, the dip is diluted
+    start = int(series.time_s[-1]) // 86400 * 86400 + 6 * 3600  # 06:00 UTC
+    horizon = backoff.for_horizon(start)
+    j = 4  # the slot that ends at 07:15
+    assert horizon[j] == backoff.by_clock_k[29]
+    np.testing.assert_array_equal(np.delete(horizon, j) >= np.delete(backoff.by_lead_k, j), True)
+    without = learned(EXAMPLE_HOUSE, series, HORIZON, BackoffSettings(by_clock=False))
+    assert without.by_clock_k is None
+    np.testing.assert_array_equal(without.for_horizon(start), without.by_lead_k)

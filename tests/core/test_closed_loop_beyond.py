@@ -48,7 +48,7 @@ def test_the_back_off_starts_from_the_prior_and_is_learned_from_the_records(loop
     learned = backoff[3 * 96 :]
     assert np.isfinite(learned).all()
     assert np.any(learned != first_day[0])
-    assert len(np.unique(learned)) <= DAYS  # learned once a day, not every step
+    assert len(np.unique(learned)) > DAYS  # by the time of day too, not by lead alone
     assert loops["paper"].backoff_k is None
 
 
