@@ -373,7 +373,8 @@ def write_beyond_report(
         f"- Every MPC step optimal: {verdict[t['every_step_optimal']['holds']]} "
         f"({t['every_step_optimal']['value']}).",
         "",
-        f"Robust's back-off at the first slot: {c['Robust'].get('backoff_first_slot_k_median')} K "
+        "Robust's back-off at the first slot: "
+        f"{c['Robust'].get('backoff_first_slot_k_median') or 0.0:.3f} K "
         "in the median over the run.",
         "",
         f"![indoor temperature, prices and back-off]({figure})",
