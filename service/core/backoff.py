@@ -40,6 +40,12 @@ each a quantile of the errors under a condition the slot meets, so the
 chance constraint holds under both (:class:`Backoff`). With fewer than
 ``min_clock_errors`` errors at a time of day, ``c`` is 0 there.
 
+The other tail guards the upper limit, with ``upper`` (off by default):
+the same margins of the warm errors ``measured − predicted``, by which the
+plan lowers ``T_up`` (:attr:`~service.core.horizon.HorizonInputs.t_up_effective_c`).
+A plan that stores heat against a price runs the radiators flat out, and
+the upper limit is then where its errors show.
+
 The margin is capped at ``cap_k`` (2 K): a model that far off is for the
 adaptation rule to replace, not for the comfort band to absorb.
 """
@@ -73,6 +79,8 @@ class BackoffSettings:
     """How often the closed loop learns it again from its records."""
     by_clock: bool = True
     """Learn the time-of-day margin ``c`` too (module docstring)."""
+    upper: bool = False
+    """Learn a margin of the upper limit from the warm errors too."""
     clock_leads: int = 8
     min_clock_errors: int = 28
 
@@ -159,8 +167,13 @@ def learned(
     series: Series | None,
     horizon: int,
     settings: BackoffSettings | None = None,
+    *,
+    warm: bool = False,
 ) -> Backoff:
-    """Both margins of the module docstring from ``series``; the prior without history."""
+    """Both margins of the module docstring from ``series``; the prior without history.
+
+    Of the cold errors (the lower limit's), or with ``warm`` of the warm ones.
+    """
     s = settings or BackoffSettings()
     out = prior_backoff(horizon, s)
     if series is None or len(series) <= horizon:
@@ -168,6 +181,8 @@ def learned(
     cold, lead, target_s = lead_time_errors(params, series, horizon)
     if cold.size == 0:
         return Backoff(out)
+    if warm:
+        cold = -cold
     clock = _by_clock(cold, lead, target_s, s) if s.by_clock else None
     order = np.argsort(lead, kind="stable")
     cold, lead = cold[order], lead[order]

@@ -14,7 +14,7 @@ its state re-estimated by running its predictor over the training window
 from its own fitted ``Te0``.
 
 Beyond the paper, two options. With ``backoff`` the lower limit is raised
-by the back-off learned from the loop's own records
+(and with its ``upper`` the upper limit lowered) by the back-off learned from the loop's own records
 (:func:`service.core.backoff.learned_backoff`, the active version's
 open-loop errors over the last ``history_days``), learned again every
 ``update_every_h`` and whenever a new version comes in; the prior holds
@@ -161,6 +161,7 @@ def run_closed_loop(plant: Plant, params: Params3R2C, settings: LoopSettings) ->
         max(1, round(settings.backoff.update_every_h * 3600 / SLOT_S)) if settings.backoff else 0
     )
     backoff = Backoff(prior_backoff(horizon, settings.backoff)) if settings.backoff else None
+    backoff_up = backoff if settings.backoff and settings.backoff.upper else None
     learned_for = 0
     times = np.zeros(n, dtype=np.int64)
     statuses: list[str] = []
@@ -187,10 +188,18 @@ def run_closed_loop(plant: Plant, params: Params3R2C, settings: LoopSettings) ->
             if k >= warmup and due:
                 recent = _records_as_series(times, rec, k, settings.backoff.history_days)
                 backoff = learned(version.params, recent, horizon, settings.backoff)
+                if settings.backoff.upper:
+                    backoff_up = learned(
+                        version.params, recent, horizon, settings.backoff, warm=True
+                    )
                 learned_for = version.version
             assert backoff is not None
             backoff_k = backoff.for_horizon(m.time_s)
-            inputs = replace(inputs, backoff_k=backoff_k)
+            inputs = replace(
+                inputs,
+                backoff_k=backoff_k,
+                backoff_up_k=None if backoff_up is None else backoff_up.for_horizon(m.time_s),
+            )
             backoff_at[k] = backoff_k[0]
         if settings.prices is not None:
             until = (

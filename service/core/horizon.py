@@ -13,7 +13,8 @@ Two optional inputs go beyond the paper. ``backoff_k`` (K, one per slot) is
 the margin the MPC keeps above the lower comfort limit, a chance constraint
 learned from the model's own errors (:mod:`service.core.backoff`); the
 limit the plan holds is then ``min(T_low + backoff, T_up)``
-(:attr:`HorizonInputs.t_low_effective_c`). ``price_per_kwh`` (one per slot,
+(:attr:`HorizonInputs.t_low_effective_c`); ``backoff_up_k`` likewise lowers
+the upper limit, never below the lower one (``t_up_effective_c``). ``price_per_kwh`` (one per slot,
 NaN where unknown) turns the energy term into a cost where prices are known
 (:mod:`service.core.prices`). Without either, the inputs are the paper's.
 """
@@ -73,17 +74,19 @@ class HorizonInputs:
     """The margin above ``t_low_c`` (K, ≥ 0, shape (N,)), or None for the paper's limit."""
     price_per_kwh: FloatArray | None = None
     """The price of energy in each slot (shape (N,), NaN where unknown), or None."""
+    backoff_up_k: FloatArray | None = None
+    """The margin below ``t_up_c`` (K, ≥ 0, shape (N,)), or None for the paper's limit."""
 
     def __post_init__(self) -> None:
         n = self.slots
-        for name in ("backoff_k", "price_per_kwh"):
+        for name in ("backoff_k", "price_per_kwh", "backoff_up_k"):
             value = getattr(self, name)
             if value is not None and value.shape != (n,):
                 raise ValueError(f"{name}: expected shape ({n},), got {value.shape}")
-        if self.backoff_k is not None and not (
-            np.isfinite(self.backoff_k).all() and (self.backoff_k >= 0).all()
-        ):
-            raise ValueError("backoff_k: values must be finite and non-negative")
+        for name in ("backoff_k", "backoff_up_k"):
+            value = getattr(self, name)
+            if value is not None and not (np.isfinite(value).all() and (value >= 0).all()):
+                raise ValueError(f"{name}: values must be finite and non-negative")
         if self.price_per_kwh is not None and np.isinf(self.price_per_kwh).any():
             raise ValueError("price_per_kwh: values must be finite or NaN (unknown)")
 
@@ -101,6 +104,13 @@ class HorizonInputs:
         if self.backoff_k is None:
             return self.t_low_c
         return np.minimum(self.t_low_c + self.backoff_k, self.t_up_c)
+
+    @property
+    def t_up_effective_c(self) -> FloatArray:
+        """The upper limit the MPC holds: ``max(T_up − backoff_up, T_low')`` (°C, shape (N,))."""
+        if self.backoff_up_k is None:
+            return self.t_up_c
+        return np.maximum(self.t_up_c - self.backoff_up_k, self.t_low_effective_c)
 
     def disturbances(self) -> FloatArray:
         """Model inputs other than heating, ``[Ta, Qint kW, Isol]``, shape (N, 3)."""

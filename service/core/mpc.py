@@ -79,6 +79,8 @@ both formulations (each test checks one against the other):
   ``T_low'[j] = min(T_low[j] + b[j], T_up[j])``, a chance constraint on the
   model's own errors (:mod:`service.core.backoff`); the plan reports that
   limit (``t_low_effective_c``) and judges its discomfort on the real band;
+  a back-off of the upper limit (``backoff_up_k``) lowers it likewise, never
+  below the lower one (``t_up_effective_c``);
 - prices ``p[j]`` (NaN where unknown) weigh each slot's energy by
   ``w[j] = p[j] / p̄`` (``p̄`` the mean magnitude of the known prices,
   ``w = 1`` where unknown: those slots cost the typical known price), so the
@@ -175,6 +177,8 @@ class Plan:
     """Why the solver failed, when it raised; the caller logs it (once, not every slot)."""
     t_low_effective_c: FloatArray | None = None
     """The lower limit the plan held, with the back-off (°C); None without one."""
+    t_up_effective_c: FloatArray | None = None
+    """The upper limit the plan held, with its back-off (°C); None without one."""
     cost: float | None = None
     """``Σ p[j] dt Qh[j]`` over the slots with a known price; None without prices."""
 
@@ -206,6 +210,8 @@ class Plan:
         out: dict[str, Any] = {}
         if self.t_low_effective_c is not None:
             out["t_low_effective_c"] = [round(float(v), 4) for v in self.t_low_effective_c]
+        if self.t_up_effective_c is not None:
+            out["t_up_effective_c"] = [round(float(v), 4) for v in self.t_up_effective_c]
         if self.cost is not None:
             out["cost"] = self.cost
         return out
@@ -323,7 +329,7 @@ class FastSolver:
             return None, FAILED  # a state or forecast that is not a number
         n = free.shape[0]
         upper, lower = self._upper, self._lower
-        np.subtract(inputs.t_up_c, free, out=upper[n:])
+        np.subtract(inputs.t_up_effective_c, free, out=upper[n:])
         np.subtract(inputs.t_low_effective_c, free, out=lower[n:])
         cost = qp.cost_per_kw * energy_weights(inputs.price_per_kwh, n)
         if self._model is None:
@@ -419,7 +425,7 @@ class ReferenceQP:
             self.x0.value = x0
             self.disturbance.value = disturbances @ model.G[:, [0, 2, 3]].T
             self.low.value = inputs.t_low_effective_c
-            self.high.value = inputs.t_up_c
+            self.high.value = inputs.t_up_effective_c
             with warnings.catch_warnings():  # an inaccurate solve is the status below
                 warnings.simplefilter("ignore", UserWarning)
                 self.problem.solve(solver=cp.CLARABEL, warm_start=False, **options)
@@ -577,6 +583,7 @@ class MPC:
             fallbacks=tuple(fallbacks),
             detail=detail,
             t_low_effective_c=None if inputs.backoff_k is None else inputs.t_low_effective_c,
+            t_up_effective_c=None if inputs.backoff_up_k is None else inputs.t_up_effective_c,
             cost=slot_cost(inputs.price_per_kwh, q_w, s.dt_h),
         )
 

@@ -212,6 +212,7 @@ def run_beyond_experiment(out: Path, settings: BeyondSettings) -> dict[str, Any]
             "name": "PriceAware",
             "strategy": "full",
             "backoff": settings.quantile,
+            "backoff_upper": True,
             "prices": price_doc,
         },
     ]

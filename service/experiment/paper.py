@@ -123,7 +123,11 @@ def run_controller(task: dict[str, Any]) -> dict[str, Any]:
             mpc=MPCSettings(q_max_w=q_max_w),
             warmup=PIController(q_max_w=q_max_w),
             adaptation=AdaptationSettings(strategy=task["strategy"], error_mode=task["error_mode"]),
-            backoff=BackoffSettings(quantile=task["backoff"]) if task.get("backoff") else None,
+            backoff=BackoffSettings(
+                quantile=task["backoff"], upper=task.get("backoff_upper", False)
+            )
+            if task.get("backoff")
+            else None,
             prices=None
             if prices is None
             else PriceSeries(

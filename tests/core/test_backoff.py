@@ -125,3 +125,14 @@ def test_an_error_that_comes_at_one_time_of_day_gets_its_own_margin():
     without = learned(EXAMPLE_HOUSE, series, HORIZON, BackoffSettings(by_clock=False))
     assert without.by_clock_k is None
     np.testing.assert_array_equal(without.for_horizon(start), without.by_lead_k)
+
+
+def test_the_upper_limits_margin_comes_from_the_warm_errors():
+    series = noiseless_series(days=8.0)
+    spike = (series.time_s // 900) % 96 == 29  # the house read 0.5 K warmer at 07:15 UTC
+    series = replace(series, t_in_c=np.where(spike, series.t_in_c + 0.5, series.t_in_c))
+    warm = learned(EXAMPLE_HOUSE, series, HORIZON, warm=True)
+    cold = learned(EXAMPLE_HOUSE, series, HORIZON)
+    assert warm.by_clock_k is not None and cold.by_clock_k is not None
+    assert warm.by_clock_k[29] == pytest.approx(0.5, abs=0.05)
+    assert cold.by_clock_k[29] < 0.05  # warmer than predicted is no cold room

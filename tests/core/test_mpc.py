@@ -357,3 +357,21 @@ def test_warm_resolves_follow_changing_prices():
 def test_bad_options_of_the_horizon_are_refused(options):
     with pytest.raises(ValueError, match="backoff_k|price_per_kwh"):
         with_options(horizon(), **options)
+
+
+def test_a_back_off_of_the_upper_limit_lowers_it_in_both_formulations(mpc):
+    inputs = horizon(-5.0, seed=13)
+    x0 = np.array([23.8, 19.0])  # near the top of the band
+    price = cheap_nights(inputs)  # cheap hours invite storing heat up to the limit
+    held = with_options(inputs, price_per_kwh=price)
+    held = replace(held, backoff_up_k=np.full(96, 0.8))
+    fast, reference = mpc.solve(x0, held), mpc.solve(x0, held, via_reference=True)
+    assert reference.status == OPTIMAL and disagreement(fast, reference) is None
+    np.testing.assert_array_equal(fast.t_up_effective_c, inputs.t_up_c - 0.8)
+    assert fast.t_low_effective_c is None
+    assert np.all(fast.t_in_c[8:] <= inputs.t_up_c[8:] - 0.8 + 1e-3)  # once it has cooled
+    wide = replace(held, backoff_k=np.full(96, 3.0), backoff_up_k=np.full(96, 3.0))
+    assert np.all(wide.t_up_effective_c >= wide.t_low_effective_c)  # never inverted
+    day = inputs.t_low_c == 20.0  # 23 °C above 21 °C: the band closes on the lower limit
+    np.testing.assert_array_equal(wide.t_up_effective_c[day], wide.t_low_effective_c[day])
+    assert "t_up_effective_c" in fast.as_dict()
