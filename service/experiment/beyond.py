@@ -21,7 +21,9 @@ processes, on the in-process loop (:mod:`service.core.closed_loop`):
     Robust planning with prices as the day-ahead market publishes them
     (:mod:`service.core.prices`): from ``--prices FILE``, else the
     documented synthetic series :func:`~service.core.prices.synthetic_day_ahead`
-    (the report says which).
+    (the report says which), and with the back-off of the upper limit too: a
+    plan that stores heat in the cheap hours runs the radiators flat out
+    against the upper limit, where the model's warm errors show.
 
 ``results.json`` holds ``controllers.NAME.{energy_kwh, discomfort_kh, cost,
 peak_kw, parameter_updates}`` and more, the targets and whether they hold;
