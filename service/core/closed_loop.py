@@ -14,9 +14,10 @@ its state re-estimated by running its predictor over the training window
 from its own fitted ``Te0``.
 
 Beyond the paper, two options. With ``backoff`` the lower limit is raised
-(and with its ``upper`` the upper limit lowered) by the back-off learned from the loop's own records
-(:func:`service.core.backoff.learned_backoff`, the active version's
-open-loop errors over the last ``history_days``), learned again every
+(and with its ``upper`` the upper limit lowered) by the back-off learned
+from the loop's own records (:func:`service.core.backoff.learned`, the
+active version's open-loop errors over the last ``history_days``, by lead
+time and by time of day), learned again every
 ``update_every_h`` and whenever a new version comes in; the prior holds
 until there is history. With ``prices`` the MPC sees each slot's price as
 the day-ahead market would have published it by then
@@ -80,7 +81,7 @@ class LoopSettings:
     warmup: PIController = field(default_factory=PIController)
     seed: int = 0
     backoff: BackoffSettings | None = None
-    """Learn a back-off of the lower limit from the loop's records; None: the paper's limit."""
+    """Learn a back-off of the band's limits from the loop's records; None: the paper's band."""
     prices: PriceSeries | None = None
     """Prices the MPC plans with; None: least energy, as the paper."""
     price_publish_hour: int | None = PUBLISH_HOUR
