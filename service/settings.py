@@ -41,6 +41,9 @@ class Settings(BaseSettings):
         None, description="Zenoh's own configuration (JSON5): credentials, TLS; the base"
     )
     job_workers: int = Field(1, ge=1, le=32)
+    step_lease_s: int = Field(
+        60, ge=3, le=600, description="replicas: a claimed step passes on this long after"
+    )
     max_batch: int = Field(20000, ge=1, description="samples per REST batch")
     mpc_time_limit_s: float = Field(
         2.0, gt=0.0, le=60.0, description="past it the solve stops and the safe command goes out"

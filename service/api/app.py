@@ -54,7 +54,9 @@ def create_app(settings: Settings, *, start_services: bool = True) -> FastAPI:
             if bus is not None:  # a blocking put must not hold up the event loop
                 await asyncio.to_thread(bus.publish_step, result)
 
-        control = ControlService(sessions, settings, publish=publish, job_queued=jobs.wake)
+        control = ControlService(
+            sessions, settings, publish=publish, job_queued=jobs.wake, replica=jobs.replica
+        )
         jobs.house_lock = control.lock
         app.state.settings, app.state.sessions = settings, sessions
         app.state.control, app.state.jobs = control, jobs
@@ -68,14 +70,10 @@ def create_app(settings: Settings, *, start_services: bool = True) -> FastAPI:
         app.state.tasks = tasks
         if bus is not None:
             tasks.append(asyncio.create_task(bus.run(), name="zenoh"))
-        if settings.clock == "wall":
-            tasks.append(asyncio.create_task(control.wall_clock(), name="wall-clock"))
-        # Sim clock: slots whose samples arrived while the service was down.
-        if settings.clock == "sim":
-            with sessions() as db:
-                ids = [h.id for h in repo.houses(db)]
-            for house_id in ids:
-                await control.run_newest(house_id)
+        if settings.clock == "wall" or control.shared:  # the slots; the sweep of replicas
+            tasks.append(asyncio.create_task(control.run(), name=f"{settings.clock}-clock"))
+        if settings.clock == "sim":  # slots whose samples arrived while the service was down
+            await control.catch_up()
         zenoh = "off" if bus is None else "open" if bus.is_open else "connecting"
         log.info("heatmpc serving (clock %s, zenoh %s)", settings.clock, zenoh)
         try:

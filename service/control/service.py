@@ -1,15 +1,16 @@
-"""The control step of each house, under the wall or the simulated clock.
+"""The control steps of the houses, under the wall or the simulated clock, on one replica or many.
 
-A control step for slot k, in one transaction::
+The control steps of slot k for a batch of houses, in one transaction::
 
-    load the house's state (x[k|k−1] carried from the last step through any
-    slots since; the slots before k) → core.step.control_step → persist the
-    step, and the job it asks for → (commit) → publish command and plan
+    load what the batch needs in a few queries (:mod:`service.control.loader`)
+    → for each house: core.step.control_step → persist the step, and the job
+    it asks for → (commit) → for each house: incidents, publish command and plan
 
 The decision itself is :func:`service.core.step.control_step`, the same
 function the in-process closed loop runs; this module only loads, stores
-and publishes. A failure is logged once when it starts and once when it
-clears (:mod:`service.control.incidents`).
+and publishes. A single house's step is the batch of one. A failure is
+logged once when it starts and once when it clears
+(:mod:`service.control.incidents`).
 
 One step at a time per house (an asyncio lock), never two for a slot (the
 step's primary key), the command published only once the step is on disk.
@@ -17,66 +18,61 @@ A restart resumes from the stored steps: the state is carried from the last
 step through the samples recorded since, so nothing is skipped or doubled.
 The numerical work runs in a worker thread, off the event loop.
 
+Replicas. On PostgreSQL any number of replicas share the houses: a step
+of a slot is claimed first (``step_claims``, a lease: docs/replicas.md),
+in a short transaction, by batches; the claims are released with the steps
+they led to, in the same transaction, so a claim left behind is one whose
+replica died. On SQLite there is one replica and nothing to claim.
+
 Clocks. ``sim``: a step runs as soon as the sample of its slot arrives,
 with an indoor reading or without (a batch of history steps only its
-newest slot; the older ones inform the state). ``wall``: a scheduler fires
-at every slot boundary and runs each house's step when its sample arrives,
-or after ``grace_s`` without it. Without a believed indoor reading the
-predictor runs open loop and the plan says why (see
-:mod:`service.core.readings`); past ``sensor_silent_limit_s`` the step
-commands the safe fallback power.
+newest slot; the older ones inform the state). Arrivals are gathered into
+batches; every replica hears every Zenoh sample and tries, the claim makes
+one of them step, and a sweep every third of the lease steps the houses
+of claims that a dead replica left. ``wall``: at every slot boundary the
+houses whose sample is in are stepped, the others when their sample comes
+or after ``grace_s``; then, until the slot's end, the houses still without
+a step and without a live claim (a dead replica's) are taken in batches.
+Without a believed indoor reading the predictor runs open loop and the plan
+says why (see :mod:`service.core.readings`); past
+``sensor_silent_limit_s`` the step commands the safe fallback power.
 Nothing else knows which clock runs.
 """
 
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import threading
 import time
 from collections import defaultdict
-from collections.abc import Awaitable, Callable
+from collections.abc import AsyncIterator, Awaitable, Callable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
+from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session, sessionmaker
 
-from service.control.data import (
-    comfort_schedule,
-    gains_profile,
-    recent_slots,
-    series_from_rows,
-    step_row,
-    step_rules,
-)
+from service.control.data import step_row
 from service.control.incidents import Incidents
-from service.core.comfort import Override as CoreOverride
-from service.core.horizon import Forecast, HorizonInputs, build_inputs
+from service.control.loader import DAY_S, SLOT_S, SlotData, house_inputs, house_state, load_slot
 from service.core.mpc import INACCURATE, MPC, OPTIMAL, MPCSettings
 from service.core.readings import SensorRules
-from service.core.step import (
-    MANUAL,
-    Decision,
-    HouseState,
-    ModelVersion,
-    StepRules,
-    carried,
-    control_step,
-    initial_state,
-)
+from service.core.step import MANUAL, Decision, ModelVersion, control_step
 from service.io.params_json import params_from_dict
 from service.schemas import CommandMessage, from_s
 from service.settings import Settings
 from service.store import repo
-from service.store.models import ControlStep, House, Job
+from service.store.db import dialect_of
+from service.store.models import House, Job
 
 log = logging.getLogger(__name__)
 
-SLOT_S = 900
-DAY_S = 86400
-STATE_HISTORY_DAYS = 7
-"""The history a new version's state is estimated from."""
+STEP_BATCH = 200
+"""Houses stepped in one transaction: one commit (one fsync) for all of them."""
+SLOT_MARGIN_S = 30
+"""The wall clock stops taking the slot's steps this long before the slot ends."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -90,6 +86,13 @@ class StepResult:
 
 
 Publisher = Callable[[StepResult], Awaitable[None]]
+Outcome = StepResult | Exception
+"""A house's step in a batch: its result, or why it could not be decided."""
+
+
+def batches(items: Sequence[str], size: int = STEP_BATCH) -> Iterator[list[str]]:
+    for i in range(0, len(items), size):
+        yield list(items[i : i + size])
 
 
 class ControlService:
@@ -99,15 +102,21 @@ class ControlService:
         settings: Settings,
         publish: Publisher | None = None,
         job_queued: Callable[[], None] | None = None,
+        replica: str = "",
     ):
         self.sessions = sessions
         self.settings = settings
         self.publish = publish
         self.job_queued = job_queued
+        self.replica = replica
+        # Replicas claim their steps only where there can be several (PostgreSQL).
+        self.shared = dialect_of(settings.db_url) != "sqlite"
         self._locks: defaultdict[str, asyncio.Lock] = defaultdict(asyncio.Lock)
         self._versions: dict[tuple[str, int], ModelVersion] = {}
-        self._versions_guard = threading.Lock()  # steps of different houses run in threads
+        self._versions_guard = threading.Lock()  # batches run in worker threads
         self._waiting: dict[str, int] = {}  # wall clock: house → slot awaiting its sample
+        self._arrived: dict[str, list[asyncio.Future[None]]] = {}  # sim clock: to step
+        self._gathering: asyncio.Task[None] | None = None
         self.sensor = SensorRules(
             spike_k=settings.sensor_spike_k,
             silent_limit_slots=round(settings.sensor_silent_limit_s / SLOT_S),
@@ -120,11 +129,28 @@ class ControlService:
         """The house's lock: its steps, and the recording of its job results, one at a time."""
         return self._locks[house_id]
 
+    @contextlib.asynccontextmanager
+    async def _locked(self, house_ids: Sequence[str]) -> AsyncIterator[None]:
+        """The locks of ``house_ids``, taken in id order (two batches never deadlock)."""
+        async with contextlib.AsyncExitStack() as stack:
+            for house_id in sorted(house_ids):
+                await stack.enter_async_context(self._locks[house_id])
+            yield
+
     async def samples_arrived(self, house_id: str, newest_s: int) -> None:
-        """Called after a batch of samples is committed; never raises."""
+        """Called after a batch of samples is committed; never raises.
+
+        Sim clock: returns once the house's newest slot is stepped (in a
+        batch with the others that arrived meanwhile) or claimed by another
+        replica.
+        """
         try:
             if self.settings.clock == "sim":
-                await self.run_newest(house_id)
+                done = asyncio.get_running_loop().create_future()
+                self._arrived.setdefault(house_id, []).append(done)
+                if self._gathering is None or self._gathering.done():
+                    self._gathering = asyncio.create_task(self._step_arrivals())
+                await done
             elif self._waiting.get(house_id) == newest_s and await asyncio.to_thread(
                 self._has_reading, house_id, newest_s
             ):
@@ -138,13 +164,44 @@ class ControlService:
                 exc=err,
             )
 
+    async def _step_arrivals(self) -> None:
+        """Step the houses whose samples arrived, a batch at a time, until none are left."""
+        while self._arrived:
+            ids = list(self._arrived)[:STEP_BATCH]
+            waiters = [w for h in ids for w in self._arrived.pop(h)]
+            try:
+                await self.step_newest(ids)
+            except Exception as err:
+                for w in waiters:
+                    if not w.done():
+                        w.set_exception(err)
+            else:
+                for w in waiters:
+                    if not w.done():
+                        w.set_result(None)
+
     async def run_newest(self, house_id: str) -> StepResult | None:
         """Step the newest measured slot not yet stepped (sim clock)."""
-        async with self._locks[house_id]:
-            slot = await asyncio.to_thread(self._newest_pending, house_id)
-            if slot is None:
-                return None
-            return await self._step_locked(house_id, slot)
+        results = await self.step_newest([house_id])
+        return results[0] if results else None
+
+    async def step_newest(self, house_ids: Sequence[str]) -> list[StepResult]:
+        """Step each house's newest sampled slot that has no step yet (sim clock), by batches."""
+        results: list[StepResult] = []
+        for batch in batches(house_ids):
+            async with self._locked(batch):
+                newest = await asyncio.to_thread(self._newest_pending, batch)
+                by_slot: dict[int, list[str]] = defaultdict(list)
+                for house_id, slot_s in newest.items():
+                    by_slot[slot_s].append(house_id)
+                for slot_s, ids in by_slot.items():
+                    results += await self._claim_and_step(slot_s, ids)
+        return results
+
+    async def catch_up(self) -> None:
+        """Sim clock, at start-up: the slots whose samples arrived while the service was down."""
+        ids = await asyncio.to_thread(self._house_ids)
+        await self.step_newest(ids)
 
     async def plan_now(self, house_id: str) -> int | None:
         """Step the current slot now, if it has not been: the wall clock's slot now, the
@@ -152,44 +209,85 @@ class ControlService:
         async with self._locks[house_id]:
             slot = await asyncio.to_thread(self._current_slot, house_id)
             if slot is not None:
-                await self._step_locked(house_id, slot)
+                await self._claim_and_step(slot, [house_id])
             return slot
 
     async def step(self, house_id: str, slot_s: int) -> StepResult | None:
         async with self._locks[house_id]:
-            return await self._step_locked(house_id, slot_s)
+            results = await self._claim_and_step(slot_s, [house_id])
+        return results[0] if results else None
 
-    async def _step_locked(self, house_id: str, slot_s: int) -> StepResult | None:
-        self._waiting.pop(house_id, None)
+    async def step_houses(self, slot_s: int, house_ids: Sequence[str]) -> list[StepResult]:
+        """Step ``house_ids`` at ``slot_s`` (those this replica can claim), by batches."""
+        results: list[StepResult] = []
+        for batch in batches(house_ids):
+            async with self._locked(batch):
+                results += await self._claim_and_step(slot_s, batch)
+        return results
+
+    async def _claim_and_step(self, slot_s: int, house_ids: Sequence[str]) -> list[StepResult]:
+        """The houses' locks are held: claim their steps of ``slot_s`` (shared), then step."""
+        mine = list(house_ids)
+        if self.shared:
+            mine = await asyncio.to_thread(self._claim, slot_s, mine)
+        return await self._step_locked(slot_s, mine) if mine else []
+
+    async def _step_locked(self, slot_s: int, house_ids: Sequence[str]) -> list[StepResult]:
+        """Step the claimed ``house_ids`` (their locks held); each result handled here, once."""
+        for house_id in house_ids:
+            self._waiting.pop(house_id, None)
         at = from_s(slot_s).isoformat()
         try:
-            result = await asyncio.to_thread(self._step, house_id, slot_s)
-        except Exception as err:
-            what = f"control step of {house_id}"
-            self.incidents.failed(f"step:{house_id}", what, at, _cause(err), exc=err)
-            return None
-        self.incidents.cleared(f"step:{house_id}", at)
-        self.incidents.cleared(f"samples:{house_id}", at)
-        if result is None:
-            return None
-        decision = result.decision
-        if decision.status in (OPTIMAL, INACCURATE, MANUAL):
-            self.incidents.cleared(f"mpc:{house_id}", at)
-        else:
-            detail = decision.plan.detail if decision.plan is not None else ""
-            cause = f"{decision.status} ({detail})" if detail else decision.status
-            self.incidents.failed(f"mpc:{house_id}", f"the MPC of {house_id}", at, cause)
-        if self.publish is not None:
-            try:
-                await self.publish(result)
-            except Exception as err:  # the step is stored; the bus will carry the next one
-                what = f"publishing the steps of {house_id}"
-                self.incidents.failed(f"publish:{house_id}", what, at, _cause(err), exc=err)
+            outcomes = await asyncio.to_thread(self._step_batch, slot_s, house_ids)
+        except Exception as err:  # the batch's transaction failed: nothing of it is stored
+            outcomes = {house_id: err for house_id in house_ids}
+        results: list[StepResult] = []
+        for house_id, outcome in outcomes.items():
+            if isinstance(outcome, Exception):
+                what = f"control step of {house_id}"
+                self.incidents.failed(f"step:{house_id}", what, at, _cause(outcome), exc=outcome)
+                continue
+            self.incidents.cleared(f"step:{house_id}", at)
+            self.incidents.cleared(f"samples:{house_id}", at)
+            decision = outcome.decision
+            if decision.status in (OPTIMAL, INACCURATE, MANUAL):
+                self.incidents.cleared(f"mpc:{house_id}", at)
             else:
-                self.incidents.cleared(f"publish:{house_id}", at)
-        if result.job_id is not None and self.job_queued is not None:
+                detail = decision.plan.detail if decision.plan is not None else ""
+                cause = f"{decision.status} ({detail})" if detail else decision.status
+                self.incidents.failed(f"mpc:{house_id}", f"the MPC of {house_id}", at, cause)
+            if self.publish is not None:
+                try:
+                    await self.publish(outcome)
+                except Exception as err:  # the step is stored; the bus will carry the next one
+                    what = f"publishing the steps of {house_id}"
+                    self.incidents.failed(f"publish:{house_id}", what, at, _cause(err), exc=err)
+                else:
+                    self.incidents.cleared(f"publish:{house_id}", at)
+            results.append(outcome)
+        if any(r.job_id is not None for r in results) and self.job_queued is not None:
             self.job_queued()
-        return result
+        return results
+
+    async def run(self) -> None:
+        """The clock's own loop: the wall clock's slots, or the sim clock's sweep (shared)."""
+        await (self.wall_clock() if self.settings.clock == "wall" else self.sweep())
+
+    async def sweep(self) -> None:
+        """Sim clock, shared: every third of the lease, step what dead replicas' claims left."""
+        while True:
+            await asyncio.sleep(self.settings.step_lease_s / 3)
+            try:
+                ids = await asyncio.to_thread(self._abandoned)
+                if ids:
+                    log.info("taking over the steps of %d house(s) left by a replica", len(ids))
+                    await self.step_newest(ids)
+            except asyncio.CancelledError:
+                raise
+            except Exception as err:
+                self.incidents.failed("sweep", "the sweep of abandoned steps", "", _cause(err))
+            else:
+                self.incidents.cleared("sweep", "")
 
     async def wall_clock(self) -> None:
         """Fire every slot boundary: each house's step on its sample or after the grace."""
@@ -198,15 +296,7 @@ class ControlService:
             boundary = int(now // SLOT_S + 1) * SLOT_S
             await asyncio.sleep(boundary - now)
             try:
-                houses = await asyncio.to_thread(self._house_ids)
-                for house_id in houses:
-                    self._waiting[house_id] = boundary
-                    if await asyncio.to_thread(self._has_reading, house_id, boundary):
-                        await self.step(house_id, boundary)
-                await asyncio.sleep(self.settings.grace_s)
-                for house_id, slot in list(self._waiting.items()):
-                    if slot == boundary:
-                        await self.step(house_id, boundary)
+                await self.wall_slot(boundary, boundary + SLOT_S - SLOT_MARGIN_S)
             except asyncio.CancelledError:
                 raise
             except Exception as err:
@@ -215,7 +305,28 @@ class ControlService:
             else:
                 self.incidents.cleared("slot", from_s(boundary).isoformat())
 
-    # --- the step, in a worker thread -------------------------------------
+    async def wall_slot(self, slot_s: int, deadline_s: float) -> None:
+        """One wall-clock slot: the houses with their reading in, the others after the grace,
+        then what is left (a dead replica's houses, once their claims' leases end) until
+        ``deadline_s``."""
+        houses = await asyncio.to_thread(self._house_ids)
+        for house_id in houses:
+            self._waiting[house_id] = slot_s
+        await self.step_houses(slot_s, await asyncio.to_thread(self._with_reading, slot_s))
+        await asyncio.sleep(max(0.0, slot_s + self.settings.grace_s - time.time()))
+        while time.time() < deadline_s:
+            offered = await asyncio.to_thread(self._to_step, slot_s)
+            if not offered:
+                if not await asyncio.to_thread(self._unstepped, slot_s):
+                    break  # every house has its step
+                await asyncio.sleep(self.settings.step_lease_s / 3)  # others hold the rest
+                continue
+            await self.step_houses(slot_s, offered)
+        for house_id, waiting in list(self._waiting.items()):
+            if waiting == slot_s:
+                del self._waiting[house_id]
+
+    # --- in worker threads ------------------------------------------------
 
     def _house_ids(self) -> list[str]:
         with self.sessions() as db:
@@ -227,11 +338,36 @@ class ControlService:
             rows = repo.samples_between(db, house_id, slot_s, slot_s + SLOT_S)
             return bool(rows and rows[0].t_in_c is not None)
 
-    def _newest_pending(self, house_id: str) -> int | None:
+    def _with_reading(self, slot_s: int) -> list[str]:
         with self.sessions() as db:
-            last = repo.last_step(db, house_id)
-            slots = repo.pending_slots(db, house_id, last.slot_s if last else 0)
-            return slots[-1] if slots else None
+            return repo.houses_with_reading(db, slot_s)
+
+    def _to_step(self, slot_s: int) -> list[str]:
+        with self.sessions() as db:
+            return repo.houses_to_step(db, slot_s, repo.now_s(), STEP_BATCH)
+
+    def _unstepped(self, slot_s: int) -> bool:
+        """Some house with a model has no step at ``slot_s``, claimed or not."""
+        with self.sessions() as db:
+            return bool(repo.houses_to_step(db, slot_s, 2**62, 1))
+
+    def _abandoned(self) -> list[str]:
+        with self.sessions() as db:
+            return repo.abandoned_claims(db, repo.now_s())
+
+    def _claim(self, slot_s: int, house_ids: Sequence[str]) -> list[str]:
+        """Claim the steps in a transaction of its own: the others see the claim at once."""
+        with self.sessions.begin() as db:
+            return repo.claim_steps(
+                db, slot_s, house_ids, self.replica, repo.now_s(), self.settings.step_lease_s
+            )
+
+    def _newest_pending(self, house_ids: Sequence[str]) -> dict[str, int]:
+        """Each house's newest sampled slot after its last step (houses with none left out)."""
+        with self.sessions() as db:
+            newest = repo.newest_samples_s(db, house_ids)
+            last = repo.last_steps_s(db, list(newest))
+        return {h: s for h, s in newest.items() if s > last.get(h, 0)}
 
     def _current_slot(self, house_id: str) -> int | None:
         if self.settings.clock == "wall":
@@ -266,129 +402,62 @@ class ControlService:
         assert version is not None
         return version
 
-    def _step(self, house_id: str, slot_s: int) -> StepResult | None:
-        """Load → :func:`~service.core.step.control_step` → persist; published by the caller."""
+    def _step_batch(self, slot_s: int, house_ids: Sequence[str]) -> dict[str, Outcome]:
+        """Load → :func:`~service.core.step.control_step` each → persist, in one transaction.
+
+        A house whose step of the slot is stored already, or without a
+        model, is left out. A house whose step raises is left out of the
+        transaction, with its error. A step that another replica stored
+        meanwhile (its lease ended while it ran) fails the commit: the
+        batch is read and decided again, without it.
+        """
+        try:
+            return self._try_batch(slot_s, house_ids)
+        except IntegrityError:
+            return self._try_batch(slot_s, house_ids)
+
+    def _try_batch(self, slot_s: int, house_ids: Sequence[str]) -> dict[str, Outcome]:
+        outcomes: dict[str, Outcome] = {}
         with self.sessions.begin() as db:
-            house = db.get(House, house_id)
-            if house is None or house.active_version is None:
-                return None
-            if db.get(ControlStep, (house_id, slot_s)) is not None:
-                return None  # never two steps for a slot
-            version = self.version_of(db, house)
-            rules = step_rules(house, self.sensor)
-            first_sample = repo.first_sample_s(db, house_id)
-            state, reading = self._load_state(db, house, version, rules, slot_s, first_sample)
-            inputs = self._inputs(db, house, slot_s, first_sample is not None)
-            _, decision = control_step(state, reading, inputs, version, rules)
-            db.add(step_row(house, decision))
-            job_id = None
-            if decision.reidentify:
-                job_id = queue_job(
-                    db, house, slot_s + SLOT_S, trigger="error_s", strategy=house.strategy
-                ).id
-            command = None
-            if house.mode in ("mpc", "manual"):
-                command = CommandMessage(
-                    house=house_id,
-                    slot=from_s(slot_s),
-                    valid_until=from_s(slot_s + SLOT_S),
-                    mode=house.mode,
-                    q_heat_w=decision.command_w,
-                    setpoint_c=house.manual_setpoint_c if house.mode == "manual" else None,
-                    status=decision.status,
-                    parameter_version=version.version,
-                )
+            data = load_slot(db, house_ids, slot_s, self.sensor, lock=self.shared)
+            for house_id in data.rules:
+                try:
+                    outcomes[house_id] = self._decide(db, data, data.houses[house_id])
+                except Exception as err:  # this house's data or model: the others go on
+                    outcomes[house_id] = err
+            if self.shared:  # the steps are the proof now; what is left is a dead replica's
+                repo.release_steps(db, slot_s, house_ids, self.replica)
+        return outcomes
+
+    def _decide(self, db: Session, data: SlotData, house: House) -> StepResult:
+        slot_s = data.slot_s
+        version = self.version_of(db, house)
+        state, reading = house_state(data, house, version)
+        _, decision = control_step(
+            state, reading, house_inputs(data, house), version, data.rules[house.id]
+        )
+        db.add(step_row(house, decision))
+        job_id = None
+        if decision.reidentify:
+            job_id = queue_job(
+                db, house, slot_s + SLOT_S, trigger="error_s", strategy=house.strategy
+            ).id
+        command = None
+        if house.mode in ("mpc", "manual"):
+            command = CommandMessage(
+                house=house.id,
+                slot=from_s(slot_s),
+                valid_until=from_s(slot_s + SLOT_S),
+                mode=house.mode,
+                q_heat_w=decision.command_w,
+                setpoint_c=house.manual_setpoint_c if house.mode == "manual" else None,
+                status=decision.status,
+                parameter_version=version.version,
+            )
         plan_doc = None
         if decision.plan is not None:
-            plan_doc = {"schema_version": 1, "house": house_id, **decision.plan.as_dict()}
-        return StepResult(house_id, slot_s, command, plan_doc, job_id, decision)
-
-    def _load_state(
-        self,
-        db: Session,
-        house: House,
-        version: ModelVersion,
-        rules: StepRules,
-        slot_s: int,
-        first_sample_s: int | None,
-    ) -> tuple[HouseState, float]:
-        """The house's :class:`HouseState` at ``slot_s`` and the slot's indoor reading.
-
-        ``x[k|k−1]`` is carried from the last step of the same version
-        through the samples recorded since; after a gap of more than a day,
-        or for a new version, it is re-estimated from a week of history.
-        """
-        previous = repo.last_step(db, house.id, before_s=slot_s)
-        carry = (
-            previous is not None
-            and previous.version == version.version
-            and slot_s - previous.slot_s <= DAY_S
-        )
-        start = slot_s - rules.memory_slots * SLOT_S
-        if carry:
-            assert previous is not None
-            start = min(start, previous.slot_s)
-        else:
-            start = min(start, slot_s - STATE_HISTORY_DAYS * DAY_S)
-        rows = repo.samples_between(db, house.id, start, slot_s + SLOT_S)
-        reading = float("nan")
-        if rows and rows[-1].time_s == slot_s:
-            reading = float("nan") if rows[-1].t_in_c is None else float(rows[-1].t_in_c)
-            rows = rows[:-1]
-        steps = repo.steps_between(db, house.id, start, slot_s)
-        record = series_from_rows(house, rows, steps, start, slot_s)
-        x_pred: np.ndarray | None
-        if carry:
-            assert previous is not None
-            since = record.slice((previous.slot_s - start) // SLOT_S, len(record))
-            x_filt = np.array([previous.ti_filt_c, previous.te_filt_c])
-            x_pred = carried(x_filt, since, version.model, take_first=previous.t_in_c is None)
-        else:
-            x_pred = initial_state(version.params, record)
-        state = HouseState(
-            x_pred=None if x_pred is None else (float(x_pred[0]), float(x_pred[1])),
-            recent=recent_slots(record, rows, steps, rules.memory_slots),
-            window_start_s=house.window_start_s,
-            history_slots=0 if first_sample_s is None else (slot_s - first_sample_s) // SLOT_S,
-            job_open=repo.open_job(db, house.id) is not None,
-        )
-        return state, reading
-
-    def _inputs(self, db: Session, house: House, slot_s: int, has_history: bool) -> HorizonInputs:
-        horizon_end = slot_s + house.horizon_slots * SLOT_S
-        points = repo.forecast_from(db, house.id, slot_s - SLOT_S, horizon_end)
-        forecast = None
-        if points:
-            forecast = Forecast(
-                time_s=np.array([p.time_s for p in points], dtype=np.int64),
-                t_out_c=np.array([p.t_out_c for p in points]),
-                ghi_wm2=np.array([p.ghi_wm2 for p in points]),
-                q_int_w=(
-                    np.array([p.q_int_w for p in points])
-                    if all(p.q_int_w is not None for p in points)
-                    else None
-                ),
-            )
-        history = None
-        covered = forecast is not None and forecast.time_s[-1] >= horizon_end - SLOT_S
-        if has_history and not covered:  # persistence needs the last days' weather
-            start = slot_s - 2 * DAY_S
-            rows = repo.samples_between(db, house.id, start, slot_s)
-            history = series_from_rows(house, rows, [], start, slot_s)
-        overrides = [
-            CoreOverride(o.start_s, o.end_s, o.low_c, o.high_c)
-            for o in repo.overrides_over(db, house.id, slot_s, horizon_end + SLOT_S)
-        ]
-        return build_inputs(
-            slot_s,
-            house.horizon_slots,
-            time_zone=house.time_zone,
-            schedule=comfort_schedule(house.comfort),
-            overrides=overrides,
-            forecast=forecast,
-            history=history,
-            gains=gains_profile(house),
-        )
+            plan_doc = {"schema_version": 1, "house": house.id, **decision.plan.as_dict()}
+        return StepResult(house.id, slot_s, command, plan_doc, job_id, decision)
 
 
 def _cause(err: BaseException) -> str:

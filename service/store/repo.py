@@ -13,7 +13,7 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
-from sqlalchemy import delete, func, or_, select, update
+from sqlalchemy import and_, delete, func, or_, select, update
 from sqlalchemy.dialects.sqlite import insert as sqlite_insert
 from sqlalchemy.orm import Session
 
@@ -97,22 +97,6 @@ def last_plan_step(session: Session, house_id: str) -> ControlStep | None:
         .order_by(ControlStep.slot_s.desc())
         .limit(1)
     ).first()
-
-
-def first_sample_s(session: Session, house_id: str) -> int | None:
-    value = session.scalar(select(func.min(Sample.time_s)).where(Sample.house_id == house_id))
-    return None if value is None else int(value)
-
-
-def pending_slots(session: Session, house_id: str, after_s: int) -> list[int]:
-    """Slots after ``after_s`` (the last step's) with a sample, an indoor reading or not."""
-    return list(
-        session.scalars(
-            select(Sample.time_s)
-            .where(Sample.house_id == house_id, Sample.time_s > after_s)
-            .order_by(Sample.time_s)
-        )
-    )
 
 
 def last_step(session: Session, house_id: str, before_s: int | None = None) -> ControlStep | None:
@@ -352,3 +336,182 @@ def count_jobs(session: Session, status: str) -> int:
 
 def houses(session: Session) -> list[House]:
     return list(session.scalars(select(House).order_by(House.id)))
+
+
+# --- a slot's reads for a batch of houses (the control step's loader) -------------------
+
+
+def houses_by_id(session: Session, house_ids: Sequence[str], *, lock: bool) -> dict[str, House]:
+    """The houses of ``house_ids``; with ``lock`` their rows locked, in id order (PostgreSQL).
+
+    The lock keeps a job result recorded by another replica from landing in
+    the middle of a step; taking the rows in id order keeps two batches that
+    share houses from deadlocking.
+    """
+    query = select(House).where(House.id.in_(house_ids)).order_by(House.id)
+    if lock:
+        query = query.with_for_update()
+    return {h.id: h for h in session.scalars(query)}
+
+
+def stepped_at(session: Session, slot_s: int, house_ids: Sequence[str]) -> set[str]:
+    """Those of ``house_ids`` whose step of ``slot_s`` is stored."""
+    return set(
+        session.scalars(
+            select(ControlStep.house_id).where(
+                ControlStep.slot_s == slot_s, ControlStep.house_id.in_(house_ids)
+            )
+        )
+    )
+
+
+def last_steps(session: Session, house_ids: Sequence[str], before_s: int) -> dict[str, ControlStep]:
+    """Each house's last step before ``before_s`` (houses without one are left out)."""
+    last = (
+        select(ControlStep.house_id, func.max(ControlStep.slot_s).label("slot_s"))
+        .where(ControlStep.house_id.in_(house_ids), ControlStep.slot_s < before_s)
+        .group_by(ControlStep.house_id)
+        .subquery()
+    )
+    query = select(ControlStep).join(
+        last, and_(ControlStep.house_id == last.c.house_id, ControlStep.slot_s == last.c.slot_s)
+    )
+    return {s.house_id: s for s in session.scalars(query)}
+
+
+def _by_house(rows: Any) -> dict[str, list[Any]]:
+    grouped: dict[str, list[Any]] = {}
+    for row in rows:
+        grouped.setdefault(row.house_id, []).append(row)
+    return grouped
+
+
+def samples_of(
+    session: Session, house_ids: Sequence[str], start_s: int, end_s: int
+) -> dict[str, list[Sample]]:
+    """Each house's samples with ``start_s <= time_s < end_s``, in time order."""
+    return _by_house(
+        session.scalars(
+            select(Sample)
+            .where(Sample.house_id.in_(house_ids))
+            .where(Sample.time_s >= start_s, Sample.time_s < end_s)
+            .order_by(Sample.house_id, Sample.time_s)
+        )
+    )
+
+
+def steps_of(
+    session: Session, house_ids: Sequence[str], start_s: int, end_s: int
+) -> dict[str, list[ControlStep]]:
+    """Each house's steps with ``start_s <= slot_s < end_s``, in time order (plans not loaded)."""
+    return _by_house(
+        session.scalars(
+            select(ControlStep)
+            .where(ControlStep.house_id.in_(house_ids))
+            .where(ControlStep.slot_s >= start_s, ControlStep.slot_s < end_s)
+            .order_by(ControlStep.house_id, ControlStep.slot_s)
+        )
+    )
+
+
+def first_samples_s(session: Session, house_ids: Sequence[str]) -> dict[str, int]:
+    """Each house's first sample time (houses without samples are left out)."""
+    rows = session.execute(
+        select(Sample.house_id, func.min(Sample.time_s))
+        .where(Sample.house_id.in_(house_ids))
+        .group_by(Sample.house_id)
+    )
+    return {house_id: int(first) for house_id, first in rows}
+
+
+def newest_samples_s(session: Session, house_ids: Sequence[str]) -> dict[str, int]:
+    """Each house's newest sample time (houses without samples are left out)."""
+    rows = session.execute(
+        select(Sample.house_id, func.max(Sample.time_s))
+        .where(Sample.house_id.in_(house_ids))
+        .group_by(Sample.house_id)
+    )
+    return {house_id: int(newest) for house_id, newest in rows}
+
+
+def last_steps_s(session: Session, house_ids: Sequence[str]) -> dict[str, int]:
+    """Each house's last stepped slot (houses never stepped are left out)."""
+    rows = session.execute(
+        select(ControlStep.house_id, func.max(ControlStep.slot_s))
+        .where(ControlStep.house_id.in_(house_ids))
+        .group_by(ControlStep.house_id)
+    )
+    return {house_id: int(last) for house_id, last in rows}
+
+
+def forecasts_of(
+    session: Session, house_ids: Sequence[str], start_s: int, end_s: int
+) -> dict[str, list[ForecastPoint]]:
+    """Each house's forecast points with ``start_s <= time_s <= end_s``, in time order."""
+    return _by_house(
+        session.scalars(
+            select(ForecastPoint)
+            .where(ForecastPoint.house_id.in_(house_ids))
+            .where(ForecastPoint.time_s >= start_s, ForecastPoint.time_s <= end_s)
+            .order_by(ForecastPoint.house_id, ForecastPoint.time_s)
+        )
+    )
+
+
+def overrides_of(
+    session: Session, house_ids: Sequence[str], start_s: int, end_s: int
+) -> dict[str, list[Override]]:
+    """Each house's overrides that overlap ``[start_s, end_s)``."""
+    return _by_house(
+        session.scalars(
+            select(Override).where(
+                Override.house_id.in_(house_ids),
+                Override.end_s > start_s,
+                Override.start_s < end_s,
+            )
+        )
+    )
+
+
+def houses_with_open_job(session: Session, house_ids: Sequence[str]) -> set[str]:
+    """Those of ``house_ids`` with a re-identification queued or running."""
+    return set(
+        session.scalars(
+            select(Job.house_id).where(
+                Job.house_id.in_(house_ids), Job.status.in_(("queued", "running"))
+            )
+        )
+    )
+
+
+def houses_with_reading(session: Session, slot_s: int) -> list[str]:
+    """Houses with a model whose sample of ``slot_s`` has an indoor reading, by id."""
+    return list(
+        session.scalars(
+            select(Sample.house_id)
+            .join(House, House.id == Sample.house_id)
+            .where(Sample.time_s == slot_s, Sample.t_in_c.is_not(None))
+            .where(House.active_version.is_not(None))
+            .order_by(Sample.house_id)
+        )
+    )
+
+
+def abandoned_claims(session: Session, now_s: int) -> list[str]:
+    """Houses with a claim whose lease ended at or before ``now_s`` and no step at or after it.
+
+    A replica releases its claims with the steps it stores (in the same
+    transaction), so what is left here was claimed by one that died or
+    froze: its houses' newest slots are for another replica to step.
+    """
+    stepped = select(ControlStep.house_id).where(
+        ControlStep.house_id == StepClaim.house_id, ControlStep.slot_s >= StepClaim.slot_s
+    )
+    return list(
+        session.scalars(
+            select(StepClaim.house_id)
+            .where(StepClaim.lease_expires_s <= now_s, ~stepped.exists())
+            .distinct()
+            .order_by(StepClaim.house_id)
+        )
+    )

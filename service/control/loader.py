@@ -1,0 +1,210 @@
+"""What the control steps of one slot read, for a batch of houses in a few queries.
+
+A step of house h at slot k needs: the house, its last step before k (the
+state carried), its samples and steps since ``k − memory`` (a week back
+for a house without a state to carry), its forecast over the horizon (or,
+where none covers it, two days of weather for persistence), its overrides
+and whether a job is open. One query each for the whole batch, grouped by
+house, instead of one each per house: a tenth of the queries' round trips,
+and the step's cost is then mostly its arithmetic.
+
+:func:`load_slot` reads; :func:`house_state` and :func:`house_inputs` turn
+one house's rows into the core's values (:class:`~service.core.step.HouseState`,
+:class:`~service.core.horizon.HorizonInputs`). Nothing here decides.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from sqlalchemy.orm import Session
+
+from service.control.data import (
+    comfort_schedule,
+    gains_profile,
+    recent_slots,
+    series_from_rows,
+    step_rules,
+)
+from service.core.comfort import Override as CoreOverride
+from service.core.horizon import Forecast, HorizonInputs, build_inputs
+from service.core.readings import SensorRules
+from service.core.step import HouseState, ModelVersion, StepRules, carried, initial_state
+from service.store import repo
+from service.store.models import ControlStep, ForecastPoint, House, Override, Sample
+
+SLOT_S = 900
+DAY_S = 86400
+STATE_HISTORY_DAYS = 7
+"""The history a new version's state is estimated from."""
+PERSISTENCE_DAYS = 2
+"""The weather kept for a persistence forecast (the day before the horizon's)."""
+
+
+@dataclass(frozen=True, slots=True)
+class SlotData:
+    """A batch of houses' rows for their steps of ``slot_s`` (see :func:`load_slot`)."""
+
+    slot_s: int
+    houses: dict[str, House]
+    stepped: set[str]
+    rules: dict[str, StepRules]
+    previous: dict[str, ControlStep]
+    start_s: dict[str, int]
+    samples: dict[str, list[Sample]]
+    steps: dict[str, list[ControlStep]]
+    first_sample_s: dict[str, int]
+    forecasts: dict[str, list[ForecastPoint]]
+    history: dict[str, list[Sample]]
+    overrides: dict[str, list[Override]]
+    open_jobs: set[str]
+
+    def carries(self, house: House) -> bool:
+        """The state is carried from the last step: same version, at most a day before."""
+        previous = self.previous.get(house.id)
+        return (
+            previous is not None
+            and previous.version == house.active_version
+            and self.slot_s - previous.slot_s <= DAY_S
+        )
+
+
+def load_slot(
+    db: Session, house_ids: Sequence[str], slot_s: int, sensor: SensorRules, *, lock: bool
+) -> SlotData:
+    """Everything the steps of ``slot_s`` read for ``house_ids``, in a few queries.
+
+    The samples and steps are read from each house's own window start;
+    houses sharing a start (the steady state: all of them) share a query.
+    """
+    houses = repo.houses_by_id(db, house_ids, lock=lock)
+    ids = [h for h in house_ids if h in houses]
+    stepped = repo.stepped_at(db, slot_s, ids)
+    ids = [h for h in ids if h not in stepped and houses[h].active_version is not None]
+    rules = {h: step_rules(houses[h], sensor) for h in ids}
+    data = SlotData(
+        slot_s=slot_s,
+        houses=houses,
+        stepped=stepped,
+        rules=rules,
+        previous=repo.last_steps(db, ids, slot_s),
+        start_s={},
+        samples={},
+        steps={},
+        first_sample_s=repo.first_samples_s(db, ids),
+        forecasts={},
+        history={},
+        overrides={},
+        open_jobs=repo.houses_with_open_job(db, ids),
+    )
+    by_start: dict[int, list[str]] = {}
+    for h in ids:
+        start = slot_s - rules[h].memory_slots * SLOT_S
+        if data.carries(houses[h]):
+            start = min(start, data.previous[h].slot_s)
+        else:
+            start = min(start, slot_s - STATE_HISTORY_DAYS * DAY_S)
+        data.start_s[h] = start
+        by_start.setdefault(start, []).append(h)
+    for start, group in by_start.items():
+        data.samples.update(repo.samples_of(db, group, start, slot_s + SLOT_S))
+        data.steps.update(repo.steps_of(db, group, start, slot_s))
+    if ids:
+        horizon_end = slot_s + max(houses[h].horizon_slots for h in ids) * SLOT_S
+        data.forecasts.update(repo.forecasts_of(db, ids, slot_s - SLOT_S, horizon_end))
+        data.overrides.update(repo.overrides_of(db, ids, slot_s, horizon_end + SLOT_S))
+    persisting = [
+        h for h in ids if h in data.first_sample_s and not _covered(data, houses[h])
+    ]  # persistence needs the last days' weather
+    if persisting:
+        start = slot_s - PERSISTENCE_DAYS * DAY_S
+        data.history.update(repo.samples_of(db, persisting, start, slot_s))
+    return data
+
+
+def _horizon_end_s(house: House, slot_s: int) -> int:
+    return slot_s + house.horizon_slots * SLOT_S
+
+
+def _forecast_points(data: SlotData, house: House) -> list[ForecastPoint]:
+    end = _horizon_end_s(house, data.slot_s)
+    return [p for p in data.forecasts.get(house.id, []) if p.time_s <= end]
+
+
+def _covered(data: SlotData, house: House) -> bool:
+    points = _forecast_points(data, house)
+    return bool(points) and points[-1].time_s >= _horizon_end_s(house, data.slot_s) - SLOT_S
+
+
+def house_state(data: SlotData, house: House, version: ModelVersion) -> tuple[HouseState, float]:
+    """The house's :class:`HouseState` at the slot and the slot's indoor reading.
+
+    ``x[k|k−1]`` is carried from the last step of the same version
+    through the samples recorded since; after a gap of more than a day,
+    or for a new version, it is re-estimated from a week of history.
+    """
+    slot_s, rules = data.slot_s, data.rules[house.id]
+    start = data.start_s[house.id]
+    rows = data.samples.get(house.id, [])
+    steps = data.steps.get(house.id, [])
+    reading = float("nan")
+    if rows and rows[-1].time_s == slot_s:
+        reading = float("nan") if rows[-1].t_in_c is None else float(rows[-1].t_in_c)
+        rows = rows[:-1]
+    record = series_from_rows(house, rows, steps, start, slot_s)
+    x_pred: np.ndarray | None
+    if data.carries(house):
+        previous = data.previous[house.id]
+        since = record.slice((previous.slot_s - start) // SLOT_S, len(record))
+        x_filt = np.array([previous.ti_filt_c, previous.te_filt_c])
+        x_pred = carried(x_filt, since, version.model, take_first=previous.t_in_c is None)
+    else:
+        x_pred = initial_state(version.params, record)
+    first_sample_s = data.first_sample_s.get(house.id)
+    state = HouseState(
+        x_pred=None if x_pred is None else (float(x_pred[0]), float(x_pred[1])),
+        recent=recent_slots(record, rows, steps, rules.memory_slots),
+        window_start_s=house.window_start_s,
+        history_slots=0 if first_sample_s is None else (slot_s - first_sample_s) // SLOT_S,
+        job_open=house.id in data.open_jobs,
+    )
+    return state, reading
+
+
+def house_inputs(data: SlotData, house: House) -> HorizonInputs:
+    """The horizon's forecast, band and gains for the house's step."""
+    slot_s = data.slot_s
+    points = _forecast_points(data, house)
+    forecast = None
+    if points:
+        forecast = Forecast(
+            time_s=np.array([p.time_s for p in points], dtype=np.int64),
+            t_out_c=np.array([p.t_out_c for p in points]),
+            ghi_wm2=np.array([p.ghi_wm2 for p in points]),
+            q_int_w=(
+                np.array([p.q_int_w for p in points])
+                if all(p.q_int_w is not None for p in points)
+                else None
+            ),
+        )
+    history = None
+    if house.id in data.first_sample_s and not _covered(data, house):
+        start = slot_s - PERSISTENCE_DAYS * DAY_S
+        history = series_from_rows(house, data.history.get(house.id, []), [], start, slot_s)
+    overrides = [
+        CoreOverride(o.start_s, o.end_s, o.low_c, o.high_c)
+        for o in data.overrides.get(house.id, [])
+        if o.start_s < _horizon_end_s(house, slot_s) + SLOT_S
+    ]
+    return build_inputs(
+        slot_s,
+        house.horizon_slots,
+        time_zone=house.time_zone,
+        schedule=comfort_schedule(house.comfort),
+        overrides=overrides,
+        forecast=forecast,
+        history=history,
+        gains=gains_profile(house),
+    )
