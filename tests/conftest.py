@@ -40,7 +40,7 @@ def heatmpc():
 @pytest.fixture(scope="session")
 def pg_cluster():
     """One PostgreSQL cluster for the session; without PostgreSQL: a failure in CI, else a skip."""
-    from tests.postgres import INSTALL, Cluster, find_bindir
+    from service.store.cluster import INSTALL, Cluster, find_bindir
 
     bindir = find_bindir()
     if bindir is None:

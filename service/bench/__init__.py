@@ -46,13 +46,14 @@ def record(
 
 
 def registry() -> dict[str, Bench]:
-    from service.bench import control, emulator, identification, mpc, service, store
+    from service.bench import control, emulator, fleet, identification, mpc, service, store
 
     return {
         **identification.BENCHES,
         **mpc.BENCHES,
         **control.BENCHES,
         **service.BENCHES,
+        **fleet.BENCHES,
         **store.BENCHES,
         **emulator.BENCHES,
     }

@@ -8,6 +8,7 @@ import sys
 from typing import Any
 
 from service.bench import registry
+from service.bench.fleet import FleetOptions, bench_fleet
 from service.cli.common import EXIT_OK, CommandError
 
 
@@ -16,6 +17,15 @@ def register(sub: Any) -> None:
     parser.add_argument("names", nargs="*", help="benchmark groups to run (default: all)")
     parser.add_argument("--runs", type=int, default=5, help="timed runs of each benchmark")
     parser.add_argument("--list", action="store_true", help="list the groups and exit")
+    fleet = parser.add_argument_group("fleet", "the options of the fleet bench")
+    fleet.add_argument(
+        "--db",
+        default="sqlite",
+        help="sqlite or postgresql (a throw-away database), or a URL of either (default sqlite)",
+    )
+    fleet.add_argument("--houses", type=int, default=1000, help="houses (default 1000)")
+    fleet.add_argument("--replicas", type=int, default=1, help="replicas of heatmpc serve")
+    fleet.add_argument("--kill-one", action="store_true", help="SIGKILL one replica during a slot")
     parser.set_defaults(run=run)
 
 
@@ -32,8 +42,14 @@ def run(args: argparse.Namespace) -> int:
         )
     if args.runs < 1:
         raise CommandError(f"--runs: must be at least 1, got {args.runs}")
+    fleet = FleetOptions(args.db, args.houses, args.replicas, args.kill_one)
+    try:
+        fleet.check()
+    except ValueError as err:
+        raise CommandError(str(err)) from err
     for name in args.names or list(benches):
-        for rec in benches[name](args.runs):
+        records = bench_fleet(args.runs, fleet) if name == "fleet" else benches[name](args.runs)
+        for rec in records:
             print(json.dumps(rec), flush=True)
     sys.stdout.flush()
     return EXIT_OK

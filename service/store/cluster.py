@@ -1,11 +1,13 @@
-"""A throw-away PostgreSQL cluster for the tests: Debian's ``postgresql`` binaries.
+"""A throw-away PostgreSQL cluster, for the tests and the fleet bench: Debian's binaries.
 
 ``initdb`` and ``pg_ctl`` build and start a cluster in a temporary folder,
 listening on a free loopback port with its socket in that folder; each test
 gets a database of its own, dropped afterwards. initdb refuses to run as
 root, so under root the cluster belongs to the ``postgres`` user of the
-package. ``fsync`` is off: the tests kill services, never the machine, and
-a killed client loses nothing that the server acknowledged.
+package. For the tests ``fsync`` is off: they kill services, never the
+machine, and a killed client loses nothing that the server acknowledged.
+The bench's cluster is ``durable`` (the server's defaults: ``fsync``,
+``synchronous_commit``), as a fleet's database runs.
 """
 
 from __future__ import annotations
@@ -35,7 +37,7 @@ def find_bindir() -> Path | None:
 class Cluster:
     """A running cluster; ``create_database()`` gives a URL to a new, empty database."""
 
-    def __init__(self, bindir: Path):
+    def __init__(self, bindir: Path, *, durable: bool = False):
         self.bindir = bindir
         self.root = Path(tempfile.mkdtemp(prefix="heatmpc-pg-"))
         self.data = self.root / "data"
@@ -59,17 +61,15 @@ class Cluster:
             "--locale=C",
             "--no-sync",
         )
-        options = " ".join(
-            [
-                "-c listen_addresses=127.0.0.1",
-                f"-c port={self.port}",
-                f"-c unix_socket_directories={self.root}",
-                "-c max_connections=300",
-                "-c fsync=off",
-                "-c synchronous_commit=off",
-                "-c full_page_writes=off",
-            ]
-        )
+        settings = [
+            "-c listen_addresses=127.0.0.1",
+            f"-c port={self.port}",
+            f"-c unix_socket_directories={self.root}",
+            "-c max_connections=300",
+        ]
+        if not durable:
+            settings += ["-c fsync=off", "-c synchronous_commit=off", "-c full_page_writes=off"]
+        options = " ".join(settings)
         self._run("pg_ctl", "-D", str(self.data), "-l", str(self.log), "-o", options, "-w", "start")
 
     @property
@@ -98,7 +98,7 @@ class Cluster:
         with psycopg.connect(
             host="127.0.0.1", port=self.port, user=self.user, dbname="postgres", autocommit=True
         ) as connection:
-            connection.execute(sql)  # type: ignore[arg-type]
+            connection.execute(sql)  # type: ignore[arg-type,unused-ignore]
 
     def create_database(self) -> str:
         name = f"test_{os.getpid()}_{next(self._names)}"

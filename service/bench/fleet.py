@@ -1,0 +1,363 @@
+"""A fleet in sim clock: R replicas of ``heatmpc serve`` on one database, N houses, whole slots.
+
+The bench starts the replicas as real processes (Zenoh peers on loopback,
+each listening on its own port), registers the houses over REST, writes
+each a week of history and a forecast over the run straight into the
+database (what a migration of an existing fleet would load; REST would
+take longer than the run), then, slot after slot, publishes every house's
+reading on Zenoh. Every replica hears every reading and tries to step the
+house; the claims make one of them do it. A slot's time is from the first
+reading put to the last of its N steps stored (polled in the database).
+The first slot is cold (each house's MPC built, each state estimated from
+the week) and is reported apart; ``slot_s`` is the median of the others.
+
+``--kill-one`` SIGKILLs one replica during a slot, as soon as it holds
+claims whose steps are not stored (or once half the slot's steps are):
+its claimed, unstepped houses wait for their lease to end, then the
+survivors' sweep steps them. ``killed_slot_s`` is
+that slot's time; the slots after it run on the survivors.
+
+Counted, not timed: ``steps_missing`` (house-slots without a stored step
+at the end), ``steps_duplicated`` (commands received on Zenoh for a house
+and slot already commanded). ``per_step_ms`` is the replicas' CPU time
+(user + system, from ``/proc``) over the warm slots per house-step: the
+cost of a step on one core, ingestion of its reading included.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import signal
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections import Counter
+from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import httpx
+import numpy as np
+from sqlalchemy import Engine, func, insert, select
+
+from service.bench import Record
+from service.demo import free_port, wait_healthy
+from service.schemas import from_s
+from service.store.db import dialect_of, make_engine
+from service.store.models import ControlStep, ForecastPoint, Sample, StepClaim
+
+START_S = 1764547200  # 2025-12-01T00:00Z: a winter's day
+HISTORY_DAYS = 7
+STEP_LEASE_S = 20
+"""The replicas' lease in the bench: a killed replica's houses pass on within it."""
+INSERT_ROWS = 20000
+
+
+@dataclass(frozen=True)
+class FleetOptions:
+    """``--db`` (a URL, or ``sqlite`` / ``postgresql`` for a throw-away one), houses, replicas."""
+
+    db: str = "sqlite"
+    houses: int = 1000
+    replicas: int = 1
+    kill_one: bool = False
+
+    def check(self) -> None:
+        """Refuse what cannot run, naming the option."""
+        if self.houses < 1:
+            raise ValueError(f"--houses: at least 1, got {self.houses}")
+        if self.replicas < 1:
+            raise ValueError(f"--replicas: at least 1, got {self.replicas}")
+        if self.kill_one and self.replicas < 2:
+            raise ValueError("--kill-one: needs --replicas 2 or more (a survivor)")
+        dialect = self.dialect
+        if dialect not in ("sqlite", "postgresql"):
+            raise ValueError(f"--db: sqlite, postgresql or a URL of either, got {self.db!r}")
+        if dialect == "sqlite" and self.replicas != 1:
+            raise ValueError("--replicas: SQLite is one writer, one replica; use PostgreSQL")
+
+    @property
+    def dialect(self) -> str:
+        if self.db in ("sqlite", "postgresql"):
+            return self.db
+        try:
+            return dialect_of(self.db)
+        except Exception:
+            return ""
+
+
+class _Replica:
+    def __init__(self, folder: Path, index: int, db_url: str):
+        self.port, self.zenoh_port = free_port(), free_port()
+        args = [
+            str(Path(sys.executable).parent / "heatmpc"),
+            "serve",
+            "--clock",
+            "sim",
+            "--db",
+            db_url,
+            "--port",
+            str(self.port),
+            "--zenoh-listen",
+            f"tcp/127.0.0.1:{self.zenoh_port}",
+        ]
+        env = {**os.environ, "HEATMPC_STEP_LEASE_S": str(STEP_LEASE_S)}
+        self.log = open(folder / f"serve-{index}.log", "wb")  # noqa: SIM115 - closed in stop()
+        self.process = subprocess.Popen(args, stdout=self.log, stderr=self.log, env=env)
+        self.client = httpx.Client(base_url=f"http://127.0.0.1:{self.port}", timeout=60)
+
+    @property
+    def alive(self) -> bool:
+        return self.process.poll() is None
+
+    def cpu_s(self) -> float:
+        """User and system time of the process so far (0 once it is gone)."""
+        try:
+            fields = Path(f"/proc/{self.process.pid}/stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            return 0.0
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+    def rss_mb(self) -> float | None:
+        """Resident memory, ``None`` once the process is gone."""
+        if self.alive:
+            with contextlib.suppress(OSError):
+                for line in Path(f"/proc/{self.process.pid}/status").read_text().splitlines():
+                    if line.startswith("VmRSS:"):
+                        return round(int(line.split()[1]) / 1024, 1)
+        return None
+
+    def stop(self) -> None:
+        if self.alive:
+            self.process.terminate()
+            try:
+                self.process.wait(30)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+                self.process.wait(10)
+        self.client.close()
+        self.log.close()
+
+
+@contextlib.contextmanager
+def _database(options: FleetOptions, folder: Path) -> Iterator[str]:
+    """The URL to run on: the one given, or a throw-away SQLite file or PostgreSQL cluster."""
+    if options.db == "sqlite":
+        yield f"sqlite:///{folder / 'fleet.db'}"
+    elif options.db == "postgresql":
+        from service.store.cluster import INSTALL, Cluster, find_bindir
+
+        bindir = find_bindir()
+        if bindir is None:
+            raise RuntimeError(f"--db postgresql: PostgreSQL is not installed ({INSTALL})")
+        cluster = Cluster(bindir, durable=True)
+        try:
+            yield cluster.create_database()
+        finally:
+            cluster.stop()
+    else:
+        yield options.db
+
+
+def _insert(engine: Engine, model: Any, rows: list[dict[str, Any]]) -> None:
+    with engine.begin() as connection:
+        for i in range(0, len(rows), INSERT_ROWS):
+            connection.execute(insert(model), rows[i : i + INSERT_ROWS])
+
+
+def _history(engine: Engine, ids: list[str], slots: int) -> None:
+    """A week of samples and a forecast from the week's end over the run and its horizon."""
+    rng = np.random.default_rng(13)
+    first = START_S - HISTORY_DAYS * 86400
+    times = np.arange(first, START_S, 900)
+    t_out = -3.0 + 4.0 * np.sin(2 * np.pi * (times % 86400) / 86400)
+    ahead = np.arange(START_S - 900, START_S + (slots + 97) * 900, 900)
+    t_out_ahead = -3.0 + 4.0 * np.sin(2 * np.pi * (ahead % 86400) / 86400)
+    for chunk in range(0, len(ids), 200):
+        samples, forecast = [], []
+        for house in ids[chunk : chunk + 200]:
+            t_in = 20.5 + 0.3 * rng.standard_normal(len(times))
+            samples += [
+                {
+                    "house_id": house,
+                    "time_s": int(t),
+                    "t_in_c": round(float(y), 2),
+                    "t_out_c": round(float(a), 2),
+                    "ghi_wm2": 0.0,
+                    "q_heat_w": 1500.0,
+                    "q_int_w": None,
+                    "received_s": START_S,
+                }
+                for t, y, a in zip(times, t_in, t_out, strict=True)
+            ]
+            forecast += [
+                {
+                    "house_id": house,
+                    "time_s": int(t),
+                    "t_out_c": round(float(a), 2),
+                    "ghi_wm2": 0.0,
+                    "q_int_w": None,
+                    "issued_s": START_S,
+                }
+                for t, a in zip(ahead, t_out_ahead, strict=True)
+            ]
+        _insert(engine, Sample, samples)
+        _insert(engine, ForecastPoint, forecast)
+
+
+def _stored(engine: Engine, slot_s: int) -> int:
+    with engine.connect() as connection:
+        count = connection.scalar(
+            select(func.count()).select_from(ControlStep).where(ControlStep.slot_s == slot_s)
+        )
+    return int(count or 0)
+
+
+def _claims_of(engine: Engine, slot_s: int, pid: int) -> int:
+    """Claims of ``slot_s`` that the replica of process ``pid`` holds (its steps unstored)."""
+    with engine.connect() as connection:
+        count = connection.scalar(
+            select(func.count())
+            .select_from(StepClaim)
+            .where(StepClaim.slot_s == slot_s, StepClaim.owner.like(f"%:{pid}:%"))
+        )
+    return int(count or 0)
+
+
+def run_fleet(options: FleetOptions, runs: int) -> Record:
+    """Run the fleet over a cold slot, ``runs`` warm slots and, with ``kill_one``, one more."""
+    import zenoh
+
+    from service.bus.zenoh_bus import make_config
+
+    options.check()
+    slots = 1 + runs + (1 if options.kill_one else 0)
+    kill_slot = 1 + runs // 2 if options.kill_one else -1
+    load_before = os.getloadavg()
+    with tempfile.TemporaryDirectory() as tmp, _database(options, Path(tmp)) as db_url:
+        folder = Path(tmp)
+        replicas = [_Replica(folder, 0, db_url)]
+        wait_healthy(replicas[0].client)  # the first migrates the database
+        replicas += [_Replica(folder, i, db_url) for i in range(1, options.replicas)]
+        engine = make_engine(db_url)
+        try:
+            for replica in replicas:
+                wait_healthy(replica.client)
+            ids = [f"house-{i:05d}" for i in range(options.houses)]
+
+            def register(i: int) -> None:
+                client = replicas[i % len(replicas)].client
+                client.post("/api/v1/houses", json={"id": ids[i]}).raise_for_status()
+
+            with ThreadPoolExecutor(4) as pool:
+                list(pool.map(register, range(len(ids))))
+            _history(engine, ids, slots)
+            endpoints = [f"tcp/127.0.0.1:{r.zenoh_port}" for r in replicas]
+            session: Any = zenoh.open(make_config("peer", connect=endpoints))
+            commands: Counter[tuple[str, str]] = Counter()
+            guard = threading.Lock()
+
+            def heard(sample: Any) -> None:
+                doc = json.loads(sample.payload.to_bytes())
+                with guard:
+                    commands[(doc["house"], doc["slot"])] += 1
+
+            session.declare_subscriber("heatmpc/*/command", heard)
+            time.sleep(2.0)  # the peers' subscriptions reach each other
+            block = zenoh.CongestionControl.BLOCK
+            slot_times: list[float] = []
+            killed_slot_s = None
+            killed_holding = 0
+            cold_slot_s = None
+            cpu_warm = 0.0
+            for k in range(slots):
+                slot_s = START_S + 900 * k
+                at = from_s(slot_s).isoformat()
+                cpu_before = sum(r.cpu_s() for r in replicas if r.alive)
+                started = time.perf_counter()
+                for i, house in enumerate(ids):
+                    row = {"time": at, "t_in_c": round(20.0 + (i % 20) * 0.05, 2), "t_out_c": -2.0}
+                    row |= {"ghi_wm2": 0.0, "q_heat_w": 1500.0}
+                    payload = json.dumps({"house": house, "samples": [row]})
+                    session.put(f"heatmpc/{house}/measurements", payload, congestion_control=block)
+                limit = started + 300 + 0.1 * options.houses + 3 * STEP_LEASE_S
+                stored = 0
+                while time.perf_counter() < limit:
+                    stored = _stored(engine, slot_s)
+                    victim = replicas[-1]
+                    if k == kill_slot and victim.alive:
+                        held = _claims_of(engine, slot_s, victim.process.pid)
+                        if held or stored >= options.houses // 2:
+                            victim.process.send_signal(signal.SIGKILL)
+                            victim.process.wait(10)
+                            killed_holding = held
+                    if stored >= options.houses:
+                        break
+                    time.sleep(0.02 if k == kill_slot else 0.1)
+                elapsed = time.perf_counter() - started
+                if k == 0:
+                    cold_slot_s = elapsed
+                elif k == kill_slot:
+                    killed_slot_s = elapsed
+                elif k > 0:
+                    slot_times.append(elapsed)
+                    cpu_warm += sum(r.cpu_s() for r in replicas if r.alive) - cpu_before
+                if stored < options.houses:
+                    break  # a slot short of steps ends the run: the count says so
+            time.sleep(2.0)  # the last commands on their way
+            rss = [r.rss_mb() for r in replicas]
+            session.close()
+            with engine.connect() as connection:
+                steps = int(
+                    connection.scalar(
+                        select(func.count())
+                        .select_from(ControlStep)
+                        .where(ControlStep.slot_s >= START_S)
+                    )
+                    or 0
+                )
+        finally:
+            for replica in replicas:
+                replica.stop()
+            engine.dispose()
+    warm_steps = len(slot_times) * options.houses
+    result: Record = {
+        "bench": "fleet",
+        "houses": options.houses,
+        "replicas": options.replicas,
+        "db": options.dialect,
+        "slots": slots,
+        "slot_s": statistics.median(slot_times) if slot_times else None,
+        "cold_slot_s": cold_slot_s,
+        "slot_times_s": [round(t, 3) for t in slot_times],
+        "per_step_ms": 1000 * cpu_warm / warm_steps if warm_steps else None,
+        "steps_missing": options.houses * slots - steps,
+        "steps_duplicated": sum(n - 1 for n in commands.values() if n > 1),
+        "commands": sum(commands.values()),
+        "rss_mb": rss,
+        "rss_kb_per_house": [
+            None if r is None else round(1024 * r / options.houses, 1) for r in rss
+        ],
+        "step_lease_s": STEP_LEASE_S,
+        "load_before": [round(x, 2) for x in load_before],
+        "load_after": [round(x, 2) for x in os.getloadavg()],
+    }
+    if options.kill_one:
+        result["killed_slot_s"] = killed_slot_s
+        result["killed_holding_claims"] = killed_holding
+    return result
+
+
+def bench_fleet(runs: int, options: FleetOptions | None = None) -> Iterator[Record]:
+    """A fleet's whole slots in sim clock: N houses on R replicas of one database."""
+    yield run_fleet(options or FleetOptions(), runs)
+
+
+BENCHES = {"fleet": bench_fleet}
