@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -14,7 +14,39 @@ from service.core.readings import OK, SPIKE, STUCK, SensorRules
 from service.core.series import SLOT_S, Series
 from service.core.step import Decision, SlotRecord, StepRules
 from service.store import repo
-from service.store.models import ControlStep, House, Sample
+from service.store.models import ControlStep, House
+
+
+class SampleLike(Protocol):
+    """A stored sample: the ORM row, or the batch loader's plain one."""
+
+    @property
+    def time_s(self) -> int: ...
+    @property
+    def t_in_c(self) -> float | None: ...
+    @property
+    def t_out_c(self) -> float: ...
+    @property
+    def ghi_wm2(self) -> float: ...
+    @property
+    def q_heat_w(self) -> float | None: ...
+    @property
+    def q_int_w(self) -> float | None: ...
+
+
+class StepLike(Protocol):
+    """A stored step, as far as the steps after it read it."""
+
+    @property
+    def slot_s(self) -> int: ...
+    @property
+    def command_w(self) -> float | None: ...
+    @property
+    def reading(self) -> str | None: ...
+    @property
+    def ti_filt_c(self) -> float: ...
+    @property
+    def te_filt_c(self) -> float: ...
 
 
 def comfort_schedule(doc: dict[str, Any]) -> ComfortSchedule:
@@ -35,8 +67,8 @@ def gains_profile(house: House) -> GainsProfile:
 
 def series_from_rows(
     house: House,
-    samples: Sequence[Sample],
-    steps: Sequence[ControlStep],
+    samples: Sequence[SampleLike],
+    steps: Sequence[StepLike],
     start_s: int,
     end_s: int,
 ) -> Series:
@@ -104,7 +136,7 @@ def step_rules(house: House, sensor: SensorRules) -> StepRules:
 
 
 def recent_slots(
-    record: Series, samples: Sequence[Sample], steps: Sequence[ControlStep], n: int
+    record: Series, samples: Sequence[SampleLike], steps: Sequence[StepLike], n: int
 ) -> tuple[SlotRecord, ...]:
     """The last ``n`` slots of ``record`` (which ends at slot k−1) as the step remembers them.
 

@@ -33,7 +33,8 @@ from service.core.horizon import Forecast, HorizonInputs, build_inputs
 from service.core.readings import SensorRules
 from service.core.step import HouseState, ModelVersion, StepRules, carried, initial_state
 from service.store import repo
-from service.store.models import ControlStep, ForecastPoint, House, Override, Sample
+from service.store.models import ControlStep, House, Override
+from service.store.repo import ForecastRow, SampleRow, StepRow
 
 SLOT_S = 900
 DAY_S = 86400
@@ -53,11 +54,11 @@ class SlotData:
     rules: dict[str, StepRules]
     previous: dict[str, ControlStep]
     start_s: dict[str, int]
-    samples: dict[str, list[Sample]]
-    steps: dict[str, list[ControlStep]]
+    samples: dict[str, list[SampleRow]]
+    steps: dict[str, list[StepRow]]
     first_sample_s: dict[str, int]
-    forecasts: dict[str, list[ForecastPoint]]
-    history: dict[str, list[Sample]]
+    forecasts: dict[str, list[ForecastRow]]
+    history: dict[str, list[SampleRow]]
     overrides: dict[str, list[Override]]
     open_jobs: set[str]
 
@@ -128,7 +129,7 @@ def _horizon_end_s(house: House, slot_s: int) -> int:
     return slot_s + house.horizon_slots * SLOT_S
 
 
-def _forecast_points(data: SlotData, house: House) -> list[ForecastPoint]:
+def _forecast_points(data: SlotData, house: House) -> list[ForecastRow]:
     end = _horizon_end_s(house, data.slot_s)
     return [p for p in data.forecasts.get(house.id, []) if p.time_s <= end]
 

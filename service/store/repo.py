@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, NamedTuple
 
 from sqlalchemy import and_, delete, func, or_, select, update
 from sqlalchemy.dialects.sqlite import insert as sqlite_insert
@@ -379,38 +379,73 @@ def last_steps(session: Session, house_ids: Sequence[str], before_s: int) -> dic
     return {s.house_id: s for s in session.scalars(query)}
 
 
-def _by_house(rows: Any) -> dict[str, list[Any]]:
+class SampleRow(NamedTuple):
+    """A sample as the batch loader reads it: a plain row, not an ORM object (a twentieth
+    of the cost to build, and a slot reads some hundred of them per house)."""
+
+    house_id: str
+    time_s: int
+    t_in_c: float | None
+    t_out_c: float
+    ghi_wm2: float
+    q_heat_w: float | None
+    q_int_w: float | None
+
+
+class StepRow(NamedTuple):
+    """A stored step as the batch loader reads it (what the next steps need of it)."""
+
+    house_id: str
+    slot_s: int
+    command_w: float | None
+    reading: str | None
+    ti_filt_c: float
+    te_filt_c: float
+
+
+class ForecastRow(NamedTuple):
+    house_id: str
+    time_s: int
+    t_out_c: float
+    ghi_wm2: float
+    q_int_w: float | None
+
+
+def _rows(session: Session, row: Any, query: Any) -> dict[str, list[Any]]:
+    """``query``'s rows as ``row`` tuples, grouped by house, in the query's order."""
     grouped: dict[str, list[Any]] = {}
-    for row in rows:
-        grouped.setdefault(row.house_id, []).append(row)
+    for values in session.execute(query):
+        grouped.setdefault(values[0], []).append(row._make(values))
     return grouped
 
 
 def samples_of(
     session: Session, house_ids: Sequence[str], start_s: int, end_s: int
-) -> dict[str, list[Sample]]:
+) -> dict[str, list[SampleRow]]:
     """Each house's samples with ``start_s <= time_s < end_s``, in time order."""
-    return _by_house(
-        session.scalars(
-            select(Sample)
-            .where(Sample.house_id.in_(house_ids))
-            .where(Sample.time_s >= start_s, Sample.time_s < end_s)
-            .order_by(Sample.house_id, Sample.time_s)
-        )
+    columns = [getattr(Sample, name) for name in SampleRow._fields]
+    return _rows(
+        session,
+        SampleRow,
+        select(*columns)
+        .where(Sample.house_id.in_(house_ids))
+        .where(Sample.time_s >= start_s, Sample.time_s < end_s)
+        .order_by(Sample.house_id, Sample.time_s),
     )
 
 
 def steps_of(
     session: Session, house_ids: Sequence[str], start_s: int, end_s: int
-) -> dict[str, list[ControlStep]]:
-    """Each house's steps with ``start_s <= slot_s < end_s``, in time order (plans not loaded)."""
-    return _by_house(
-        session.scalars(
-            select(ControlStep)
-            .where(ControlStep.house_id.in_(house_ids))
-            .where(ControlStep.slot_s >= start_s, ControlStep.slot_s < end_s)
-            .order_by(ControlStep.house_id, ControlStep.slot_s)
-        )
+) -> dict[str, list[StepRow]]:
+    """Each house's steps with ``start_s <= slot_s < end_s``, in time order."""
+    columns = [getattr(ControlStep, name) for name in StepRow._fields]
+    return _rows(
+        session,
+        StepRow,
+        select(*columns)
+        .where(ControlStep.house_id.in_(house_ids))
+        .where(ControlStep.slot_s >= start_s, ControlStep.slot_s < end_s)
+        .order_by(ControlStep.house_id, ControlStep.slot_s),
     )
 
 
@@ -446,15 +481,16 @@ def last_steps_s(session: Session, house_ids: Sequence[str]) -> dict[str, int]:
 
 def forecasts_of(
     session: Session, house_ids: Sequence[str], start_s: int, end_s: int
-) -> dict[str, list[ForecastPoint]]:
+) -> dict[str, list[ForecastRow]]:
     """Each house's forecast points with ``start_s <= time_s <= end_s``, in time order."""
-    return _by_house(
-        session.scalars(
-            select(ForecastPoint)
-            .where(ForecastPoint.house_id.in_(house_ids))
-            .where(ForecastPoint.time_s >= start_s, ForecastPoint.time_s <= end_s)
-            .order_by(ForecastPoint.house_id, ForecastPoint.time_s)
-        )
+    columns = [getattr(ForecastPoint, name) for name in ForecastRow._fields]
+    return _rows(
+        session,
+        ForecastRow,
+        select(*columns)
+        .where(ForecastPoint.house_id.in_(house_ids))
+        .where(ForecastPoint.time_s >= start_s, ForecastPoint.time_s <= end_s)
+        .order_by(ForecastPoint.house_id, ForecastPoint.time_s),
     )
 
 
@@ -462,15 +498,14 @@ def overrides_of(
     session: Session, house_ids: Sequence[str], start_s: int, end_s: int
 ) -> dict[str, list[Override]]:
     """Each house's overrides that overlap ``[start_s, end_s)``."""
-    return _by_house(
-        session.scalars(
-            select(Override).where(
-                Override.house_id.in_(house_ids),
-                Override.end_s > start_s,
-                Override.start_s < end_s,
-            )
+    grouped: dict[str, list[Override]] = {}
+    for override in session.scalars(
+        select(Override).where(
+            Override.house_id.in_(house_ids), Override.end_s > start_s, Override.start_s < end_s
         )
-    )
+    ):
+        grouped.setdefault(override.house_id, []).append(override)
+    return grouped
 
 
 def houses_with_open_job(session: Session, house_ids: Sequence[str]) -> set[str]:
