@@ -213,14 +213,19 @@ def fallback_power_w(
 class CondensedQP:
     """The fast path's QP of one model version (module docstring): ``Ti = Ti⁰ + Γ Qh``.
 
-    ``gamma`` (N, N) is ``Γ``, in K per kW; ``free`` (N, 2 + 3N) maps
-    ``[x0, vec(d)]`` to the free response ``Ti⁰`` (°C), with ``d`` the
-    (N, 3) disturbances row by row; ``cost_per_kw`` is ``s dt``, and
-    ``soft_rho`` the ``ρ`` of DAQP's soft comfort rows.
+    ``gamma`` (N, N) is ``Γ``, in K per kW; the free response ``Ti⁰`` (°C)
+    is ``Φ x0 + Ψ vec(d)``, with ``d`` the (N, 3) disturbances row by row,
+    kept as its generators: ``phi`` (N, 2), the rows ``C Fᵏ`` (k = 1..N), and
+    ``impulse_dist`` (N, 3), ``C Fᵏ G_d`` (k = 0..N−1). ``Ψ`` is lower
+    block-Toeplitz in them, so ``Ψ vec(d)`` is a causal convolution, and
+    the (N, 3N) matrix (220 kB at N = 96, most of a house's memory) is
+    never stored. ``cost_per_kw`` is ``s dt``, and ``soft_rho`` the ``ρ``
+    of DAQP's soft comfort rows.
     """
 
     gamma: FloatArray
-    free: FloatArray
+    phi: FloatArray
+    impulse_dist: FloatArray
     cost_per_kw: float
     soft_rho: float
     q_max_kw: float
@@ -239,20 +244,26 @@ class CondensedQP:
         lag = np.arange(n)[:, None] - np.arange(n)[None, :]
         causal = lag >= 0
         gamma = np.where(causal, impulse_heat[np.maximum(lag, 0)], 0.0)
-        psi = np.where(causal[:, :, None], impulse_dist[np.maximum(lag, 0)], 0.0)
-        free = np.hstack([powers[1:], psi.reshape(n, 3 * n)])
         scale = settings.objective_scale
         return CondensedQP(
             gamma=gamma,
-            free=free,
+            phi=powers[1:].copy(),
+            impulse_dist=impulse_dist,
             cost_per_kw=scale * settings.dt_h,
             soft_rho=1.0 / (2.0 * scale * settings.comfort_weight),
             q_max_kw=settings.q_max_w / 1000.0,
         )
 
     def free_response(self, x0: FloatArray, disturbances: FloatArray) -> FloatArray:
-        """``Ti⁰`` (N,): the indoor temperature at the end of each slot without heating."""
-        return self.free[:, :2] @ x0 + self.free[:, 2:] @ disturbances.ravel()
+        """``Ti⁰`` (N,): the indoor temperature at the end of each slot without heating.
+
+        ``Ti⁰[k] = C Fᵏ⁺¹ x0 + Σⱼ Σ_{m≤k} C Fᵏ⁻ᵐ G_d[:, j] d[m, j]``.
+        """
+        n = self.phi.shape[0]
+        response = self.phi @ x0
+        for j in range(self.impulse_dist.shape[1]):
+            response += np.convolve(self.impulse_dist[:, j], disturbances[:, j])[:n]
+        return response
 
 
 Solution = tuple[FloatArray | None, str]
