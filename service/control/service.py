@@ -227,10 +227,23 @@ class ControlService:
 
     async def _claim_and_step(self, slot_s: int, house_ids: Sequence[str]) -> list[StepResult]:
         """The houses' locks are held: claim their steps of ``slot_s`` (shared), then step."""
-        mine = list(house_ids)
-        if self.shared:
-            mine = await asyncio.to_thread(self._claim, slot_s, mine)
-        return await self._step_locked(slot_s, mine) if mine else []
+        if not self.shared:
+            return await self._step_locked(slot_s, house_ids)
+        mine = await asyncio.to_thread(self._claim, slot_s, house_ids)
+        if not mine:
+            return []
+        renewing = asyncio.create_task(self._keep_claims(slot_s, mine))
+        try:
+            return await self._step_locked(slot_s, mine)
+        finally:
+            renewing.cancel()
+
+    async def _keep_claims(self, slot_s: int, house_ids: Sequence[str]) -> None:
+        """While a batch steps (a cold one, a loaded machine): renew its claims every third
+        of the lease, so that no other replica takes them over meanwhile."""
+        while True:
+            await asyncio.sleep(self.settings.step_lease_s / 3)
+            await asyncio.to_thread(self._renew, slot_s, house_ids)
 
     async def _step_locked(self, slot_s: int, house_ids: Sequence[str]) -> list[StepResult]:
         """Step the claimed ``house_ids`` (their locks held); each result handled here, once."""
@@ -361,6 +374,11 @@ class ControlService:
             return repo.claim_steps(
                 db, slot_s, house_ids, self.replica, repo.now_s(), self.settings.step_lease_s
             )
+
+    def _renew(self, slot_s: int, house_ids: Sequence[str]) -> None:
+        until_s = repo.now_s() + self.settings.step_lease_s
+        with self.sessions.begin() as db:
+            repo.renew_steps(db, slot_s, house_ids, self.replica, until_s)
 
     def _newest_pending(self, house_ids: Sequence[str]) -> dict[str, int]:
         """Each house's newest sampled slot after its last step (houses with none left out)."""

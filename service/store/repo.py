@@ -286,6 +286,22 @@ def claim_steps(
     return list(session.scalars(stmt, rows))
 
 
+def renew_steps(
+    session: Session, slot_s: int, house_ids: Sequence[str], owner: str, until_s: int
+) -> None:
+    """Extend ``owner``'s claims of ``slot_s`` on ``house_ids`` (while their steps run).
+
+    Only claims that still exist and are ``owner``'s: a claim released with
+    its step, or taken over by another replica, stays as it is.
+    """
+    session.execute(
+        update(StepClaim)
+        .where(StepClaim.slot_s == slot_s, StepClaim.house_id.in_(house_ids))
+        .where(StepClaim.owner == owner)
+        .values(lease_expires_s=until_s)
+    )
+
+
 def houses_to_step(session: Session, slot_s: int, now_s: int, limit: int) -> list[str]:
     """Up to ``limit`` houses (by id) with a model, no step at ``slot_s`` and no live claim on it.
 
