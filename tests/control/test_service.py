@@ -83,3 +83,18 @@ def test_a_claim_still_held_is_left_to_its_holder_until_the_deadline(fleet):
     a = replica(sessions, db_url, "a")
     asyncio.run(a.wall_slot(SLOT, time.time() + 2))
     assert sorted(steps_of_slot(sessions)) == [h for h in HOUSES if h != "h2"]
+
+
+def test_plan_now_steps_the_newest_sampled_slot_once(fleet):
+    sessions, db_url = fleet
+    settings = Settings(db_url=db_url, zenoh_enabled=False, clock="sim")
+    control = ControlService(sessions, settings, replica="a")
+
+    async def twice():
+        return await control.plan_now("h0"), await control.plan_now("h3")
+
+    assert asyncio.run(twice()) == (SLOT, SLOT - 900)
+    assert asyncio.run(twice()) == (SLOT, SLOT - 900)  # nothing stepped twice
+    with sessions() as db:
+        assert [s.slot_s for s in repo.steps_between(db, "h0", 0, 2**62)] == [SLOT]
+        assert [s.slot_s for s in repo.steps_between(db, "h3", 0, 2**62)] == [SLOT - 900]
