@@ -180,11 +180,6 @@ class ControlService:
                     if not w.done():
                         w.set_result(None)
 
-    async def run_newest(self, house_id: str) -> StepResult | None:
-        """Step the newest measured slot not yet stepped (sim clock)."""
-        results = await self.step_newest([house_id])
-        return results[0] if results else None
-
     async def step_newest(self, house_ids: Sequence[str]) -> list[StepResult]:
         """Step each house's newest sampled slot that has no step yet (sim clock), by batches."""
         results: list[StepResult] = []
