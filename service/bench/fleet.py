@@ -254,7 +254,7 @@ def run_fleet(options: FleetOptions, runs: int) -> Record:
 
             def register(i: int) -> None:
                 client = replicas[i % len(replicas)].client
-                client.post("/api/v1/houses", json={"id": ids[i]}).raise_for_status()
+                client.post("/api/v1/houses", json={"id": ids[i], "mode": "mpc"}).raise_for_status()
 
             with ThreadPoolExecutor(4) as pool:
                 list(pool.map(register, range(len(ids))))
