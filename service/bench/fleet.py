@@ -291,13 +291,16 @@ def run_fleet(options: FleetOptions, runs: int) -> Record:
                 stored = 0
                 while time.perf_counter() < limit:
                     stored = _stored(engine, slot_s)
-                    victim = replicas[-1]
-                    if k == kill_slot and victim.alive:
-                        held = _claims_of(engine, slot_s, victim.process.pid)
-                        if held or stored >= options.houses // 2:
+                    if k == kill_slot and all(r.alive for r in replicas):
+                        # The victim: a replica that holds claims not yet stepped (whichever
+                        # claimed first), else the last one once half the slot is stored.
+                        held = {r: _claims_of(engine, slot_s, r.process.pid) for r in replicas}
+                        holder = next((r for r in replicas if held[r]), None)
+                        victim = holder or replicas[-1]
+                        if holder is not None or stored >= options.houses // 2:
                             victim.process.send_signal(signal.SIGKILL)
                             victim.process.wait(10)
-                            killed_holding = held
+                            killed_holding = held[victim]
                     if stored >= options.houses:
                         break
                     time.sleep(0.02 if k == kill_slot else 0.1)

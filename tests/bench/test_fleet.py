@@ -26,7 +26,8 @@ def test_two_replicas_on_postgresql_step_every_house_once_though_one_is_killed(h
     assert record["steps_duplicated"] == 0
     assert record["slots"] == 4 and len(record["slot_times_s"]) == 2
     assert record["killed_slot_s"] > 0 and record["per_step_ms"] > 0
-    assert record["rss_mb"][0] > 0 and record["rss_mb"][1] is None  # the killed one
+    assert sorted(record["rss_mb"], key=lambda r: r is None)[0] > 0
+    assert record["rss_mb"].count(None) == 1  # the killed one
 
 
 def test_one_replica_on_sqlite_steps_every_house_of_every_slot(heatmpc):
