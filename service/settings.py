@@ -51,6 +51,9 @@ class Settings(BaseSettings):
         "(heatmpc gateway-key). Unset: a key of this run only, which no gateway holds",
     )
     job_workers: int = Field(1, ge=1, le=32)
+    job_lease_s: int = Field(
+        30, ge=3, le=600, description="replicas: a claimed job passes on this long after"
+    )
     step_lease_s: int = Field(
         60, ge=3, le=600, description="replicas: a claimed step passes on this long after"
     )

@@ -45,7 +45,7 @@ def create_app(settings: Settings, *, start_services: bool = True) -> FastAPI:
         await asyncio.to_thread(upgrade, settings.db_url)
         engine = make_engine(settings.db_url)
         sessions = make_sessions(engine)
-        jobs = JobRunner(sessions, settings.job_workers)
+        jobs = JobRunner(sessions, settings.job_workers, lease_s=settings.job_lease_s)
         tasks: list[asyncio.Task[None]] = []
         requeued = await asyncio.to_thread(jobs.requeue_interrupted)
         if requeued:

@@ -95,9 +95,11 @@ class JobRunner:
         sessions: sessionmaker[Session],
         workers: int = 1,
         house_lock: Callable[[str], asyncio.Lock] | None = None,
+        lease_s: int = JOB_LEASE_S,
     ):
         self.sessions = sessions
         self.workers = workers
+        self.lease_s = lease_s
         self.pool = self._new_pool()
         self.house_lock = house_lock
         self._wake = asyncio.Event()
@@ -183,14 +185,14 @@ class JobRunner:
     async def _keep_lease(self, claim: Claim) -> None:
         """While the job runs: renew its lease every third of it (a lost lease is logged once)."""
         while True:
-            await asyncio.sleep(JOB_LEASE_S / 3)
+            await asyncio.sleep(self.lease_s / 3)
             if not await asyncio.to_thread(self._renew, claim):
                 log.warning("job %s: its lease ran out and passed on", claim.job_id)
                 return
 
     def _renew(self, claim: Claim) -> bool:
         with self.sessions.begin() as db:
-            until_s = repo.now_s() + JOB_LEASE_S
+            until_s = repo.now_s() + self.lease_s
             return repo.renew_job_lease(db, claim.job_id, self.replica, claim.attempt, until_s)
 
     def _claim(self) -> Claim | None:
@@ -203,7 +205,7 @@ class JobRunner:
             job = repo.next_queued_job(db)
             if job is None:
                 return None
-            repo.claim_job(db, job, self.replica, repo.now_s(), JOB_LEASE_S)
+            repo.claim_job(db, job, self.replica, repo.now_s(), self.lease_s)
             return Claim(job.id, job.attempts)
 
     def _payload(self, job_id: int) -> dict[str, Any]:

@@ -1,5 +1,7 @@
 import json
 
+import pytest
+
 
 def test_bench_prints_one_json_object_per_line_with_its_baseline(heatmpc):
     done = heatmpc("bench", "objective", "--runs", "1")
@@ -20,6 +22,7 @@ def test_unknown_bench_exits_2(heatmpc):
     assert "unknown benchmark(s) nonsense" in done.stderr
 
 
+@pytest.mark.slow
 def test_mpc_bench_puts_each_solver_beside_clarabel_on_the_same_instances(heatmpc):
     done = heatmpc("bench", "mpc", "--runs", "1")
     assert done.returncode == 0, done.stderr

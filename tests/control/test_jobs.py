@@ -82,7 +82,8 @@ def test_two_replicas_share_the_queue_and_do_every_job_exactly_once(replicas, pg
 
 def test_a_job_of_a_replica_killed_mid_fit_is_finished_by_the_other(tmp_path, pg_url):
     """The killed replica's lease runs out; the other queues the job again and runs it."""
-    both = [Service(tmp_path, pg_url, name=f"replica-{i}") for i in (1, 2)]
+    lease = {"HEATMPC_JOB_LEASE_S": "8"}  # short, so that the test need not wait 30 s
+    both = [Service(tmp_path, pg_url, name=f"replica-{i}", env=lease) for i in (1, 2)]
     try:
         first, second = (replica.start() for replica in both)
         history = sample_rows(example_series(7.0, seed=4, start_s=START))
