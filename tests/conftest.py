@@ -62,7 +62,9 @@ def pg_url(pg_cluster):
     pg_cluster.drop_database(url)
 
 
-@pytest.fixture(params=["sqlite", "postgresql"])
+# The PostgreSQL variants run in the full suite; the fast tier (-m "not slow") keeps SQLite's
+# and the tests written for PostgreSQL alone (claims, SKIP LOCKED, replicas).
+@pytest.fixture(params=["sqlite", pytest.param("postgresql", marks=pytest.mark.slow)])
 def db_url(request, tmp_path):
     """The test's database, once on each engine: a SQLite file, then a PostgreSQL database."""
     if request.param == "sqlite":
