@@ -14,8 +14,9 @@ from __future__ import annotations
 import asyncio
 import functools
 import json
+from collections.abc import Callable
 from importlib import resources
-from typing import Annotated, Any
+from typing import Annotated, Any, TypeVar
 from urllib.parse import urlencode
 
 from fastapi import APIRouter, Form, HTTPException, Query, Request
@@ -23,10 +24,13 @@ from fastapi.openapi.docs import get_redoc_html, get_swagger_ui_html
 from fastapi.responses import FileResponse, HTMLResponse, RedirectResponse, Response
 from fastapi.security import HTTPAuthorizationCredentials
 from fastapi.templating import Jinja2Templates
+from sqlalchemy.orm import Session
 
 from service.api.deps import StoreDep, require_reader
 from service.api.routes.houses import house_or_404
 from service.ui import views
+
+T = TypeVar("T")
 
 COOKIE = "heatmpc_token"
 REFRESH_S = 60
@@ -88,16 +92,34 @@ def ui_root() -> RedirectResponse:
     return RedirectResponse("/ui/", status_code=307)
 
 
-@router.get("/ui/", response_class=HTMLResponse)
-async def fleet_page(request: Request, store: StoreDep) -> Response:
+async def _reader_page(
+    request: Request,
+    store: StoreDep,
+    template: str,
+    read: Callable[[Session], T],
+    context: Callable[[T], dict[str, Any]],
+) -> Response:
+    """A page for a reader: to the login form without a valid token; else read, then render."""
     if not _reads_allowed(request, request.cookies.get(COOKIE)):
         return _to_login(request)
 
-    def read() -> list[views.FleetRow]:
+    def load() -> T:
         with store() as db:
-            return views.fleet(db)
+            return read(db)
 
-    return _page(request, "fleet.html", {"rows": await asyncio.to_thread(read)})
+    return _page(request, template, context(await asyncio.to_thread(load)))
+
+
+@router.get("/ui/", response_class=HTMLResponse)
+async def fleet_page(request: Request, store: StoreDep) -> Response:
+    return await _reader_page(
+        request, store, "fleet.html", views.fleet, lambda rows: {"rows": rows}
+    )
+
+
+def _house_context(page: views.HousePage) -> dict[str, Any]:
+    charts = json.dumps(views.chart_data(page)).replace("</", "<\\/")
+    return {"page": page, "charts": charts}
 
 
 @router.get("/ui/houses/{house_id}", response_class=HTMLResponse)
@@ -107,16 +129,13 @@ async def house_page(
     store: StoreDep,
     days: Annotated[int, Query(ge=1, le=61, description="days of history shown")] = 3,
 ) -> Response:
-    if not _reads_allowed(request, request.cookies.get(COOKIE)):
-        return _to_login(request)
-
-    def read() -> views.HousePage:
-        with store() as db:
-            return views.house_page(db, house_or_404(db, house_id), days)
-
-    page = await asyncio.to_thread(read)
-    charts = json.dumps(views.chart_data(page)).replace("</", "<\\/")
-    return _page(request, "house.html", {"page": page, "charts": charts})
+    return await _reader_page(
+        request,
+        store,
+        "house.html",
+        lambda db: views.house_page(db, house_or_404(db, house_id), days),
+        _house_context,
+    )
 
 
 @router.get("/ui/login", response_class=HTMLResponse)
