@@ -14,13 +14,25 @@ docs/design.md describes (``open_loop`` is the default):
     compared with that run: the error of a 3-hour forecast.
 
 Strategies: ``lti`` never re-fits; ``partial`` re-fits ``Ai`` alone
-(Algorithm 1); ``full`` re-fits all seven parameters and the gain's noise
-model (Algorithm 2). No update before ``min_history_days`` of operation; one
+(Algorithm 1); ``full`` re-fits all seven parameters and the Kalman gain
+(Algorithm 2). No update before ``min_history_days`` of operation; one
 job at a time; the job trains on the last ``training_days``.
+
+The re-fit minimises what it is judged on (``objective``, ``multi_step`` by
+default): the RMSE of the open-loop predictions over the ErrorS window
+from every slot of the fitted days, started from the active set (its
+values, its gain and the envelope temperature that suits it), so that a
+candidate is never worse than the active set on the fitted days. Fitted on
+the one-step error instead (the paper's, ``objective="one_step"``), most
+partial re-fits came out a hair worse on that score and were rejected
+(docs/design.md gives the figures).
 
 Acceptance. A candidate is accepted only if it is physical (a
 :class:`~service.core.model.Params3R2C` exists, and it describes a house:
-see :func:`physical_problems`) and predicts better than the
+see :func:`physical_problems`), none of its estimates ended at a bound of
+the search (:func:`~service.core.identify.bound_problems`: an aperture of
+1e-35 m² is the search pressed against zero, not an estimate), and it
+predicts better than the
 active set on the days it was fitted to, and no worse on the last day of the
 training window, which the fit does not see (held out), than
 ``holdout_tolerance`` (10 %) above the active set. "Predicts" is the RMSE of
@@ -50,9 +62,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from service.core.identify import (
+    OBJECTIVES,
     Identification,
     IdentificationError,
+    Objective,
     PredictionError,
+    bound_problems,
     estimate_te0,
     identify,
 )
@@ -77,12 +92,16 @@ class AdaptationSettings:
     training_days: float = 7.0
     holdout_days: float = 1.0
     holdout_tolerance: float = 0.10
+    objective: Objective = "multi_step"
+    """What a re-fit minimises: ``multi_step`` over ``window`` steps from every slot (judged)."""
 
     def __post_init__(self) -> None:
         if self.strategy not in STRATEGIES:
             raise ValueError(f"strategy: expected one of {STRATEGIES}, got {self.strategy!r}")
         if self.error_mode not in ERROR_MODES:
             raise ValueError(f"error_mode: expected one of {ERROR_MODES}, got {self.error_mode!r}")
+        if self.objective not in OBJECTIVES:
+            raise ValueError(f"objective: expected one of {OBJECTIVES}, got {self.objective!r}")
         if self.window < 1 or self.threshold_k <= 0:
             raise ValueError("window must be at least 1 and threshold_k positive")
         if not 0 < self.holdout_days < self.training_days:
@@ -166,7 +185,15 @@ def reidentify(
     window = (int(data.time_s[0]), int(data.time_s[-1]) + 900)
     only = ["Ai"] if settings.strategy == "partial" else None
     try:
-        candidate = identify(fit_part, only=only, init=active, seed=seed)
+        candidate = identify(
+            fit_part,
+            objective=settings.objective,
+            horizon=settings.window,
+            stride=1,
+            only=only,
+            init=active,
+            seed=seed,
+        )
     except IdentificationError as err:
         return Reidentification(None, Verdict(False, f"rejected: no fit ({err})"), *window)
     verdict = judge(
@@ -224,7 +251,9 @@ def judge(
 
     The score on each part is the RMSE of ``window``-step open-loop
     predictions from every slot; on the held-out part the candidate may be
-    worse by ``tolerance`` (a fraction) at most (see the module doc).
+    worse by ``tolerance`` (a fraction) at most (see the module doc). A
+    candidate with an estimate at a bound of its search is refused, the
+    parameter, its value and the bound named in the reason.
     """
     unphysical = physical_problems(candidate.params)
     if unphysical:
@@ -234,6 +263,9 @@ def judge(
     candidate_scores = scorer.scores(candidate.params, candidate.fit.te0_c)
     (a_fit, a_held), (c_fit, c_held) = active_scores, candidate_scores
     problems = []
+    at_bounds = bound_problems(candidate)
+    if at_bounds:
+        problems.append("at a bound of the search (" + ", ".join(at_bounds) + ")")
     if not c_fit < a_fit:
         problems.append(f"not better on the fitted days ({a_fit:.3f} -> {c_fit:.3f} K)")
     if not c_held <= a_held * (1.0 + tolerance):

@@ -1,18 +1,26 @@
 """Two-stage identification of the 3R2C model, as the paper's routine.
 
-The unknowns are the seven physical parameters, the noise model that gives
-the Kalman gain, and the unmeasured envelope temperature ``Te0`` at the first
-sample. The predictor is evaluated at::
+The unknowns are the seven physical parameters, the Kalman gain and the
+unmeasured envelope temperature ``Te0`` at the first sample. The predictor
+is evaluated at::
 
     θ = [Ci, Ce, UAie, UAea, UAinf, Ai, Ae, K1, K2, Te0]
 
 ``K`` is not searched freely: it is the steady-state Kalman gain of the
-model under process noise of variances ``q_Ti``, ``q_Te`` per step relative
-to the sensor's, as in the stochastic grey-box models of Kristensen et al.
-(2004). A free ``K`` lets a one-step fit lean on the gain (a large or
-sign-flipped ``K2`` turns the envelope into a memory of past errors) and the
-model then predicts badly a day ahead; a gain that comes from a noise model
-is always a proper filter for the model it belongs to.
+model under process noise of standard deviations ``σ_Ti``, ``σ_Te`` per step
+relative to the sensor's, as in the stochastic grey-box models of
+Kristensen et al. (2004). A free ``K`` lets a one-step fit lean on the gain:
+on the example house every one-step fit with a free gain (or with a
+correlated noise) put a pole of ``F − K C`` at 1 and a sign-flipped ``K2``,
+an envelope that integrates past errors, and predicted up to 3.6 times
+worse a day ahead; a gain that comes from a noise model is always a stable,
+proper filter for the model it belongs to.
+
+Each ``σ`` is searched as ``10⁻⁴ · sinh(w)`` with ``w`` in ``[−12, 12]``:
+logarithmic over five decades, linear through zero. The fits want no noise
+on the indoor node (the emulated houses', the example house's), which the
+earlier search of the variances on a log scale from 10⁻³ could only reach
+at its lower end: every fit ended there, at a bound. Zero is now inside.
 
 Stage one is a particle swarm over a bounded box (capacities and
 conductances searched on a log scale, the rest linearly, all mapped to
@@ -25,14 +33,22 @@ of one of two predictions:
     ``ŷ_k = Ti[k|k−1]``, the innovation-form predictor's one-step prediction
     (what MATLAB's ``greyest`` minimises).
 ``multi_step``
-    open-loop predictions over the MPC's horizon: from the filtered state
+    open-loop predictions over ``horizon`` steps: from the filtered state
     ``x[s|s]`` at start points ``s`` every ``stride`` slots, the model runs
-    with the recorded inputs and no correction for ``horizon`` steps.
+    with the recorded inputs and no correction for ``horizon`` steps. A
+    re-identification fits this over the ErrorS window from every slot, the
+    error its acceptance judges (:mod:`service.core.adaptation`).
 
-Both figures are reported for every fit. The open-loop predictions of all
+The fit reports the one-step, the 3-hour (12 steps from every slot) and the
+24-hour figure, whatever it minimised. The open-loop predictions of all
 start points come from one simulation: with ``xd`` the deterministic response
 from a zero state, ``x̂[s+h] = xd[s+h] + Fʰ (x[s|s] − xd[s])``, so that the
 ``S × H`` errors are one gather and one small matrix product.
+
+An estimate within :data:`BOUND_TOLERANCE` of its search range from a bound
+is named in the fit's ``at_bounds``, with its value and the bound in
+:func:`bound_problems`: the optimum was at or beyond the edge, so that
+value is not an estimate, and a re-identification refuses such a candidate.
 """
 
 from __future__ import annotations
@@ -52,6 +68,7 @@ from service.core.model import (
     DEFAULT_MEASUREMENT_STD_C,
     DT_H,
     PHYSICAL,
+    UNITS,
     DiscreteModel,
     ParameterError,
     Params3R2C,
@@ -69,11 +86,22 @@ OBJECTIVES: Final = ("one_step", "multi_step")
 
 THETA: Final = (*PHYSICAL, "K1", "K2", "Te0")
 """The layout of θ."""
-NOISE: Final = ("q_Ti", "q_Te")
-"""Process-noise variances per step relative to the sensor's: the gain's unknowns."""
+GAIN: Final = ("sigma_Ti", "sigma_Te")
+"""The gain's unknowns: the process noise's standard deviations per step on each node.
+
+Relative to the sensor's, ``Q = diag(σ_Ti², σ_Te²)``; each is searched as
+:data:`NOISE_SCALE` ``· sinh(w)``, ``w`` in a symmetric box, so that zero
+(no noise on a node) is inside the search, not at its end.
+"""
+NOISE_SCALE: Final = 1e-4
+"""Where the noise factors' search turns from linear (around zero) to logarithmic."""
 
 HORIZON: Final = 96
 STRIDE: Final = 4
+HORIZON_3H: Final = 12
+"""The 3-hour figure of every fit: open-loop errors over 12 steps from every slot."""
+BOUND_TOLERANCE: Final = 1e-3
+"""How near a bound (a share of the searched range) an estimate counts as at it."""
 MIN_DAYS: Final = 2.0
 DIFF_STEP: Final = 1e-5
 """Finite-difference step of the polish's Jacobian, in the unit box."""
@@ -91,8 +119,9 @@ SEARCH_BOX: Final[dict[str, tuple[float, float, bool]]] = {
     "UAinf": (5e-4, 1.0, True),
     "Ai": (0.0, 30.0, False),
     "Ae": (0.0, 30.0, False),
-    "q_Ti": (1e-3, 1e2, True),
-    "q_Te": (1e-6, 1e1, True),
+    # sinh(±12) · 1e-4 = ±8: the noise's range, signed (see GAIN).
+    "sigma_Ti": (-12.0, 12.0, False),
+    "sigma_Te": (-12.0, 12.0, False),
 }
 TE0_MARGIN_C: Final = 3.0
 
@@ -106,13 +135,24 @@ class FitRecord:
     """How a parameter set was obtained and how well it predicts its training data."""
 
     objective: str
+    horizon_slots: int
+    """The open-loop horizon of a ``multi_step`` objective (its stride is ``stride_slots``)."""
+    stride_slots: int
     rmse_one_step_c: float
+    rmse_3h_c: float
     rmse_24h_c: float
     samples: int
     estimated: tuple[str, ...]
     at_bounds: tuple[str, ...]
     te0_c: float
-    noise_ratios: tuple[float, float] | None
+    noise_std: tuple[float, float] | None
+    """``σ_Ti, σ_Te`` of the noise model whose gain was fitted (``None``: held)."""
+    predictor_det: float
+    """``det(F − K C)``: the product of the one-step predictor's poles."""
+    predictor_trace: float
+    """``tr(F − K C)``: the sum of its poles."""
+    predictor_radius: float
+    """The spectral radius of ``F − K C`` (below 1: the predictor forgets its errors)."""
     pso_iterations: int
     pso_evaluations: int
     polish_evaluations: int
@@ -126,7 +166,7 @@ class FitRecord:
         }
         out["estimated"] = list(self.estimated)
         out["at_bounds"] = list(self.at_bounds)
-        out["noise_ratios"] = None if self.noise_ratios is None else list(self.noise_ratios)
+        out["noise_std"] = None if self.noise_std is None else [abs(v) for v in self.noise_std]
         return out
 
 
@@ -265,17 +305,18 @@ class _Unknowns:
         self.base_noise = base_noise
         self.dt_h = dt_h
         self.theta_slots = [(i, THETA.index(n)) for i, n in enumerate(free) if n in THETA]
-        self.noise_slots = [(i, NOISE.index(n)) for i, n in enumerate(free) if n in NOISE]
+        self.noise_slots = [(i, GAIN.index(n)) for i, n in enumerate(free) if n in GAIN]
 
     @property
     def fits_gain(self) -> bool:
         return bool(self.noise_slots)
 
     def noise(self, values: FloatArray) -> FloatArray:
-        noise = np.tile(self.base_noise, (values.shape[0], 1))
+        """The searched noise coordinates (P, 3) of rows of free values (P, d)."""
+        w = np.tile(self.base_noise, (values.shape[0], 1))
         for i, j in self.noise_slots:
-            noise[:, j] = values[:, i]
-        return noise
+            w[:, j] = values[:, i]
+        return w
 
     def thetas(self, values: FloatArray) -> FloatArray:
         """θ rows (P, 10) for rows of free values (P, d)."""
@@ -284,12 +325,38 @@ class _Unknowns:
             thetas[:, j] = values[:, i]
         if self.fits_gain:
             F, _ = discretise_batch(thetas[:, :7], self.dt_h)
-            noise = self.noise(values)
-            Q = np.zeros((values.shape[0], 2, 2))
-            Q[:, 0, 0] = noise[:, 0]
-            Q[:, 1, 1] = noise[:, 1]
-            thetas[:, 7:9] = steady_state_gain_batch(F, Q)
+            thetas[:, 7:9] = steady_state_gain_batch(F, noise_covariance(self.noise(values)))
         return thetas
+
+
+def noise_covariance(w: FloatArray) -> FloatArray:
+    """``Q = diag(σ²)`` (P, 2, 2) from searched coordinates ``w`` (P, 2)."""
+    sigma = NOISE_SCALE * np.sinh(w)
+    Q = np.zeros((w.shape[0], 2, 2))
+    Q[:, 0, 0] = sigma[:, 0] ** 2
+    Q[:, 1, 1] = sigma[:, 1] ** 2
+    return Q
+
+
+def noise_coordinates(Q: FloatArray) -> FloatArray:
+    """The searched coordinates (2,) of a diagonal noise covariance (2, 2)."""
+    sigma = np.sqrt(np.maximum(np.diag(Q), 0.0))
+    return np.asarray(np.arcsinh(sigma / NOISE_SCALE))
+
+
+def predictor_coordinates(params: Params3R2C) -> tuple[float, float]:
+    """``(det, trace)`` of ``F − K C``: the product and the sum of the predictor's poles."""
+    model = params.discretise()
+    assert model.K is not None
+    M = model.F - np.outer(model.K, C_OUT)
+    return float(np.linalg.det(M)), float(np.trace(M))
+
+
+def predictor_radius(params: Params3R2C) -> float:
+    """The spectral radius of ``F − K C``: below 1, the predictor forgets its errors."""
+    model = params.discretise()
+    assert model.K is not None
+    return float(_spectral_radius((model.F - np.outer(model.K, C_OUT))[None])[0])
 
 
 def identify(
@@ -307,13 +374,20 @@ def identify(
     """Fit a 3R2C parameter set to ``series`` (at least two days of 15-min slots).
 
     ``only`` names the parameters to fit (any of the seven, and ``K`` for the
-    gain's noise model), the rest held at ``init``'s values; ``Te0`` is always
-    estimated. ``init`` also seeds the swarm with a particle at its values.
-    The same ``seed`` and data give the same result, bit for bit.
+    gain), the rest held at ``init``'s values; ``Te0`` is always estimated.
+    ``init`` also seeds the swarm with a particle at its values (its gain
+    and the ``Te0`` that suits it: :func:`estimate_te0`), so that a re-fit
+    ends no worse than its start on the objective. ``horizon`` and
+    ``stride`` shape the ``multi_step`` objective. The same ``seed`` and data
+    give the same result, bit for bit.
     """
     started = time.perf_counter()
     if objective not in OBJECTIVES:
         raise IdentificationError(f"objective: expected one of {OBJECTIVES}, got {objective!r}")
+    if horizon < 1 or stride < 1:
+        raise IdentificationError(
+            f"horizon and stride: at least one slot each, got {horizon} and {stride}"
+        )
     if len(series) * DT_H < MIN_DAYS * 24:
         raise IdentificationError(
             f"identification needs at least {MIN_DAYS:g} days of 15-min data, "
@@ -322,14 +396,19 @@ def identify(
     errors = PredictionError(series, horizon=horizon, stride=stride)
     free = _free_names(only, init)
     base_theta = np.empty(len(THETA))
+    base_theta[9] = errors.ti0
+    # The noise of a starting set is not known (a set keeps its gain only): the
+    # default noise model seeds the search of the gain.
+    base_noise = np.zeros(len(GAIN))
+    seed_values: dict[str, float] = {}
     if init is not None:
         base_theta[:7] = init.vector()
         base_theta[7:9] = init.gain
-    base_theta[9] = errors.ti0
-    if init is not None:
-        base_noise = np.diag(process_noise_cov(init)) / DEFAULT_MEASUREMENT_STD_C**2
-    else:
-        base_noise = np.ones(2)  # unused: with no starting set every unknown is free
+        base_theta[9] = estimate_te0(init, series)
+        base_noise = noise_coordinates(process_noise_cov(init) / DEFAULT_MEASUREMENT_STD_C**2)
+        seed_values = dict(zip(THETA, base_theta, strict=True)) | dict(
+            zip(GAIN, base_noise, strict=True)
+        )
     unknowns = _Unknowns(free, base_theta, base_noise, DT_H)
 
     te0_box = (
@@ -345,12 +424,6 @@ def identify(
         np.array([lim[2] for lim in limits]),
     )
 
-    def start_values() -> FloatArray:
-        by_name = dict(zip(THETA, base_theta, strict=True)) | dict(
-            zip(NOISE, base_noise, strict=True)
-        )
-        return np.array([by_name[n] for n in free])
-
     dim = len(free)
     rng = np.random.default_rng(seed)
     swarm = particle_swarm(
@@ -359,7 +432,7 @@ def identify(
         rng,
         particles=particles or min(30, 10 + 2 * dim),
         iterations=iterations or (50 if dim > 3 else 25),
-        seeds=box.encode(start_values())[None, :] if init is not None else None,
+        seeds=box.encode(np.array([seed_values[n] for n in free]))[None, :] if init else None,
     )
 
     def residuals(z: FloatArray) -> FloatArray:
@@ -367,7 +440,7 @@ def identify(
 
     def jacobian(z: FloatArray) -> FloatArray:
         # Forward differences, all d points in one batch (one discretisation
-        # and one Riccati solve for all), stepping inward at the upper wall.
+        # for all), stepping inward at the upper wall.
         step = np.where(z + DIFF_STEP <= 1.0, DIFF_STEP, -DIFF_STEP)
         points = np.vstack([z[None, :], z[None, :] + np.diag(step)])
         e = errors.errors_batch(unknowns.thetas(box.decode(points)), objective)
@@ -389,17 +462,26 @@ def identify(
     at_bounds = tuple(
         name
         for name, z in zip(free, z_best, strict=True)
-        if name != "Te0" and (z < 1e-3 or z > 1 - 1e-3)
+        if name != "Te0" and (z < BOUND_TOLERANCE or z > 1 - BOUND_TOLERANCE)
     )
+    det, trace = predictor_coordinates(params)
     fit = FitRecord(
         objective=objective,
+        horizon_slots=horizon,
+        stride_slots=stride,
         rmse_one_step_c=errors.rmse(theta, "one_step"),
-        rmse_24h_c=errors.rmse(theta, "multi_step") if errors.has_horizon else float("nan"),
+        rmse_3h_c=_open_loop_rmse(series, theta, HORIZON_3H, 1),
+        rmse_24h_c=_open_loop_rmse(series, theta, HORIZON, STRIDE),
         samples=int(errors.observed_index.size),
         estimated=tuple(free),
         at_bounds=at_bounds,
         te0_c=float(theta[9]),
-        noise_ratios=_pair(unknowns.noise(values)[0]) if unknowns.fits_gain else None,
+        noise_std=_pair(NOISE_SCALE * np.sinh(unknowns.noise(values)[0]))
+        if unknowns.fits_gain
+        else None,
+        predictor_det=det,
+        predictor_trace=trace,
+        predictor_radius=predictor_radius(params),
         pso_iterations=swarm.iterations,
         pso_evaluations=swarm.evaluations,
         polish_evaluations=int(polish.nfev + polish.njev * dim),
@@ -413,9 +495,36 @@ def _pair(values: FloatArray) -> tuple[float, float]:
     return (float(values[0]), float(values[1]))
 
 
+def _open_loop_rmse(series: Series, theta: FloatArray, horizon: int, stride: int) -> float:
+    errors = PredictionError(series, horizon=horizon, stride=stride)
+    return errors.rmse(theta, "multi_step") if errors.has_horizon else float("nan")
+
+
+def bound_problems(identification: Identification) -> list[str]:
+    """The estimates at a bound of the search, each with its value and the bound.
+
+    Names from the fit's ``at_bounds``; a set fitted before a parameter's
+    range changed is judged on the range of today.
+    """
+    params, fit = identification.params, identification.fit
+    noise = dict(zip(GAIN, fit.noise_std or (np.nan,) * len(GAIN), strict=True))
+    problems = []
+    for name in fit.at_bounds:
+        if name not in SEARCH_BOX:
+            continue
+        low, high, _ = SEARCH_BOX[name]
+        if name in GAIN:
+            low, high = (float(NOISE_SCALE * np.sinh(b)) for b in (low, high))
+        value = float(getattr(params, name)) if name in PHYSICAL else noise[name]
+        bound, side = (low, "lower") if abs(value - low) <= abs(value - high) else (high, "upper")
+        unit = f" {UNITS[name]}" if name in UNITS else ""
+        problems.append(f"{name} = {value:.3g}{unit} at the {side} bound {bound:g}{unit}")
+    return problems
+
+
 def _free_names(only: Sequence[str] | None, init: Params3R2C | None) -> list[str]:
     if only is None:
-        return [*PHYSICAL, *NOISE, "Te0"]
+        return [*PHYSICAL, *GAIN, "Te0"]
     if init is None:
         raise IdentificationError(
             "only: fitting a subset needs a starting set (init) for the held parameters"
@@ -430,7 +539,7 @@ def _free_names(only: Sequence[str] | None, init: Params3R2C | None) -> list[str
         raise IdentificationError("only: name at least one parameter to fit")
     free = [n for n in PHYSICAL if n in only]
     if "K" in only:
-        free += list(NOISE)
+        free += list(GAIN)
     return [*free, "Te0"]
 
 
