@@ -7,6 +7,7 @@ from collections.abc import Iterator
 import numpy as np
 
 from service.bench import Record, record, timings
+from service.core.adaptation import AdaptationSettings, Reidentification, reidentify
 from service.core.identify import PredictionError, identify
 from service.core.kalman import kalman_step
 from service.sim.rc_plant import EXAMPLE_HOUSE, example_series
@@ -76,4 +77,42 @@ def bench_identify(runs: int) -> Iterator[Record]:
     )
 
 
-BENCHES = {"objective": bench_objective, "identify": bench_identify}
+def bench_reidentify(runs: int) -> Iterator[Record]:
+    """A re-identification job's work (the fit, then the verdict), with either objective.
+
+    A week of the example house whose sun has changed (``Ai`` 3 → 5 m²),
+    re-fitted from the example set: ``partial`` (``Ai``) and ``full``, each
+    on the judged 3-h open-loop error and on the one-step error it replaced.
+    """
+    drifted = EXAMPLE_HOUSE.with_values(Ai=5.0)
+    series = example_series(7.0, seed=23, params=drifted)
+    for strategy in ("partial", "full"):
+        for objective in ("multi_step", "one_step"):
+            settings = AdaptationSettings(strategy=strategy, objective=objective)
+            jobs: list[Reidentification] = []
+
+            def job(
+                settings: AdaptationSettings = settings, jobs: list[Reidentification] = jobs
+            ) -> None:
+                jobs.append(reidentify(settings, EXAMPLE_HOUSE, series, seed=0))
+
+            times = timings(job, runs, warmup=0)
+            verdict = jobs[-1].verdict
+            fitted = verdict.candidate_scores_c
+            active = verdict.active_scores_c
+            yield record(
+                f"reidentify_{strategy}_{objective}_7d",
+                times,
+                accepted=verdict.accepted,
+                rmse_3h_fitted_active_c=None if active is None else active[0],
+                rmse_3h_fitted_c=None if fitted is None else fitted[0],
+                rmse_3h_held_out_active_c=None if active is None else active[1],
+                rmse_3h_held_out_c=None if fitted is None else fitted[1],
+            )
+
+
+BENCHES = {
+    "objective": bench_objective,
+    "identify": bench_identify,
+    "reidentify": bench_reidentify,
+}

@@ -63,12 +63,15 @@ class SlotData:
     open_jobs: set[str]
 
     def carries(self, house: House) -> bool:
-        """The state is carried from the last step: same version, at most a day before."""
+        """The state is carried from the last step: same version, at most a day before, and
+        an estimate (a step before the house's first reading planned from a default)."""
         previous = self.previous.get(house.id)
+        first_s = self.first_sample_s.get(house.id)
         return (
             previous is not None
             and previous.version == house.active_version
             and self.slot_s - previous.slot_s <= DAY_S
+            and (previous.t_in_c is not None or (first_s is not None and first_s < previous.slot_s))
         )
 
 

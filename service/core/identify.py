@@ -16,11 +16,16 @@ an envelope that integrates past errors, and predicted up to 3.6 times
 worse a day ahead; a gain that comes from a noise model is always a stable,
 proper filter for the model it belongs to.
 
-Each ``σ`` is searched as ``10⁻⁴ · sinh(w)`` with ``w`` in ``[−12, 12]``:
-logarithmic over five decades, linear through zero. The fits want no noise
-on the indoor node (the emulated houses', the example house's), which the
-earlier search of the variances on a log scale from 10⁻³ could only reach
-at its lower end: every fit ended there, at a bound. Zero is now inside.
+Each ``σ`` is searched as ``10⁻⁴ · sinh(w)`` with ``w`` in ``[−14, 14]``:
+logarithmic over six decades, linear through zero. One-step fits want no
+noise on the indoor node (the emulated houses', the example house's), which
+the earlier search of the variances on a log scale from 10⁻³ could only
+reach at its lower end: every fit ended there, at a bound. Zero is now
+inside. A fit of the open-loop error may want the other limit, the reading
+taken in whole at the start of each prediction (``σ_Ti`` without end): at
+``σ_Ti = 60`` the predictor takes in 99.97 % of it, the limit in all but
+name, so the gain's ends are reported (``at_bounds``) but are no reason to
+refuse a fit (:func:`bound_problems` names the physical parameters only).
 
 Stage one is a particle swarm over a bounded box (capacities and
 conductances searched on a log scale, the rest linearly, all mapped to
@@ -46,9 +51,10 @@ from a zero state, ``x̂[s+h] = xd[s+h] + Fʰ (x[s|s] − xd[s])``, so that the
 ``S × H`` errors are one gather and one small matrix product.
 
 An estimate within :data:`BOUND_TOLERANCE` of its search range from a bound
-is named in the fit's ``at_bounds``, with its value and the bound in
-:func:`bound_problems`: the optimum was at or beyond the edge, so that
-value is not an estimate, and a re-identification refuses such a candidate.
+is named in the fit's ``at_bounds``; a physical one also in
+:func:`bound_problems`, with its value and the bound: the optimum was at
+or beyond the edge, so that value is not an estimate, and a
+re-identification refuses such a candidate.
 """
 
 from __future__ import annotations
@@ -119,9 +125,9 @@ SEARCH_BOX: Final[dict[str, tuple[float, float, bool]]] = {
     "UAinf": (5e-4, 1.0, True),
     "Ai": (0.0, 30.0, False),
     "Ae": (0.0, 30.0, False),
-    # sinh(±12) · 1e-4 = ±8: the noise's range, signed (see GAIN).
-    "sigma_Ti": (-12.0, 12.0, False),
-    "sigma_Te": (-12.0, 12.0, False),
+    # sinh(±14) · 1e-4 = ±60: the noise's range, signed (see GAIN).
+    "sigma_Ti": (-14.0, 14.0, False),
+    "sigma_Te": (-14.0, 14.0, False),
 }
 TE0_MARGIN_C: Final = 3.0
 
@@ -501,21 +507,20 @@ def _open_loop_rmse(series: Series, theta: FloatArray, horizon: int, stride: int
 
 
 def bound_problems(identification: Identification) -> list[str]:
-    """The estimates at a bound of the search, each with its value and the bound.
+    """The physical estimates at a bound of the search, each with its value and the bound.
 
     Names from the fit's ``at_bounds``; a set fitted before a parameter's
-    range changed is judged on the range of today.
+    range changed is judged on the range of today. The gain's noise is left
+    out: its ends are limits of the filter (see the module doc), not values
+    the data could not pin down.
     """
     params, fit = identification.params, identification.fit
-    noise = dict(zip(GAIN, fit.noise_std or (np.nan,) * len(GAIN), strict=True))
     problems = []
     for name in fit.at_bounds:
-        if name not in SEARCH_BOX:
+        if name not in PHYSICAL:
             continue
         low, high, _ = SEARCH_BOX[name]
-        if name in GAIN:
-            low, high = (float(NOISE_SCALE * np.sinh(b)) for b in (low, high))
-        value = float(getattr(params, name)) if name in PHYSICAL else noise[name]
+        value = float(getattr(params, name))
         bound, side = (low, "lower") if abs(value - low) <= abs(value - high) else (high, "upper")
         unit = f" {UNITS[name]}" if name in UNITS else ""
         problems.append(f"{name} = {value:.3g}{unit} at the {side} bound {bound:g}{unit}")

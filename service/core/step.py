@@ -177,6 +177,8 @@ def control_step(
     slot_s = inputs.start_s
     model = version.model
     recent = _consecutive_before(state.recent, slot_s)
+    # A house that never sent a reading plans from DEFAULT_TI_C but makes no estimate of it.
+    guessed = state.x_pred is None and not np.isfinite(reading_c) and not _readings(recent)
     if state.x_pred is None:
         t_in = reading_c if np.isfinite(reading_c) else _last_reading(recent)
         x_pred = at_rest(version.params, t_in, float(inputs.t_out_c[0]))
@@ -232,7 +234,7 @@ def control_step(
     assumed = (float(d[0]), (command_w or 0.0) / 1000.0, float(d[1]), float(d[2]))
     record = SlotRecord(slot_s, float(reading_c), assumed, verdict, _pair(x_filt))
     after = HouseState(
-        x_pred=_pair(predict(x_filt, np.array(assumed), model)),
+        x_pred=None if guessed else _pair(predict(x_filt, np.array(assumed), model)),
         recent=(*recent, record)[-rules.memory_slots :],
         window_start_s=state.window_start_s,
         history_slots=history_slots,
@@ -246,9 +248,10 @@ def applied(state: HouseState, u: FloatArray, model: DiscreteModel) -> HouseStat
     last = state.recent[-1]
     assert last.x_filt is not None, "applied() follows a control step"
     u4 = (float(u[0]), float(u[1]), float(u[2]), float(u[3]))
+    x_pred = predict(np.array(last.x_filt), np.asarray(u, dtype=float), model)
     return replace(
         state,
-        x_pred=_pair(predict(np.array(last.x_filt), np.asarray(u, dtype=float), model)),
+        x_pred=None if state.x_pred is None else _pair(x_pred),
         recent=(*state.recent[:-1], replace(last, u=u4)),
     )
 
@@ -321,8 +324,12 @@ def _consecutive_before(recent: tuple[SlotRecord, ...], slot_s: int) -> tuple[Sl
     return recent[len(recent) - kept :]
 
 
+def _readings(recent: tuple[SlotRecord, ...]) -> list[float]:
+    return [r.y for r in recent if np.isfinite(r.y)]
+
+
 def _last_reading(recent: tuple[SlotRecord, ...]) -> float:
-    readings = [r.y for r in recent if np.isfinite(r.y)]
+    readings = _readings(recent)
     return readings[-1] if readings else DEFAULT_TI_C
 
 

@@ -1,3 +1,5 @@
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -9,8 +11,21 @@ from service.core.adaptation import (
     reidentify,
     wants_update,
 )
-from service.core.identify import identify
+from service.core.comfort import ComfortSchedule
+from service.core.horizon import Forecast, build_inputs
+from service.core.identify import bound_problems, identify
 from service.core.kalman import correct, predict
+from service.core.mpc import MPC
+from service.core.series import SLOT_S
+from service.core.step import (
+    DEFAULT_TI_C,
+    HouseState,
+    ModelVersion,
+    StepRules,
+    applied,
+    at_rest,
+    control_step,
+)
 from service.sim.rc_plant import EXAMPLE_HOUSE, example_series
 
 
@@ -117,3 +132,80 @@ def test_settings_are_checked():
         AdaptationSettings(strategy="sometimes")
     with pytest.raises(ValueError, match="holdout_days"):
         AdaptationSettings(holdout_days=7.0)
+
+
+def test_a_refit_is_fitted_on_the_error_it_is_judged_on_and_never_loses_to_its_start():
+    # The house's sun has changed: both objectives move Ai, but only the
+    # judged one is sure to beat the active set on the fitted days' score.
+    drifted = EXAMPLE_HOUSE.with_values(Ai=5.0)
+    data = example_series(7.0, seed=23, params=drifted)
+    judged = reidentify(AdaptationSettings(strategy="partial"), EXAMPLE_HOUSE, data, seed=0)
+    one_step = reidentify(
+        AdaptationSettings(strategy="partial", objective="one_step"), EXAMPLE_HOUSE, data, seed=0
+    )
+    fit = judged.candidate.fit
+    assert fit.objective == "multi_step" and (fit.horizon_slots, fit.stride_slots) == (12, 1)
+    (a_fit, _), (c_fit, _) = judged.verdict.active_scores_c, judged.verdict.candidate_scores_c
+    assert c_fit < a_fit
+    # Its 3-h figure is the judged score of the fitted days, and the best of the two fits'.
+    assert fit.rmse_3h_c == pytest.approx(c_fit, rel=1e-9)
+    assert c_fit <= one_step.verdict.candidate_scores_c[0] + 1e-12
+    for settings in (AdaptationSettings(strategy="full"), AdaptationSettings(strategy="partial")):
+        job = reidentify(settings, EXAMPLE_HOUSE, example_series(7.0, seed=24), seed=1)
+        if job.candidate is not None and job.verdict.candidate_scores_c is not None:
+            assert job.verdict.candidate_scores_c[0] <= job.verdict.active_scores_c[0] + 1e-9
+
+
+def test_a_candidate_with_an_estimate_at_a_bound_is_refused_naming_it():
+    data = example_series(7.0, seed=22)
+    split = 6 * 96
+    honest = identify(data.slice(0, split), only=["Ai"], init=EXAMPLE_HOUSE)
+    assert honest.fit.at_bounds == ()
+    # The search pressed against zero: an aperture of 1e-35 m2, otherwise the honest fit.
+    hugging = replace(
+        honest,
+        params=honest.params.with_values(Ai=1e-35),
+        fit=replace(honest.fit, at_bounds=("Ai",)),
+    )
+    assert bound_problems(hugging) == ["Ai = 1e-35 m2 at the lower bound 0 m2"]
+    worse_start = EXAMPLE_HOUSE.with_values(Ai=25.0)  # so that the scores alone would accept
+    verdict = judge(worse_start, hugging, data, split, 12)
+    assert judge(worse_start, honest, data, split, 12).accepted
+    assert not verdict.accepted
+    assert verdict.reason == (
+        "rejected: at a bound of the search (Ai = 1e-35 m2 at the lower bound 0 m2)"
+    )
+    assert verdict.candidate_scores_c is not None  # the scores are kept for the record
+
+
+def test_a_house_without_a_reading_starts_from_its_first_reading_not_a_default():
+    version = ModelVersion.of(1, EXAMPLE_HOUSE, MPC(EXAMPLE_HOUSE, version=1))
+    rules = StepRules()
+    start = 1763856000
+    state = HouseState()
+    readings = [float("nan")] * 3 + [16.0, 16.1]
+    decisions = []
+    for k, y in enumerate(readings):
+        n = 96
+        slot_s = start + k * SLOT_S
+        forecast = Forecast(
+            time_s=slot_s + SLOT_S * np.arange(n + 1, dtype=np.int64),
+            t_out_c=np.full(n + 1, -5.0),
+            ghi_wm2=np.zeros(n + 1),
+        )
+        inputs = build_inputs(
+            slot_s, n, time_zone="Europe/Oslo", schedule=ComfortSchedule(), forecast=forecast
+        )
+        state, decision = control_step(state, y, inputs, version, rules)
+        assert decision.command_w is not None  # a plan all the same, from the default
+        if k < 3:
+            assert state.x_pred is None  # no estimate made of a default
+            state = applied(
+                state, np.array([-5.0, decision.command_w / 1000, 0.3, 0.0]), version.model
+            )
+            assert state.x_pred is None
+        decisions.append(decision)
+    assert decisions[0].x_pred[0] == DEFAULT_TI_C
+    # The first reading, the envelope at rest between it and outdoors: not 20 C carried on.
+    assert decisions[3].x_pred == pytest.approx(tuple(at_rest(EXAMPLE_HOUSE, 16.0, -5.0)))
+    assert decisions[4].x_pred[0] < 17.0
