@@ -11,10 +11,17 @@ power for that one slot; after two slots without a valid command it falls
 back to a local on-off thermostat at the comfort band's lower limit (+1 K),
 says so in its heartbeat and log, and resumes as soon as commands return.
 
+Setpoints. A house whose device takes setpoints (its ``command`` setting)
+gets ``mpc`` commands with a ``setpoint_c`` and no power: the gateway's
+local thermostat follows it, a PI on the slot's reading
+(:func:`service.core.local_control.setpoint_follower`, the closed loop's too), and
+applies its power with the source ``setpoint``. A manual setpoint goes to the
+on-off thermostat, as before.
+
 Refusals. The gateway is the last line before the radiators: it applies
 only commands signed with its house's key (:mod:`service.bus.signing`), of
 its own house, with a finite power within 0…``q_max_w`` (its own maximum)
-or a manual setpoint within 5–28 °C. Anything else is refused, never
+or a setpoint (manual or the MPC's) within 5–28 °C. Anything else is refused, never
 clamped: it is counted by reason, logged once per reason, reported on the
 heartbeat, and the slot goes as one without a command (hold, then the
 local thermostat).
@@ -45,7 +52,8 @@ from pydantic import ValidationError
 
 from service.bus.signing import SignatureError, canonical, parse_key, verify
 from service.core.comfort import ComfortSchedule
-from service.core.local_control import OnOffThermostat
+from service.core.local_control import OnOffThermostat, setpoint_follower
+from service.core.series import SLOT_S
 from service.schemas import (
     SETPOINT_MAX_C,
     SETPOINT_MIN_C,
@@ -82,6 +90,8 @@ class GatewayState:
     heating: bool = False
     applied: int = 0
     fallback_slots: int = 0
+    integral_kh: float = 0.0
+    """The setpoint PI's integral (K·h), while it follows the MPC's setpoints."""
     refused: Counter[str] = field(default_factory=Counter)
     last_refusal: str | None = None
 
@@ -101,7 +111,8 @@ def check_command(payload: bytes, house: str, key: bytes, q_max_w: float) -> Com
     """The command in ``payload`` if the gateway of ``house`` may apply it; else refused.
 
     Signed with ``key``, of ``house``, an ``mpc`` power finite within
-    ``[0, q_max_w]`` W or a ``manual`` setpoint finite within 5–28 °C.
+    ``[0, q_max_w]`` W (or, for a device that takes setpoints, an ``mpc``
+    setpoint and no power) or a ``manual`` setpoint, finite within 5–28 °C.
     """
     try:
         document = json.loads(payload)
@@ -123,20 +134,30 @@ def check_command(payload: bytes, house: str, key: bytes, q_max_w: float) -> Com
         raise RefusedCommandError("malformed", str(err.errors()[0]["msg"])) from None
     if command.house != house:
         raise RefusedCommandError("another house", repr(command.house))
-    if command.mode == "mpc":
+    if is_mpc_setpoint(command):
+        _check_setpoint(command.setpoint_c)
+    elif command.mode == "mpc":
         power = command.q_heat_w
         if power is None or not math.isfinite(power) or not 0.0 <= power <= q_max_w:
             raise RefusedCommandError("power out of range", f"{power} W, not within 0…{q_max_w} W")
     elif command.mode == "manual":
-        setpoint = command.setpoint_c
-        if setpoint is None or not SETPOINT_MIN_C <= setpoint <= SETPOINT_MAX_C:
-            raise RefusedCommandError(
-                "setpoint out of range",
-                f"{setpoint} °C, not within {SETPOINT_MIN_C}…{SETPOINT_MAX_C} °C",
-            )
+        _check_setpoint(command.setpoint_c)
     else:
         raise RefusedCommandError("not a command", f"mode {command.mode}")
     return command
+
+
+def is_mpc_setpoint(command: CommandMessage) -> bool:
+    """An MPC command for a device that takes setpoints: a setpoint and no power."""
+    return command.mode == "mpc" and command.q_heat_w is None and command.setpoint_c is not None
+
+
+def _check_setpoint(setpoint: float | None) -> None:
+    if setpoint is None or not SETPOINT_MIN_C <= setpoint <= SETPOINT_MAX_C:
+        raise RefusedCommandError(
+            "setpoint out of range",
+            f"{setpoint} °C, not within {SETPOINT_MIN_C}…{SETPOINT_MAX_C} °C",
+        )
 
 
 def load_key(key_file: Path | None) -> bytes:
@@ -174,6 +195,7 @@ class Gateway:
         self.time_zone = time_zone
         self.schedule = ComfortSchedule()
         self.thermostat = OnOffThermostat()
+        self.follower = setpoint_follower(q_max_w)
         self.state = GatewayState()
         self._refusals = threading.Lock()  # counted on Zenoh's threads, read on the gateway's
         self.commands: queue.Queue[CommandMessage] = queue.Queue()
@@ -273,7 +295,12 @@ class Gateway:
                 log.info("commands are back at %s: MPC control resumes", from_s(slot_s))
             state.missed = 0
             power, source = float(command.q_heat_w or 0.0), "command"
-            if command.mode == "manual" and command.setpoint_c is not None:
+            if is_mpc_setpoint(command) and command.setpoint_c is not None:
+                power, state.integral_kh = self.follower.step(
+                    state.integral_kh, t_in_c, command.setpoint_c, SLOT_S / 3600
+                )
+                source = "setpoint"
+            elif command.mode == "manual" and command.setpoint_c is not None:
                 low = command.setpoint_c - self.thermostat.offset_k
                 state.heating = self.thermostat.step(state.heating, t_in_c, low)
                 power, source = (self.q_max_w if state.heating else 0.0), "manual"
@@ -289,8 +316,10 @@ class Gateway:
                 state.heating = self.thermostat.step(state.heating, t_in_c, low)
                 power, source = (self.q_max_w if state.heating else 0.0), "fallback"
                 state.fallback_slots += 1
+        if source != "setpoint":
+            state.integral_kh = 0.0  # a new run of setpoints starts from none
         self.driver.apply(slot_s, power, source)
-        state.applied += source == "command"
+        state.applied += source in ("command", "setpoint")
         with self._refusals:
             refused, last_refusal = dict(state.refused), state.last_refusal
         self.heartbeat.put(
@@ -300,6 +329,7 @@ class Gateway:
                     "slot": from_s(slot_s).isoformat(),
                     "q_heat_w": power,
                     "source": source,
+                    "setpoint_c": command.setpoint_c if source == "setpoint" and command else None,
                     "fail_safe": source == "fallback",
                     "commands_applied": state.applied,
                     "commands_refused": refused,

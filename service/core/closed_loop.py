@@ -22,7 +22,13 @@ time and by time of day), learned again every
 until there is history. With ``prices`` the MPC sees each slot's price as
 the day-ahead market would have published it by then
 (:func:`service.core.prices.known_until_s`; ``price_publish_hour=None``
-knows the whole series).
+knows the whole series). With ``peak_weight_per_kw`` the MPC weighs the
+horizon's peak hour too (:mod:`service.core.mpc`).
+
+With ``command = "setpoint"`` the house's device takes setpoints: each MPC
+step's decision is an indoor target (:func:`service.core.step.plan_setpoint_c`),
+and the device's own thermostat (``setpoint_follower``, a PI on the reading
+at the slot's start, as the gateway's) turns it into the power of the slot.
 
 Key performance indicators, over the whole run and from the measured
 indoor temperature, as a household would see them: energy (kWh), discomfort
@@ -44,7 +50,7 @@ from service.core.adaptation import AdaptationSettings, reidentify
 from service.core.backoff import Backoff, BackoffSettings, learned, prior_backoff
 from service.core.comfort import ComfortSchedule
 from service.core.horizon import build_inputs, slot_starts
-from service.core.local_control import PIController
+from service.core.local_control import PIController, setpoint_follower
 from service.core.model import Params3R2C
 from service.core.mpc import MPC, MPCSettings, discomfort_kh
 from service.core.plant import Plant
@@ -86,6 +92,12 @@ class LoopSettings:
     """Prices the MPC plans with; None: least energy, as the paper."""
     price_publish_hour: int | None = PUBLISH_HOUR
     """Local hour the next day's prices become known; None: all are known at once."""
+    peak_weight_per_kw: float | None = None
+    """The MPC's peak term (kWh per kW of the horizon's peak hour); None: none."""
+    command: str = "power"
+    """What the device takes: ``power`` (W) or ``setpoint`` (°C, its thermostat heats)."""
+    setpoint_follower: PIController | None = None
+    """The device's thermostat in setpoint mode; None: :func:`setpoint_follower` of Qmax."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -117,6 +129,8 @@ class LoopResult:
     backoff_k: FloatArray | None = None
     """The back-off of each step's first slot (K), when the loop learned one."""
     prices: PriceSeries | None = None
+    setpoint_c: FloatArray | None = None
+    """Each MPC step's setpoint (°C, NaN in the warm-up), in setpoint mode."""
 
     @property
     def versions(self) -> list[Params3R2C]:
@@ -147,7 +161,11 @@ def run_closed_loop(plant: Plant, params: Params3R2C, settings: LoopSettings) ->
     warmup = round(settings.warmup_h * 3600 / SLOT_S)
     adapt = settings.adaptation
     horizon = settings.mpc.horizon
-    rules = StepRules(mode="mpc", q_max_w=settings.mpc.q_max_w, adaptation=adapt)
+    rules = StepRules(
+        mode="mpc", q_max_w=settings.mpc.q_max_w, adaptation=adapt, command=settings.command
+    )
+    follower = settings.setpoint_follower or setpoint_follower(settings.mpc.q_max_w)
+    setpoint_at = np.full(n, np.nan)
     warming = replace(rules, mode="manual")
 
     rec = {
@@ -210,19 +228,28 @@ def run_closed_loop(plant: Plant, params: Params3R2C, settings: LoopSettings) ->
             )
             starts = slot_starts(m.time_s, horizon)
             inputs = replace(inputs, price_per_kwh=horizon_prices(settings.prices, starts, until))
+        if settings.peak_weight_per_kw is not None:
+            inputs = replace(inputs, peak_weight_per_kw=settings.peak_weight_per_kw)
         low_now, high_now = settings.schedule.band(np.array([m.time_s]), settings.time_zone)
         rec_low[k], rec_high[k] = low_now[0], high_now[0]
         state, decision = control_step(
             state, m.t_in_c, inputs, version, warming if k < warmup else rules
         )
         rec["innov"][k] = decision.innovation_c
-        if decision.command_w is None:  # the warm-up: the local thermostat heats
+        if decision.plan is None:  # the warm-up: the local thermostat heats
             command, integral_kh = settings.warmup.step(
                 integral_kh, m.t_in_c, float(rec_low[k]), SLOT_S / 3600
             )
             statuses.append("warmup")
         else:
-            command = decision.command_w
+            if decision.setpoint_c is not None:  # the device's thermostat follows it
+                setpoint_at[k] = decision.setpoint_c
+                command, integral_kh = follower.step(
+                    integral_kh, m.t_in_c, decision.setpoint_c - follower.offset_k, SLOT_S / 3600
+                )
+            else:
+                assert decision.command_w is not None
+                command = decision.command_w
             assert decision.plan is not None
             solve_time[k] = decision.plan.solve_time_s
             statuses.append(decision.status)
@@ -270,6 +297,7 @@ def run_closed_loop(plant: Plant, params: Params3R2C, settings: LoopSettings) ->
         wall_time_s=time.perf_counter() - started,
         backoff_k=backoff_at if settings.backoff is not None else None,
         prices=settings.prices,
+        setpoint_c=setpoint_at if settings.command == "setpoint" else None,
     )
 
 

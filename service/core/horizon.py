@@ -16,7 +16,9 @@ limit the plan holds is then ``min(T_low + backoff, T_up)``
 (:attr:`HorizonInputs.t_low_effective_c`); ``backoff_up_k`` likewise lowers
 the upper limit, never below the lower one (``t_up_effective_c``). ``price_per_kwh`` (one per slot,
 NaN where unknown) turns the energy term into a cost where prices are known
-(:mod:`service.core.prices`). Without either, the inputs are the paper's.
+(:mod:`service.core.prices`). ``peak_weight_per_kw`` adds the horizon's peak
+hour to the objective (:mod:`service.core.mpc`), for grid tariffs that charge
+the month's highest hourly peaks. Without any of them, the inputs are the paper's.
 """
 
 from __future__ import annotations
@@ -76,6 +78,8 @@ class HorizonInputs:
     """The price of energy in each slot (shape (N,), NaN where unknown), or None."""
     backoff_up_k: FloatArray | None = None
     """The margin below ``t_up_c`` (K, ≥ 0, shape (N,)), or None for the paper's limit."""
+    peak_weight_per_kw: float | None = None
+    """The weight of the horizon's peak hour (kWh of the energy term per kW), or None."""
 
     def __post_init__(self) -> None:
         n = self.slots
@@ -89,6 +93,9 @@ class HorizonInputs:
                 raise ValueError(f"{name}: values must be finite and non-negative")
         if self.price_per_kwh is not None and np.isinf(self.price_per_kwh).any():
             raise ValueError("price_per_kwh: values must be finite or NaN (unknown)")
+        weight = self.peak_weight_per_kw
+        if weight is not None and not (np.isfinite(weight) and weight >= 0):
+            raise ValueError("peak_weight_per_kw: must be finite and non-negative")
 
     @property
     def slots(self) -> int:

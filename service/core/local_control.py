@@ -48,3 +48,12 @@ class PIController:
         if 0.0 < raw < self.q_max_w:
             integral_kh += error * dt_h
         return min(max(raw, 0.0), self.q_max_w), integral_kh
+
+
+def setpoint_follower(q_max_w: float) -> PIController:
+    """The thermostat of a device that takes setpoints: a PI on the setpoint itself.
+
+    The gateway's and the closed loop's alike (no offset, the integral frozen
+    while saturated); the setpoint goes in as ``t_low_c``.
+    """
+    return PIController(q_max_w=q_max_w, offset_k=0.0)

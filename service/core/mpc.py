@@ -87,7 +87,17 @@ both formulations (each test checks one against the other):
   energy term ``s dt 1ᵀQh`` becomes ``s dt wᵀQh``: cost where prices are
   known, energy where not, with the comfort penalty's priority unchanged
   (:func:`service.core.prices.energy_weights`). Without prices ``w = 1``
-  and the problem is the paper's, exactly.
+  and the problem is the paper's, exactly;
+- a peak weight ``w_P`` (``peak_weight_per_kw``, kWh of the energy term per
+  kW) adds ``w_P · P`` with ``P ≥ M Qh`` (:func:`service.core.prices.hour_rows`:
+  each clock hour's mean power, kW), for tariffs that charge the month's
+  highest hourly peaks: the reference gets the variable and the rows; the
+  fast path the variable as an (n+1)-th unknown with the rows hard, solved
+  from cold (no workspace of its own: a few ms); the plan reports its peak
+  hour (``peak_kw``). Without it (None) neither path has the variable: the
+  paper's problem. ``w_P`` is in the energy term's units, so with prices it
+  is kWh at the horizon's typical price: ``w_P = 2`` trades 2 kWh of energy
+  for 1 kW less peak.
 
 Solver outcomes are values: a failed or timed-out solve (either path, each
 with ``time_limit_s``) returns a plan whose status says so and whose command
@@ -109,7 +119,7 @@ from numpy.typing import NDArray
 from service.core.horizon import HorizonInputs
 from service.core.lsim import lsim2
 from service.core.model import DiscreteModel, Params3R2C
-from service.core.prices import energy_weights, slot_cost
+from service.core.prices import energy_weights, hour_rows, slot_cost
 
 log = logging.getLogger(__name__)
 
@@ -181,6 +191,8 @@ class Plan:
     """The upper limit the plan held, with its back-off (°C); None without one."""
     cost: float | None = None
     """``Σ p[j] dt Qh[j]`` over the slots with a known price; None without prices."""
+    peak_kw: float | None = None
+    """The plan's highest hourly mean power (kW, ``max M Qh``); None without the peak term."""
 
     @property
     def command_w(self) -> float:
@@ -214,6 +226,8 @@ class Plan:
             out["t_up_effective_c"] = [round(float(v), 4) for v in self.t_up_effective_c]
         if self.cost is not None:
             out["cost"] = self.cost
+        if self.peak_kw is not None:
+            out["peak_kw"] = self.peak_kw
         return out
 
 
@@ -326,6 +340,7 @@ class FastSolver:
         self._sense = np.r_[np.zeros(n), np.full(n, 8)].astype(np.intc)  # 8: soft
         self._rho = np.r_[np.zeros(n), np.full(n, qp.soft_rho)]
         self._time_limit_s = settings.time_limit_s
+        self._scale, self._dt_h = settings.objective_scale, settings.dt_h
         # The bounds: heating first (simple bounds), then the comfort rows.
         self._upper = np.r_[np.full(n, qp.q_max_kw), np.zeros(n)]
         self._lower = np.zeros(2 * n)
@@ -339,6 +354,8 @@ class FastSolver:
         if not np.isfinite(free).all():
             return None, FAILED  # a state or forecast that is not a number
         n = free.shape[0]
+        if inputs.peak_weight_per_kw is not None:
+            return self._solve_with_peak(free, inputs, inputs.peak_weight_per_kw)
         upper, lower = self._upper, self._lower
         np.subtract(inputs.t_up_effective_c, free, out=upper[n:])
         np.subtract(inputs.t_low_effective_c, free, out=lower[n:])
@@ -362,6 +379,38 @@ class FastSolver:
             return None, status
         return np.asarray(q_kw, dtype=float), status
 
+    def _solve_with_peak(self, free: FloatArray, inputs: HorizonInputs, weight: float) -> Solution:
+        """The QP with the peak ``P`` as an (n+1)-th unknown, ``M Qh − P ≤ 0`` hard, from cold.
+
+        Its own problem, not the workspace's: that stays the paper's QP.
+        """
+        import daqp
+
+        qp = self.qp
+        n = free.shape[0]
+        hours = hour_rows(inputs.start_s, n, self._dt_h)
+        m = hours.shape[0]
+        a = np.zeros((n + m, n + 1))
+        a[:n, :n] = qp.gamma
+        a[n:, :n] = hours
+        a[n:, n] = -1.0
+        upper = np.r_[np.full(n + 1, qp.q_max_kw), inputs.t_up_effective_c - free, np.zeros(m)]
+        lower = np.r_[np.zeros(n + 1), inputs.t_low_effective_c - free, np.full(m, -1e30)]
+        cost = np.r_[qp.cost_per_kw * energy_weights(inputs.price_per_kwh, n), self._scale * weight]
+        sense = np.r_[np.zeros(n + 1), np.full(n, 8), np.zeros(m)].astype(np.intc)
+        rho = np.r_[np.zeros(n + 1), np.full(n, qp.soft_rho), np.zeros(m)]
+        model = daqp.Model()
+        model.settings = {"time_limit": self._time_limit_s}
+        hessian = self._hessian[0, 0] * np.eye(n + 1)
+        if model.setup(hessian, cost, a, upper, lower, sense)[0] < 0:
+            return None, FAILED
+        model.soft_weights(rho_l=rho, rho_u=rho)
+        z, _, flag, _ = model.solve()
+        status = _DAQP_STATUS.get(int(flag), FAILED)
+        if status != OPTIMAL:
+            return None, status
+        return np.asarray(z, dtype=float)[:n], status
+
 
 class ReferenceQP:
     """Eq. 2–8 in cvxpy, the readable reference: one problem for every house with these settings.
@@ -375,7 +424,7 @@ class ReferenceQP:
     solved last).
     """
 
-    def __init__(self, horizon: int, dt_h: float, weight: float):
+    def __init__(self, horizon: int, dt_h: float, weight: float, peak: bool = False):
         import cvxpy as cp  # here: cvxpy takes seconds to import
 
         n = horizon
@@ -402,6 +451,13 @@ class ReferenceQP:
         ]
         discomfort = weight * SLACK_UNIT_K**2 * cp.sum_squares(slack)
         objective = self.cost_per_kw @ self.q + self.scale * discomfort
+        self.peak = peak
+        if peak:  # the peak term: P ≥ every hour's mean power, at s · w_P per kW
+            self.hours = cp.Parameter((int(np.ceil(n * dt_h)) + 1, n), name="hours")
+            self.peak_cost = cp.Parameter(nonneg=True, name="peak_cost")
+            peak_kw = cp.Variable(nonneg=True, name="peak_kw")
+            constraints.append(self.hours @ self.q <= peak_kw)
+            objective = objective + self.peak_cost * peak_kw
         self.problem = cp.Problem(cp.Minimize(objective), constraints)
         self.lock = threading.Lock()
 
@@ -437,6 +493,10 @@ class ReferenceQP:
             self.disturbance.value = disturbances @ model.G[:, [0, 2, 3]].T
             self.low.value = inputs.t_low_effective_c
             self.high.value = inputs.t_up_effective_c
+            if self.peak:
+                self.hours.value = hour_rows(inputs.start_s, settings.horizon, settings.dt_h)
+                weight = inputs.peak_weight_per_kw or 0.0
+                self.peak_cost.value = settings.objective_scale * weight
             with warnings.catch_warnings():  # an inaccurate solve is the status below
                 warnings.simplefilter("ignore", UserWarning)
                 self.problem.solve(solver=cp.CLARABEL, warm_start=False, **options)
@@ -449,17 +509,17 @@ class ReferenceQP:
         return (None if value is None else np.asarray(value, dtype=float)), status
 
 
-_references: dict[tuple[int, float, float], ReferenceQP] = {}
+_references: dict[tuple[int, float, float, bool], ReferenceQP] = {}
 _references_lock = threading.Lock()
 
 
-def reference_qp(settings: MPCSettings) -> ReferenceQP:
+def reference_qp(settings: MPCSettings, peak: bool = False) -> ReferenceQP:
     """The shared :class:`ReferenceQP` of these settings, compiled on first use.
 
     Under a lock: the steps of many houses start at once, and each would
     otherwise compile (and keep) a problem of its own.
     """
-    key = (settings.horizon, settings.dt_h, settings.comfort_weight)
+    key = (settings.horizon, settings.dt_h, settings.comfort_weight, peak)
     with _references_lock:
         if key not in _references:
             _references[key] = ReferenceQP(*key)
@@ -563,7 +623,10 @@ class MPC:
         detail = ""
         try:
             if via_reference or self.via_reference:
-                q_kw, status = self.reference.solve(self.model, s, x0, disturbances, inputs)
+                reference = self.reference
+                if inputs.peak_weight_per_kw is not None:  # the reference with the peak term
+                    reference = reference_qp(s, peak=True)
+                q_kw, status = reference.solve(self.model, s, x0, disturbances, inputs)
             else:
                 q_kw, status = self.fast.solve(x0, disturbances, inputs)
         except Exception as err:  # any solver trouble is a status, never an escape
@@ -596,6 +659,9 @@ class MPC:
             t_low_effective_c=None if inputs.backoff_k is None else inputs.t_low_effective_c,
             t_up_effective_c=None if inputs.backoff_up_k is None else inputs.t_up_effective_c,
             cost=slot_cost(inputs.price_per_kwh, q_w, s.dt_h),
+            peak_kw=None
+            if inputs.peak_weight_per_kw is None
+            else float((hour_rows(inputs.start_s, s.horizon, s.dt_h) @ q_w).max() / 1000.0),
         )
 
     def predict(self, x0: FloatArray, q_heat_w: FloatArray, inputs: HorizonInputs) -> FloatArray:

@@ -158,3 +158,21 @@ def peak_hour_kw(time_s: IntArray, q_heat_w: FloatArray) -> float:
     _, group = np.unique(hour, return_inverse=True)
     energy_wh = np.bincount(group, weights=q_heat_w * 0.25)
     return float(energy_wh.max() / 1000.0)
+
+
+def hour_rows(start_s: int, slots: int, dt_h: float) -> FloatArray:
+    """``M`` (H, slots): ``M @ Qh`` is each clock hour's mean power over the horizon.
+
+    ``M[h, j] = dt_h`` for the slots j starting in the h-th clock hour the
+    horizon touches (``H = ⌈slots · dt_h⌉ + 1`` rows, the unused ones zero):
+    a whole hour's row is its mean power, the partial hours at the horizon's
+    ends count only their slots in it (what the horizon does not plan is
+    taken as none), so they never bind harder than the whole hours.
+    """
+    rows = int(np.ceil(slots * dt_h)) + 1
+    starts = start_s + np.round(3600.0 * dt_h * np.arange(slots)).astype(np.int64)
+    hour = starts // 3600
+    index = hour - hour[0]
+    out = np.zeros((rows, slots))
+    out[index, np.arange(slots)] = dt_h
+    return out

@@ -27,6 +27,14 @@ after ``window_start_s``. A re-identification that ends, accepted or not,
 restarts the window (:func:`restart_window`, the one place that rule lives):
 its errors were made by a model no longer in force, or they are the data
 that just failed to give a better one.
+
+Devices that take setpoints (``command = "setpoint"``): in ``mpc`` mode the
+decision carries the plan's indoor target for the slot, ``setpoint_c``, and
+no power; the device's own thermostat (the gateway's, for an emulated one)
+heats to it. The target is the plan's indoor temperature at the end of the
+slot :data:`SETPOINT_LEAD_SLOTS` ahead, within the slot's band
+(:func:`plan_setpoint_c`); the state assumes the plan's power until the
+power applied is known (:func:`applied`).
 """
 
 from __future__ import annotations
@@ -57,6 +65,12 @@ from service.core.series import SLOT_S, Series
 FloatArray = NDArray[np.float64]
 Mode = Literal["mpc", "shadow", "manual"]
 MODES: Final = ("mpc", "shadow", "manual")
+COMMANDS: Final = ("power", "setpoint")
+"""What a house's device takes: a power (W) or an indoor setpoint (°C) for the slot."""
+SETPOINT_LEAD_SLOTS: Final = 0
+"""The setpoint is the plan's indoor temperature at the end of slot k + this (0: slot k's own).
+
+Measured on the closed loop (docs/experiment/beyond/): see :func:`plan_setpoint_c`."""
 NO_MEASUREMENT = "no_measurement"
 """Plan flag: the slot had no indoor reading; the plan starts from the open-loop state."""
 MANUAL = "manual"
@@ -77,10 +91,13 @@ class StepRules:
     q_max_w: float = 3220.0
     adaptation: AdaptationSettings = field(default_factory=AdaptationSettings)
     sensor: SensorRules = field(default_factory=SensorRules)
+    command: str = "power"
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
             raise ValueError(f"mode: expected one of {MODES}, got {self.mode!r}")
+        if self.command not in COMMANDS:
+            raise ValueError(f"command: expected one of {COMMANDS}, got {self.command!r}")
 
     @property
     def memory_slots(self) -> int:
@@ -149,6 +166,9 @@ class Decision:
     power for the radiators (``None`` in ``shadow`` and ``manual``); ``status``
     the plan's status or ``manual``; ``flags`` the plan's fallbacks and the
     verdict's; ``reidentify`` whether the adaptation rule asks for a re-fit.
+    ``setpoint_c`` is the indoor target of a device that takes setpoints (°C;
+    ``None`` unless ``command`` is ``setpoint`` in ``mpc`` mode, where
+    ``command_w`` is then ``None``).
     """
 
     slot_s: int
@@ -164,6 +184,21 @@ class Decision:
     status: str
     flags: tuple[str, ...]
     reidentify: bool
+    setpoint_c: float | None = None
+
+
+def plan_setpoint_c(plan: Plan, lead_slots: int = SETPOINT_LEAD_SLOTS) -> float:
+    """The plan's indoor target for its first slot, for a thermostat that follows it.
+
+    The planned indoor temperature at the end of slot ``lead_slots`` (0: the
+    first), held within the first slot's band: a plan that cannot reach the
+    band yet asks for its lower limit (the thermostat heats flat out all the
+    same), and a thermostat never aims outside the band.
+    """
+    target = float(plan.t_in_c[min(lead_slots, plan.t_in_c.shape[0] - 1)])
+    low = float(plan.t_low_c[0] if plan.t_low_effective_c is None else plan.t_low_effective_c[0])
+    high = float(plan.t_up_c[0])
+    return min(max(target, min(low, high)), high)
 
 
 def control_step(
@@ -192,6 +227,7 @@ def control_step(
 
     plan: Plan | None = None
     command_w: float | None = None
+    setpoint_c: float | None = None
     status = MANUAL
     flags: tuple[str, ...] = ()
     if rules.mode != "manual":
@@ -201,7 +237,8 @@ def control_step(
             fallbacks.append(NO_MEASUREMENT if verdict == MISSING else f"reading_{verdict}")
         silent = silent_slots(verdict, [r.verdict for r in recent[-rules.sensor.memory_slots :]])
         q_heat_w = plan.q_heat_w
-        if silent > rules.sensor.silent_limit_slots:
+        too_long_silent = silent > rules.sensor.silent_limit_slots
+        if too_long_silent:
             # Open loop for too long to plan on: the model's steady-state power instead.
             q_heat_w = plan.q_heat_w.copy()
             q_heat_w[0] = fallback_power_w(version.params, float("nan"), inputs, rules.q_max_w)
@@ -209,7 +246,12 @@ def control_step(
         flags = tuple(dict.fromkeys(fallbacks))
         plan = replace(plan, q_heat_w=q_heat_w, fallbacks=flags)
         status = plan.status
-        command_w = plan.command_w if rules.mode == "mpc" else None
+        if rules.mode == "mpc" and rules.command == "setpoint":
+            # Its thermostat heats; silent too long, it holds the lower limit + 0.5 K.
+            low, high = float(inputs.t_low_c[0]), float(inputs.t_up_c[0])
+            setpoint_c = min(low + 0.5, high) if too_long_silent else plan_setpoint_c(plan)
+        elif rules.mode == "mpc":
+            command_w = plan.command_w
 
     history_slots = state.history_slots + 1
     reidentify = wants_update(rules.adaptation, error_s, history_slots, state.job_open)
@@ -227,9 +269,13 @@ def control_step(
         status=status,
         flags=flags,
         reidentify=reidentify,
+        setpoint_c=setpoint_c,
     )
     d = inputs.disturbances()[0]
-    assumed = (float(d[0]), (command_w or 0.0) / 1000.0, float(d[1]), float(d[2]))
+    expected_w = command_w
+    if setpoint_c is not None and plan is not None:
+        expected_w = plan.command_w  # what the thermostat should need, until applied() knows
+    assumed = (float(d[0]), (expected_w or 0.0) / 1000.0, float(d[1]), float(d[2]))
     record = SlotRecord(slot_s, float(reading_c), assumed, verdict, _pair(x_filt))
     after = HouseState(
         x_pred=_pair(predict(x_filt, np.array(assumed), model)),

@@ -153,7 +153,7 @@ def run_external_house(
         "start": from_s(plant.start_s).isoformat(),
         "slots": days * 96,
         "sources": dict(sources),
-        "commands_applied": sources.get("command", 0),
+        "commands_applied": sources.get("command", 0) + sources.get("setpoint", 0),
         "timeouts": timeouts,
         "timeline": timeline,
         "energy_kwh": plant.applied_kwh,
