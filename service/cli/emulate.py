@@ -113,6 +113,12 @@ def register(sub: Any) -> None:
         default=0.95,
         help="the back-off's chance constraint: P(not below the limit) (default 0.95)",
     )
+    beyond.add_argument(
+        "--peak-weight",
+        type=float,
+        default=2.0,
+        help="PeakAware's peak term: kWh of energy per kW of the horizon's peak hour (default 2)",
+    )
     beyond.add_argument("--quiet", action="store_true", help="no progress on stderr")
     beyond.set_defaults(run=run_beyond)
 
@@ -260,6 +266,8 @@ def run_beyond(args: argparse.Namespace) -> int:
         raise CommandError(f"--house: one of {', '.join(HOUSES)}, got {args.house!r}")
     if not 0.5 <= args.quantile < 1.0:
         raise CommandError(f"--quantile: in [0.5, 1), got {args.quantile}")
+    if not 0.0 <= args.peak_weight <= 1000.0:
+        raise CommandError(f"--peak-weight: in [0, 1000] kWh per kW, got {args.peak_weight}")
     prices, source = None, ""
     if args.prices is not None:
         try:
@@ -277,6 +285,9 @@ def run_beyond(args: argparse.Namespace) -> int:
         prices_source=source,
         quantile=args.quantile,
         progress=not args.quiet,
+        peak_weight_per_kw=args.peak_weight,
+        prices_file=args.prices,
+        epw_option=args.epw,
     )
     results = run_beyond_experiment(args.out, settings)
     print(f"{'controller':<16}{'energy kWh':>12}{'discomfort Kh':>15}{'cost':>10}{'peak kW':>9}")

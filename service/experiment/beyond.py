@@ -24,10 +24,23 @@ processes, on the in-process loop (:mod:`service.core.closed_loop`):
     (the report says which), and with the back-off of the upper limit too: a
     plan that stores heat in the cheap hours runs the radiators flat out
     against the upper limit, where the model's warm errors show.
+``Setpoint``
+    Robust for a device that takes setpoints (``command = "setpoint"``): each
+    step sends the plan's indoor target, and the device's own thermostat, a
+    PI with the household thermostat's gains and no deadband or offset, heats
+    to it (:mod:`service.core.step`); what that costs against commanding
+    the power is the difference to Robust.
+``PeakAware``
+    Robust with the MPC's peak term (``--peak-weight``, kWh per kW of the
+    horizon's peak hour, :mod:`service.core.mpc`), for grid tariffs that
+    charge the month's highest hourly peaks.
 
 ``results.json`` holds ``controllers.NAME.{energy_kwh, discomfort_kh, cost,
 peak_kw, parameter_updates}`` and more, the targets and whether they hold;
-``report.md`` and ``fig_beyond.png`` beside it.
+``report.md`` and ``fig_beyond.png`` beside it. ``peak_kw`` is the highest
+clock-hour mean power after the first 12 h (the MPCs' warm-up under the
+same PI, where every run starts at full power), ``peak_kw_with_warmup``
+over the whole run.
 """
 
 from __future__ import annotations
@@ -53,6 +66,7 @@ from service.core.local_control import PIController
 from service.core.plant import Measurement
 from service.core.prices import PriceSeries, peak_hour_kw, run_cost, synthetic_day_ahead
 from service.core.series import SLOT_S
+from service.core.step import SETPOINT_LEAD_SLOTS
 from service.emulator.house import HOUSES
 from service.emulator.plant import emulate
 from service.experiment.paper import (
@@ -65,7 +79,15 @@ from service.experiment.paper import (
 )
 from service.io.params_json import params_to_dict, write_params
 
-CONTROLLERS: Final = ("Thermostat", "FullWinter", "FullyAdaptive", "Robust", "PriceAware")
+CONTROLLERS: Final = (
+    "Thermostat",
+    "FullWinter",
+    "FullyAdaptive",
+    "Robust",
+    "PriceAware",
+    "Setpoint",
+    "PeakAware",
+)
 ROBUST_ENERGY_SAVING: Final = 0.07
 """Target: Robust uses at least 7 % less energy than Thermostat, no more discomfort."""
 PRICE_SAVING: Final = 0.10
@@ -76,6 +98,10 @@ DEADBAND_K: Final = 0.5
 """The household thermostat's deadband."""
 MORNING_HOURS: Final = (7, 10)
 """Local hours of the morning warm-up after the setback, where discomfort gathers."""
+PEAK_WEIGHT_PER_KW: Final = 2.0
+"""PeakAware's peak weight: 2 kWh of energy for 1 kW less peak over a horizon."""
+WARMUP_SLOTS: Final = 48
+"""The MPCs' first 12 h under the PI thermostat: the peak is judged after them."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -96,6 +122,17 @@ class HouseholdThermostat:
     preheat_h: float
     offset_k: float = 1.0
     deadband_k: float = DEADBAND_K
+
+    @property
+    def follower(self) -> dict[str, float]:
+        """The device's thermostat in setpoint mode: this PI's gains, no offset, no deadband."""
+        pi = self.pi
+        return {
+            "q_max_w": pi.q_max_w,
+            "kp_w_per_k": pi.kp_w_per_k,
+            "ki_w_per_kh": pi.ki_w_per_kh,
+            "offset_k": 0.0,
+        }
 
     @property
     def pi(self) -> PIController:
@@ -148,7 +185,12 @@ class BeyondSettings:
     """From ``--prices FILE``; None: the synthetic day-ahead series."""
     prices_source: str = ""
     quantile: float = BackoffSettings().quantile
-    """The chance constraint of Robust and PriceAware."""
+    """The chance constraint of Robust, PriceAware, Setpoint and PeakAware."""
+    peak_weight_per_kw: float = PEAK_WEIGHT_PER_KW
+    prices_file: Path | None = None
+    """The ``--prices`` file, for the command that repeats the run."""
+    epw_option: str | None = None
+    """The ``--epw`` option as given (None: the default weather)."""
     progress: bool = True
 
 
@@ -172,7 +214,7 @@ def _progress(message: str, settings: BeyondSettings) -> None:
 
 
 def run_beyond_experiment(out: Path, settings: BeyondSettings) -> dict[str, Any]:
-    """Train, run the five controllers, and write results.json, report.md and the figure."""
+    """Train, run the seven controllers, and write results.json, report.md and the figure."""
     if settings.house not in HOUSES:
         raise ValueError(f"house: expected one of {', '.join(HOUSES)}, got {settings.house!r}")
     started = time.perf_counter()
@@ -217,6 +259,23 @@ def run_beyond_experiment(out: Path, settings: BeyondSettings) -> dict[str, Any]
             "backoff_upper": True,
             "prices": price_doc,
         },
+        {
+            **mpc,
+            "name": "Setpoint",
+            "strategy": "full",
+            "backoff": settings.quantile,
+            "command": "setpoint",
+            "follower": HouseholdThermostat(
+                q_max_w=spec.q_max_w, **THERMOSTATS[settings.house]
+            ).follower,
+        },
+        {
+            **mpc,
+            "name": "PeakAware",
+            "strategy": "full",
+            "backoff": settings.quantile,
+            "peak_weight_per_kw": settings.peak_weight_per_kw,
+        },
     ]
     runs: dict[str, dict[str, Any]] = {}
     context = multiprocessing.get_context("spawn")
@@ -236,6 +295,7 @@ def run_beyond_experiment(out: Path, settings: BeyondSettings) -> dict[str, Any]
         "house": settings.house,
         "controllers": controllers,
         "targets": targets(controllers),
+        "comparisons": comparisons(controllers),
         "model": {"params": params, "fit": fit.fit.as_dict()},
         "settings": {
             "period": f"{begin} to {begin + timedelta(days=settings.days - 1)} "
@@ -251,7 +311,10 @@ def run_beyond_experiment(out: Path, settings: BeyondSettings) -> dict[str, Any]
                 **THERMOSTATS[settings.house],
             },
             "backoff": {"quantile": settings.quantile, "prior": "0.05 K sqrt(lead), at most 0.5 K"},
+            "peak_weight_per_kw": settings.peak_weight_per_kw,
+            "setpoint_lead_slots": SETPOINT_LEAD_SLOTS,
             "prices": source,
+            "command": reproduce_command(out, settings),
             "price_mean_per_kwh": float(prices.price_per_kwh.mean()),
             "forecasts": "perfect, from the same weather file",
         },
@@ -265,6 +328,22 @@ def run_beyond_experiment(out: Path, settings: BeyondSettings) -> dict[str, Any]
     (out / "runs.json").write_text(json.dumps(runs) + "\n", encoding="utf-8")
     write_beyond_report(out, results, runs, prices)
     return results
+
+
+def reproduce_command(out: Path, settings: BeyondSettings) -> str:
+    """The one command that repeats this run (the same options, the same seeds)."""
+    words = ["heatmpc", "experiment", "beyond", "--out", str(out), "--house", settings.house]
+    if settings.days != 61:
+        words += ["--days", str(settings.days)]
+    if settings.quantile != BackoffSettings().quantile:
+        words += ["--quantile", f"{settings.quantile:g}"]
+    if settings.peak_weight_per_kw != PEAK_WEIGHT_PER_KW:
+        words += ["--peak-weight", f"{settings.peak_weight_per_kw:g}"]
+    if settings.prices_file is not None:
+        words += ["--prices", str(settings.prices_file)]
+    if settings.epw_option is not None:
+        words += ["--epw", settings.epw_option]
+    return " ".join(words)
 
 
 def controller_kpis(run: dict[str, Any], prices: PriceSeries) -> dict[str, Any]:
@@ -281,7 +360,8 @@ def controller_kpis(run: dict[str, Any], prices: PriceSeries) -> dict[str, Any]:
     kpis = dict(run["kpis"])
     kpis.update(
         cost=run_cost(prices, time_s, q),
-        peak_kw=peak_hour_kw(time_s, q),
+        peak_kw=peak_hour_kw(time_s[WARMUP_SLOTS:], q[WARMUP_SLOTS:]),
+        peak_kw_with_warmup=peak_hour_kw(time_s, q),
         discomfort_below_kh=float(below.sum()),
         discomfort_above_kh=float(above.sum()),
         discomfort_morning_kh=float((below + above)[morning].sum()),
@@ -327,6 +407,23 @@ def targets(controllers: dict[str, dict[str, Any]]) -> dict[str, Any]:
             "holds": all(v == 0 for v in not_optimal.values()),
         },
     }
+
+
+def comparisons(controllers: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """What setpoint mode costs against power mode, and what the peak term buys (no targets)."""
+    robust = controllers["Robust"]
+    out: dict[str, Any] = {}
+    for name in ("Setpoint", "PeakAware"):
+        if name not in controllers:
+            continue
+        other = controllers[name]
+        out[f"{name}_vs_Robust"] = {
+            "energy_rel": other["energy_kwh"] / robust["energy_kwh"] - 1.0,
+            "discomfort_kh": other["discomfort_kh"] - robust["discomfort_kh"],
+            "cost_rel": other["cost"] / robust["cost"] - 1.0 if robust["cost"] else None,
+            "peak_kw": other["peak_kw"] - robust["peak_kw"],
+        }
+    return out
 
 
 def write_beyond_report(
@@ -376,6 +473,7 @@ def write_beyond_report(
         f"- Every MPC step optimal: {verdict[t['every_step_optimal']['holds']]} "
         f"({t['every_step_optimal']['value']}).",
         "",
+        *_comparison_lines(results.get("comparisons", {})),
         "Robust's back-off at the first slot: "
         f"{c['Robust'].get('backoff_first_slot_k_median') or 0.0:.3f} K "
         "in the median over the run.",
@@ -386,8 +484,28 @@ def write_beyond_report(
         + ", ".join(f"{k} {v:.0f}" for k, v in results["wall_time_s"].items())
         + ".",
         "",
+        f"Reproduce: `{s.get('command', 'heatmpc experiment beyond')}`.",
+        "",
     ]
     (out / "report.md").write_text("\n".join(lines), encoding="utf-8")
+
+
+def _comparison_lines(found: dict[str, Any]) -> list[str]:
+    lines = []
+    if "Setpoint_vs_Robust" in found:
+        c = found["Setpoint_vs_Robust"]
+        lines.append(
+            f"- Setpoint mode against power mode (Setpoint against Robust): energy "
+            f"{c['energy_rel']:+.1%}, discomfort {c['discomfort_kh']:+.2f} Kh, "
+            f"peak {c['peak_kw']:+.2f} kW."
+        )
+    if "PeakAware_vs_Robust" in found:
+        c = found["PeakAware_vs_Robust"]
+        lines.append(
+            f"- The peak term (PeakAware against Robust): peak {c['peak_kw']:+.2f} kW, "
+            f"energy {c['energy_rel']:+.1%}, discomfort {c['discomfort_kh']:+.2f} Kh."
+        )
+    return [*lines, ""] if lines else []
 
 
 def write_beyond_figure(out: Path, runs: dict[str, Any], prices: PriceSeries) -> str:
@@ -409,6 +527,8 @@ def write_beyond_figure(out: Path, runs: dict[str, Any], prices: PriceSeries) ->
         "FullyAdaptive": "tab:red",
         "Robust": "tab:green",
         "PriceAware": "tab:purple",
+        "Setpoint": "tab:olive",
+        "PeakAware": "tab:cyan",
     }
     times = _dates(base["time_s"][week])
     ax_t.plot(times, base["t_low_c"][week], "k--", lw=0.8, label="band")
@@ -417,7 +537,7 @@ def write_beyond_figure(out: Path, runs: dict[str, Any], prices: PriceSeries) ->
         ax_t.plot(times, runs[name]["t_in_c"][week], lw=0.9, color=colours[name], label=name)
     ax_t.set_ylabel("indoor °C")
     ax_t.legend(ncol=3, fontsize=8)
-    for name in ("Robust", "PriceAware"):
+    for name in ("Robust", "PriceAware", "PeakAware"):
         q_kw = np.array(runs[name]["q_heat_w"][week]) / 1000
         ax_p.step(times, q_kw, where="post", lw=0.8, color=colours[name], label=f"{name} kW")
     ax_p.set_ylabel("heating kW")

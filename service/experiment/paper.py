@@ -103,8 +103,9 @@ def run_controller(task: dict[str, Any]) -> dict[str, Any]:
     """In a worker process: one controller over the experiment period.
 
     Beyond the paper's keys, an MPC task may name its ``house``, ask for the
-    learned ``backoff`` (its quantile) and plan with ``prices`` (``{"time_s": [...],
-    "price_per_kwh": [...]}``).
+    learned ``backoff`` (its quantile), plan with ``prices`` (``{"time_s": [...],
+    "price_per_kwh": [...]}``) and a ``peak_weight_per_kw``, and command a device
+    that takes setpoints (``command``, its thermostat's ``follower`` PI settings).
     """
     started = time.perf_counter()
     plant = task_plant(task)
@@ -134,6 +135,9 @@ def run_controller(task: dict[str, Any]) -> dict[str, Any]:
                 time_s=np.array(prices["time_s"], dtype=np.int64),
                 price_per_kwh=np.array(prices["price_per_kwh"], dtype=float),
             ),
+            peak_weight_per_kw=task.get("peak_weight_per_kw"),
+            command=task.get("command", "power"),
+            setpoint_follower=PIController(**task["follower"]) if "follower" in task else None,
         )
         result = run_closed_loop(plant, params, settings)
     finally:

@@ -63,6 +63,7 @@ def test_in_its_deadband_the_thermostat_holds_its_output():
         (["--house", "igloo"], "--house"),
         (["--quantile", "1.5"], "--quantile"),
         (["--days", "90"], "--days"),
+        (["--peak-weight", "-1"], "--peak-weight"),
     ],
 )
 def test_bad_options_exit_2_naming_the_option_and_write_nothing(heatmpc, tmp_path, options, named):
@@ -82,7 +83,7 @@ def test_a_bad_price_file_is_refused_with_its_line(heatmpc, tmp_path):
     assert not out.exists()
 
 
-@pytest.mark.slow  # a winter of training data in EnergyPlus, then five 3-day runs
+@pytest.mark.slow  # a winter of training data in EnergyPlus, then seven 3-day runs
 def test_three_days_on_the_brick_house_with_a_price_file(heatmpc, tmp_path):
     hours = int(datetime(2025, 11, 1, tzinfo=OSLO).timestamp()) + 3600 * np.arange(24 * 5)
     local_hour = [datetime.fromtimestamp(int(t), tz=OSLO).hour for t in hours]
@@ -113,4 +114,21 @@ def test_three_days_on_the_brick_house_with_a_price_file(heatmpc, tmp_path):
     assert controllers["PriceAware"]["cost"] < controllers["Robust"]["cost"]
     report = (out / "report.md").read_text()
     assert "| PriceAware |" in report and "from prices.csv" in report
+    # Robust in setpoint mode: the device's thermostat heats to the plan's targets.
+    setpoint, robust = controllers["Setpoint"], controllers["Robust"]
+    assert setpoint["not_optimal_steps"] == 0 and setpoint["mpc_steps"] == robust["mpc_steps"]
+    assert setpoint["energy_kwh"] != robust["energy_kwh"]  # another device, another power
+    assert abs(setpoint["energy_kwh"] / robust["energy_kwh"] - 1.0) < 0.3
+    compared = results["comparisons"]["Setpoint_vs_Robust"]
+    assert compared["energy_rel"] == pytest.approx(
+        setpoint["energy_kwh"] / robust["energy_kwh"] - 1.0
+    )
+    peak_aware = controllers["PeakAware"]
+    assert peak_aware["not_optimal_steps"] == 0
+    assert peak_aware["energy_kwh"] != robust["energy_kwh"]  # the peak term acted
+    assert "| Setpoint |" in report and "| PeakAware |" in report
+    assert results["settings"]["command"].startswith(
+        f"heatmpc experiment beyond --out {out} --house brick1970 --days 3 --prices "
+    )
+    assert "Reproduce: `heatmpc experiment beyond" in report
     assert (out / "fig_beyond.png").stat().st_size > 10_000
