@@ -229,7 +229,11 @@ def run_closed_loop(plant: Plant, params: Params3R2C, settings: LoopSettings) ->
             starts = slot_starts(m.time_s, horizon)
             inputs = replace(inputs, price_per_kwh=horizon_prices(settings.prices, starts, until))
         if settings.peak_weight_per_kw is not None:
-            inputs = replace(inputs, peak_weight_per_kw=settings.peak_weight_per_kw)
+            this_hour = (times[:k] // 3600) == m.time_s // 3600
+            used_kwh = float(rec["q_heat_w"][:k][this_hour].sum() * SLOT_S / 3600 / 1000)
+            inputs = replace(
+                inputs, peak_weight_per_kw=settings.peak_weight_per_kw, peak_hour_used_kwh=used_kwh
+            )
         low_now, high_now = settings.schedule.band(np.array([m.time_s]), settings.time_zone)
         rec_low[k], rec_high[k] = low_now[0], high_now[0]
         state, decision = control_step(

@@ -80,6 +80,8 @@ class HorizonInputs:
     """The margin below ``t_up_c`` (K, ≥ 0, shape (N,)), or None for the paper's limit."""
     peak_weight_per_kw: float | None = None
     """The weight of the horizon's peak hour (kWh of the energy term per kW), or None."""
+    peak_hour_used_kwh: float = 0.0
+    """The heating energy already used in the first slot's clock hour before it (kWh)."""
 
     def __post_init__(self) -> None:
         n = self.slots
@@ -96,6 +98,9 @@ class HorizonInputs:
         weight = self.peak_weight_per_kw
         if weight is not None and not (np.isfinite(weight) and weight >= 0):
             raise ValueError("peak_weight_per_kw: must be finite and non-negative")
+        used = self.peak_hour_used_kwh
+        if not (np.isfinite(used) and used >= 0):
+            raise ValueError("peak_hour_used_kwh: must be finite and non-negative")
 
     @property
     def slots(self) -> int:

@@ -90,8 +90,9 @@ both formulations (each test checks one against the other):
   and the problem is the paper's, exactly;
 - a peak weight ``w_P`` (``peak_weight_per_kw``, kWh of the energy term per
   kW) adds ``w_P · P`` with ``P ≥ M Qh`` (:func:`service.core.prices.hour_rows`:
-  each clock hour's mean power, kW), for tariffs that charge the month's
-  highest hourly peaks: the reference gets the variable and the rows; the
+  each clock hour's mean power, kW, the first hour's with the energy it
+  already used before the horizon, ``peak_hour_used_kwh``), for tariffs
+  that charge the month's highest hourly peaks: the reference gets the variable and the rows; the
   fast path the variable as an (n+1)-th unknown with the rows hard, solved
   from cold (no workspace of its own: a few ms); the plan reports its peak
   hour (``peak_kw``). Without it (None) neither path has the variable: the
@@ -119,7 +120,7 @@ from numpy.typing import NDArray
 from service.core.horizon import HorizonInputs
 from service.core.lsim import lsim2
 from service.core.model import DiscreteModel, Params3R2C
-from service.core.prices import energy_weights, hour_rows, slot_cost
+from service.core.prices import energy_weights, hour_offsets, hour_rows, slot_cost
 
 log = logging.getLogger(__name__)
 
@@ -229,6 +230,13 @@ class Plan:
         if self.peak_kw is not None:
             out["peak_kw"] = self.peak_kw
         return out
+
+
+def _peak_kw(inputs: HorizonInputs, q_heat_w: FloatArray, dt_h: float) -> float:
+    """The plan's highest hourly mean power (kW), the first hour's earlier energy included."""
+    hours = hour_rows(inputs.start_s, q_heat_w.shape[0], dt_h)
+    held = hour_offsets(hours.shape[0], inputs.peak_hour_used_kwh)
+    return float((hours @ q_heat_w / 1000.0 + held).max())
 
 
 def discomfort_kh(t_in_c: FloatArray, low: FloatArray, high: FloatArray, dt_h: float) -> float:
@@ -380,7 +388,7 @@ class FastSolver:
         return np.asarray(q_kw, dtype=float), status
 
     def _solve_with_peak(self, free: FloatArray, inputs: HorizonInputs, weight: float) -> Solution:
-        """The QP with the peak ``P`` as an (n+1)-th unknown, ``M Qh − P ≤ 0`` hard, from cold.
+        """The QP with the peak ``P`` as an (n+1)-th unknown, ``M Qh − P ≤ −c`` hard, from cold.
 
         Its own problem, not the workspace's: that stays the paper's QP.
         """
@@ -390,11 +398,12 @@ class FastSolver:
         n = free.shape[0]
         hours = hour_rows(inputs.start_s, n, self._dt_h)
         m = hours.shape[0]
+        held = hour_offsets(m, inputs.peak_hour_used_kwh)
         a = np.zeros((n + m, n + 1))
         a[:n, :n] = qp.gamma
         a[n:, :n] = hours
         a[n:, n] = -1.0
-        upper = np.r_[np.full(n + 1, qp.q_max_kw), inputs.t_up_effective_c - free, np.zeros(m)]
+        upper = np.r_[np.full(n + 1, qp.q_max_kw), inputs.t_up_effective_c - free, -held]
         lower = np.r_[np.zeros(n + 1), inputs.t_low_effective_c - free, np.full(m, -1e30)]
         cost = np.r_[qp.cost_per_kw * energy_weights(inputs.price_per_kwh, n), self._scale * weight]
         sense = np.r_[np.zeros(n + 1), np.full(n, 8), np.zeros(m)].astype(np.intc)
@@ -453,10 +462,12 @@ class ReferenceQP:
         objective = self.cost_per_kw @ self.q + self.scale * discomfort
         self.peak = peak
         if peak:  # the peak term: P ≥ every hour's mean power, at s · w_P per kW
-            self.hours = cp.Parameter((int(np.ceil(n * dt_h)) + 1, n), name="hours")
+            rows = int(np.ceil(n * dt_h)) + 1
+            self.hours = cp.Parameter((rows, n), name="hours")
+            self.held = cp.Parameter(rows, name="hours_held_kw")
             self.peak_cost = cp.Parameter(nonneg=True, name="peak_cost")
             peak_kw = cp.Variable(nonneg=True, name="peak_kw")
-            constraints.append(self.hours @ self.q <= peak_kw)
+            constraints.append(self.hours @ self.q + self.held <= peak_kw)
             objective = objective + self.peak_cost * peak_kw
         self.problem = cp.Problem(cp.Minimize(objective), constraints)
         self.lock = threading.Lock()
@@ -495,6 +506,7 @@ class ReferenceQP:
             self.high.value = inputs.t_up_effective_c
             if self.peak:
                 self.hours.value = hour_rows(inputs.start_s, settings.horizon, settings.dt_h)
+                self.held.value = hour_offsets(self.hours.shape[0], inputs.peak_hour_used_kwh)
                 weight = inputs.peak_weight_per_kw or 0.0
                 self.peak_cost.value = settings.objective_scale * weight
             with warnings.catch_warnings():  # an inaccurate solve is the status below
@@ -659,9 +671,7 @@ class MPC:
             t_low_effective_c=None if inputs.backoff_k is None else inputs.t_low_effective_c,
             t_up_effective_c=None if inputs.backoff_up_k is None else inputs.t_up_effective_c,
             cost=slot_cost(inputs.price_per_kwh, q_w, s.dt_h),
-            peak_kw=None
-            if inputs.peak_weight_per_kw is None
-            else float((hour_rows(inputs.start_s, s.horizon, s.dt_h) @ q_w).max() / 1000.0),
+            peak_kw=None if inputs.peak_weight_per_kw is None else _peak_kw(inputs, q_w, s.dt_h),
         )
 
     def predict(self, x0: FloatArray, q_heat_w: FloatArray, inputs: HorizonInputs) -> FloatArray:

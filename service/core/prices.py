@@ -180,3 +180,15 @@ def hour_rows(start_s: int, slots: int, dt_h: float) -> FloatArray:
     out = np.zeros((rows, slots))
     out[index, np.arange(slots)] = dt_h
     return out
+
+
+def hour_offsets(rows: int, used_kwh: float) -> FloatArray:
+    """``c`` (rows,): what the hours already hold before the horizon, as mean power (kW).
+
+    The first hour's is the energy used in it before the first slot
+    (``used_kwh`` over one hour), so that ``M Qh + c`` is that hour's true
+    mean power; the later hours hold nothing yet.
+    """
+    out = np.zeros(rows)
+    out[0] = used_kwh
+    return out

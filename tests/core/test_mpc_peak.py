@@ -83,3 +83,19 @@ def test_without_a_peak_weight_the_plan_is_the_same_as_before(mpc):
 def test_a_bad_peak_weight_is_refused(weight):
     with pytest.raises(ValueError, match="peak_weight_per_kw"):
         replace(horizon(), peak_weight_per_kw=weight)
+
+
+def test_the_energy_already_used_in_the_first_hour_counts_toward_its_peak(mpc):
+    inputs = horizon(-5.0, start=START + 2700, seed=13)  # from :45: one slot left of the hour
+    x0 = np.array([20.5, 16.0])
+    fresh = replace(inputs, peak_weight_per_kw=5.0)
+    used = replace(fresh, peak_hour_used_kwh=2.25)  # three slots at 3 kW before this one
+    for options in (fresh, used):
+        fast, reference = mpc.solve(x0, options), mpc.solve(x0, options, via_reference=True)
+        assert reference.status == OPTIMAL and disagreement(fast, reference) is None
+        assert fast.peak_kw == pytest.approx(reference.peak_kw, abs=1e-3)
+        first_hour_kw = options.peak_hour_used_kwh + fast.q_heat_w[0] * 0.25 / 1000
+        assert first_hour_kw <= fast.peak_kw + 1e-6  # the whole hour, not its last slot alone
+    assert mpc.solve(x0, used).peak_kw >= 2.25
+    with pytest.raises(ValueError, match="peak_hour_used_kwh"):
+        replace(fresh, peak_hour_used_kwh=-1.0)
