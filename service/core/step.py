@@ -67,10 +67,16 @@ Mode = Literal["mpc", "shadow", "manual"]
 MODES: Final = ("mpc", "shadow", "manual")
 COMMANDS: Final = ("power", "setpoint")
 """What a house's device takes: a power (W) or an indoor setpoint (°C) for the slot."""
-SETPOINT_LEAD_SLOTS: Final = 0
-"""The setpoint is the plan's indoor temperature at the end of slot k + this (0: slot k's own).
+SETPOINT_LEAD_SLOTS: Final = 4
+"""The setpoint is the plan's indoor temperature at the end of slot k + this: an hour ahead.
 
-Measured on the closed loop (docs/experiment/beyond/): see :func:`plan_setpoint_c`."""
+A thermostat that follows the plan lags it, most in the morning warm-up; a
+target ahead makes it start earlier. Measured over Nov 1-14 on the emulated
+houses (Robust in setpoint mode, the household PI as the device's
+thermostat; power mode: 50.6 kWh and 1.33 Kh on the passive house, 889 kWh
+and 0.95 Kh on the brick one), discomfort and energy at a lead of 0, 2, 4
+and 8 slots: passive 5.1, 3.4, 2.7, 3.0 Kh for +14, +20, +30, +48 %;
+brick 45, 38, 27, 16 Kh for +1.0, +1.1, +2.4, +3.9 %."""
 NO_MEASUREMENT = "no_measurement"
 """Plan flag: the slot had no indoor reading; the plan starts from the open-loop state."""
 MANUAL = "manual"
