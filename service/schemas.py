@@ -38,6 +38,11 @@ HouseId = Annotated[str, Field(pattern=r"^[a-z0-9][a-z0-9_-]{0,63}$", examples=[
 Strategy = Literal["lti", "partial", "full"]
 ErrorMode = Literal["one_step", "open_loop"]
 Mode = Literal["mpc", "shadow", "manual"]
+Command = Literal["power", "setpoint"]
+PRICE_MIN, PRICE_MAX = -100.0, 1000.0
+"""A price of a kWh (in the house's currency) within which a market or tariff stays."""
+MAX_PRICE_SLOTS = 31 * 96
+"""The 15-min slots one price batch may cover at most: a month."""
 
 
 def _finite(value: float | None) -> float | None:
@@ -190,6 +195,67 @@ class ForecastMessage(ForecastIn):
     house: HouseId
 
 
+class PriceIn(Strict):
+    """A price of a kWh from ``time`` until the next row's time (the last: the spacing before
+    it, or one slot alone); negative prices are prices."""
+
+    time: Annotated[
+        SlotTime, Field(description="start of the price's period, on the 15-min grid, RFC 3339")
+    ]
+    price_per_kwh: Annotated[
+        float,
+        Field(ge=PRICE_MIN, le=PRICE_MAX, description="price of a kWh, in the house's currency"),
+    ]
+
+
+class PricesIn(Strict):
+    """Prices for slots ahead (a day-ahead market's day, a tariff); a PUT replaces the range
+    from the first row's time to the end of the last's."""
+
+    prices: list[PriceIn] = Field(min_length=1, max_length=MAX_PRICE_SLOTS)
+
+
+def prices_refused(rows: list[PriceIn]) -> tuple[tuple[str | int, ...], str] | None:
+    """Where and why a price batch is refused beyond its rows' own fields, if it is: a time
+    that does not increase, or a span past a month. The same for REST and Zenoh."""
+    for index in range(1, len(rows)):
+        if rows[index].time <= rows[index - 1].time:
+            return ("prices", index, "time"), "times must increase"
+    times = [to_s(r.time) for r in rows]
+    spacing = times[-1] - times[-2] if len(times) > 1 else SLOT_S
+    slots = (times[-1] + spacing - times[0]) // SLOT_S
+    if slots > MAX_PRICE_SLOTS:
+        return ("prices",), f"at most {MAX_PRICE_SLOTS} slots (31 days) per batch, got {slots}"
+    return None
+
+
+def price_slots(rows: list[PriceIn]) -> list[tuple[int, float]]:
+    """Each 15-min slot the rows cover with its price: a row holds until the next row's time,
+    the last for the spacing before it (one slot when it is alone)."""
+    times = [to_s(r.time) for r in rows]
+    spacing = times[-1] - times[-2] if len(times) > 1 else SLOT_S
+    ends = [*times[1:], times[-1] + spacing]
+    return [
+        (slot, row.price_per_kwh)
+        for row, start, end in zip(rows, times, ends, strict=True)
+        for slot in range(start, end, SLOT_S)
+    ]
+
+
+class PricesOut(BaseModel):
+    """The house's prices, one row per 15-min slot, as the MPC sees them."""
+
+    house: str
+    prices: list[PriceIn]
+
+
+class PriceMessage(PricesIn):
+    """Zenoh ``{prefix}/{house}/prices``: prices by the rules of REST."""
+
+    schema_version: Literal[1] = 1
+    house: HouseId
+
+
 @functools.cache
 def _zones() -> frozenset[str]:
     return frozenset(available_timezones())
@@ -230,6 +296,29 @@ class HouseSettings(Strict):
     training_days: Annotated[
         float, Field(ge=2, le=28, description="days a re-identification trains on")
     ] = 7.0
+    backoff_quantile: Annotated[
+        float | None,
+        Field(
+            ge=0.5,
+            lt=1.0,
+            description="the chance the plan keeps the lower limit: the back-off's quantile of "
+            "the model's own errors; null: no back-off (the paper's MPC)",
+        ),
+    ] = 0.95
+    peak_weight_per_kw: Annotated[
+        float | None,
+        Field(
+            ge=0.0,
+            le=1000.0,
+            description="cost per kW of the horizon's highest hourly mean power; null: no peak "
+            "term",
+        ),
+    ] = None
+    command: Command = Field(
+        "power",
+        description="what a command carries: the plan's power (power), or its indoor target "
+        "for the radiators' own thermostat (setpoint)",
+    )
 
 
 class HouseCreate(HouseSettings):
@@ -250,6 +339,17 @@ class HouseUpdate(Strict):
     error_threshold_k: Annotated[float | None, Field(ge=0.01, le=100)] = None
     horizon_slots: Annotated[int | None, Field(ge=4, le=192)] = None
     training_days: Annotated[float | None, Field(ge=2, le=28)] = None
+    backoff_quantile: Annotated[
+        float | None, Field(ge=0.5, lt=1.0, description="null: no back-off")
+    ] = None
+    peak_weight_per_kw: Annotated[
+        float | None, Field(ge=0.0, le=1000.0, description="null: no peak term")
+    ] = None
+    command: Command | None = None
+
+
+NULLABLE_SETTINGS = frozenset({"backoff_quantile", "peak_weight_per_kw"})
+"""Settings whose ``null`` in a PATCH means off, not "unchanged"."""
 
 
 class HouseOut(HouseCreate):
@@ -389,6 +489,18 @@ class PlanOut(BaseModel):
         description="the parameter-set version the plan was made with (none for an offline plan)"
     )
     fallbacks: list[str]
+    t_low_effective_c: list[float] | None = Field(
+        None, description="the lower limit the plan held, with the back-off (°C)"
+    )
+    t_up_effective_c: list[float] | None = Field(
+        None, description="the upper limit the plan held, with its back-off (°C)"
+    )
+    cost: float | None = Field(
+        None, description="the plan's cost over the slots with a known price; null: no prices"
+    )
+    peak_kw: float | None = Field(
+        None, description="the plan's highest mean power over a clock hour, kW"
+    )
 
 
 class CommandMessage(BaseModel):

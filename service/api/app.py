@@ -13,7 +13,7 @@ from fastapi import APIRouter, FastAPI, Request
 from service.api import errors
 from service.api.deps import Credentials, Reader, may_read, optional_for_reads
 from service.api.limits import BodyLimit
-from service.api.routes import data, houses, models
+from service.api.routes import data, houses, models, prices
 from service.control.jobs import JobRunner
 from service.control.service import ControlService, StepResult
 from service.control.status import alarms as house_alarms
@@ -104,6 +104,7 @@ def create_app(settings: Settings, *, start_services: bool = True) -> FastAPI:
     api = APIRouter(prefix=API_PREFIX, dependencies=[Reader], responses=COMMON_RESPONSES)
     api.include_router(houses.router)
     api.include_router(data.router)
+    api.include_router(prices.router)
     api.include_router(models.router)
     app.include_router(api)
     app.include_router(observability.router)

@@ -1,7 +1,7 @@
 """Zenoh: measurements and forecasts in, commands and plans out, status on request.
 
 Keys under the prefix (default ``heatmpc``), per house:
-``{prefix}/{house}/measurements`` and ``…/forecast`` (subscribed),
+``{prefix}/{house}/measurements``, ``…/forecast`` and ``…/prices`` (subscribed),
 ``…/command`` and ``…/plan`` (published each step), ``…/status`` (a
 queryable). Payloads are JSON of the models in :mod:`service.schemas`.
 
@@ -36,11 +36,18 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from service.bus.signing import house_key, sign
 from service.control.ingest import store_forecast, store_samples
+from service.control.prices_backoff import store_prices
 from service.control.service import ControlService, StepResult
 from service.control.status import house_status
 from service.io.timeseries import format_time
 from service.observability.metrics import record_drop, record_samples
-from service.schemas import ForecastMessage, MeasurementMessage, batch_too_long
+from service.schemas import (
+    ForecastMessage,
+    MeasurementMessage,
+    PriceMessage,
+    batch_too_long,
+    prices_refused,
+)
 from service.settings import Settings
 from service.store.models import House
 
@@ -51,8 +58,18 @@ MAX_HOUSES_COUNTED = 10_000
 """Houses whose dropped payloads are counted each apart (all are counted by reason)."""
 
 
-def _kind(message: MeasurementMessage | ForecastMessage) -> str:
-    return "measurements" if isinstance(message, MeasurementMessage) else "forecast"
+Message = MeasurementMessage | ForecastMessage | PriceMessage
+MODELS: dict[str, type[Message]] = {
+    "measurements": MeasurementMessage,
+    "forecast": ForecastMessage,
+    "prices": PriceMessage,
+}
+
+
+def _kind(message: Message) -> str:
+    if isinstance(message, MeasurementMessage):
+        return "measurements"
+    return "forecast" if isinstance(message, ForecastMessage) else "prices"
 
 
 ANOTHER_HOUSE = "the payload names another house than its key"
@@ -63,7 +80,7 @@ TOO_LONG = "too many samples"
 
 def decode_payload(
     kind: str, key: str, payload: bytes, max_batch: int
-) -> tuple[MeasurementMessage | ForecastMessage | None, str | None]:
+) -> tuple[Message | None, str | None]:
     """``(message, None)``, or ``(None, why)``: never an exception, whatever the bytes.
 
     The rules are those of REST: the same models, the batch limit
@@ -71,9 +88,8 @@ def decode_payload(
     (``heatmpc/{house}/...``) is refused: one house's keys cannot carry
     another's data.
     """
-    model = MeasurementMessage if kind == "measurements" else ForecastMessage
     try:
-        message: MeasurementMessage | ForecastMessage = model.model_validate_json(payload)
+        message: Message = MODELS[kind].model_validate_json(payload)
     except ValidationError as err:
         first = err.errors()[0]
         where = ".".join(str(p) for p in first["loc"])
@@ -85,6 +101,10 @@ def decode_payload(
         too_long = batch_too_long(len(message.samples), max_batch)
         if too_long is not None:
             return None, f"{TOO_LONG}: {too_long}"
+    if isinstance(message, PriceMessage):
+        refused = prices_refused(message.prices)
+        if refused is not None:
+            return None, f"{'.'.join(str(p) for p in refused[0])}: {refused[1]}"
     return message, None
 
 
@@ -237,7 +257,7 @@ class ZenohBus:
         try:
             declared: list[Any] = [
                 session.declare_subscriber(f"{self.prefix}/*/{kind}", self._handler(kind))
-                for kind in ("measurements", "forecast")
+                for kind in MODELS
             ]
             status = session.declare_queryable(f"{self.prefix}/*/status", self._hand_on_query)
             declared.append(status)
@@ -324,7 +344,7 @@ class ZenohBus:
             items = [await self.queue.get()]
             while len(items) < MAX_COALESCED and not self.queue.empty():
                 items.append(self.queue.get_nowait())
-            messages: list[tuple[str, MeasurementMessage | ForecastMessage]] = []
+            messages: list[tuple[str, Message]] = []
             for kind, key, payload in items:
                 try:
                     if kind == "status":
@@ -361,9 +381,7 @@ class ZenohBus:
         """Let the steps already started finish (and publish) before the bus closes."""
         await asyncio.gather(*self._steps, return_exceptions=True)
 
-    def _decode(
-        self, kind: str, key: str, payload: bytes
-    ) -> MeasurementMessage | ForecastMessage | None:
+    def _decode(self, kind: str, key: str, payload: bytes) -> Message | None:
         message, why = decode_payload(kind, key, payload, self.settings.max_batch)
         if message is None:
             if why == ANOTHER_HOUSE:
@@ -375,9 +393,7 @@ class ZenohBus:
             self._drop(reason, key, str(why))
         return message
 
-    def _store(
-        self, messages: list[tuple[str, MeasurementMessage | ForecastMessage]]
-    ) -> dict[str, int]:
+    def _store(self, messages: list[tuple[str, Message]]) -> dict[str, int]:
         """Store decoded messages in one transaction; the newest measured slot per house."""
         newest: dict[str, int] = {}
         with self.sessions.begin() as db:
@@ -397,6 +413,8 @@ class ZenohBus:
                             last = store_samples(db, house_id, message.samples)[1]
                             record_samples("zenoh", len(message.samples))
                             newest[house_id] = max(last, newest.get(house_id, last))
+                        elif isinstance(message, PriceMessage):
+                            store_prices(db, house_id, message.prices)
                         else:
                             store_forecast(db, house_id, message.forecast)
                 except Exception as err:

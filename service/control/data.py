@@ -132,6 +132,7 @@ def step_rules(house: House, sensor: SensorRules) -> StepRules:
             training_days=house.training_days,
         ),
         sensor=sensor,
+        command=house.command,
     )
 
 

@@ -28,12 +28,13 @@ from service.control.data import (
     series_from_rows,
     step_rules,
 )
+from service.control.prices_backoff import backoffs_of, prices_of
 from service.core.comfort import Override as CoreOverride
 from service.core.horizon import Forecast, HorizonInputs, build_inputs
 from service.core.readings import SensorRules
 from service.core.step import HouseState, ModelVersion, StepRules, carried, initial_state
 from service.store import repo
-from service.store.models import ControlStep, House, Override
+from service.store.models import BackoffRow, ControlStep, House, Override
 from service.store.repo import ForecastRow, SampleRow, StepRow
 
 SLOT_S = 900
@@ -123,6 +124,18 @@ def load_slot(
         start = slot_s - PERSISTENCE_DAYS * DAY_S
         data.history.update(repo.samples_of(db, persisting, start, slot_s))
     return data
+
+
+def load_extras(
+    db: Session, data: SlotData
+) -> tuple[dict[str, dict[int, float]], dict[str, BackoffRow]]:
+    """The batch's prices over its horizons and the back-offs of its active versions
+    (:mod:`service.control.prices_backoff`), two queries for the whole batch."""
+    ids = list(data.rules)
+    houses = data.houses
+    end = data.slot_s + max((houses[h].horizon_slots for h in ids), default=0) * SLOT_S
+    versions = {h: v for h in ids if (v := houses[h].active_version) is not None}
+    return prices_of(db, ids, data.slot_s, end), backoffs_of(db, versions)
 
 
 def _horizon_end_s(house: House, slot_s: int) -> int:

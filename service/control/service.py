@@ -57,7 +57,15 @@ from sqlalchemy.orm import Session, sessionmaker
 from service.control.data import step_row
 from service.control.houses import queue_job
 from service.control.incidents import Incidents
-from service.control.loader import SLOT_S, SlotData, house_inputs, house_state, load_slot
+from service.control.loader import (
+    SLOT_S,
+    SlotData,
+    house_inputs,
+    house_state,
+    load_extras,
+    load_slot,
+)
+from service.control.prices_backoff import backoff_due, learn_backoff, with_extras
 from service.core.mpc import INACCURATE, MPC, OPTIMAL, MPCSettings
 from service.core.readings import SensorRules
 from service.core.step import MANUAL, Decision, ModelVersion, control_step
@@ -68,7 +76,7 @@ from service.schemas import CommandMessage, from_s
 from service.settings import Settings
 from service.store import repo
 from service.store.db import dialect_of
-from service.store.models import House
+from service.store.models import BackoffRow, House
 
 log = logging.getLogger(__name__)
 
@@ -86,9 +94,13 @@ class StepResult:
     plan: dict[str, Any] | None
     job_id: int | None
     decision: Decision
+    learn_backoff: bool = False
+    """Its back-off is due (:mod:`service.control.prices_backoff`): learned after publishing."""
 
 
 Publisher = Callable[[StepResult], Awaitable[None]]
+Extras = tuple[dict[str, dict[int, float]], dict[str, BackoffRow]]
+"""A batch's prices by house and slot, and its back-offs (:func:`load_extras`)."""
 Outcome = StepResult | Exception
 """A house's step in a batch: its result, or why it could not be decided."""
 
@@ -283,7 +295,29 @@ class ControlService:
             results.append(outcome)
         if any(r.job_id is not None for r in results) and self.job_queued is not None:
             self.job_queued()
+        learning = [r.house_id for r in results if r.learn_backoff]
+        if learning:  # after the commands are out; the houses' locks are still held
+            try:
+                await asyncio.to_thread(self._learn_backoffs, slot_s, learning)
+            except Exception as err:  # the steps go on with the back-off they had
+                self.incidents.failed("backoff", "learning back-offs", at, _cause(err), exc=err)
+            else:
+                self.incidents.cleared("backoff", at)
         return results
+
+    def _learn_backoffs(self, slot_s: int, house_ids: Sequence[str]) -> None:
+        """Learn the due back-offs from the houses' records (a house's failure is its own)."""
+        with self.sessions.begin() as db:
+            for house_id in house_ids:
+                house = db.get(House, house_id)
+                if house is None or house.active_version is None:
+                    continue
+                try:
+                    with db.begin_nested():
+                        learn_backoff(db, house, self.version_of(db, house).params, slot_s)
+                except Exception as err:
+                    what = f"learning the back-off of {house_id}"
+                    self.incidents.failed(f"backoff:{house_id}", what, "", _cause(err), exc=err)
 
     async def run(self) -> None:
         """The clock's own loop: the wall clock's slots, or the sim clock's sweep (shared)."""
@@ -441,22 +475,23 @@ class ControlService:
         outcomes: dict[str, Outcome] = {}
         with self.sessions.begin() as db:
             data = load_slot(db, house_ids, slot_s, self.sensor, lock=self.shared)
+            extras = load_extras(db, data)
             for house_id in data.rules:
                 try:
-                    outcomes[house_id] = self._decide(db, data, data.houses[house_id])
+                    outcomes[house_id] = self._decide(db, data, data.houses[house_id], extras)
                 except Exception as err:  # this house's data or model: the others go on
                     outcomes[house_id] = err
             if self.shared:  # the steps are the proof now; what is left is a dead replica's
                 repo.release_steps(db, slot_s, house_ids, self.replica)
         return outcomes
 
-    def _decide(self, db: Session, data: SlotData, house: House) -> StepResult:
+    def _decide(self, db: Session, data: SlotData, house: House, extras: Extras) -> StepResult:
         slot_s = data.slot_s
         version = self.version_of(db, house)
         state, reading = house_state(data, house, version)
-        _, decision = control_step(
-            state, reading, house_inputs(data, house), version, data.rules[house.id]
-        )
+        backoff = extras[1].get(house.id)
+        inputs = with_extras(house_inputs(data, house), house, extras[0].get(house.id, {}), backoff)
+        _, decision = control_step(state, reading, inputs, version, data.rules[house.id])
         db.add(step_row(house, decision))
         job_id = None
         if decision.reidentify:
@@ -470,14 +505,18 @@ class ControlService:
                 valid_until=from_s(slot_s + SLOT_S),
                 mode=house.mode,
                 q_heat_w=decision.command_w,
-                setpoint_c=house.manual_setpoint_c if house.mode == "manual" else None,
+                # Manual: the house's setpoint; setpoint mode: the decision's (the plan's target).
+                setpoint_c=house.manual_setpoint_c
+                if house.mode == "manual"
+                else getattr(decision, "setpoint_c", None),
                 status=decision.status,
                 parameter_version=version.version,
             )
         plan_doc = None
         if decision.plan is not None:
             plan_doc = {"schema_version": 1, "house": house.id, **decision.plan.as_dict()}
-        return StepResult(house.id, slot_s, command, plan_doc, job_id, decision)
+        due = backoff_due(house, backoff, slot_s)
+        return StepResult(house.id, slot_s, command, plan_doc, job_id, decision, due)
 
 
 def _cause(err: BaseException) -> str:

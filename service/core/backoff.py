@@ -104,6 +104,28 @@ def prior_backoff(horizon: int, settings: BackoffSettings) -> FloatArray:
 SLOTS_PER_DAY = 86400 // SLOT_S
 
 
+def relearn_due(
+    now_s: int,
+    settings: BackoffSettings,
+    *,
+    version: int,
+    learned_version: int | None,
+    learned_s: int | None,
+    phase_s: int = 0,
+) -> bool:
+    """Learn the back-off again at ``now_s``: never learned, learned for another version, or a
+    boundary of the period (``update_every_h``, from ``phase_s``) passed since ``learned_s``.
+
+    The closed loop and the service share this rule. The closed loop's phase
+    is the end of its warm-up; the service gives each house a phase of its own
+    so that a fleet's houses learn spread over the day, not all in one slot.
+    """
+    if learned_s is None or learned_version != version:
+        return True
+    every = max(SLOT_S, round(settings.update_every_h * 3600 / SLOT_S) * SLOT_S)
+    return (now_s - phase_s) // every > (learned_s - phase_s) // every
+
+
 @dataclass(frozen=True, slots=True)
 class Backoff:
     """The margins learned: by lead time ``b_lead`` (N,), and by time of day ``c`` (96,)."""

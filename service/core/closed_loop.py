@@ -41,7 +41,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from service.core.adaptation import AdaptationSettings, reidentify
-from service.core.backoff import Backoff, BackoffSettings, learned, prior_backoff
+from service.core.backoff import (
+    Backoff,
+    BackoffSettings,
+    learned,
+    prior_backoff,
+    relearn_due,
+)
 from service.core.comfort import ComfortSchedule
 from service.core.horizon import build_inputs, slot_starts
 from service.core.local_control import PIController
@@ -158,12 +164,10 @@ def run_closed_loop(plant: Plant, params: Params3R2C, settings: LoopSettings) ->
     solve_time = np.full(n, np.nan)
     version_at = np.zeros(n, dtype=np.int64)
     backoff_at = np.full(n, np.nan)
-    relearn_slots = (
-        max(1, round(settings.backoff.update_every_h * 3600 / SLOT_S)) if settings.backoff else 0
-    )
     backoff = Backoff(prior_backoff(horizon, settings.backoff)) if settings.backoff else None
     backoff_up = backoff if settings.backoff and settings.backoff.upper else None
-    learned_for = 0
+    learned_for: int | None = None
+    learned_at: int | None = None
     times = np.zeros(n, dtype=np.int64)
     statuses: list[str] = []
     updates: list[Update] = []
@@ -185,15 +189,22 @@ def run_closed_loop(plant: Plant, params: Params3R2C, settings: LoopSettings) ->
             forecast=plant.forecast(m.time_s, horizon),
         )
         if settings.backoff is not None:
-            due = learned_for != version.version or (k - warmup) % relearn_slots == 0
-            if k >= warmup and due:
+            due = k >= warmup and relearn_due(
+                int(m.time_s),
+                settings.backoff,
+                version=version.version,
+                learned_version=learned_for,
+                learned_s=learned_at,
+                phase_s=int(times[0]) + warmup * SLOT_S,
+            )
+            if due:
                 recent = _records_as_series(times, rec, k, settings.backoff.history_days)
                 backoff = learned(version.params, recent, horizon, settings.backoff)
                 if settings.backoff.upper:
                     backoff_up = learned(
                         version.params, recent, horizon, settings.backoff, warm=True
                     )
-                learned_for = version.version
+                learned_for, learned_at = version.version, int(m.time_s)
             assert backoff is not None
             backoff_k = backoff.for_horizon(m.time_s)
             inputs = replace(

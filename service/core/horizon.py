@@ -76,6 +76,8 @@ class HorizonInputs:
     """The price of energy in each slot (shape (N,), NaN where unknown), or None."""
     backoff_up_k: FloatArray | None = None
     """The margin below ``t_up_c`` (K, ≥ 0, shape (N,)), or None for the paper's limit."""
+    peak_weight_per_kw: float | None = None
+    """The cost per kW of the horizon's highest hourly mean power, or None (no peak term)."""
 
     def __post_init__(self) -> None:
         n = self.slots

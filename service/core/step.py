@@ -77,6 +77,7 @@ class StepRules:
     q_max_w: float = 3220.0
     adaptation: AdaptationSettings = field(default_factory=AdaptationSettings)
     sensor: SensorRules = field(default_factory=SensorRules)
+    command: str = "power"
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:

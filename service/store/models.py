@@ -61,6 +61,11 @@ class House(Base):
     shadow_until_identified: Mapped[bool] = mapped_column(
         Boolean, default=False, server_default=false()
     )
+    # Beyond the paper (0007): the back-off's quantile (None: the paper's band), the
+    # peak term's weight (None: off) and what a command carries (power or setpoint).
+    backoff_quantile: Mapped[float | None] = mapped_column(Float, nullable=True, default=0.95)
+    peak_weight_per_kw: Mapped[float | None] = mapped_column(Float, nullable=True)
+    command: Mapped[str] = mapped_column(String(16), default="power", server_default="power")
 
 
 class Sample(Base):
@@ -201,3 +206,37 @@ class StepClaim(Base):
     slot_s: Mapped[int] = mapped_column(Seconds, primary_key=True)
     owner: Mapped[str] = mapped_column(String(64))
     lease_expires_s: Mapped[int] = mapped_column(Seconds)
+
+
+class Price(Base):
+    """A house's price of a kWh over one 15-min slot (a day-ahead market's, or a tariff's)."""
+
+    __tablename__ = "prices"
+
+    house_id: Mapped[str] = mapped_column(
+        ForeignKey("houses.id", ondelete="CASCADE"), primary_key=True
+    )
+    slot_s: Mapped[int] = mapped_column(Seconds, primary_key=True)
+    price_per_kwh: Mapped[float] = mapped_column(Float)
+    received_s: Mapped[int] = mapped_column(Seconds)
+
+
+class BackoffRow(Base):
+    """The back-off learned for a house's version (service.core.backoff), as of ``learned_s``.
+
+    ``learned_s`` is the slot (data time, not the wall's) up to which it was
+    learned; ``by_lead_k`` (N values) and ``by_clock_k`` (96 or None) in K.
+    """
+
+    __tablename__ = "backoffs"
+
+    house_id: Mapped[str] = mapped_column(
+        ForeignKey("houses.id", ondelete="CASCADE"), primary_key=True
+    )
+    version: Mapped[int] = mapped_column(Integer, primary_key=True)
+    learned_s: Mapped[int] = mapped_column(Seconds)
+    quantile: Mapped[float] = mapped_column(Float)
+    by_lead_k: Mapped[list[Any]] = mapped_column(JSON)
+    by_clock_k: Mapped[list[Any] | None] = mapped_column(JSON, nullable=True)
+    readings: Mapped[int] = mapped_column(Integer)
+    created_s: Mapped[int] = mapped_column(Seconds)

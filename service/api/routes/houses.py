@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 from typing import Any, cast
 
+import numpy as np
 from fastapi import APIRouter, Query, Request
 from sqlalchemy.orm import Session
 
@@ -15,8 +16,12 @@ from service.control.data import comfort_schedule
 from service.control.status import house_status
 from service.core.comfort import ComfortError
 from service.core.comfort import Override as CoreOverride
+from service.core.prices import peak_hour_kw
+from service.core.series import SLOT_S
 from service.schemas import (
+    NULLABLE_SETTINGS,
     ComfortIn,
+    Command,
     ErrorMode,
     HouseCreate,
     HouseOut,
@@ -61,6 +66,9 @@ def house_out(house: House) -> HouseOut:
         error_threshold_k=house.error_threshold_k,
         horizon_slots=house.horizon_slots,
         training_days=house.training_days,
+        backoff_quantile=house.backoff_quantile,
+        peak_weight_per_kw=house.peak_weight_per_kw,
+        command=cast(Command, house.command),
         active_version=house.active_version,
         shadow_until_identified=house.shadow_until_identified,
     )
@@ -108,8 +116,14 @@ def get_house(house_id: str, store: StoreDep) -> HouseOut:
 @router.patch("/{house_id}", operation_id="update_house", dependencies=[Writer], responses=ERRORS)
 def update_house(house_id: str, body: HouseUpdate, store: StoreDep) -> HouseOut:
     """Change settings; ``mode`` switches between ``mpc``, ``shadow`` and ``manual``."""
+    # ``null`` leaves a setting as it is, except where it means off (the back-off, the peak).
+    changes = {
+        key: value
+        for key, value in body.model_dump(exclude_unset=True).items()
+        if value is not None or key in NULLABLE_SETTINGS
+    }
     with store.begin() as db:
-        house = houses.update_house(house_or_404(db, house_id), body.model_dump(exclude_none=True))
+        house = houses.update_house(house_or_404(db, house_id), changes)
         return house_out(house)
 
 
@@ -207,7 +221,22 @@ def get_plan(house_id: str, store: StoreDep) -> PlanOut:
         step = repo.last_plan_step(db, house_id)
         if step is None or step.plan is None:
             raise NotFoundError(f"house {house_id!r} has no plan yet")
-        return PlanOut(house=house_id, **step.plan)
+        return plan_out(house_id, step.plan)
+
+
+def plan_out(house_id: str, doc: dict[str, Any]) -> PlanOut:
+    """A stored plan as answered: the limits it held (the band's, without a back-off), its
+    peak hour; plans stored before these keys existed get them here."""
+    plan = PlanOut(house=house_id, **doc)
+    start_s = to_s(plan.start)
+    times = np.arange(len(plan.q_heat_w), dtype=np.int64) * SLOT_S + start_s
+    return plan.model_copy(
+        update={
+            "t_low_effective_c": plan.t_low_effective_c or plan.t_low_c,
+            "t_up_effective_c": plan.t_up_effective_c or plan.t_up_c,
+            "peak_kw": peak_hour_kw(times, np.asarray(plan.q_heat_w, dtype=float)),
+        }
+    )
 
 
 @router.post(

@@ -1,0 +1,56 @@
+"""Prices of a kWh for the slots ahead: a PUT replaces its range whole, or stores nothing."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter
+
+from service.api.deps import StoreDep, Writer
+from service.api.errors import InvalidError
+from service.api.routes.houses import ERRORS, house_or_404
+from service.control.prices_backoff import prices_between, store_prices
+from service.schemas import PriceIn, PricesIn, PricesOut, QueryTime, from_s, prices_refused, to_s
+
+router = APIRouter(prefix="/houses/{house_id}", tags=["data"])
+
+
+@router.put(
+    "/prices",
+    operation_id="put_prices",
+    dependencies=[Writer],
+    responses={
+        **ERRORS,
+        422: {"description": "a row is invalid (body.prices[row].field): nothing is stored"},
+    },
+)
+def put_prices(house_id: str, body: PricesIn, store: StoreDep) -> PricesOut:
+    """Prices from the first row's time to the end of the last row's (each holds until the
+    next row's time, the last for the spacing before it): the range is replaced atomically.
+
+    The MPC plans for cost over the slots with a known price, for energy beyond
+    (a day-ahead market publishes a day at a time). Answers the slots stored.
+    """
+    refused = prices_refused(body.prices)
+    if refused is not None:
+        raise InvalidError(refused[1], ("body", *refused[0]))
+    with store.begin() as db:
+        house_or_404(db, house_id)
+        first, end, _ = store_prices(db, house_id, body.prices)
+        rows = prices_between(db, house_id, first, end)
+        return PricesOut(house=house_id, prices=[_out(r.slot_s, r.price_per_kwh) for r in rows])
+
+
+@router.get("/prices", operation_id="list_prices", responses=ERRORS)
+def list_prices(
+    house_id: str, store: StoreDep, start: QueryTime = None, end: QueryTime = None
+) -> PricesOut:
+    """The prices of the slots in ``[start, end)``, one row per 15-min slot, oldest first."""
+    with store() as db:
+        house_or_404(db, house_id)
+        rows = prices_between(
+            db, house_id, to_s(start) if start else 0, to_s(end) if end else 2**62
+        )
+        return PricesOut(house=house_id, prices=[_out(r.slot_s, r.price_per_kwh) for r in rows])
+
+
+def _out(slot_s: int, price: float) -> PriceIn:
+    return PriceIn.model_construct(time=from_s(slot_s), price_per_kwh=price)
