@@ -249,6 +249,26 @@ class PricesOut(BaseModel):
     prices: list[PriceIn]
 
 
+class BackoffOut(BaseModel):
+    """The margin the plan keeps above the lower limit, for the house's active version."""
+
+    house: str
+    version: int | None
+    source: Literal["off", "prior", "learned"] = Field(
+        description="off: no back-off (the paper's band); prior: the documented prior, until "
+        "the version has a record to learn from; learned: from the house's own record"
+    )
+    quantile: float | None
+    learned_until: datetime | None = Field(
+        None, description="the slot up to which the record was read"
+    )
+    readings: int = Field(0, description="indoor readings in the record it was learned from")
+    by_lead_k: list[float] = Field(description="the margin by lead time, 1..N slots ahead (K)")
+    by_clock_k: list[float] | None = Field(
+        None, description="the margin by the target's 15-min slot of the day, UTC (K)"
+    )
+
+
 class PriceMessage(PricesIn):
     """Zenoh ``{prefix}/{house}/prices``: prices by the rules of REST."""
 

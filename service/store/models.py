@@ -63,7 +63,7 @@ class House(Base):
     )
     # Beyond the paper (0007): the back-off's quantile (None: the paper's band), the
     # peak term's weight (None: off) and what a command carries (power or setpoint).
-    backoff_quantile: Mapped[float | None] = mapped_column(Float, nullable=True, default=0.95)
+    backoff_quantile: Mapped[float | None] = mapped_column(Float, nullable=True)
     peak_weight_per_kw: Mapped[float | None] = mapped_column(Float, nullable=True)
     command: Mapped[str] = mapped_column(String(16), default="power", server_default="power")
 

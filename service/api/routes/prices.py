@@ -1,4 +1,5 @@
-"""Prices of a kWh for the slots ahead: a PUT replaces its range whole, or stores nothing."""
+"""Prices of a kWh for the slots ahead (a PUT replaces its range whole, or stores nothing);
+the back-off the plans keep."""
 
 from __future__ import annotations
 
@@ -7,8 +8,19 @@ from fastapi import APIRouter
 from service.api.deps import StoreDep, Writer
 from service.api.errors import InvalidError
 from service.api.routes.houses import ERRORS, house_or_404
-from service.control.prices_backoff import prices_between, store_prices
-from service.schemas import PriceIn, PricesIn, PricesOut, QueryTime, from_s, prices_refused, to_s
+from service.control.prices_backoff import prices_between, settings_of, store_prices
+from service.core.backoff import prior_backoff
+from service.schemas import (
+    BackoffOut,
+    PriceIn,
+    PricesIn,
+    PricesOut,
+    QueryTime,
+    from_s,
+    prices_refused,
+    to_s,
+)
+from service.store.models import BackoffRow
 
 router = APIRouter(prefix="/houses/{house_id}", tags=["data"])
 
@@ -54,3 +66,37 @@ def list_prices(
 
 def _out(slot_s: int, price: float) -> PriceIn:
     return PriceIn.model_construct(time=from_s(slot_s), price_per_kwh=price)
+
+
+@router.get("/backoff", operation_id="get_backoff", responses=ERRORS)
+def get_backoff(house_id: str, store: StoreDep) -> BackoffOut:
+    """The back-off of the lower limit for the active version: learned from the house's own
+    record once a day (and at a new version's first step), the prior until then."""
+    with store() as db:
+        house = house_or_404(db, house_id)
+        settings = settings_of(house)
+        version = house.active_version
+        if settings is None:
+            return BackoffOut(
+                house=house_id, version=version, source="off", quantile=None, by_lead_k=[]
+            )
+        row = None if version is None else db.get(BackoffRow, (house_id, version))
+        if row is None or row.quantile != settings.quantile:
+            prior = prior_backoff(house.horizon_slots, settings)
+            return BackoffOut(
+                house=house_id,
+                version=version,
+                source="prior",
+                quantile=settings.quantile,
+                by_lead_k=[float(v) for v in prior],
+            )
+        return BackoffOut(
+            house=house_id,
+            version=version,
+            source="learned",
+            quantile=row.quantile,
+            learned_until=from_s(row.learned_s),
+            readings=row.readings,
+            by_lead_k=row.by_lead_k,
+            by_clock_k=row.by_clock_k,
+        )

@@ -1,0 +1,116 @@
+"""The back-off in the service: the prior first, then learned from the house's own record
+after a step, stored per version, and held by the next plans."""
+
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+
+from service.api.app import create_app
+from service.control.prices_backoff import phase_s
+from service.core.backoff import BackoffSettings, prior_backoff, relearn_due
+from service.schemas import from_s
+from service.settings import Settings
+from service.sim.rc_plant import DRIFTED_HOUSE, example_series
+from tests.api.conftest import sample_rows
+
+START = 1763856000  # 2025-11-23T00:00Z
+TOKEN = "backoff-token"
+
+
+@pytest.fixture
+def client(db_url):
+    settings = Settings(db_url=db_url, zenoh_enabled=False, clock="sim", api_token=TOKEN)
+    with TestClient(create_app(settings)) as test_client:
+        test_client.headers["Authorization"] = f"Bearer {TOKEN}"
+        yield test_client
+
+
+def effective_margin(plan):
+    return np.array(plan["t_low_effective_c"]) - np.array(plan["t_low_c"])
+
+
+def below_the_top(plan):
+    """Slots where the raised limit is not capped by the upper one."""
+    return np.array(plan["t_low_c"]) + 2.0 < np.array(plan["t_up_c"])
+
+
+def test_the_prior_then_the_learned_back_off_raise_the_plans_lower_limit(client):
+    client.post("/api/v1/houses", json={"id": "b1", "mode": "mpc"}).raise_for_status()
+    assert client.get("/api/v1/houses/b1").json()["backoff_quantile"] == 0.95
+    first = {"time": from_s(START).isoformat(), "t_in_c": 20.5, "t_out_c": 1.0}
+    client.post("/api/v1/houses/b1/samples", json={"samples": [first]}).raise_for_status()
+    plan = client.get("/api/v1/houses/b1/plan").json()
+    prior = prior_backoff(96, BackoffSettings())
+    mask = below_the_top(plan)
+    # No history yet: the documented prior, the limit above the band.
+    assert np.allclose(effective_margin(plan)[mask], prior[mask], atol=1e-4)
+    assert (effective_margin(plan) > 0).all()
+    backoff = client.get("/api/v1/houses/b1/backoff").json()
+    assert backoff["source"] == "learned" and backoff["version"] == 1
+    assert backoff["readings"] == 1  # one reading: too few errors, the prior at every lead
+    assert np.allclose(backoff["by_lead_k"], prior, atol=1e-4)
+
+    # A week of the house's own record, made by a house the model does not fit (the
+    # drifted one), then a new version (an upload of the same set): a new version learns
+    # from the record at its first step, without waiting for the house's daily slot.
+    history = example_series(7.0, seed=5, params=DRIFTED_HOUSE, start_s=START + 900)
+    client.post("/api/v1/houses/b1/samples", json={"samples": sample_rows(history)})
+    versions = client.get("/api/v1/houses/b1/parameter-sets/1").json()
+    upload = {
+        key: versions["params"][key] for key in ("Ci", "Ce", "UAie", "UAea", "UAinf", "Ai", "Ae")
+    }
+    client.post("/api/v1/houses/b1/parameter-sets", json=upload).raise_for_status()  # version 2
+    after = int(history.time_s[-1]) + 900
+    nxt = {"time": from_s(after).isoformat(), "t_in_c": float(history.t_in_c[-1]), "t_out_c": 1.0}
+    client.post("/api/v1/houses/b1/samples", json={"samples": [nxt]}).raise_for_status()
+    learned = client.get("/api/v1/houses/b1/backoff").json()
+    assert learned["source"] == "learned" and learned["version"] == 2
+    assert learned["readings"] > 600
+    by_lead = np.array(learned["by_lead_k"])
+    assert not np.allclose(by_lead, prior, atol=0.02)  # learned from the errors, not the prior
+    assert (by_lead >= 0).all() and (by_lead <= 2.0).all()
+    # The step after it plans with the learned margin: max(by lead, by time of day).
+    later = {"time": from_s(after + 900).isoformat(), "t_in_c": nxt["t_in_c"], "t_out_c": 1.0}
+    client.post("/api/v1/houses/b1/samples", json={"samples": [later]}).raise_for_status()
+    plan = client.get("/api/v1/houses/b1/plan").json()
+    assert plan["parameter_version"] == 2
+    ends = (after + 900 + 900 * np.arange(1, 97)) // 900 % 96
+    expected = np.maximum(by_lead, np.array(learned["by_clock_k"])[ends])
+    mask = below_the_top(plan)
+    assert np.allclose(effective_margin(plan)[mask], expected[mask], atol=1e-4)
+    assert (effective_margin(plan)[mask] > 0).all()
+
+
+def test_the_back_off_is_off_at_null_and_the_plan_holds_the_band(client):
+    new = {"id": "b0", "mode": "mpc", "backoff_quantile": None}
+    client.post("/api/v1/houses", json=new).raise_for_status()
+    first = {"time": from_s(START).isoformat(), "t_in_c": 20.5, "t_out_c": 1.0}
+    client.post("/api/v1/houses/b0/samples", json={"samples": [first]}).raise_for_status()
+    plan = client.get("/api/v1/houses/b0/plan").json()
+    assert plan["t_low_effective_c"] == plan["t_low_c"]
+    assert client.get("/api/v1/houses/b0/backoff").json()["source"] == "off"
+
+
+def test_learning_again_is_due_once_a_day_at_the_houses_own_phase():
+    settings = BackoffSettings()
+    phase = phase_s("house-1")
+    assert phase % 900 == 0 and 0 <= phase < 86400
+    assert phase_s("house-1") != phase_s("house-2")  # spread, not all in one slot
+    learned_at = START + phase + 3600
+    due = [
+        relearn_due(
+            learned_at + 900 * k,
+            settings,
+            version=1,
+            learned_version=1,
+            learned_s=learned_at,
+            phase_s=START + phase,
+        )
+        for k in range(1, 200)
+    ]
+    # The next boundary of the house's day: 23 h later, then every 24 h.
+    assert due.index(True) == 23 * 4 - 1
+    assert relearn_due(
+        learned_at + 900, settings, version=2, learned_version=1, learned_s=learned_at
+    )  # a new version learns at once
+    assert relearn_due(learned_at, settings, version=1, learned_version=None, learned_s=None)
