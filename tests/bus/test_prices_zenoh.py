@@ -1,0 +1,104 @@
+"""Prices over Zenoh (a real session on loopback): the validators of REST, counted drops."""
+
+import json
+import time
+
+import pytest
+import zenoh
+from fastapi.testclient import TestClient
+
+from service.api.app import create_app
+from service.bus.zenoh_bus import make_config
+from service.demo import free_port
+from service.schemas import from_s
+from service.settings import Settings
+
+START = 1763856000  # 2025-11-23T00:00Z
+
+
+@pytest.fixture
+def service(tmp_path):
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    settings = Settings(
+        db_url=f"sqlite:///{tmp_path / 'h.db'}",
+        clock="sim",
+        zenoh_listen=[endpoint],
+        command_secret="the secret of the service under test, 32+ characters",
+    )
+    app = create_app(settings)
+    with TestClient(app) as client:
+        assert client.post("/api/v1/houses", json={"id": "h1", "mode": "mpc"}).status_code == 201
+        session = zenoh.open(make_config("peer", connect=[endpoint]))
+        time.sleep(0.3)  # let the peers meet
+        yield client, session, app
+        session.close()
+
+
+def message(prices, house="h1", first_h=0):
+    rows = [
+        {"time": from_s(START + 3600 * (first_h + h)).isoformat(), "price_per_kwh": p}
+        for h, p in enumerate(prices)
+    ]
+    return json.dumps({"schema_version": 1, "house": house, "prices": rows})
+
+
+def stored(client):
+    return [r["price_per_kwh"] for r in client.get("/api/v1/houses/h1/prices").json()["prices"]]
+
+
+def wait_until(check, timeout=10.0):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if check():
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def test_prices_on_zenoh_are_stored_as_rest_stores_them_and_bad_ones_dropped(service):
+    client, session, app = service
+    session.put("heatmpc/h1/prices", message([1.0, 2.0, 3.0]))
+    assert wait_until(lambda: len(stored(client)) == 12)
+    assert stored(client) == [1.0] * 4 + [2.0] * 4 + [3.0] * 4
+
+    bad = [
+        b"{not json",
+        message([1.0, 5000.0]).encode(),  # past the limits
+        message([9.0], house="h2").encode(),  # another house's prices on h1's key
+        json.dumps(
+            {
+                "schema_version": 1,
+                "house": "h1",
+                "prices": [
+                    {"time": from_s(START + 3600).isoformat(), "price_per_kwh": 9.0},
+                    {"time": from_s(START).isoformat(), "price_per_kwh": 9.0},
+                ],
+            }
+        ).encode(),  # times that do not increase
+        message([9.0]).replace("00:00:00", "00:07:00").encode(),  # off the grid
+    ]
+    for payload in bad:
+        session.put("heatmpc/h1/prices", payload)
+    session.put("heatmpc/ghost/prices", message([9.0], house="ghost"))
+    # A good one after them: its hours replace their range only (a row alone: one slot).
+    session.put("heatmpc/h1/prices", message([7.0], first_h=1))
+    session.put("heatmpc/h1/prices", message([6.0, 6.0], first_h=2))
+    assert wait_until(lambda: len(stored(client)) == 16)
+    assert stored(client) == [1.0] * 4 + [7.0, 2.0, 2.0, 2.0] + [6.0] * 8
+    dropped = app.state.bus.dropped
+    assert dropped["malformed prices"] == 4
+    assert dropped["prices of another house"] == 1
+    assert dropped["prices of an unknown house"] == 1
+    status = client.get("/api/v1/houses/h1/status").json()
+    assert status["dropped"]["malformed prices"] == 4
+
+
+def test_prices_from_zenoh_reach_the_next_plan(service):
+    client, session, _ = service
+    client.patch("/api/v1/houses/h1", json={"backoff_quantile": None})
+    session.put("heatmpc/h1/prices", message([1.0] * 24))
+    assert wait_until(lambda: len(stored(client)) == 96)
+    sample = {"time": from_s(START).isoformat(), "t_in_c": 20.5, "t_out_c": 1.0}
+    client.post("/api/v1/houses/h1/samples", json={"samples": [sample]}).raise_for_status()
+    plan = client.get("/api/v1/houses/h1/plan").json()
+    assert plan["cost"] == pytest.approx(sum(plan["q_heat_w"]) * 0.25 / 1000, rel=1e-6)
