@@ -31,12 +31,13 @@ from service.bus.signing import house_key
 from service.core.comfort import ComfortSchedule
 from service.core.identify import identify
 from service.core.mpc import discomfort_kh
+from service.core.prices import PriceSeries
 from service.emulator.epw import read_epw
 from service.emulator.plant import EnergyPlusPlant, emulate, prbs_controller
 from service.gateway import KEY_ENV
 from service.io.params_json import params_to_dict
 from service.io.timeseries import parse_time
-from service.schemas import from_s, sample_rows
+from service.schemas import from_s, price_bodies, sample_rows
 
 HOUSE = "demo"
 # Mid-January: the heart of the heating season on the weather file (a typical year), so a
@@ -230,6 +231,12 @@ def prepare_house(client: httpx.Client, house: str, epw: Path, start: date) -> N
     client.post(f"/api/v1/houses/{house}/samples", json=body).raise_for_status()
 
 
+def put_prices(client: httpx.Client, house: str, prices: PriceSeries) -> None:
+    """The house's prices into the service, over REST, a month a request."""
+    for body in price_bodies(prices.time_s, prices.price_per_kwh):
+        client.put(f"/api/v1/houses/{house}/prices", json=body).raise_for_status()
+
+
 def run_demo(
     days: int,
     workdir: Path,
@@ -238,8 +245,13 @@ def run_demo(
     start: date = START,
     router: bool = False,
     progress: bool = True,
+    prices: PriceSeries | None = None,
 ) -> dict[str, Any]:
     """The demo from ``start``; with ``router`` every process is a Zenoh client of a router.
+
+    With ``prices`` the house's prices are put into the service over REST
+    before the run (``PUT …/prices``, a month a request): the MPC plans for
+    cost where they are known.
 
     With ``progress``, a bar on stderr counts the slots stepped (tqdm: off
     by itself when stderr is not a terminal). The run's figure is written
@@ -259,6 +271,8 @@ def run_demo(
         if progress and sys.stderr.isatty():
             print("the house: a week of history and a first model ...", file=sys.stderr)
         prepare_house(client, HOUSE, epw, start)
+        if prices is not None:
+            put_prices(client, HOUSE, prices)
         chain.start_gateway(HOUSE, "--idle-exit-s", "120")
         chain.start_house(HOUSE, epw, start, days, "--stats", str(workdir / "house_stats.json"))
         first_s = run_start_s(epw, start)
@@ -266,6 +280,8 @@ def run_demo(
             chain.wait_for(["house"], timeout_s=120 + days * 120, tick=bar.update)
         wait_stored(client, HOUSE, json.loads((workdir / "house_stats.json").read_text()))
         kpis = _kpis(client, workdir, days)
+        if prices is not None:
+            kpis["cost"] = _cost(client, workdir, days)
         kpis["figure"] = str(write_figure(client, workdir, days))
     finally:
         chain.stop()
@@ -446,6 +462,20 @@ def _kpis(client: httpx.Client, workdir: Path, days: int) -> dict[str, Any]:
         ),
         "workdir": str(workdir),
     }
+
+
+def _cost(client: httpx.Client, workdir: Path, days: int) -> float:
+    """What the run's heating cost at the prices the service held (slots without: nothing)."""
+    begin, end = _run_span(workdir, days)
+    params = {"start": from_s(begin).isoformat(), "end": from_s(end).isoformat()}
+    rows = client.get(f"/api/v1/houses/{HOUSE}/prices", params=params).json()["prices"]
+    price = {parse_time(r["time"]): r["price_per_kwh"] for r in rows}
+    samples = client.get(f"/api/v1/houses/{HOUSE}/samples", params=params).json()
+    return float(
+        sum(price.get(parse_time(s["time"]), 0.0) * (s["q_heat_w"] or 0.0) for s in samples)
+        * 0.25
+        / 1000
+    )
 
 
 def _errors(workdir: Path) -> int:

@@ -592,3 +592,20 @@ def sample_rows(series: Any) -> list[dict[str, Any]]:
             }
         )
     return rows
+
+
+def price_bodies(time_s: Any, price_per_kwh: Any) -> list[dict[str, Any]]:
+    """A price series (a :class:`~service.core.prices.PriceSeries`'s arrays) as the bodies of
+    ``PUT …/prices``, each within a batch's month: what the demo and the experiment send."""
+    bodies: list[dict[str, Any]] = []
+    rows: list[dict[str, Any]] = []
+    first = None
+    for t, p in zip(time_s, price_per_kwh, strict=True):
+        if first is not None and int(t) - first >= 30 * 86400:
+            bodies.append({"prices": rows})
+            rows, first = [], None
+        first = int(t) if first is None else first
+        rows.append({"time": from_s(int(t)).isoformat(), "price_per_kwh": float(p)})
+    if rows:
+        bodies.append({"prices": rows})
+    return bodies

@@ -35,6 +35,12 @@ def register(sub: Any) -> None:
     )
     add_weather_option(parser)
     parser.add_argument(
+        "--prices",
+        type=Path,
+        metavar="FILE",
+        help="price CSV (time,price_per_kwh), put into the service over REST before the run",
+    )
+    parser.add_argument(
         "--router", action="store_true", help="a Zenoh router in the middle, everyone its client"
     )
     parser.set_defaults(run=run)
@@ -52,6 +58,11 @@ def run(args: argparse.Namespace) -> int:
 
     if not 1 <= args.days <= 61:
         raise CommandError(f"--days: between 1 and 61, got {args.days}")
+    prices = None
+    if args.prices is not None:
+        from service.cli.plan import read_prices_option
+
+        prices = read_prices_option(args.prices)
     workdir = args.workdir or Path(tempfile.mkdtemp(prefix="heatmpc-demo-"))
     start = args.start or START
     kpis = run_demo(
@@ -61,6 +72,7 @@ def run(args: argparse.Namespace) -> int:
         start=start,
         router=args.router,
         progress=not args.json,
+        prices=prices,
     )
     if args.json:
         print(json.dumps(kpis))
@@ -71,6 +83,7 @@ def run(args: argparse.Namespace) -> int:
         ("gateway fail-safe slots", str(kpis["gateway_fallback_slots"])),
         ("energy", f"{kpis['energy_kwh']:.1f} kWh"),
         ("discomfort", f"{kpis['discomfort_kh']:.2f} Kh"),
+        *([("cost", f"{kpis['cost']:.2f}")] if "cost" in kpis else []),
         ("parameter updates", str(kpis["parameter_updates"])),
         ("errors logged", str(kpis["errors"])),
         ("wall time", f"{kpis['wall_s']:.0f} s"),

@@ -82,6 +82,12 @@ def register(sub: Any) -> None:
         help="run the MPCs in process, or as houses of a heatmpc serve over Zenoh and SQLite",
     )
     paper.add_argument(
+        "--prices",
+        type=Path,
+        metavar="FILE",
+        help="CSV time,price_per_kwh: the MPCs plan for cost, every price known from the start",
+    )
+    paper.add_argument(
         "--compare",
         type=Path,
         metavar="RESULTS",
@@ -191,6 +197,7 @@ def _run_external(args: argparse.Namespace) -> int:
 
 
 def run_experiment(args: argparse.Namespace) -> int:
+    from service.cli.plan import read_prices_option
     from service.experiment.paper import ExperimentSettings, run_paper_experiment
 
     if not 2 <= args.days <= 61:
@@ -214,6 +221,7 @@ def run_experiment(args: argparse.Namespace) -> int:
         forecast_error=args.forecast_error,
         via=args.via,
         progress=not args.quiet,
+        prices=None if args.prices is None else read_prices_option(args.prices),
     )
     results = run_paper_experiment(args.out, settings)
     print(f"{'controller':<20}{'energy kWh':>12}{'discomfort Kh':>15}{'updates':>9}")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -11,9 +12,10 @@ import numpy as np
 
 from service.cli.common import EXIT_OK, CommandError, write_atomically
 from service.core.comfort import ComfortSchedule
-from service.core.horizon import build_inputs
+from service.core.horizon import build_inputs, slot_starts
 from service.core.identify import estimate_te0
 from service.core.kalman import SeriesFilter, correct
+from service.core.prices import PriceSeries, horizon_prices
 from service.core.series import SLOT_S
 from service.io.params_json import ParamsFileError, read_params
 from service.io.timeseries import (
@@ -39,6 +41,12 @@ def register(sub: Any) -> None:
     parser.add_argument(
         "--forecast", type=Path, help="forecast CSV (time,t_out_c,ghi_wm2[,q_int_w]) from TIME on"
     )
+    parser.add_argument(
+        "--prices",
+        type=Path,
+        metavar="FILE",
+        help="price CSV (time,price_per_kwh): plan for cost where a price is known",
+    )
     parser.add_argument("--at", help="the slot to plan from (RFC 3339); default: the last row")
     parser.add_argument("--out", type=Path, required=True, help="plan JSON to write")
     parser.add_argument(
@@ -60,6 +68,16 @@ def _time_zone(name: str) -> str:
     return name
 
 
+def read_prices_option(path: Path) -> PriceSeries:
+    """The ``--prices FILE`` of ``plan``, ``demo`` and ``experiment paper``; a bad file exits 2."""
+    from service.io.prices_csv import read_prices_csv
+
+    try:
+        return read_prices_csv(path)
+    except (OSError, SeriesFormatError, ValueError) as err:
+        raise CommandError(f"--prices: {path}: {err}") from err
+
+
 def run(args: argparse.Namespace) -> int:
     from service.core.mpc import MPC, MPCSettings  # here: cvxpy takes seconds to import
 
@@ -77,6 +95,7 @@ def run(args: argparse.Namespace) -> int:
             forecast = read_forecast_csv(args.forecast)
         except (OSError, SeriesFormatError, ValueError) as err:
             raise CommandError(f"{args.forecast}: {err}") from err
+    prices = None if args.prices is None else read_prices_option(args.prices)
     if not args.q_max_w > 0:
         raise CommandError(f"--q-max-w: must be positive, got {args.q_max_w}")
 
@@ -111,6 +130,10 @@ def run(args: argparse.Namespace) -> int:
         forecast=forecast,
         history=history,
     )
+    if prices is not None:
+        price = horizon_prices(prices, slot_starts(at_s, settings.horizon))
+        if np.isfinite(price).any():
+            inputs = replace(inputs, price_per_kwh=price)
     version = meta.get("version")  # a set downloaded from the service carries its number
     number = version if isinstance(version, int) and not isinstance(version, bool) else None
     plan = MPC(params, settings, version=number).solve(x_filt, inputs)
@@ -124,6 +147,7 @@ def run(args: argparse.Namespace) -> int:
     print(
         f"{plan.status}: {plan.command_w:.0f} W now; {plan.energy_kwh:.2f} kWh and "
         f"{plan.discomfort_kh:.3f} Kh planned over 24 h from {format_time(at_s)}"
+        + ("" if plan.cost is None else f", costing {plan.cost:.2f}")
         + (f" (fallbacks: {', '.join(plan.fallbacks)})" if plan.fallbacks else "")
     )
     print(f"wrote {args.out}")

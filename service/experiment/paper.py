@@ -34,7 +34,7 @@ from service.core.comfort import ComfortSchedule
 from service.core.identify import identify
 from service.core.local_control import PIController
 from service.core.mpc import MPCSettings, discomfort_kh
-from service.core.prices import PriceSeries
+from service.core.prices import PUBLISH_HOUR, PriceSeries
 from service.core.series import SLOT_S, Series
 from service.emulator.house import HOUSES, HouseSpec
 from service.emulator.plant import (
@@ -66,6 +66,9 @@ class ExperimentSettings:
     primary_error_mode: str = "open_loop"
     forecast_error: bool = False
     via: str = "process"  # or "service": the MPCs run through ``heatmpc serve``
+    prices: PriceSeries | None = None
+    """Prices every MPC plans with, all known from the start (in process and through the
+    service alike, so that the two agree); None: the paper's least energy."""
     progress: bool = True  # on stderr, when it is a terminal
 
 
@@ -134,6 +137,7 @@ def run_controller(task: dict[str, Any]) -> dict[str, Any]:
                 time_s=np.array(prices["time_s"], dtype=np.int64),
                 price_per_kwh=np.array(prices["price_per_kwh"], dtype=float),
             ),
+            price_publish_hour=task.get("price_publish_hour", PUBLISH_HOUR),
         )
         result = run_closed_loop(plant, params, settings)
     finally:
@@ -214,11 +218,17 @@ def run_paper_experiment(out: Path, settings: ExperimentSettings) -> dict[str, A
             settings,
         )
 
-    base = {
+    base: dict[str, Any] = {
         "epw": str(settings.epw),
         "days": settings.days,
         "forecast_error": settings.forecast_error,
     }
+    if settings.prices is not None:  # the MPCs' tasks: the thermostat ignores them
+        base["prices"] = {
+            "time_s": settings.prices.time_s.tolist(),
+            "price_per_kwh": settings.prices.price_per_kwh.tolist(),
+        }
+        base["price_publish_hour"] = None
     tasks = [
         {**base, "name": "Thermostat", "kind": "thermostat"},
         {
@@ -301,6 +311,7 @@ def run_paper_experiment(out: Path, settings: ExperimentSettings) -> dict[str, A
             "weather": Path(settings.epw).name,
             "primary_error_mode": settings.primary_error_mode,
             "via": settings.via,
+            "prices": None if settings.prices is None else "the --prices file, all known",
             "comfort": "20-24 C, 16 C lower limit 23:00-07:00 Europe/Oslo",
             "q_max_w": loop.mpc.q_max_w,
             "penalty_l": loop.mpc.penalty_l_w,

@@ -28,7 +28,7 @@ from service.core.mpc import discomfort_kh
 from service.core.series import SLOT_S
 from service.demo import Chain, wait_stored
 from service.io.timeseries import parse_time
-from service.schemas import from_s
+from service.schemas import from_s, price_bodies
 
 WARMUP_H = 12.0
 ENERGY_TOLERANCE = 0.01  # relative
@@ -65,8 +65,11 @@ def run_via_service(
                 "mode": "mpc",
                 "strategy": task["strategy"],
                 "error_mode": task["error_mode"],
+                "backoff_quantile": None,  # the paper's MPC: no back-off
             }
             client.post("/api/v1/houses", json=new).raise_for_status()
+            for body in price_bodies(**task["prices"]) if task.get("prices") else ():
+                client.put(f"/api/v1/houses/{house}/prices", json=body).raise_for_status()
             client.post(
                 f"/api/v1/houses/{house}/parameter-sets", json=task["params"]
             ).raise_for_status()

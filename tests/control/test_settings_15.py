@@ -7,11 +7,10 @@ from fastapi.testclient import TestClient
 from sqlalchemy import inspect, text
 
 from service.api.app import create_app
-
 from service.control.data import step_rules
 from service.core.readings import SensorRules
-from service.store.db import alembic_config, make_engine, make_sessions, upgrade
 from service.settings import Settings
+from service.store.db import alembic_config, make_engine, make_sessions, upgrade
 from service.store.models import House
 
 TOKEN = "settings-token"
