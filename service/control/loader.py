@@ -128,14 +128,12 @@ def load_slot(
 
 def load_extras(
     db: Session, data: SlotData
-) -> tuple[dict[str, dict[int, float]], dict[str, BackoffRow]]:
-    """The batch's prices over its horizons and the back-offs of its active versions
+) -> tuple[dict[str, dict[int, float]], dict[str, dict[int, BackoffRow]]]:
+    """The batch's prices over its horizons and its houses' back-offs by version
     (:mod:`service.control.prices_backoff`), two queries for the whole batch."""
     ids = list(data.rules)
-    houses = data.houses
-    end = data.slot_s + max((houses[h].horizon_slots for h in ids), default=0) * SLOT_S
-    versions = {h: v for h in ids if (v := houses[h].active_version) is not None}
-    return prices_of(db, ids, data.slot_s, end), backoffs_of(db, versions)
+    end = data.slot_s + max((data.houses[h].horizon_slots for h in ids), default=0) * SLOT_S
+    return prices_of(db, ids, data.slot_s, end), backoffs_of(db, ids)
 
 
 def _horizon_end_s(house: House, slot_s: int) -> int:

@@ -86,12 +86,13 @@ def prices_of(
     return out
 
 
-def backoffs_of(db: Session, versions: dict[str, int]) -> dict[str, BackoffRow]:
-    """The stored back-off of each house's given (active) version, where there is one."""
-    if not versions:
-        return {}
-    rows = db.scalars(select(BackoffRow).where(BackoffRow.house_id.in_(list(versions))))
-    return {r.house_id: r for r in rows if versions.get(r.house_id) == r.version}
+def backoffs_of(db: Session, house_ids: Sequence[str]) -> dict[str, dict[int, BackoffRow]]:
+    """The houses' stored back-offs, by house and version: one query."""
+    out: dict[str, dict[int, BackoffRow]] = {}
+    if house_ids:
+        for row in db.scalars(select(BackoffRow).where(BackoffRow.house_id.in_(house_ids))):
+            out.setdefault(row.house_id, {})[row.version] = row
+    return out
 
 
 def settings_of(house: House) -> BackoffSettings | None:
@@ -106,19 +107,51 @@ def phase_s(house_id: str) -> int:
     return (zlib.crc32(house_id.encode()) % (DAY_S // SLOT_S)) * SLOT_S
 
 
-def backoff_due(house: House, row: BackoffRow | None, slot_s: int) -> bool:
-    """Whether the house's back-off is to be learned (again) after its step of ``slot_s``."""
+def backoff_due(house: House, rows: dict[int, BackoffRow], slot_s: int) -> bool:
+    """Whether the house's back-off is to be learned (again) after its step of ``slot_s``.
+
+    Daily at the house's phase (:func:`~service.core.backoff.relearn_due`); at
+    once for a new version or a new quantile. A house with no back-off stored
+    at all (just created, or stored before back-offs were) is not due: its step
+    stores the prior (:func:`prior_row`), and it learns at its phase, so that a
+    fleet upgraded at once does not learn every house in one slot.
+    """
     settings = settings_of(house)
-    if settings is None or house.active_version is None:
+    if settings is None or house.active_version is None or not rows:
         return False
-    current = row is not None and row.quantile == settings.quantile
+    row = rows.get(house.active_version)
+    if (
+        row is None
+        or row.quantile != settings.quantile
+        or len(row.by_lead_k) != house.horizon_slots
+    ):
+        return True  # a new version, quantile or horizon
     return relearn_due(
         slot_s,
         settings,
         version=house.active_version,
-        learned_version=row.version if current and row is not None else None,
-        learned_s=row.learned_s if current and row is not None else None,
+        learned_version=row.version,
+        learned_s=row.learned_s,
         phase_s=phase_s(house.id),
+    )
+
+
+def prior_row(house: House, slot_s: int) -> BackoffRow | None:
+    """The prior as the stored back-off of a house that has none at all, from ``slot_s``; None
+    when the house has its back-off off."""
+    settings = settings_of(house)
+    if settings is None or house.active_version is None:
+        return None
+    prior = prior_backoff(house.horizon_slots, settings)
+    return BackoffRow(
+        house_id=house.id,
+        version=house.active_version,
+        learned_s=slot_s,
+        quantile=settings.quantile,
+        by_lead_k=[round(float(v), 5) for v in prior],
+        by_clock_k=None,
+        readings=0,
+        created_s=repo.now_s(),
     )
 
 

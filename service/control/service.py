@@ -65,7 +65,7 @@ from service.control.loader import (
     load_extras,
     load_slot,
 )
-from service.control.prices_backoff import backoff_due, learn_backoff, with_extras
+from service.control.prices_backoff import backoff_due, learn_backoff, prior_row, with_extras
 from service.core.mpc import INACCURATE, MPC, OPTIMAL, MPCSettings
 from service.core.readings import SensorRules
 from service.core.step import MANUAL, Decision, ModelVersion, control_step
@@ -99,7 +99,7 @@ class StepResult:
 
 
 Publisher = Callable[[StepResult], Awaitable[None]]
-Extras = tuple[dict[str, dict[int, float]], dict[str, BackoffRow]]
+Extras = tuple[dict[str, dict[int, float]], dict[str, dict[int, BackoffRow]]]
 """A batch's prices by house and slot, and its back-offs (:func:`load_extras`)."""
 Outcome = StepResult | Exception
 """A house's step in a batch: its result, or why it could not be decided."""
@@ -489,8 +489,11 @@ class ControlService:
         slot_s = data.slot_s
         version = self.version_of(db, house)
         state, reading = house_state(data, house, version)
-        backoff = extras[1].get(house.id)
+        backoffs = extras[1].get(house.id, {})
+        backoff = backoffs.get(house.active_version or 0)
         inputs = with_extras(house_inputs(data, house), house, extras[0].get(house.id, {}), backoff)
+        if not backoffs and (prior := prior_row(house, slot_s)) is not None:
+            db.add(prior)  # learned at the house's phase of the day, not all in this slot
         _, decision = control_step(state, reading, inputs, version, data.rules[house.id])
         db.add(step_row(house, decision))
         job_id = None
@@ -515,7 +518,7 @@ class ControlService:
         plan_doc = None
         if decision.plan is not None:
             plan_doc = {"schema_version": 1, "house": house.id, **decision.plan.as_dict()}
-        due = backoff_due(house, backoff, slot_s)
+        due = backoff_due(house, backoffs, slot_s)
         return StepResult(house.id, slot_s, command, plan_doc, job_id, decision, due)
 
 

@@ -46,8 +46,7 @@ def test_the_prior_then_the_learned_back_off_raise_the_plans_lower_limit(client)
     assert np.allclose(effective_margin(plan)[mask], prior[mask], atol=1e-4)
     assert (effective_margin(plan) > 0).all()
     backoff = client.get("/api/v1/houses/b1/backoff").json()
-    assert backoff["source"] == "learned" and backoff["version"] == 1
-    assert backoff["readings"] == 1  # one reading: too few errors, the prior at every lead
+    assert backoff["source"] == "prior" and backoff["version"] == 1
     assert np.allclose(backoff["by_lead_k"], prior, atol=1e-4)
 
     # A week of the house's own record, made by a house the model does not fit (the
@@ -55,6 +54,11 @@ def test_the_prior_then_the_learned_back_off_raise_the_plans_lower_limit(client)
     # from the record at its first step, without waiting for the house's daily slot.
     history = example_series(7.0, seed=5, params=DRIFTED_HOUSE, start_s=START + 900)
     client.post("/api/v1/houses/b1/samples", json={"samples": sample_rows(history)})
+    daily = client.get("/api/v1/houses/b1/backoff").json()  # the house's day came round
+    assert daily["source"] == "learned" and daily["version"] == 1
+    assert daily["learned_until"] == from_s(int(history.time_s[-1])).isoformat().replace(
+        "+00:00", "Z"
+    )
     versions = client.get("/api/v1/houses/b1/parameter-sets/1").json()
     upload = {
         key: versions["params"][key] for key in ("Ci", "Ce", "UAie", "UAea", "UAinf", "Ai", "Ae")
@@ -114,3 +118,37 @@ def test_learning_again_is_due_once_a_day_at_the_houses_own_phase():
         learned_at + 900, settings, version=2, learned_version=1, learned_s=learned_at
     )  # a new version learns at once
     assert relearn_due(learned_at, settings, version=1, learned_version=None, learned_s=None)
+
+
+def test_a_house_without_a_stored_back_off_stores_the_prior_and_learns_at_its_phase():
+    from service.control.prices_backoff import backoff_due, prior_row, with_extras
+    from service.core.comfort import ComfortSchedule
+    from service.core.horizon import build_inputs
+    from service.store.models import House
+
+    house = House(
+        id="fleet-7",
+        active_version=3,
+        backoff_quantile=0.95,
+        horizon_slots=96,
+        peak_weight_per_kw=0.4,
+    )
+    slot = START + 900 * 40
+    assert not backoff_due(house, {}, slot)  # not in this slot for every house at once
+    row = prior_row(house, slot)
+    assert row.version == 3 and row.readings == 0
+    phase = START + phase_s(house.id)
+    due = [backoff_due(house, {3: row}, slot + 900 * k) for k in range(1, 97)]
+    # Due from the house's own slot of the day on (until it is learned), not before.
+    first = due.index(True)
+    assert all(due[first:]) and ((slot + 900 * (first + 1)) - phase) % 86400 == 0
+    assert backoff_due(house, {2: row}, slot + 900)  # a new version: at once
+    inputs = build_inputs(slot, 96, time_zone="Europe/Oslo", schedule=ComfortSchedule())
+    extras = with_extras(inputs, house, {slot: 1.0}, row)
+    assert extras.peak_weight_per_kw == 0.4
+    assert extras.price_per_kwh[0] == 1.0 and np.isnan(extras.price_per_kwh[1:]).all()
+    assert np.allclose(extras.backoff_k, row.by_lead_k)
+    house.backoff_quantile = None
+    off = with_extras(inputs, house, {}, row)
+    assert off.backoff_k is None and off.price_per_kwh is None
+    assert prior_row(house, slot) is None and not backoff_due(house, {3: row}, slot)

@@ -81,7 +81,7 @@ def get_backoff(house_id: str, store: StoreDep) -> BackoffOut:
                 house=house_id, version=version, source="off", quantile=None, by_lead_k=[]
             )
         row = None if version is None else db.get(BackoffRow, (house_id, version))
-        if row is None or row.quantile != settings.quantile:
+        if row is None or row.quantile != settings.quantile or row.readings == 0:
             prior = prior_backoff(house.horizon_slots, settings)
             return BackoffOut(
                 house=house_id,
