@@ -88,14 +88,17 @@ both formulations (each test checks one against the other):
   known, energy where not, with the comfort penalty's priority unchanged
   (:func:`service.core.prices.energy_weights`). Without prices ``w = 1``
   and the problem is the paper's, exactly;
-- a peak weight ``w_P`` (``peak_weight_per_kw``, kWh of the energy term per
-  kW) adds ``w_P · P`` with ``P ≥ M Qh`` (:func:`service.core.prices.hour_rows`:
-  each clock hour's mean power, kW, the first hour's with the energy it
-  already used before the horizon, ``peak_hour_used_kwh``), for tariffs
-  that charge the month's highest hourly peaks: the reference gets the variable and the rows; the
-  fast path the variable as an (n+1)-th unknown with the rows hard, solved
-  from cold (no workspace of its own: a few ms); the plan reports its peak
-  hour (``peak_kw``). Without it (None) neither path has the variable: the
+- a peak weight ``w_P`` (``peak_weight_per_kw``, kWh of the energy term
+  per kW) adds ``w_P · P`` with ``P ≥ M Qh + c``
+  (:func:`service.core.prices.hour_rows`: each clock hour's mean power, kW;
+  ``c`` the first hour's energy used before the horizon,
+  ``peak_hour_used_kwh``), for tariffs that charge the month's highest
+  hourly peaks. The reference gets the variable and the rows; the fast path
+  the variable as an (n+1)-th unknown with the rows hard, solved from cold
+  (no workspace of its own, so the workspace stays the paper's QP: 7.7 ms
+  in the median, p90 25 ms, over 60 solves on the shared machine, against
+  0.19 ms warm without the term); the plan reports its peak hour
+  (``peak_kw``). Without it (None) neither path has the variable: the
   paper's problem. ``w_P`` is in the energy term's units, so with prices it
   is kWh at the horizon's typical price: ``w_P = 2`` trades 2 kWh of energy
   for 1 kW less peak.
