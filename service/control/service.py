@@ -312,12 +312,15 @@ class ControlService:
                 house = db.get(House, house_id)
                 if house is None or house.active_version is None:
                     continue
+                at = from_s(slot_s).isoformat()
                 try:
                     with db.begin_nested():
                         learn_backoff(db, house, self.version_of(db, house).params, slot_s)
                 except Exception as err:
                     what = f"learning the back-off of {house_id}"
-                    self.incidents.failed(f"backoff:{house_id}", what, "", _cause(err), exc=err)
+                    self.incidents.failed(f"backoff:{house_id}", what, at, _cause(err), exc=err)
+                else:
+                    self.incidents.cleared(f"backoff:{house_id}", at)
 
     async def run(self) -> None:
         """The clock's own loop: the wall clock's slots, or the sim clock's sweep (shared)."""
