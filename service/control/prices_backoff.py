@@ -187,8 +187,12 @@ def with_extras(
 
 
 def learn_backoff(db: Session, house: House, params: Params3R2C, slot_s: int) -> BackoffRow:
-    """Learn the back-off of the house's active version from its record up to slot ``slot_s``
-    (its reading included) and store it; the caller owns the transaction."""
+    """The back-off of the house's active version learned from its record up to slot
+    ``slot_s`` (its reading included), as a row not yet added to any session.
+
+    Only reads: the caller stores it (:func:`store_backoff`) in a short
+    transaction of its own, so that the arithmetic holds no write lock.
+    """
     settings = settings_of(house)
     assert settings is not None
     assert house.active_version is not None
@@ -201,17 +205,22 @@ def learn_backoff(db: Session, house: House, params: Params3R2C, slot_s: int) ->
     steps = repo.steps_between(db, house.id, start, end)
     record = series_from_rows(house, samples, steps, start, end) if samples else None
     backoff = learned(params, record, house.horizon_slots, settings)
-    readings = 0 if record is None else int(np.isfinite(record.t_in_c).sum())
-    row = db.get(BackoffRow, (house.id, house.active_version))
-    if row is None:
-        row = BackoffRow(house_id=house.id, version=house.active_version)
-        db.add(row)
-    row.learned_s = slot_s
-    row.quantile = settings.quantile
-    row.by_lead_k = [round(float(v), 5) for v in backoff.by_lead_k]
-    row.by_clock_k = (
-        None if backoff.by_clock_k is None else [round(float(v), 5) for v in backoff.by_clock_k]
+    return BackoffRow(
+        house_id=house.id,
+        version=house.active_version,
+        learned_s=slot_s,
+        quantile=settings.quantile,
+        by_lead_k=[round(float(v), 5) for v in backoff.by_lead_k],
+        by_clock_k=None
+        if backoff.by_clock_k is None
+        else [round(float(v), 5) for v in backoff.by_clock_k],
+        readings=0 if record is None else int(np.isfinite(record.t_in_c).sum()),
+        created_s=repo.now_s(),
     )
-    row.readings = readings
-    row.created_s = repo.now_s()
-    return row
+
+
+def store_backoff(db: Session, row: BackoffRow) -> None:
+    """Store a learned back-off, replacing the one of its house and version: one upsert, whose
+    first statement is the write (SQLite then waits for its writer's lock, never fails)."""
+    fields = {c.name: getattr(row, c.name) for c in BackoffRow.__table__.columns}
+    repo.upsert(db, BackoffRow, [fields], keys=("house_id", "version"))

@@ -65,7 +65,13 @@ from service.control.loader import (
     load_extras,
     load_slot,
 )
-from service.control.prices_backoff import backoff_due, learn_backoff, prior_row, with_extras
+from service.control.prices_backoff import (
+    backoff_due,
+    learn_backoff,
+    prior_row,
+    store_backoff,
+    with_extras,
+)
 from service.core.mpc import INACCURATE, MPC, OPTIMAL, MPCSettings
 from service.core.readings import SensorRules
 from service.core.step import MANUAL, Decision, ModelVersion, control_step
@@ -306,21 +312,26 @@ class ControlService:
         return results
 
     def _learn_backoffs(self, slot_s: int, house_ids: Sequence[str]) -> None:
-        """Learn the due back-offs from the houses' records (a house's failure is its own)."""
-        with self.sessions.begin() as db:
+        """Learn the due back-offs from the houses' records (a house's failure is its own),
+        reading first, then storing them in one short transaction: no write lock is held
+        while they are computed (SQLite has one writer)."""
+        at = from_s(slot_s).isoformat()
+        rows = []
+        with self.sessions() as db:
             for house_id in house_ids:
                 house = db.get(House, house_id)
                 if house is None or house.active_version is None:
                     continue
-                at = from_s(slot_s).isoformat()
                 try:
-                    with db.begin_nested():
-                        learn_backoff(db, house, self.version_of(db, house).params, slot_s)
+                    rows.append(learn_backoff(db, house, self.version_of(db, house).params, slot_s))
                 except Exception as err:
                     what = f"learning the back-off of {house_id}"
                     self.incidents.failed(f"backoff:{house_id}", what, at, _cause(err), exc=err)
                 else:
                     self.incidents.cleared(f"backoff:{house_id}", at)
+        with self.sessions.begin() as db:
+            for row in rows:
+                store_backoff(db, row)
 
     async def run(self) -> None:
         """The clock's own loop: the wall clock's slots, or the sim clock's sweep (shared)."""
