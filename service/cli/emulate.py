@@ -212,6 +212,7 @@ def run_experiment(args: argparse.Namespace) -> int:
             reference = json.loads(args.compare.read_text(encoding="utf-8"))["controllers"]
         except (OSError, ValueError, KeyError, TypeError) as err:
             raise CommandError(f"--compare: not a results.json ({err})") from err
+    prices = None if args.prices is None else read_prices_option(args.prices)
     args.out.mkdir(parents=True, exist_ok=True)
     epw = weather(args.epw, args.out)
     settings = ExperimentSettings(
@@ -221,7 +222,7 @@ def run_experiment(args: argparse.Namespace) -> int:
         forecast_error=args.forecast_error,
         via=args.via,
         progress=not args.quiet,
-        prices=None if args.prices is None else read_prices_option(args.prices),
+        prices=prices,
     )
     results = run_paper_experiment(args.out, settings)
     print(f"{'controller':<20}{'energy kWh':>12}{'discomfort Kh':>15}{'updates':>9}")

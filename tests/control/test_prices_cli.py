@@ -89,3 +89,18 @@ def test_the_demo_puts_its_prices_into_the_service_a_month_a_request(tmp_path):
     assert len(rows) == 40 * 96
     assert rows[5]["price_per_kwh"] == pytest.approx(prices.price_per_kwh[1])
     assert rows[-1]["price_per_kwh"] == pytest.approx(prices.price_per_kwh[-1])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "command", [("demo", "--days", "1"), ("experiment", "paper", "--days", "2")]
+)
+def test_demo_and_experiment_refuse_a_bad_price_file_naming_its_line(heatmpc, tmp_path, command):
+    bad = tmp_path / "bad.csv"
+    bad.write_text("time,price_per_kwh\n2025-11-23T00:00:00Z,NaN\n")
+    out = tmp_path / "out"
+    folder = ("--workdir", str(out)) if command[0] == "demo" else ("--out", str(out))
+    done = heatmpc(*command, *folder, "--prices", str(bad))
+    assert done.returncode == 2
+    assert "--prices" in done.stderr and "line 2" in done.stderr
+    assert not out.exists()
