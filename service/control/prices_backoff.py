@@ -24,12 +24,12 @@ has one, or while its record holds too few errors, the documented prior
 from __future__ import annotations
 
 import zlib
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import replace
 
 import numpy as np
 from sqlalchemy import delete, select
-from sqlalchemy.orm import Session
+from sqlalchemy.orm import Session, sessionmaker
 
 from service.control.data import series_from_rows
 from service.core.backoff import Backoff, BackoffSettings, learned, prior_backoff, relearn_due
@@ -224,3 +224,32 @@ def store_backoff(db: Session, row: BackoffRow) -> None:
     first statement is the write (SQLite then waits for its writer's lock, never fails)."""
     fields = {c.name: getattr(row, c.name) for c in BackoffRow.__table__.columns}
     repo.upsert(db, BackoffRow, [fields], keys=("house_id", "version"))
+
+
+def learn_backoffs(
+    sessions: sessionmaker[Session],
+    params_of: Callable[[Session, House], Params3R2C],
+    slot_s: int,
+    house_ids: Sequence[str],
+) -> dict[str, Exception]:
+    """Learn the due back-offs of ``house_ids`` after their steps of ``slot_s``; what failed,
+    by house (a house's failure is its own).
+
+    All are read and computed first, then stored in one short transaction:
+    no write lock is held while they are computed (SQLite has one writer).
+    """
+    rows: list[BackoffRow] = []
+    failed: dict[str, Exception] = {}
+    with sessions() as db:
+        for house_id in house_ids:
+            house = db.get(House, house_id)
+            if house is None or settings_of(house) is None or house.active_version is None:
+                continue
+            try:
+                rows.append(learn_backoff(db, house, params_of(db, house), slot_s))
+            except Exception as err:
+                failed[house_id] = err
+    with sessions.begin() as db:
+        for row in rows:
+            store_backoff(db, row)
+    return failed

@@ -65,13 +65,7 @@ from service.control.loader import (
     load_extras,
     load_slot,
 )
-from service.control.prices_backoff import (
-    backoff_due,
-    learn_backoff,
-    prior_row,
-    store_backoff,
-    with_extras,
-)
+from service.control.prices_backoff import backoff_due, learn_backoffs, prior_row, with_extras
 from service.core.mpc import INACCURATE, MPC, OPTIMAL, MPCSettings
 from service.core.readings import SensorRules
 from service.core.step import MANUAL, Decision, ModelVersion, control_step
@@ -303,35 +297,21 @@ class ControlService:
             self.job_queued()
         learning = [r.house_id for r in results if r.learn_backoff]
         if learning:  # after the commands are out; the houses' locks are still held
+            params = lambda db, house: self.version_of(db, house).params  # noqa: E731
             try:
-                await asyncio.to_thread(self._learn_backoffs, slot_s, learning)
+                failed = await asyncio.to_thread(
+                    learn_backoffs, self.sessions, params, slot_s, learning
+                )
             except Exception as err:  # the steps go on with the back-off they had
-                self.incidents.failed("backoff", "learning back-offs", at, _cause(err), exc=err)
-            else:
-                self.incidents.cleared("backoff", at)
-        return results
-
-    def _learn_backoffs(self, slot_s: int, house_ids: Sequence[str]) -> None:
-        """Learn the due back-offs from the houses' records (a house's failure is its own),
-        reading first, then storing them in one short transaction: no write lock is held
-        while they are computed (SQLite has one writer)."""
-        at = from_s(slot_s).isoformat()
-        rows = []
-        with self.sessions() as db:
-            for house_id in house_ids:
-                house = db.get(House, house_id)
-                if house is None or house.active_version is None:
-                    continue
-                try:
-                    rows.append(learn_backoff(db, house, self.version_of(db, house).params, slot_s))
-                except Exception as err:
-                    what = f"learning the back-off of {house_id}"
-                    self.incidents.failed(f"backoff:{house_id}", what, at, _cause(err), exc=err)
+                failed = dict.fromkeys(learning, err)
+            for house_id in learning:
+                key, error = f"backoff:{house_id}", failed.get(house_id)
+                if error is None:
+                    self.incidents.cleared(key, at)
                 else:
-                    self.incidents.cleared(f"backoff:{house_id}", at)
-        with self.sessions.begin() as db:
-            for row in rows:
-                store_backoff(db, row)
+                    what = f"learning the back-off of {house_id}"
+                    self.incidents.failed(key, what, at, _cause(error), exc=error)
+        return results
 
     async def run(self) -> None:
         """The clock's own loop: the wall clock's slots, or the sim clock's sweep (shared)."""
