@@ -24,12 +24,12 @@ has one, or while its record holds too few errors, the documented prior
 from __future__ import annotations
 
 import zlib
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import replace
 
 import numpy as np
 from sqlalchemy import delete, select
-from sqlalchemy.orm import Session
+from sqlalchemy.orm import Session, sessionmaker
 
 from service.control.data import series_from_rows
 from service.core.backoff import Backoff, BackoffSettings, learned, prior_backoff, relearn_due
@@ -187,8 +187,12 @@ def with_extras(
 
 
 def learn_backoff(db: Session, house: House, params: Params3R2C, slot_s: int) -> BackoffRow:
-    """Learn the back-off of the house's active version from its record up to slot ``slot_s``
-    (its reading included) and store it; the caller owns the transaction."""
+    """The back-off of the house's active version learned from its record up to slot
+    ``slot_s`` (its reading included), as a row not yet added to any session.
+
+    Only reads: the caller stores it (:func:`store_backoff`) in a short
+    transaction of its own, so that the arithmetic holds no write lock.
+    """
     settings = settings_of(house)
     assert settings is not None
     assert house.active_version is not None
@@ -201,17 +205,51 @@ def learn_backoff(db: Session, house: House, params: Params3R2C, slot_s: int) ->
     steps = repo.steps_between(db, house.id, start, end)
     record = series_from_rows(house, samples, steps, start, end) if samples else None
     backoff = learned(params, record, house.horizon_slots, settings)
-    readings = 0 if record is None else int(np.isfinite(record.t_in_c).sum())
-    row = db.get(BackoffRow, (house.id, house.active_version))
-    if row is None:
-        row = BackoffRow(house_id=house.id, version=house.active_version)
-        db.add(row)
-    row.learned_s = slot_s
-    row.quantile = settings.quantile
-    row.by_lead_k = [round(float(v), 5) for v in backoff.by_lead_k]
-    row.by_clock_k = (
-        None if backoff.by_clock_k is None else [round(float(v), 5) for v in backoff.by_clock_k]
+    return BackoffRow(
+        house_id=house.id,
+        version=house.active_version,
+        learned_s=slot_s,
+        quantile=settings.quantile,
+        by_lead_k=[round(float(v), 5) for v in backoff.by_lead_k],
+        by_clock_k=None
+        if backoff.by_clock_k is None
+        else [round(float(v), 5) for v in backoff.by_clock_k],
+        readings=0 if record is None else int(np.isfinite(record.t_in_c).sum()),
+        created_s=repo.now_s(),
     )
-    row.readings = readings
-    row.created_s = repo.now_s()
-    return row
+
+
+def store_backoff(db: Session, row: BackoffRow) -> None:
+    """Store a learned back-off, replacing the one of its house and version: one upsert, whose
+    first statement is the write (SQLite then waits for its writer's lock, never fails)."""
+    fields = {c.name: getattr(row, c.name) for c in BackoffRow.__table__.columns}
+    repo.upsert(db, BackoffRow, [fields], keys=("house_id", "version"))
+
+
+def learn_backoffs(
+    sessions: sessionmaker[Session],
+    params_of: Callable[[Session, House], Params3R2C],
+    slot_s: int,
+    house_ids: Sequence[str],
+) -> dict[str, Exception]:
+    """Learn the due back-offs of ``house_ids`` after their steps of ``slot_s``; what failed,
+    by house (a house's failure is its own).
+
+    All are read and computed first, then stored in one short transaction:
+    no write lock is held while they are computed (SQLite has one writer).
+    """
+    rows: list[BackoffRow] = []
+    failed: dict[str, Exception] = {}
+    with sessions() as db:
+        for house_id in house_ids:
+            house = db.get(House, house_id)
+            if house is None or settings_of(house) is None or house.active_version is None:
+                continue
+            try:
+                rows.append(learn_backoff(db, house, params_of(db, house), slot_s))
+            except Exception as err:
+                failed[house_id] = err
+    with sessions.begin() as db:
+        for row in rows:
+            store_backoff(db, row)
+    return failed
