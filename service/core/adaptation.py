@@ -22,17 +22,18 @@ The re-fit minimises what it is judged on (``objective``, ``multi_step`` by
 default): the RMSE of the open-loop predictions over the ErrorS window
 from every slot of the fitted days, started from the active set (its
 values, its gain and the envelope temperature that suits it), so that a
-candidate is never worse than the active set on the fitted days. Fitted on
-the one-step error instead (the paper's, ``objective="one_step"``), most
-partial re-fits came out a hair worse on that score and were rejected
-(docs/design.md gives the figures).
+candidate is not worse than the active set on the fitted days (when the
+active set lies inside the search box). Fitted on the one-step error
+instead (the paper's, ``objective="one_step"``), most partial re-fits came
+out a hair worse on that score and were rejected (docs/design.md gives the
+figures).
 
 Acceptance. A candidate is accepted only if it is physical (a
 :class:`~service.core.model.Params3R2C` exists, and it describes a house:
-see :func:`physical_problems`), none of its estimates ended at a bound of
-the search (:func:`~service.core.identify.bound_problems`: an aperture of
-1e-35 m² is the search pressed against zero, not an estimate), and it
-predicts better than the
+see :func:`physical_problems`), none of its physical estimates ended at a
+bound of the search (:func:`~service.core.identify.bound_problems`: an
+aperture of 1e-35 m² is the search pressed against zero, not an estimate),
+and it predicts better than the
 active set on the days it was fitted to, and no worse on the last day of the
 training window, which the fit does not see (held out), than
 ``holdout_tolerance`` (10 %) above the active set. "Predicts" is the RMSE of
