@@ -109,3 +109,18 @@ def test_a_subset_needs_a_starting_set(two_weeks):
 def test_too_little_data_is_refused(two_weeks):
     with pytest.raises(IdentificationError, match="at least 2 days"):
         identify(two_weeks.slice(0, 100))
+
+
+@pytest.mark.slow
+def test_a_fit_of_the_3h_open_loop_error_wins_on_it_and_reports_every_figure(two_weeks):
+    train, _ = two_weeks.split_days(7)
+    judged = identify(train, objective="multi_step", horizon=12, stride=1, seed=0)
+    one_step = identify(train, seed=0)
+    fit = judged.fit
+    assert (fit.objective, fit.horizon_slots, fit.stride_slots) == ("multi_step", 12, 1)
+    assert fit.rmse_3h_c <= one_step.fit.rmse_3h_c + 1e-9
+    # The 24-h figure is over 96 steps whatever the objective's horizon.
+    assert fit.rmse_3h_c < fit.rmse_24h_c
+    assert one_step.fit.rmse_one_step_c <= fit.rmse_one_step_c + 1e-9
+    with pytest.raises(IdentificationError, match="horizon and stride"):
+        identify(train, objective="multi_step", horizon=0)
