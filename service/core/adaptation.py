@@ -30,13 +30,17 @@ figures).
 
 Acceptance. A candidate is accepted only if it is physical (a
 :class:`~service.core.model.Params3R2C` exists, and it describes a house:
-see :func:`physical_problems`), none of its physical estimates ended at a
-bound of the search (:func:`~service.core.identify.bound_problems`: an
-aperture of 1e-35 m² is the search pressed against zero, not an estimate),
-and it predicts better than the
+see :func:`physical_problems`) and predicts better than the
 active set on the days it was fitted to, and no worse on the last day of the
 training window, which the fit does not see (held out), than
-``holdout_tolerance`` (10 %) above the active set. "Predicts" is the RMSE of
+``holdout_tolerance`` (10 %) above the active set; a candidate with a
+physical estimate at a bound of its search
+(:func:`~service.core.identify.bound_problems`: an aperture of 1e-35 m² is
+the search pressed against zero, not an estimate) gets no tolerance, it
+must be no worse on the held-out day. Refusing such a candidate outright
+kept the true model out: a full re-fit of the drifting example house puts
+``Ae`` at zero, and so does a partial re-fit of a house without sun
+(``Ai`` = 0), both better than the active set on the held-out day. "Predicts" is the RMSE of
 the open-loop predictions over the ErrorS window from every slot, the state
 carried through the whole window by each set's own predictor. The tolerance
 is the noise of a one-day score: on the example house, the true parameters
@@ -253,8 +257,9 @@ def judge(
     The score on each part is the RMSE of ``window``-step open-loop
     predictions from every slot; on the held-out part the candidate may be
     worse by ``tolerance`` (a fraction) at most (see the module doc). A
-    candidate with an estimate at a bound of its search is refused, the
-    parameter, its value and the bound named in the reason.
+    candidate with a physical estimate at a bound of its search gets no
+    tolerance: it must be no worse on the held-out day, and the reason
+    names the parameter, its value and the bound either way.
     """
     unphysical = physical_problems(candidate.params)
     if unphysical:
@@ -265,11 +270,12 @@ def judge(
     (a_fit, a_held), (c_fit, c_held) = active_scores, candidate_scores
     problems = []
     at_bounds = bound_problems(candidate)
-    if at_bounds:
-        problems.append("at a bound of the search (" + ", ".join(at_bounds) + ")")
+    bounds = "an estimate at a bound of the search (" + ", ".join(at_bounds) + ")"
     if not c_fit < a_fit:
         problems.append(f"not better on the fitted days ({a_fit:.3f} -> {c_fit:.3f} K)")
-    if not c_held <= a_held * (1.0 + tolerance):
+    if at_bounds and not c_held <= a_held:
+        problems.append(f"worse on the held-out day ({a_held:.3f} -> {c_held:.3f} K) with {bounds}")
+    elif not c_held <= a_held * (1.0 + tolerance):
         problems.append(
             f"worse on the held-out day ({a_held:.3f} -> {c_held:.3f} K, "
             f"more than {tolerance:.0%} above)"
@@ -282,6 +288,8 @@ def judge(
         f"accepted: 3-h RMSE {a_fit:.3f} -> {c_fit:.3f} K on the fitted days, "
         f"{a_held:.3f} -> {c_held:.3f} K on the held-out day"
     )
+    if at_bounds:
+        reason += f", no worse there with {bounds}"
     return Verdict(True, reason, active_scores, candidate_scores)
 
 

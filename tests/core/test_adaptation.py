@@ -156,26 +156,48 @@ def test_a_refit_is_fitted_on_the_error_it_is_judged_on_and_never_loses_to_its_s
             assert job.verdict.candidate_scores_c[0] <= job.verdict.active_scores_c[0] + 1e-9
 
 
-def test_a_candidate_with_an_estimate_at_a_bound_is_refused_naming_it():
-    data = example_series(7.0, seed=22)
+def test_a_candidate_with_an_estimate_at_a_bound_gets_no_tolerance_and_is_named():
+    # A dim house (Ai = 0.3 m2) whose fitted days say no sun at all: the re-fit
+    # presses Ai against zero. Better on the fitted days, a little worse than the
+    # truth on the held-out day: within the 10 % tolerance, but a value at a
+    # bound is not an estimate, so it gets none.
+    dim = EXAMPLE_HOUSE.with_values(Ai=0.3)
+    data = example_series(7.0, seed=41, params=dim)
     split = 6 * 96
-    honest = identify(data.slice(0, split), only=["Ai"], init=EXAMPLE_HOUSE)
-    assert honest.fit.at_bounds == ()
-    # The search pressed against zero: an aperture of 1e-35 m2, otherwise the honest fit.
-    hugging = replace(
-        honest,
-        params=honest.params.with_values(Ai=1e-35),
-        fit=replace(honest.fit, at_bounds=("Ai",)),
+    candidate = identify(
+        data.slice(0, split),
+        objective="multi_step",
+        horizon=12,
+        stride=1,
+        only=["Ai"],
+        init=EXAMPLE_HOUSE,
+        seed=0,
     )
-    assert bound_problems(hugging) == ["Ai = 1e-35 m2 at the lower bound 0 m2"]
-    worse_start = EXAMPLE_HOUSE.with_values(Ai=25.0)  # so that the scores alone would accept
-    verdict = judge(worse_start, hugging, data, split, 12)
-    assert judge(worse_start, honest, data, split, 12).accepted
+    assert candidate.fit.at_bounds == ("Ai",) and candidate.params.Ai < 1e-6
+    [problem] = bound_problems(candidate)
+    assert problem.startswith("Ai = ") and problem.endswith(" m2 at the lower bound 0 m2")
+    verdict = judge(dim, candidate, data, split, 12)
+    (a_fit, a_held), (c_fit, c_held) = verdict.active_scores_c, verdict.candidate_scores_c
+    assert c_fit < a_fit and a_held < c_held <= 1.1 * a_held
     assert not verdict.accepted
     assert verdict.reason == (
-        "rejected: at a bound of the search (Ai = 1e-35 m2 at the lower bound 0 m2)"
+        f"rejected: worse on the held-out day ({a_held:.3f} -> {c_held:.3f} K) "
+        f"with an estimate at a bound of the search ({problem})"
     )
-    assert verdict.candidate_scores_c is not None  # the scores are kept for the record
+    # The same candidate, its estimate inside the search, would have been accepted.
+    inside = replace(candidate, fit=replace(candidate.fit, at_bounds=()))
+    assert judge(dim, inside, data, split, 12).accepted
+    # Better on the held-out day as well, it is accepted, the bound named.
+    shaded = EXAMPLE_HOUSE.with_values(Ai=0.0)
+    job = reidentify(
+        AdaptationSettings(strategy="partial"),
+        EXAMPLE_HOUSE.with_values(Ai=1.0),
+        example_series(7.0, seed=20, params=shaded),
+        seed=0,
+    )
+    assert job.candidate.fit.at_bounds == ("Ai",)
+    assert job.verdict.accepted, job.verdict.reason
+    assert "no worse there with an estimate at a bound of the search (Ai = " in job.verdict.reason
 
 
 def test_a_house_without_a_reading_starts_from_its_first_reading_not_a_default():
