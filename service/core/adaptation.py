@@ -21,7 +21,8 @@ job at a time; the job trains on the last ``training_days``.
 The re-fit minimises what it is judged on (``objective``, ``multi_step`` by
 default): the RMSE of the open-loop predictions over the ErrorS window
 from every slot of the fitted days, started from the active set (its
-values, its gain and the envelope temperature that suits it), so that a
+values, the noise whose gain is its own, and the envelope temperature that
+suits it), so that a
 candidate is not worse than the active set on the fitted days (when the
 active set lies inside the search box). Fitted on the one-step error
 instead (the paper's, ``objective="one_step"``), most partial re-fits came

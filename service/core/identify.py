@@ -350,6 +350,28 @@ def noise_coordinates(Q: FloatArray) -> FloatArray:
     return np.asarray(np.arcsinh(sigma / NOISE_SCALE))
 
 
+def noise_for_gain(params: Params3R2C) -> FloatArray:
+    """The searched noise coordinates (2,) whose Kalman gain is nearest ``params``' own.
+
+    A set keeps its gain, not the noise it came from; a re-fit's seed needs
+    the noise, so that it starts from the set's own predictor. Fitted sets'
+    gains come out exactly; a hand-made gain outside the family, its nearest.
+    """
+    from scipy.optimize import least_squares
+
+    F, _ = discretise_batch(params.vector()[None, :], params.dt_h)
+    target = params.gain
+    start = noise_coordinates(process_noise_cov(params) / DEFAULT_MEASUREMENT_STD_C**2)
+    low, high = SEARCH_BOX[GAIN[0]][0], SEARCH_BOX[GAIN[0]][1]
+
+    def misfit(w: FloatArray) -> FloatArray:
+        Q = noise_covariance(w[None, :])
+        return np.asarray(steady_state_gain_batch(F, Q)[0] - target)
+
+    found = least_squares(misfit, np.clip(start, low, high), bounds=(low, high), xtol=1e-12)
+    return np.asarray(found.x)
+
+
 def predictor_coordinates(params: Params3R2C) -> tuple[float, float]:
     """``(det, trace)`` of ``F − K C``: the product and the sum of the predictor's poles."""
     model = params.discretise()
@@ -403,15 +425,13 @@ def identify(
     free = _free_names(only, init)
     base_theta = np.empty(len(THETA))
     base_theta[9] = errors.ti0
-    # The noise of a starting set is not known (a set keeps its gain only): the
-    # default noise model seeds the search of the gain.
     base_noise = np.zeros(len(GAIN))
     seed_values: dict[str, float] = {}
     if init is not None:
         base_theta[:7] = init.vector()
         base_theta[7:9] = init.gain
         base_theta[9] = estimate_te0(init, series)
-        base_noise = noise_coordinates(process_noise_cov(init) / DEFAULT_MEASUREMENT_STD_C**2)
+        base_noise = noise_for_gain(init)
         seed_values = dict(zip(THETA, base_theta, strict=True)) | dict(
             zip(GAIN, base_noise, strict=True)
         )

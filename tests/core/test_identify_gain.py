@@ -12,9 +12,15 @@ from service.core.identify import (
     identify,
     noise_coordinates,
     noise_covariance,
+    noise_for_gain,
     predictor_radius,
 )
-from service.core.model import DEFAULT_MEASUREMENT_STD_C, process_noise_cov
+from service.core.model import (
+    DEFAULT_MEASUREMENT_STD_C,
+    discretise_batch,
+    process_noise_cov,
+    steady_state_gain_batch,
+)
 from service.emulator.plant import EnergyPlusPlant, emulate, thermostat_controller
 from service.sim.rc_plant import EXAMPLE_HOUSE, example_series
 from tests.conftest import OSLO_EPW
@@ -45,6 +51,11 @@ def test_the_noise_coordinates_give_back_the_noise_model():
 def test_the_gain_of_a_fit_of_the_example_house_is_inside_its_search_and_stable():
     result = identify(example_series(7.0, seed=3), seed=0)
     assert_gain_inside_and_stable(result)
+    # A re-fit's seed: the noise whose gain a set has, found again from the gain alone.
+    w = noise_for_gain(result.params)
+    F, _ = discretise_batch(result.params.vector()[None, :], 0.25)
+    K = steady_state_gain_batch(F, noise_covariance(w[None, :]))[0]
+    assert K == pytest.approx(result.params.gain, abs=1e-6)
 
 
 @pytest.mark.slow
