@@ -1,8 +1,8 @@
 """Two-stage identification of the 3R2C model, as the paper's routine.
 
-The unknowns are the seven physical parameters, the Kalman gain and the
-unmeasured envelope temperature ``Te0`` at the first sample. The predictor
-is evaluated at::
+The unknowns are the seven physical parameters, the noise model that gives
+the Kalman gain, and the unmeasured envelope temperature ``Te0`` at the first
+sample. The predictor is evaluated at::
 
     θ = [Ci, Ce, UAie, UAea, UAinf, Ai, Ae, K1, K2, Te0]
 
@@ -54,7 +54,8 @@ An estimate within :data:`BOUND_TOLERANCE` of its search range from a bound
 is named in the fit's ``at_bounds``; a physical one also in
 :func:`bound_problems`, with its value and the bound: the optimum was at
 or beyond the edge, so that value is not an estimate, and a
-re-identification refuses such a candidate.
+re-identification gives such a candidate no benefit of the doubt
+(:func:`service.core.adaptation.judge`).
 """
 
 from __future__ import annotations
@@ -318,7 +319,7 @@ class _Unknowns:
         return bool(self.noise_slots)
 
     def noise(self, values: FloatArray) -> FloatArray:
-        """The searched noise coordinates (P, 3) of rows of free values (P, d)."""
+        """The searched noise coordinates (P, 2) of rows of free values (P, d)."""
         w = np.tile(self.base_noise, (values.shape[0], 1))
         for i, j in self.noise_slots:
             w[:, j] = values[:, i]
