@@ -22,9 +22,8 @@ The re-fit minimises what it is judged on (``objective``, ``multi_step`` by
 default): the RMSE of the open-loop predictions over the ErrorS window
 from every slot of the fitted days, started from the active set (its
 values, the noise whose gain is its own, and the envelope temperature that
-suits it), so that a
-candidate is not worse than the active set on the fitted days (when the
-active set lies inside the search box). Fitted on the one-step error
+suits it), so that a candidate is not worse than the active set on the
+fitted days (when the active set lies inside the search box). Fitted on the one-step error
 instead (the paper's, ``objective="one_step"``), most partial re-fits came
 out a hair worse on that score and were rejected (docs/design.md gives the
 figures).
@@ -41,7 +40,8 @@ the search pressed against zero, not an estimate) gets no tolerance, it
 must be no worse on the held-out day. Refusing such a candidate outright
 kept the true model out: a full re-fit of the drifting example house puts
 ``Ae`` at zero, and so does a partial re-fit of a house without sun
-(``Ai`` = 0), both better than the active set on the held-out day. "Predicts" is the RMSE of
+(``Ai`` = 0), both better than the active set on the held-out day.
+"Predicts" is the RMSE of
 the open-loop predictions over the ErrorS window from every slot, the state
 carried through the whole window by each set's own predictor. The tolerance
 is the noise of a one-day score: on the example house, the true parameters
