@@ -1,8 +1,8 @@
 """Two-stage identification of the 3R2C model, as the paper's routine.
 
-The unknowns are the seven physical parameters, the Kalman gain and the
-unmeasured envelope temperature ``Te0`` at the first sample. The predictor
-is evaluated at::
+The unknowns are the seven physical parameters, the noise model that gives
+the Kalman gain, and the unmeasured envelope temperature ``Te0`` at the first
+sample. The predictor is evaluated at::
 
     θ = [Ci, Ce, UAie, UAea, UAinf, Ai, Ae, K1, K2, Te0]
 
@@ -54,7 +54,8 @@ An estimate within :data:`BOUND_TOLERANCE` of its search range from a bound
 is named in the fit's ``at_bounds``; a physical one also in
 :func:`bound_problems`, with its value and the bound: the optimum was at
 or beyond the edge, so that value is not an estimate, and a
-re-identification refuses such a candidate.
+re-identification gives such a candidate no benefit of the doubt
+(:func:`service.core.adaptation.judge`).
 """
 
 from __future__ import annotations
@@ -318,7 +319,7 @@ class _Unknowns:
         return bool(self.noise_slots)
 
     def noise(self, values: FloatArray) -> FloatArray:
-        """The searched noise coordinates (P, 3) of rows of free values (P, d)."""
+        """The searched noise coordinates (P, 2) of rows of free values (P, d)."""
         w = np.tile(self.base_noise, (values.shape[0], 1))
         for i, j in self.noise_slots:
             w[:, j] = values[:, i]
@@ -348,6 +349,28 @@ def noise_coordinates(Q: FloatArray) -> FloatArray:
     """The searched coordinates (2,) of a diagonal noise covariance (2, 2)."""
     sigma = np.sqrt(np.maximum(np.diag(Q), 0.0))
     return np.asarray(np.arcsinh(sigma / NOISE_SCALE))
+
+
+def noise_for_gain(params: Params3R2C) -> FloatArray:
+    """The searched noise coordinates (2,) whose Kalman gain is nearest ``params``' own.
+
+    A set keeps its gain, not the noise it came from; a re-fit's seed needs
+    the noise, so that it starts from the set's own predictor. Fitted sets'
+    gains come out exactly; a hand-made gain outside the family, its nearest.
+    """
+    from scipy.optimize import least_squares
+
+    F, _ = discretise_batch(params.vector()[None, :], params.dt_h)
+    target = params.gain
+    start = noise_coordinates(process_noise_cov(params) / DEFAULT_MEASUREMENT_STD_C**2)
+    low, high = SEARCH_BOX[GAIN[0]][0], SEARCH_BOX[GAIN[0]][1]
+
+    def misfit(w: FloatArray) -> FloatArray:
+        Q = noise_covariance(w[None, :])
+        return np.asarray(steady_state_gain_batch(F, Q)[0] - target)
+
+    found = least_squares(misfit, np.clip(start, low, high), bounds=(low, high), xtol=1e-12)
+    return np.asarray(found.x)
 
 
 def predictor_coordinates(params: Params3R2C) -> tuple[float, float]:
@@ -403,15 +426,13 @@ def identify(
     free = _free_names(only, init)
     base_theta = np.empty(len(THETA))
     base_theta[9] = errors.ti0
-    # The noise of a starting set is not known (a set keeps its gain only): the
-    # default noise model seeds the search of the gain.
     base_noise = np.zeros(len(GAIN))
     seed_values: dict[str, float] = {}
     if init is not None:
         base_theta[:7] = init.vector()
         base_theta[7:9] = init.gain
         base_theta[9] = estimate_te0(init, series)
-        base_noise = noise_coordinates(process_noise_cov(init) / DEFAULT_MEASUREMENT_STD_C**2)
+        base_noise = noise_for_gain(init)
         seed_values = dict(zip(THETA, base_theta, strict=True)) | dict(
             zip(GAIN, base_noise, strict=True)
         )
