@@ -384,6 +384,9 @@ class ZenohBus:
             known: dict[str, bool] = {}
             for key, message in messages:
                 house_id = message.house
+                if not self.control.owns(house_id):  # another replica's: held, for a takeover
+                    self.control.hold(message)
+                    continue
                 if house_id not in known:
                     known[house_id] = db.get(House, house_id) is not None
                 if not known[house_id]:

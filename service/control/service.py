@@ -57,14 +57,16 @@ from sqlalchemy.orm import Session, sessionmaker
 from service.control.data import step_row
 from service.control.houses import queue_job
 from service.control.incidents import Incidents
+from service.control.ingest import store_forecast, store_samples
 from service.control.loader import SLOT_S, SlotData, house_inputs, house_state, load_slot
+from service.control.membership import Held, owned, owner_of
 from service.core.mpc import INACCURATE, MPC, OPTIMAL, MPCSettings
 from service.core.readings import SensorRules
 from service.core.step import MANUAL, Decision, ModelVersion, control_step
 from service.io.params_json import params_from_dict
 from service.observability.logs import log_step
 from service.observability.metrics import record_step
-from service.schemas import CommandMessage, from_s
+from service.schemas import CommandMessage, ForecastMessage, MeasurementMessage, from_s
 from service.settings import Settings
 from service.store import repo
 from service.store.db import dialect_of
@@ -120,6 +122,10 @@ class ControlService:
         self._waiting: dict[str, int] = {}  # wall clock: house → slot awaiting its sample
         self._arrived: dict[str, list[asyncio.Future[None]]] = {}  # sim clock: to step
         self._gathering: asyncio.Task[None] | None = None
+        # Replicas (shared): the live ones, as this one last read them; until it has
+        # joined, it owns every house (the claims keep a step single meanwhile).
+        self.live: tuple[str, ...] = ()
+        self.held: Held[MeasurementMessage | ForecastMessage] = Held(2 * settings.step_lease_s)
         self.sensor = SensorRules(
             spike_k=settings.sensor_spike_k,
             silent_limit_slots=round(settings.sensor_silent_limit_s / SLOT_S),
@@ -131,6 +137,73 @@ class ControlService:
     def lock(self, house_id: str) -> asyncio.Lock:
         """The house's lock: its steps, and the recording of its job results, one at a time."""
         return self._locks[house_id]
+
+    # --- the houses this replica owns (shared: docs/replicas.md) -----------
+
+    def owns(self, house_id: str) -> bool:
+        """Whether ``house_id`` is this replica's to ingest (Zenoh), cache and step."""
+        if not self.shared or not self.live:
+            return True
+        return owner_of(house_id, self.live) == self.replica
+
+    def mine(self, house_ids: Sequence[str]) -> list[str]:
+        if not self.shared or not self.live:
+            return list(house_ids)
+        return owned(house_ids, self.replica, self.live)
+
+    def hold(self, message: MeasurementMessage | ForecastMessage) -> None:
+        """A Zenoh message of another replica's house: kept, for a takeover, not stored."""
+        self.held.hold(message.house, message)
+
+    async def join(self) -> None:
+        """Write this replica's lease and read the live replicas (once, at start-up)."""
+        if self.shared and not self.live:
+            await self._membership()
+
+    async def membership(self) -> None:
+        """Every third of the lease: renew this replica's lease, read who is live; the
+        houses it gains are taken over (:meth:`_membership`). On the way out, its row
+        goes, so that the others take its houses at once."""
+        try:
+            while True:
+                try:
+                    await self._membership()
+                except asyncio.CancelledError:
+                    raise
+                except Exception as err:
+                    self.incidents.failed("replicas", "the replicas' leases", "", _cause(err))
+                else:
+                    self.incidents.cleared("replicas", "")
+                await asyncio.sleep(self.settings.step_lease_s / 3)
+        finally:
+            with contextlib.suppress(Exception):
+                await asyncio.to_thread(self._leave)
+
+    async def _membership(self) -> None:
+        live = tuple(await asyncio.to_thread(self._renew_replica))
+        before = self.live
+        self.held.prune()
+        if live == before:
+            return
+        self.live = live
+        log.info("replicas live: %d (%s)", len(live), ", ".join(live))
+        if not before:
+            return  # joining: its houses' samples are stored by the others or in the catch-up
+        ids = await asyncio.to_thread(self._house_ids)
+        gained = [h for h in self.mine(ids) if owner_of(h, before) != self.replica]
+        with self._versions_guard:  # the houses it lost: their MPCs go with them
+            for key in [k for k in self._versions if not self.owns(k[0])]:
+                del self._versions[key]
+        if gained:
+            log.info("taking over %d house(s)", len(gained))
+            await self.take_over(gained)
+
+    async def take_over(self, house_ids: Sequence[str]) -> list[StepResult]:
+        """Houses that passed to this replica: store what it held of theirs, step what is due."""
+        held = self.held.take(house_ids)
+        if held:
+            await asyncio.to_thread(self._store_held, held)
+        return await self.step_newest(house_ids)
 
     @contextlib.asynccontextmanager
     async def _locked(self, house_ids: Sequence[str]) -> AsyncIterator[None]:
@@ -197,9 +270,11 @@ class ControlService:
         return results
 
     async def catch_up(self) -> None:
-        """Sim clock, at start-up: the slots whose samples arrived while the service was down."""
+        """Sim clock, at start-up: the slots whose samples arrived while the service was down
+        (of its own houses, once it has joined the replicas)."""
+        await self.join()
         ids = await asyncio.to_thread(self._house_ids)
-        await self.step_newest(ids)
+        await self.step_newest(self.mine(ids))
 
     async def plan_now(self, house_id: str) -> int | None:
         """Step the current slot now, if it has not been: the wall clock's slot now, the
@@ -286,8 +361,14 @@ class ControlService:
         return results
 
     async def run(self) -> None:
-        """The clock's own loop: the wall clock's slots, or the sim clock's sweep (shared)."""
-        await (self.wall_clock() if self.settings.clock == "wall" else self.sweep())
+        """The clock's own loop: the wall clock's slots, or the sim clock's sweep (shared);
+        shared, beside it, the replica's lease and the membership."""
+        clock = self.wall_clock() if self.settings.clock == "wall" else self.sweep()
+        if not self.shared:
+            await clock
+            return
+        await self.join()
+        await asyncio.gather(self.membership(), clock)
 
     async def sweep(self) -> None:
         """Sim clock, shared: every third of the lease, step what dead replicas' claims left."""
@@ -325,19 +406,22 @@ class ControlService:
         """One wall-clock slot: the houses with their reading in, the others after the grace,
         then what is left (a dead replica's houses, once their claims' leases end) until
         ``deadline_s``."""
-        houses = await asyncio.to_thread(self._house_ids)
+        houses = self.mine(await asyncio.to_thread(self._house_ids))
         for house_id in houses:
             self._waiting[house_id] = slot_s
-        await self.step_houses(slot_s, await asyncio.to_thread(self._with_reading, slot_s))
+        with_reading = self.mine(await asyncio.to_thread(self._with_reading, slot_s))
+        await self.step_houses(slot_s, with_reading)
         await asyncio.sleep(max(0.0, slot_s + self.settings.grace_s - time.time()))
         while time.time() < deadline_s:
-            offered = await asyncio.to_thread(self._to_step, slot_s)
+            offered = self.mine(await asyncio.to_thread(self._to_step, slot_s))
             if not offered:
                 if not await asyncio.to_thread(self._unstepped, slot_s):
                     break  # every house has its step
-                await asyncio.sleep(self.settings.step_lease_s / 3)  # others hold the rest
+                # Others own or hold the rest; a dead one's pass to this replica with
+                # the membership, or are offered here once their claims' leases end.
+                await asyncio.sleep(self.settings.step_lease_s / 3)
                 continue
-            await self.step_houses(slot_s, offered)
+            await self.step_houses(slot_s, offered[:STEP_BATCH])
         for house_id, waiting in list(self._waiting.items()):
             if waiting == slot_s:
                 del self._waiting[house_id]
@@ -359,13 +443,39 @@ class ControlService:
             return repo.houses_with_reading(db, slot_s)
 
     def _to_step(self, slot_s: int) -> list[str]:
-        with self.sessions() as db:
-            return repo.houses_to_step(db, slot_s, repo.now_s(), STEP_BATCH)
+        with self.sessions() as db:  # every candidate: this replica's are picked from them
+            return repo.houses_to_step(db, slot_s, repo.now_s(), 2**31)
 
     def _unstepped(self, slot_s: int) -> bool:
         """Some house with a model has no step at ``slot_s``, claimed or not."""
         with self.sessions() as db:
             return bool(repo.houses_to_step(db, slot_s, 2**62, 1))
+
+    def _renew_replica(self) -> list[str]:
+        now = repo.now_s()
+        lease_s = self.settings.step_lease_s
+        with self.sessions.begin() as db:
+            repo.prune_replicas(db, now - 10 * lease_s)
+            live = repo.renew_replica(db, self.replica, now, lease_s)
+        return live
+
+    def _leave(self) -> None:
+        with self.sessions.begin() as db:
+            repo.remove_replica(db, self.replica)
+
+    def _store_held(self, held: dict[str, list[MeasurementMessage | ForecastMessage]]) -> None:
+        """Store the messages held of houses taken over (the upserts make a repeat harmless)."""
+        with self.sessions.begin() as db:
+            for messages in held.values():
+                for message in messages:
+                    try:
+                        with db.begin_nested():  # one unstorable message spares the rest
+                            if isinstance(message, MeasurementMessage):
+                                store_samples(db, message.house, message.samples)
+                            else:
+                                store_forecast(db, message.house, message.forecast)
+                    except Exception as err:  # its house deleted meanwhile, say
+                        log.warning("a held message of %s not stored: %s", message.house, err)
 
     def _abandoned(self) -> list[str]:
         with self.sessions() as db:

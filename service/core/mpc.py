@@ -145,6 +145,10 @@ class MPCSettings:
     """Clarabel's gap and feasibility tolerances, on the reference path."""
     regularisation: float = HEATING_REGULARISATION
     """``δ`` of the fast path (module docstring)."""
+    resident: bool = True
+    """The fast path keeps its DAQP workspace (some 190 kB at N = 96) from step to step;
+    without, it keeps only the working set and sets the workspace up at each solve
+    (about 1.5 ms more, :class:`FastSolver`)."""
 
     @property
     def comfort_weight(self) -> float:
@@ -309,18 +313,46 @@ _DAQP_STATUS: Final = {1: OPTIMAL, 2: OPTIMAL, -7: TIME_LIMIT}
 """DAQP's exit flags: 2 is optimal with soft rows violated; the rest are failures."""
 
 
+_HESSIANS: dict[tuple[int, float], FloatArray] = {}
+_HESSIANS_GUARD = threading.Lock()
+
+
+def _hessian(n: int, regularisation: float) -> FloatArray:
+    """``δ I`` (N, N), one array for every house of a horizon: DAQP holds a reference to
+    the Hessian it was set up with (74 kB at N = 96) and only reads it."""
+    key = (n, regularisation)
+    with _HESSIANS_GUARD:
+        hessian = _HESSIANS.get(key)
+        if hessian is None:
+            hessian = _HESSIANS[key] = regularisation * np.eye(n)
+        return hessian
+
+
+_ACTIVE: Final = 1
+_LOWER: Final = 2
+"""DAQP's flags of a constraint in ``sense``: in the working set, at its lower bound."""
+
+
 class FastSolver:
     """One house's DAQP workspace over its :class:`CondensedQP`, warm from step to step.
 
     The first solve (and the first after a failure) sets the problem up from
     cold; later ones update only the bounds, and DAQP starts from the working
     set of the solve before. The workspace is this object's alone.
+
+    Not ``resident``: the workspace (some 190 kB at N = 96, most of a
+    house's memory) is dropped after each solve and only the working set is
+    kept, as DAQP's ``sense`` flags (768 bytes); the next solve sets the
+    workspace up from it, which DAQP then confirms in an iteration or two
+    (about 1.5 ms, against 0.05 ms for a resident update and some 3 ms from
+    cold).
     """
 
     def __init__(self, qp: CondensedQP, settings: MPCSettings):
         self.qp = qp
         n = qp.gamma.shape[0]
-        self._hessian = settings.regularisation * np.eye(n)
+        self._resident = settings.resident
+        self._hessian = _hessian(n, settings.regularisation)
         self._cost = np.full(n, qp.cost_per_kw)
         """The linear cost the workspace holds: ``s dt w`` (module docstring)."""
         self._sense = np.r_[np.zeros(n), np.full(n, 8)].astype(np.intc)  # 8: soft
@@ -346,7 +378,10 @@ class FastSolver:
         if self._model is None:
             model = daqp.Model()
             model.settings = {"time_limit": self._time_limit_s}
-            if model.setup(self._hessian, cost, qp.gamma, upper, lower, self._sense)[0] < 0:
+            # DAQP reads the working set to start from in ``sense`` (and writes to it).
+            sense = self._sense.copy()
+            if model.setup(self._hessian, cost, qp.gamma, upper, lower, sense)[0] < 0:
+                self._sense[:] &= ~(_ACTIVE | _LOWER)
                 return None, FAILED
             model.soft_weights(rho_l=self._rho, rho_u=self._rho)
             self._model = model
@@ -355,11 +390,18 @@ class FastSolver:
         else:
             self._model.update(f=cost, bupper=upper, blower=lower)
         self._cost = cost
-        q_kw, _, flag, _ = self._model.solve()
+        q_kw, _, flag, info = self._model.solve()
         status = _DAQP_STATUS.get(int(flag), FAILED)
         if status != OPTIMAL:
             self._model = None  # the next step starts afresh, not from this working set
+            self._sense[:] &= ~(_ACTIVE | _LOWER)
             return None, status
+        if not self._resident:  # keep the working set alone: λ ≠ 0 active, λ < 0 lower
+            lam = np.asarray(info["lam"])
+            self._sense[:] &= ~(_ACTIVE | _LOWER)
+            self._sense[lam != 0] |= _ACTIVE
+            self._sense[lam < 0] |= _LOWER
+            self._model = None
         return np.asarray(q_kw, dtype=float), status
 
 

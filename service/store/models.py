@@ -201,3 +201,18 @@ class StepClaim(Base):
     slot_s: Mapped[int] = mapped_column(Seconds, primary_key=True)
     owner: Mapped[str] = mapped_column(String(64))
     lease_expires_s: Mapped[int] = mapped_column(Seconds)
+
+
+class Replica(Base):
+    """A live ``heatmpc serve`` on this database, until its lease ends (docs/replicas.md).
+
+    The houses are shared over the replicas whose lease has not ended, by
+    rendezvous hashing of the house id; a replica that stops renewing its
+    lease leaves its houses to the others.
+    """
+
+    __tablename__ = "replicas"
+
+    name: Mapped[str] = mapped_column(String(64), primary_key=True)
+    started_s: Mapped[int] = mapped_column(Seconds)
+    lease_expires_s: Mapped[int] = mapped_column(Seconds)

@@ -24,6 +24,7 @@ from service.store.models import (
     Job,
     Override,
     ParameterSet,
+    Replica,
     Sample,
     StepClaim,
 )
@@ -576,3 +577,40 @@ def abandoned_claims(session: Session, now_s: int) -> list[str]:
             .order_by(StepClaim.house_id)
         )
     )
+
+
+# --- the replicas sharing the houses (docs/replicas.md) ---------------------------------
+
+
+def renew_replica(session: Session, name: str, now_s: int, lease_s: int) -> list[str]:
+    """Write ``name``'s lease (``now_s + lease_s``) and return the live replicas, by name.
+
+    Live: a lease that ends after ``now_s``; ``name`` is always one of them.
+    One upsert and one read, whatever the number of houses.
+    """
+    stmt = _insert(session, Replica)
+    stmt = stmt.on_conflict_do_update(
+        index_elements=["name"], set_={"lease_expires_s": stmt.excluded.lease_expires_s}
+    )
+    session.execute(stmt, [{"name": name, "started_s": now_s, "lease_expires_s": now_s + lease_s}])
+    return live_replicas(session, now_s)
+
+
+def live_replicas(session: Session, now_s: int) -> list[str]:
+    """The replicas whose lease ends after ``now_s``, by name."""
+    return list(
+        session.scalars(
+            select(Replica.name).where(Replica.lease_expires_s > now_s).order_by(Replica.name)
+        )
+    )
+
+
+def remove_replica(session: Session, name: str) -> None:
+    """``name`` stops (or its lease ended long ago): the others take its houses at once."""
+    session.execute(delete(Replica).where(Replica.name == name))
+
+
+def prune_replicas(session: Session, before_s: int) -> int:
+    """Forget the replicas whose lease ended before ``before_s`` (dead ones, long since)."""
+    result: Any = session.execute(delete(Replica).where(Replica.lease_expires_s < before_s))
+    return int(result.rowcount)

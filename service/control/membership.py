@@ -1,0 +1,94 @@
+"""Which replica a house belongs to: rendezvous hashing over the live replicas.
+
+Each replica keeps a lease row in ``replicas`` (renewed every third of
+the lease); a house belongs to the live replica with the highest weight
+``hash(replica, house)`` (highest-random-weight hashing). Every replica
+computes the same owner from the same list, with no coordinator, and when
+a replica joins or leaves only the houses it gains or loses move (about a
+1/R share), the others stay where their caches are.
+
+A replica ingests, caches and steps its own houses. A Zenoh sample of a
+house it does not own is kept here for a while (:class:`Held`): if the
+owner dies before storing it, the replica that takes the house over stores
+it then. The step claims stay the proof against a double step, so two
+replicas that briefly disagree on the membership may both try a house,
+and one of them steps it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import time
+from collections import deque
+from collections.abc import Iterable, Sequence
+from typing import Generic, TypeVar
+
+T = TypeVar("T")
+
+HELD_PER_HOUSE = 16
+"""Messages of a house kept for its owner's takeover (the newest)."""
+
+
+def weight(replica: str, house_id: str) -> int:
+    """The rendezvous weight of ``house_id`` on ``replica``: 64 bits of BLAKE2b."""
+    digest = hashlib.blake2b(f"{replica}\0{house_id}".encode(), digest_size=8).digest()
+    return int.from_bytes(digest, "big")
+
+
+def owner_of(house_id: str, replicas: Sequence[str]) -> str:
+    """The live replica that ``house_id`` belongs to ('' when none is known)."""
+    if not replicas:
+        return ""
+    if len(replicas) == 1:
+        return replicas[0]
+    return max(replicas, key=lambda r: (weight(r, house_id), r))
+
+
+def owned(house_ids: Iterable[str], replica: str, replicas: Sequence[str]) -> list[str]:
+    """Those of ``house_ids`` that belong to ``replica`` among ``replicas``."""
+    return [h for h in house_ids if owner_of(h, replicas) == replica]
+
+
+class Held(Generic[T]):
+    """Other replicas' houses' messages, kept ``keep_s`` seconds, for a takeover.
+
+    Bounded: the newest :data:`HELD_PER_HOUSE` of a house, and nothing older
+    than ``keep_s`` once :meth:`prune` runs (every heartbeat). What its owner
+    stored already is stored again on a takeover: the samples' upsert makes
+    that harmless.
+    """
+
+    def __init__(self, keep_s: float):
+        self.keep_s = keep_s
+        self._held: dict[str, deque[tuple[float, T]]] = {}
+
+    def __len__(self) -> int:
+        return sum(len(q) for q in self._held.values())
+
+    def hold(self, house_id: str, message: T, now: float | None = None) -> None:
+        queue = self._held.get(house_id)
+        if queue is None:
+            queue = self._held[house_id] = deque(maxlen=HELD_PER_HOUSE)
+        queue.append((time.monotonic() if now is None else now, message))
+
+    def take(self, house_ids: Iterable[str]) -> dict[str, list[T]]:
+        """The messages held of ``house_ids``, oldest first; they are held no more."""
+        taken: dict[str, list[T]] = {}
+        for house_id in house_ids:
+            queue = self._held.pop(house_id, None)
+            if queue:
+                taken[house_id] = [m for _, m in queue]
+        return taken
+
+    def houses(self) -> list[str]:
+        return list(self._held)
+
+    def prune(self, now: float | None = None) -> None:
+        """Forget what is older than ``keep_s``: its owner has stored it or died long ago."""
+        limit = (time.monotonic() if now is None else now) - self.keep_s
+        for house_id in list(self._held):
+            queue = self._held[house_id]
+            while queue and queue[0][0] < limit:
+                queue.popleft()
+            if not queue:
+                del self._held[house_id]
