@@ -180,6 +180,8 @@ class ControlService:
                 await asyncio.to_thread(self._leave)
 
     async def _membership(self) -> None:
+        if not self.shared:
+            return
         live = tuple(await asyncio.to_thread(self._renew_replica))
         before = self.live
         self.held.prune()
@@ -199,10 +201,13 @@ class ControlService:
             await self.take_over(gained)
 
     async def take_over(self, house_ids: Sequence[str]) -> list[StepResult]:
-        """Houses that passed to this replica: store what it held of theirs, step what is due."""
+        """Houses that passed to this replica: store what it held of theirs, then (sim clock)
+        step their newest sampled slots; the wall clock's slot offers them by itself."""
         held = self.held.take(house_ids)
         if held:
             await asyncio.to_thread(self._store_held, held)
+        if self.settings.clock != "sim":
+            return []
         return await self.step_newest(house_ids)
 
     @contextlib.asynccontextmanager

@@ -1,0 +1,172 @@
+"""Houses sticky to a replica: rendezvous ownership over the replicas' leases (docs/replicas.md)."""
+
+import asyncio
+import time
+
+import pytest
+from fastapi.testclient import TestClient
+from sqlalchemy import func, select, update
+
+from service.api.app import create_app
+from service.control.ingest import store_samples
+from service.control.membership import Held, owned, owner_of
+from service.control.service import ControlService
+from service.schemas import MeasurementMessage, from_s
+from service.settings import Settings
+from service.store import repo
+from service.store.db import make_engine, make_sessions
+from service.store.models import ControlStep, Replica, Sample
+
+SLOT = 1764547200  # 2025-12-01T00:00Z
+HOUSES = [f"h{i}" for i in range(12)]
+
+
+def test_two_replicas_own_disjoint_sets_that_cover_every_house():
+    ids = [f"house-{i:05d}" for i in range(2000)]
+    a, b = owned(ids, "a", ["a", "b"]), owned(ids, "b", ["a", "b"])
+    assert not set(a) & set(b)
+    assert sorted(a + b) == ids
+    assert 800 < len(a) < 1200  # about half each
+    # A third replica takes only houses of its own: the others stay where they were.
+    c = owned(ids, "c", ["a", "b", "c"])
+    assert set(owned(ids, "a", ["a", "b", "c"])) == set(a) - set(c)
+    assert 500 < len(c) < 830
+    assert owner_of("x", []) == "" and owner_of("x", ["only"]) == "only"
+
+
+def test_held_messages_are_bounded_and_pruned():
+    held: Held[int] = Held(keep_s=10)
+    for i in range(40):
+        held.hold("h", i, now=100.0 + i)
+    held.prune(now=135.0)  # older than 125 s goes; the newest 16 were kept anyway
+    assert held.take(["h"]) == {"h": list(range(25, 40))}
+    assert held.take(["h"]) == {} and len(held) == 0
+
+
+@pytest.fixture
+def fleet(db_url):
+    """Twelve houses with two hours of samples, the last of SLOT − 900 (sim clock)."""
+    settings = Settings(db_url=db_url, zenoh_enabled=False, clock="wall")
+    with TestClient(create_app(settings)) as client:
+        for house in HOUSES:
+            assert client.post("/api/v1/houses", json={"id": house}).status_code == 201
+            rows = [
+                {"time": from_s(t).isoformat(), "t_in_c": 20.5, "t_out_c": -2.0, "ghi_wm2": 0.0}
+                for t in range(SLOT - 8 * 900, SLOT, 900)
+            ]
+            response = client.post(f"/api/v1/houses/{house}/samples", json={"samples": rows})
+            assert response.status_code == 200, response.text
+    engine = make_engine(db_url)
+    yield make_sessions(engine), db_url
+    engine.dispose()
+
+
+def replica(sessions, db_url, name, clock="sim"):
+    settings = Settings(db_url=db_url, zenoh_enabled=False, clock=clock, grace_s=0, step_lease_s=3)
+    return ControlService(sessions, settings, replica=name)
+
+
+def shared_only(db_url):
+    if db_url.startswith("sqlite"):
+        pytest.skip("SQLite runs one replica, which owns every house")
+
+
+def dies(sessions, name):
+    """``name``'s lease ends (it stopped renewing it)."""
+    with sessions.begin() as db:
+        db.execute(update(Replica).where(Replica.name == name).values(lease_expires_s=0))
+
+
+def steps_per_house(sessions, slot_s):
+    with sessions() as db:
+        rows = db.execute(
+            select(ControlStep.house_id, func.count())
+            .where(ControlStep.slot_s == slot_s)
+            .group_by(ControlStep.house_id)
+        )
+        return dict(rows.all())
+
+
+def measurement(house, slot_s):
+    row = {"time": from_s(slot_s).isoformat(), "t_in_c": 20.4, "t_out_c": -2.0, "ghi_wm2": 0.0}
+    return MeasurementMessage.model_validate({"house": house, "samples": [row]})
+
+
+def test_replicas_agree_on_disjoint_owners_of_every_house(fleet):
+    sessions, db_url = fleet
+    a, b = replica(sessions, db_url, "a"), replica(sessions, db_url, "b")
+    asyncio.run(a.join())
+    asyncio.run(b.join())
+    asyncio.run(a._membership())  # a now sees b too
+    if db_url.startswith("sqlite"):  # one replica: nothing is shared, each owns all
+        assert a.live == () and a.mine(HOUSES) == HOUSES
+        return
+    assert a.live == b.live == ("a", "b")
+    mine_a, mine_b = a.mine(HOUSES), b.mine(HOUSES)
+    assert not set(mine_a) & set(mine_b) and sorted(mine_a + mine_b) == sorted(HOUSES)
+    assert mine_a and mine_b
+
+
+def test_a_dead_replicas_houses_and_held_samples_pass_on_within_the_slot(fleet):
+    sessions, db_url = fleet
+    shared_only(db_url)
+    a, b = replica(sessions, db_url, "a"), replica(sessions, db_url, "b")
+    asyncio.run(b.join())
+    asyncio.run(a.join())
+    assert a.live == ("a", "b")
+    theirs = [h for h in HOUSES if not a.owns(h)]
+    assert theirs and all(b.owns(h) for h in theirs)
+    # Slot SLOT's readings reach both on Zenoh: a stores its own and holds b's; b dies
+    # before storing or stepping any of its houses.
+    for house in HOUSES:
+        if a.owns(house):
+            with sessions.begin() as db:
+                store_samples(db, house, measurement(house, SLOT).samples)
+        else:
+            a.hold(measurement(house, SLOT))
+    asyncio.run(a.step_newest(a.mine(HOUSES)))
+    assert set(steps_per_house(sessions, SLOT)) == set(HOUSES) - set(theirs)
+    dies(sessions, "b")
+    started = time.monotonic()
+    asyncio.run(a._membership())  # the next heartbeat: b's houses are a's now
+    assert a.live == ("a",)
+    assert steps_per_house(sessions, SLOT) == {h: 1 for h in HOUSES}
+    assert time.monotonic() - started < 60
+    with sessions() as db:  # the samples a held of b's houses are stored
+        stored = db.scalars(select(Sample.house_id).where(Sample.time_s == SLOT)).all()
+    assert sorted(stored) == sorted(HOUSES)
+
+
+def test_a_house_is_stepped_once_while_two_replicas_disagree_on_its_owner(fleet):
+    sessions, db_url = fleet
+    shared_only(db_url)
+    a, b = replica(sessions, db_url, "a"), replica(sessions, db_url, "b")
+    asyncio.run(a.join())  # a alone: it owns every house, and has not heard of b yet
+    asyncio.run(b.join())  # b sees both, and owns some of them
+    assert a.live == ("a",) and b.live == ("a", "b")
+    with sessions.begin() as db:
+        for house in HOUSES:
+            store_samples(db, house, measurement(house, SLOT).samples)
+
+    async def both():
+        return await asyncio.gather(a.step_newest(HOUSES), b.step_newest(b.mine(HOUSES)))
+
+    by_a, by_b = asyncio.run(both())
+    assert len(by_a) + len(by_b) == len(HOUSES)
+    assert steps_per_house(sessions, SLOT) == {h: 1 for h in HOUSES}
+
+
+def test_a_stopping_replica_leaves_its_row(fleet):
+    sessions, db_url = fleet
+    shared_only(db_url)
+    a = replica(sessions, db_url, "a")
+
+    async def run_briefly():
+        task = asyncio.create_task(a.membership())
+        await asyncio.sleep(0.5)
+        task.cancel()
+        await asyncio.gather(task, return_exceptions=True)
+
+    asyncio.run(run_briefly())
+    with sessions() as db:
+        assert repo.live_replicas(db, repo.now_s()) == []
