@@ -35,7 +35,7 @@ from pydantic import ValidationError
 from sqlalchemy.orm import Session, sessionmaker
 
 from service.bus.signing import house_key, sign
-from service.control.ingest import store_forecast, store_samples
+from service.control.ingest import store_messages
 from service.control.service import ControlService, StepResult
 from service.control.status import house_status
 from service.io.timeseries import format_time
@@ -378,35 +378,29 @@ class ZenohBus:
     def _store(
         self, messages: list[tuple[str, MeasurementMessage | ForecastMessage]]
     ) -> dict[str, int]:
-        """Store decoded messages in one transaction; the newest measured slot per house."""
-        newest: dict[str, int] = {}
+        """Store decoded messages in one transaction; the newest measured slot per house.
+
+        Another replica's houses are held, not stored (:meth:`ControlService.hold`).
+        """
+        mine = []
+        for key, message in messages:
+            if self.control.owns(message.house):
+                mine.append((key, message))
+            else:
+                self.control.hold(message)
         with self.sessions.begin() as db:
-            known: dict[str, bool] = {}
-            for key, message in messages:
-                house_id = message.house
-                if not self.control.owns(house_id):  # another replica's: held, for a takeover
-                    self.control.hold(message)
-                    continue
-                if house_id not in known:
-                    known[house_id] = db.get(House, house_id) is not None
-                if not known[house_id]:
-                    self._drop(
-                        f"{_kind(message)} of an unknown house", key, f"no house {house_id!r}"
-                    )
-                    continue
-                try:
-                    with db.begin_nested():  # one bad message does not take the others down
-                        if isinstance(message, MeasurementMessage):
-                            last = store_samples(db, house_id, message.samples)[1]
-                            record_samples("zenoh", len(message.samples))
-                            newest[house_id] = max(last, newest.get(house_id, last))
-                        else:
-                            store_forecast(db, house_id, message.forecast)
-                except Exception as err:
-                    self._drop(f"unstorable {_kind(message)}", key, str(err))
-                    continue
-                self.received += 1
-        return newest
+            stored = store_messages(db, [m for _, m in mine])
+        for i in stored.unknown:
+            key, message = mine[i]
+            self._drop(f"{_kind(message)} of an unknown house", key, f"no house {message.house!r}")
+        for i, why in stored.unstorable:
+            key, message = mine[i]
+            self._drop(f"unstorable {_kind(message)}", key, why)
+        for i in stored.stored:
+            if isinstance(message := mine[i][1], MeasurementMessage):
+                record_samples("zenoh", len(message.samples))
+            self.received += 1
+        return stored.newest
 
     def _answer_status(self, key: str, query: zenoh.Query) -> None:
         try:

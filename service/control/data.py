@@ -14,7 +14,7 @@ from service.core.readings import OK, SPIKE, STUCK, SensorRules
 from service.core.series import SLOT_S, Series
 from service.core.step import Decision, SlotRecord, StepRules
 from service.store import repo
-from service.store.models import ControlStep, House
+from service.store.models import House
 
 
 class SampleLike(Protocol):
@@ -165,25 +165,31 @@ def recent_slots(
     return tuple(out)
 
 
-def step_row(house: House, decision: Decision) -> ControlStep:
-    """The stored form of a step's decision."""
-    plan = decision.plan
-    return ControlStep(
-        house_id=house.id,
-        slot_s=decision.slot_s,
-        t_in_c=decision.reading_c if np.isfinite(decision.reading_c) else None,
-        predicted_c=decision.x_pred[0],
-        error_c=decision.innovation_c if np.isfinite(decision.innovation_c) else None,
-        error_s=decision.error_s,
-        ti_filt_c=decision.x_filt[0],
-        te_filt_c=decision.x_filt[1],
-        command_w=decision.command_w,
-        mode=house.mode,
-        status=decision.status,
-        plan=None if plan is None else plan.as_dict(),
-        version=decision.version,
-        solve_time_s=None if plan is None else plan.solve_time_s,
-        created_s=repo.now_s(),
-        reading=decision.verdict,
-        flags=",".join(decision.flags) or None,
-    )
+def step_row(
+    house: House, decision: Decision, plan: dict[str, Any] | None = None
+) -> dict[str, Any]:
+    """The stored form of a step's decision, as a plain row for one batched ``INSERT``.
+
+    ``plan``: the plan as a document already (it is published too), else made here.
+    """
+    if plan is None and decision.plan is not None:
+        plan = decision.plan.as_dict()
+    return {
+        "house_id": house.id,
+        "slot_s": decision.slot_s,
+        "t_in_c": decision.reading_c if np.isfinite(decision.reading_c) else None,
+        "predicted_c": decision.x_pred[0],
+        "error_c": decision.innovation_c if np.isfinite(decision.innovation_c) else None,
+        "error_s": decision.error_s,
+        "ti_filt_c": decision.x_filt[0],
+        "te_filt_c": decision.x_filt[1],
+        "command_w": decision.command_w,
+        "mode": house.mode,
+        "status": decision.status,
+        "plan": plan,
+        "version": decision.version,
+        "solve_time_s": None if decision.plan is None else decision.plan.solve_time_s,
+        "created_s": repo.now_s(),
+        "reading": decision.verdict,
+        "flags": ",".join(decision.flags) or None,
+    }

@@ -3,12 +3,18 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
 
+from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from service.schemas import ForecastPointIn, SampleIn, to_s
+from service.schemas import ForecastMessage, ForecastPointIn, MeasurementMessage, SampleIn, to_s
 from service.store import repo
-from service.store.models import ForecastPoint, Sample
+from service.store.models import ForecastPoint, House, Sample
+
+KEEP_IF_NULL = ("t_in_c", "q_heat_w", "q_int_w")
+"""A sample's columns that keep their stored value when a later one leaves them out."""
 
 
 def store_samples(db: Session, house_id: str, samples: Sequence[SampleIn]) -> tuple[int, int]:
@@ -27,13 +33,7 @@ def store_samples(db: Session, house_id: str, samples: Sequence[SampleIn]) -> tu
         }
         for s in samples
     ]
-    repo.upsert(
-        db,
-        Sample,
-        rows,
-        keys=("house_id", "time_s"),
-        keep_if_null=("t_in_c", "q_heat_w", "q_int_w"),
-    )
+    repo.upsert(db, Sample, rows, keys=("house_id", "time_s"), keep_if_null=KEEP_IF_NULL)
     times = [to_s(s.time) for s in samples]
     return min(times), max(times)
 
@@ -53,3 +53,86 @@ def store_forecast(db: Session, house_id: str, points: Sequence[ForecastPointIn]
     ]
     repo.upsert(db, ForecastPoint, rows, keys=("house_id", "time_s"))
     return len(rows)
+
+
+@dataclass
+class Stored:
+    """What :func:`store_messages` did with each message (by its index)."""
+
+    newest: dict[str, int] = field(default_factory=dict)
+    """The newest measured slot per house stored."""
+    stored: list[int] = field(default_factory=list)
+    unknown: list[int] = field(default_factory=list)
+    unstorable: list[tuple[int, str]] = field(default_factory=list)
+
+
+def store_messages(db: Session, messages: Sequence[MeasurementMessage | ForecastMessage]) -> Stored:
+    """Store a batch of decoded bus messages in a few statements, whatever their number.
+
+    One query finds the known houses, one upsert stores every measurement's
+    samples (rows of one house and time merged first, in arrival order, as
+    the upserts one after the other would: a later row's empty reading
+    keeps the earlier one's). Should that statement fail, each message is
+    stored on its own under a SAVEPOINT, so that one bad message does not
+    take the others down. Forecasts are stored one message at a time.
+    """
+    out = Stored()
+    ids = {m.house for m in messages}
+    known = set(db.scalars(select(House.id).where(House.id.in_(ids)))) if ids else set()
+    received = repo.now_s()
+    merged: dict[tuple[str, int], dict[str, Any]] = {}
+    measured: list[int] = []
+    for i, message in enumerate(messages):
+        if message.house not in known:
+            out.unknown.append(i)
+        elif isinstance(message, MeasurementMessage):
+            measured.append(i)
+            for s in message.samples:
+                key = (message.house, to_s(s.time))
+                row = {
+                    "house_id": message.house,
+                    "time_s": key[1],
+                    "t_in_c": s.t_in_c,
+                    "t_out_c": s.t_out_c,
+                    "ghi_wm2": s.ghi_wm2,
+                    "q_heat_w": s.q_heat_w,
+                    "q_int_w": s.q_int_w,
+                    "received_s": received,
+                }
+                before = merged.get(key)
+                if before is not None:
+                    for c in KEEP_IF_NULL:
+                        if row[c] is None:
+                            row[c] = before[c]
+                merged[key] = row
+    try:
+        with db.begin_nested():
+            repo.upsert(db, Sample, list(merged.values()), ("house_id", "time_s"), KEEP_IF_NULL)
+        for i in measured:
+            _stored(out, i, messages[i])
+    except Exception:  # one message spoils the statement: each on its own, to find it
+        for i in measured:
+            try:
+                with db.begin_nested():
+                    store_samples(db, messages[i].house, messages[i].samples)  # type: ignore[union-attr]
+            except Exception as err:
+                out.unstorable.append((i, str(err)))
+            else:
+                _stored(out, i, messages[i])
+    for i, message in enumerate(messages):
+        if isinstance(message, ForecastMessage) and message.house in known:
+            try:
+                with db.begin_nested():
+                    store_forecast(db, message.house, message.forecast)
+            except Exception as err:
+                out.unstorable.append((i, str(err)))
+            else:
+                out.stored.append(i)
+    return out
+
+
+def _stored(out: Stored, i: int, message: MeasurementMessage | ForecastMessage) -> None:
+    out.stored.append(i)
+    if isinstance(message, MeasurementMessage):
+        last = max(to_s(s.time) for s in message.samples)
+        out.newest[message.house] = max(last, out.newest.get(message.house, last))

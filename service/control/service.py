@@ -51,6 +51,7 @@ from collections.abc import AsyncIterator, Awaitable, Callable, Iterator, Sequen
 from dataclasses import dataclass
 from typing import Any
 
+from sqlalchemy import insert
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session, sessionmaker
 
@@ -70,7 +71,7 @@ from service.schemas import CommandMessage, ForecastMessage, MeasurementMessage,
 from service.settings import Settings
 from service.store import repo
 from service.store.db import dialect_of
-from service.store.models import House
+from service.store.models import ControlStep, House
 
 log = logging.getLogger(__name__)
 
@@ -554,25 +555,32 @@ class ControlService:
 
     def _try_batch(self, slot_s: int, house_ids: Sequence[str]) -> dict[str, Outcome]:
         outcomes: dict[str, Outcome] = {}
+        rows: list[dict[str, Any]] = []
         with self.sessions.begin() as db:
             data = load_slot(db, house_ids, slot_s, self.sensor, lock=self.shared)
             for house_id in data.rules:
                 try:
-                    outcomes[house_id] = self._decide(db, data, data.houses[house_id])
+                    outcomes[house_id] = self._decide(db, data, data.houses[house_id], rows)
                 except Exception as err:  # this house's data or model: the others go on
                     outcomes[house_id] = err
+            if rows:  # the batch's steps in one statement (plain rows, not ORM objects)
+                db.execute(insert(ControlStep), rows)
             if self.shared:  # the steps are the proof now; what is left is a dead replica's
                 repo.release_steps(db, slot_s, house_ids, self.replica)
         return outcomes
 
-    def _decide(self, db: Session, data: SlotData, house: House) -> StepResult:
+    def _decide(
+        self, db: Session, data: SlotData, house: House, rows: list[dict[str, Any]]
+    ) -> StepResult:
+        """One house's step; its row is appended to ``rows``, stored with the batch's."""
         slot_s = data.slot_s
         version = self.version_of(db, house)
         state, reading = house_state(data, house, version)
         _, decision = control_step(
             state, reading, house_inputs(data, house), version, data.rules[house.id]
         )
-        db.add(step_row(house, decision))
+        plan = None if decision.plan is None else decision.plan.as_dict()  # stored, published
+        rows.append(step_row(house, decision, plan))
         job_id = None
         if decision.reidentify:
             job = queue_job(db, house, slot_s + SLOT_S, trigger="error_s", strategy=house.strategy)
@@ -590,8 +598,8 @@ class ControlService:
                 parameter_version=version.version,
             )
         plan_doc = None
-        if decision.plan is not None:
-            plan_doc = {"schema_version": 1, "house": house.id, **decision.plan.as_dict()}
+        if plan is not None:
+            plan_doc = {"schema_version": 1, "house": house.id, **plan}
         return StepResult(house.id, slot_s, command, plan_doc, job_id, decision)
 
 
