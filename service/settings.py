@@ -58,6 +58,9 @@ class Settings(BaseSettings):
         60, ge=3, le=600, description="replicas: a claimed step passes on this long after"
     )
     max_batch: int = Field(MAX_BATCH, ge=1, description="samples per REST batch or Zenoh message")
+    mpc_resident_houses: int | None = Field(
+        None, ge=0, description="houses whose MPC keeps its solver workspace (None: all)"
+    )
     mpc_time_limit_s: float = Field(
         2.0, gt=0.0, le=60.0, description="past it the solve stops and the safe command goes out"
     )

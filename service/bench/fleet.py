@@ -46,10 +46,13 @@ from typing import Any
 import httpx
 import numpy as np
 from sqlalchemy import Engine, func, insert, select
+from sqlalchemy.orm import Session
 
 from service.bench import Record
+from service.control.membership import owned
 from service.demo import free_port, wait_healthy
 from service.schemas import from_s
+from service.store import repo
 from service.store.db import dialect_of, make_engine
 from service.store.models import ControlStep, ForecastPoint, Sample, StepClaim
 
@@ -231,6 +234,19 @@ def _claims_of(engine: Engine, slot_s: int, pid: int) -> int:
     return int(count or 0)
 
 
+def _houses_held(engine: Engine, replicas: list[_Replica], ids: list[str]) -> list[int | None]:
+    """The houses each live replica owns by the end (rendezvous over the live leases)."""
+    with Session(engine) as db:
+        live = repo.live_replicas(db, repo.now_s())
+    if len(live) <= 1 and dialect_of(str(engine.url)) == "sqlite":
+        return [len(ids) if r.alive else None for r in replicas]
+    out: list[int | None] = []
+    for replica in replicas:
+        name = next((n for n in live if f":{replica.process.pid}:" in n), None)
+        out.append(None if name is None or not replica.alive else len(owned(ids, name, live)))
+    return out
+
+
 def run_fleet(options: FleetOptions, runs: int) -> Record:
     """Run the fleet over a cold slot, ``runs`` warm slots and, with ``kill_one``, one more."""
     import zenoh
@@ -316,6 +332,7 @@ def run_fleet(options: FleetOptions, runs: int) -> Record:
                     break  # a slot short of steps ends the run: the count says so
             time.sleep(2.0)  # the last commands on their way
             rss = [r.rss_mb() for r in replicas]
+            houses_held = _houses_held(engine, replicas, ids)
             session.close()
             with engine.connect() as connection:
                 steps = int(
@@ -348,6 +365,7 @@ def run_fleet(options: FleetOptions, runs: int) -> Record:
         "rss_kb_per_house": [
             None if r is None else round(1024 * r / options.houses, 1) for r in rss
         ],
+        "houses_held": houses_held,
         "step_lease_s": STEP_LEASE_S,
         "load_before": [round(x, 2) for x in load_before],
         "load_after": [round(x, 2) for x in os.getloadavg()],

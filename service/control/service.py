@@ -524,10 +524,16 @@ class ControlService:
             stored = repo.parameter_set(db, house.id, house.active_version)
             assert stored is not None
             params, _ = params_from_dict(stored.params)
+            cap = self.settings.mpc_resident_houses
+            with self._versions_guard:  # past the cap, a house keeps its working set alone
+                resident = cap is None or cap > sum(
+                    v.mpc.settings.resident for k, v in self._versions.items() if k[0] != house.id
+                )
             settings = MPCSettings(
                 horizon=house.horizon_slots,
                 q_max_w=house.q_max_w,
                 time_limit_s=self.settings.mpc_time_limit_s,
+                resident=resident,
             )
             version = ModelVersion.of(
                 house.active_version, params, MPC(params, settings, version=house.active_version)
