@@ -170,3 +170,29 @@ def test_a_stopping_replica_leaves_its_row(fleet):
     asyncio.run(run_briefly())
     with sessions() as db:
         assert repo.live_replicas(db, repo.now_s()) == []
+
+
+def test_wall_clock_a_dead_replicas_houses_are_stepped_by_the_survivor_within_the_slot(fleet):
+    sessions, db_url = fleet
+    shared_only(db_url)
+    a = replica(sessions, db_url, "a", clock="wall")
+    b = replica(sessions, db_url, "b", clock="wall")
+    asyncio.run(b.join())
+    asyncio.run(a.join())
+    with sessions.begin() as db:
+        for house in HOUSES:
+            store_samples(db, house, measurement(house, SLOT).samples)
+    dies(sessions, "b")  # before stepping any of its houses
+
+    async def slot():
+        renewing = asyncio.create_task(a.membership())
+        try:
+            await a.wall_slot(SLOT, time.time() + 60)
+        finally:
+            renewing.cancel()
+            await asyncio.gather(renewing, return_exceptions=True)
+
+    started = time.monotonic()
+    asyncio.run(slot())
+    assert steps_per_house(sessions, SLOT) == {h: 1 for h in HOUSES}
+    assert time.monotonic() - started < 30  # a lease and a look, not the deadline
