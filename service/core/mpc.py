@@ -50,7 +50,13 @@ two-day closed loop the energy moved by 6e-9 (relative), with ``δ = 1e-4``
 by 0.06 %. A house's MPC keeps its DAQP workspace, so a step updates
 only the bounds and starts from the last step's working set (7 iterations
 a step in the median, against some 300 from cold). ``Γ``, ``Φ``, ``Ψ`` are
-built once per model version.
+built once per model version; the Hessian ``δ I`` is one array for every
+house of a horizon. Measured, 400 houses' MPCs in one process: 339 kB of
+resident memory a house (Γ 74 kB, DAQP's workspace about 190 kB). With
+``MPCSettings.resident`` off a house keeps only its working set (DAQP's
+``sense`` flags) and the workspace is set up again at each solve, warm
+from that set: 89 kB a house, for about 1.5 ms more a solve on a quiet
+core (:class:`FastSolver`).
 
 Every version is checked once, when its MPC is built: one representative
 problem (:func:`representative_inputs`: from below the band, 0 ± 3 °C
