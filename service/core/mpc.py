@@ -334,6 +334,11 @@ def _hessian(n: int, regularisation: float) -> FloatArray:
         return hessian
 
 
+_TYPICAL: dict[tuple[int, float], NDArray[np.intc]] = {}
+"""The working set of the last house's first solve (its MPC's check, on the same
+representative problem for every house): the next house starts from it, a few
+iterations instead of some 300 from cold."""
+
 _ACTIVE: Final = 1
 _LOWER: Final = 2
 """DAQP's flags of a constraint in ``sense``: in the working set, at its lower bound."""
@@ -361,7 +366,13 @@ class FastSolver:
         self._hessian = _hessian(n, settings.regularisation)
         self._cost = np.full(n, qp.cost_per_kw)
         """The linear cost the workspace holds: ``s dt w`` (module docstring)."""
+        self._key = (n, settings.regularisation)
         self._sense = np.r_[np.zeros(n), np.full(n, 8)].astype(np.intc)  # 8: soft
+        with _HESSIANS_GUARD:  # the first solve starts where the last house's first ended
+            typical = _TYPICAL.get(self._key)
+        if typical is not None:
+            self._sense = typical.copy()
+        self._first = True
         self._rho = np.r_[np.zeros(n), np.full(n, qp.soft_rho)]
         self._time_limit_s = settings.time_limit_s
         # The bounds: heating first (simple bounds), then the comfort rows.
@@ -381,34 +392,53 @@ class FastSolver:
         np.subtract(inputs.t_up_effective_c, free, out=upper[n:])
         np.subtract(inputs.t_low_effective_c, free, out=lower[n:])
         cost = qp.cost_per_kw * energy_weights(inputs.price_per_kwh, n)
-        if self._model is None:
-            model = daqp.Model()
-            model.settings = {"time_limit": self._time_limit_s}
-            # DAQP reads the working set to start from in ``sense`` (and writes to it).
-            sense = self._sense.copy()
-            if model.setup(self._hessian, cost, qp.gamma, upper, lower, sense)[0] < 0:
-                self._sense[:] &= ~(_ACTIVE | _LOWER)
-                return None, FAILED
-            model.soft_weights(rho_l=self._rho, rho_u=self._rho)
-            self._model = model
-        elif np.array_equal(cost, self._cost):
-            self._model.update(bupper=upper, blower=lower)
-        else:
-            self._model.update(f=cost, bupper=upper, blower=lower)
-        self._cost = cost
-        q_kw, _, flag, info = self._model.solve()
-        status = _DAQP_STATUS.get(int(flag), FAILED)
-        if status != OPTIMAL:
+        fresh = self._model is None
+        while True:
+            if self._model is None:
+                model = daqp.Model()
+                model.settings = {"time_limit": self._time_limit_s}
+                # DAQP reads the working set to start from in ``sense`` (and writes to it).
+                sense = self._sense.copy()
+                if model.setup(self._hessian, cost, qp.gamma, upper, lower, sense)[0] >= 0:
+                    model.soft_weights(rho_l=self._rho, rho_u=self._rho)
+                    self._model = model
+            elif np.array_equal(cost, self._cost):
+                self._model.update(bupper=upper, blower=lower)
+            else:
+                self._model.update(f=cost, bupper=upper, blower=lower)
+            status, q_kw, info = FAILED, None, None
+            if self._model is not None:
+                self._cost = cost
+                q_kw, _, flag, info = self._model.solve()
+                status = _DAQP_STATUS.get(int(flag), FAILED)
+            if status == OPTIMAL:
+                break
             self._model = None  # the next step starts afresh, not from this working set
+            warm = bool((self._sense & _ACTIVE).any())
             self._sense[:] &= ~(_ACTIVE | _LOWER)
-            return None, status
-        if not self._resident:  # keep the working set alone: λ ≠ 0 active, λ < 0 lower
-            lam = np.asarray(info["lam"])
-            self._sense[:] &= ~(_ACTIVE | _LOWER)
-            self._sense[lam != 0] |= _ACTIVE
-            self._sense[lam < 0] |= _LOWER
-            self._model = None
+            if not (fresh and warm):
+                return None, status
+            # A working set borrowed (another house's, or the last step's) that does not
+            # suit this problem: once more from cold.
+        if self._first or not self._resident:
+            assert info is not None
+            working = _working_set(self._sense, np.asarray(info["lam"]))
+            if self._first:  # the next house's first solve starts from this one's
+                with _HESSIANS_GUARD:
+                    _TYPICAL[self._key] = working
+                self._first = False
+            if not self._resident:  # keep the working set alone
+                self._sense = working
+                self._model = None
         return np.asarray(q_kw, dtype=float), status
+
+
+def _working_set(sense: NDArray[np.intc], lam: FloatArray) -> NDArray[np.intc]:
+    """``sense`` with DAQP's working set of a solve: ``λ ≠ 0`` active, ``λ < 0`` at its lower."""
+    out = sense & ~(_ACTIVE | _LOWER)
+    out[lam != 0] |= _ACTIVE
+    out[lam < 0] |= _LOWER
+    return out.astype(np.intc)
 
 
 class ReferenceQP:
