@@ -126,7 +126,8 @@ class ControlService:
         # Replicas (shared): the live ones, as this one last read them; until it has
         # joined, it owns every house (the claims keep a step single meanwhile).
         self.live: tuple[str, ...] = ()
-        self.held: Held[MeasurementMessage | ForecastMessage] = Held(2 * settings.step_lease_s)
+        self.held: Held[MeasurementMessage | ForecastMessage] = Held(3 * settings.step_lease_s)
+        self._takeovers: set[asyncio.Task[list[StepResult]]] = set()
         self.sensor = SensorRules(
             spike_k=settings.sensor_spike_k,
             silent_limit_slots=round(settings.sensor_silent_limit_s / SLOT_S),
@@ -177,29 +178,38 @@ class ControlService:
                     self.incidents.cleared("replicas", "")
                 await asyncio.sleep(self.settings.step_lease_s / 3)
         finally:
+            for task in list(self._takeovers):
+                task.cancel()
             with contextlib.suppress(Exception):
                 await asyncio.to_thread(self._leave)
 
-    async def _membership(self) -> None:
+    async def _membership(self) -> asyncio.Task[list[StepResult]] | None:
+        """Renew the lease, read the live replicas; the takeover of the houses gained, if
+        any, runs as a task of its own (a cold batch of them can outlast a lease, which
+        must be renewed meanwhile)."""
         if not self.shared:
-            return
+            return None
         live = tuple(await asyncio.to_thread(self._renew_replica))
         before = self.live
         self.held.prune()
         if live == before:
-            return
+            return None
         self.live = live
         log.info("replicas live: %d (%s)", len(live), ", ".join(live))
         if not before:
-            return  # joining: its houses' samples are stored by the others or in the catch-up
+            return None  # joining: its houses' samples are stored already, or held by others
         ids = await asyncio.to_thread(self._house_ids)
         gained = [h for h in self.mine(ids) if owner_of(h, before) != self.replica]
         with self._versions_guard:  # the houses it lost: their MPCs go with them
             for key in [k for k in self._versions if not self.owns(k[0])]:
                 del self._versions[key]
-        if gained:
-            log.info("taking over %d house(s)", len(gained))
-            await self.take_over(gained)
+        if not gained:
+            return None
+        log.info("taking over %d house(s)", len(gained))
+        task = asyncio.create_task(self.take_over(gained))
+        self._takeovers.add(task)
+        task.add_done_callback(self._takeovers.discard)
+        return task
 
     async def take_over(self, house_ids: Sequence[str]) -> list[StepResult]:
         """Houses that passed to this replica: store what it held of theirs, then (sim clock)
@@ -369,12 +379,16 @@ class ControlService:
     async def run(self) -> None:
         """The clock's own loop: the wall clock's slots, or the sim clock's sweep (shared);
         shared, beside it, the replica's lease and the membership."""
-        clock = self.wall_clock() if self.settings.clock == "wall" else self.sweep()
         if not self.shared:
-            await clock
+            await (self.wall_clock() if self.settings.clock == "wall" else self.sweep())
             return
-        await self.join()
-        await asyncio.gather(self.membership(), clock)
+        try:
+            await self.join()
+            clock = self.wall_clock() if self.settings.clock == "wall" else self.sweep()
+            await asyncio.gather(self.membership(), clock)
+        finally:  # stopped (even while joining): the others take its houses at once
+            with contextlib.suppress(Exception):
+                await asyncio.to_thread(self._leave)
 
     async def sweep(self) -> None:
         """Sim clock, shared: every third of the lease, step what dead replicas' claims left."""

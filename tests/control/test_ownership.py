@@ -57,12 +57,17 @@ def fleet(db_url):
             response = client.post(f"/api/v1/houses/{house}/samples", json={"samples": rows})
             assert response.status_code == 200, response.text
     engine = make_engine(db_url)
-    yield make_sessions(engine), db_url
+    sessions = make_sessions(engine)
+    with sessions() as db:  # the app's replica left its row when it stopped
+        assert repo.live_replicas(db, repo.now_s()) == []
+    yield sessions, db_url
     engine.dispose()
 
 
-def replica(sessions, db_url, name, clock="sim"):
-    settings = Settings(db_url=db_url, zenoh_enabled=False, clock=clock, grace_s=0, step_lease_s=3)
+def replica(sessions, db_url, name, clock="sim", lease_s=3):
+    settings = Settings(
+        db_url=db_url, zenoh_enabled=False, clock=clock, grace_s=0, step_lease_s=lease_s
+    )
     return ControlService(sessions, settings, replica=name)
 
 
@@ -110,7 +115,8 @@ def test_replicas_agree_on_disjoint_owners_of_every_house(fleet):
 def test_a_dead_replicas_houses_and_held_samples_pass_on_within_the_slot(fleet):
     sessions, db_url = fleet
     shared_only(db_url)
-    a, b = replica(sessions, db_url, "a"), replica(sessions, db_url, "b")
+    # The renewals are called here, not timed; held samples are kept three leases.
+    a, b = replica(sessions, db_url, "a", lease_s=60), replica(sessions, db_url, "b", lease_s=60)
     asyncio.run(b.join())
     asyncio.run(a.join())
     assert a.live == ("a", "b")
@@ -128,7 +134,13 @@ def test_a_dead_replicas_houses_and_held_samples_pass_on_within_the_slot(fleet):
     assert set(steps_per_house(sessions, SLOT)) == set(HOUSES) - set(theirs)
     dies(sessions, "b")
     started = time.monotonic()
-    asyncio.run(a._membership())  # the next heartbeat: b's houses are a's now
+
+    async def renewal():
+        takeover = await a._membership()  # the next renewal: b's houses are a's now
+        assert takeover is not None
+        return await takeover
+
+    asyncio.run(renewal())
     assert a.live == ("a",)
     assert steps_per_house(sessions, SLOT) == {h: 1 for h in HOUSES}
     assert time.monotonic() - started < 60
@@ -141,9 +153,10 @@ def test_a_house_is_stepped_once_while_two_replicas_disagree_on_its_owner(fleet)
     sessions, db_url = fleet
     shared_only(db_url)
     a, b = replica(sessions, db_url, "a"), replica(sessions, db_url, "b")
-    asyncio.run(a.join())  # a alone: it owns every house, and has not heard of b yet
+    asyncio.run(a.join())
     asyncio.run(b.join())  # b sees both, and owns some of them
-    assert a.live == ("a",) and b.live == ("a", "b")
+    a.live = ("a",)  # a has not renewed since b joined: it believes it owns every house
+    assert b.live == ("a", "b") and b.mine(HOUSES)
     with sessions.begin() as db:
         for house in HOUSES:
             store_samples(db, house, measurement(house, SLOT).samples)
