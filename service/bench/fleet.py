@@ -5,17 +5,20 @@ each listening on its own port), registers the houses over REST, writes
 each a week of history and a forecast over the run straight into the
 database (what a migration of an existing fleet would load; REST would
 take longer than the run), then, slot after slot, publishes every house's
-reading on Zenoh. Every replica hears every reading and tries to step the
-house; the claims make one of them do it. A slot's time is from the first
+reading on Zenoh. Every replica hears every reading; the house's owner
+(rendezvous hashing over the replicas' leases) stores and steps it, the
+others hold it for a takeover, and the claims keep a step single. A slot's time is from the first
 reading put to the last of its N steps stored (polled in the database).
 The first slot is cold (each house's MPC built, each state estimated from
 the week) and is reported apart; ``slot_s`` is the median of the others.
 
 ``--kill-one`` SIGKILLs one replica during a slot, as soon as it holds
 claims whose steps are not stored (or once half the slot's steps are):
-its claimed, unstepped houses wait for their lease to end, then the
-survivors' sweep steps them. ``killed_slot_s`` is
-that slot's time; the slots after it run on the survivors.
+its houses pass to the survivors once its replica's lease ends: each
+stores the readings it held of them and steps them (their MPCs built
+cold), and the sweep steps any claim it left. ``killed_slot_s`` is that
+slot's time; the slots after it run on the survivors. ``houses_held``:
+the houses each live replica owns at the end.
 
 Counted, not timed: ``steps_missing`` (house-slots without a stored step
 at the end), ``steps_duplicated`` (commands received on Zenoh for a house
