@@ -18,6 +18,7 @@ and one of them steps it.
 from __future__ import annotations
 
 import hashlib
+import threading
 import time
 from collections import deque
 from collections.abc import Iterable, Sequence
@@ -55,40 +56,44 @@ class Held(Generic[T]):
     Bounded: the newest :data:`HELD_PER_HOUSE` of a house, and nothing older
     than ``keep_s`` once :meth:`prune` runs (every heartbeat). What its owner
     stored already is stored again on a takeover: the samples' upsert makes
-    that harmless.
+    that harmless. Held from the bus's worker threads, taken and pruned on
+    the event loop: under a lock.
     """
 
     def __init__(self, keep_s: float):
         self.keep_s = keep_s
         self._held: dict[str, deque[tuple[float, T]]] = {}
+        self._guard = threading.Lock()
 
     def __len__(self) -> int:
-        return sum(len(q) for q in self._held.values())
+        with self._guard:
+            return sum(len(q) for q in self._held.values())
 
     def hold(self, house_id: str, message: T, now: float | None = None) -> None:
-        queue = self._held.get(house_id)
-        if queue is None:
-            queue = self._held[house_id] = deque(maxlen=HELD_PER_HOUSE)
-        queue.append((time.monotonic() if now is None else now, message))
+        at = time.monotonic() if now is None else now
+        with self._guard:
+            queue = self._held.get(house_id)
+            if queue is None:
+                queue = self._held[house_id] = deque(maxlen=HELD_PER_HOUSE)
+            queue.append((at, message))
 
     def take(self, house_ids: Iterable[str]) -> dict[str, list[T]]:
         """The messages held of ``house_ids``, oldest first; they are held no more."""
         taken: dict[str, list[T]] = {}
-        for house_id in house_ids:
-            queue = self._held.pop(house_id, None)
-            if queue:
-                taken[house_id] = [m for _, m in queue]
+        with self._guard:
+            for house_id in house_ids:
+                queue = self._held.pop(house_id, None)
+                if queue:
+                    taken[house_id] = [m for _, m in queue]
         return taken
-
-    def houses(self) -> list[str]:
-        return list(self._held)
 
     def prune(self, now: float | None = None) -> None:
         """Forget what is older than ``keep_s``: its owner has stored it or died long ago."""
         limit = (time.monotonic() if now is None else now) - self.keep_s
-        for house_id in list(self._held):
-            queue = self._held[house_id]
-            while queue and queue[0][0] < limit:
-                queue.popleft()
-            if not queue:
-                del self._held[house_id]
+        with self._guard:
+            for house_id in list(self._held):
+                queue = self._held[house_id]
+                while queue and queue[0][0] < limit:
+                    queue.popleft()
+                if not queue:
+                    del self._held[house_id]
