@@ -214,12 +214,20 @@ class ControlService:
     async def take_over(self, house_ids: Sequence[str]) -> list[StepResult]:
         """Houses that passed to this replica: store what it held of theirs, then (sim clock)
         step their newest sampled slots; the wall clock's slot offers them by itself."""
-        held = self.held.take(house_ids)
-        if held:
-            await asyncio.to_thread(self._store_held, held)
-        if self.settings.clock != "sim":
+        try:
+            held = self.held.take(house_ids)
+            if held:
+                await asyncio.to_thread(self._store_held, held)
+            if self.settings.clock != "sim":
+                return []
+            results = await self.step_newest(house_ids)
+        except asyncio.CancelledError:
+            raise
+        except Exception as err:  # the sweep and the next slot's arrivals step them still
+            self.incidents.failed("takeover", "the takeover of houses", "", _cause(err), exc=err)
             return []
-        return await self.step_newest(house_ids)
+        self.incidents.cleared("takeover", "")
+        return results
 
     @contextlib.asynccontextmanager
     async def _locked(self, house_ids: Sequence[str]) -> AsyncIterator[None]:
