@@ -276,6 +276,10 @@ class PriceMessage(PricesIn):
     house: HouseId
 
 
+BusMessage = MeasurementMessage | ForecastMessage | PriceMessage
+"""A decoded Zenoh message of one house."""
+
+
 @functools.cache
 def _zones() -> frozenset[str]:
     return frozenset(available_timezones())

@@ -2,7 +2,7 @@
 settings of a house
 
 Revision ID: 0007
-Revises: 0005 (0006_replicas once it lands: ``down_revision`` is the one line to change)
+Revises: 0006
 
 Houses stored before get the defaults of a new one: the back-off at its 95 % quantile,
 no peak term, commands of power.
@@ -12,7 +12,7 @@ import sqlalchemy as sa
 from alembic import op
 
 revision = "0007"
-down_revision = "0005"
+down_revision = "0006"
 branch_labels = None
 depends_on = None
 
@@ -31,7 +31,10 @@ def upgrade() -> None:
     op.create_table(
         "prices",
         sa.Column(
-            "house_id", sa.String(64), sa.ForeignKey("houses.id", ondelete="CASCADE"), nullable=False
+            "house_id",
+            sa.String(64),
+            sa.ForeignKey("houses.id", ondelete="CASCADE"),
+            nullable=False,
         ),
         sa.Column("slot_s", Seconds, nullable=False),
         sa.Column("price_per_kwh", sa.Float(), nullable=False),
@@ -41,7 +44,10 @@ def upgrade() -> None:
     op.create_table(
         "backoffs",
         sa.Column(
-            "house_id", sa.String(64), sa.ForeignKey("houses.id", ondelete="CASCADE"), nullable=False
+            "house_id",
+            sa.String(64),
+            sa.ForeignKey("houses.id", ondelete="CASCADE"),
+            nullable=False,
         ),
         sa.Column("version", sa.Integer(), nullable=False),
         sa.Column("learned_s", Seconds, nullable=False),

@@ -5,17 +5,20 @@ each listening on its own port), registers the houses over REST, writes
 each a week of history and a forecast over the run straight into the
 database (what a migration of an existing fleet would load; REST would
 take longer than the run), then, slot after slot, publishes every house's
-reading on Zenoh. Every replica hears every reading and tries to step the
-house; the claims make one of them do it. A slot's time is from the first
+reading on Zenoh. Every replica hears every reading; the house's owner
+(rendezvous hashing over the replicas' leases) stores and steps it, the
+others hold it for a takeover, and the claims keep a step single. A slot's time is from the first
 reading put to the last of its N steps stored (polled in the database).
 The first slot is cold (each house's MPC built, each state estimated from
 the week) and is reported apart; ``slot_s`` is the median of the others.
 
 ``--kill-one`` SIGKILLs one replica during a slot, as soon as it holds
 claims whose steps are not stored (or once half the slot's steps are):
-its claimed, unstepped houses wait for their lease to end, then the
-survivors' sweep steps them. ``killed_slot_s`` is
-that slot's time; the slots after it run on the survivors.
+its houses pass to the survivors once its replica's lease ends: each
+stores the readings it held of them and steps them (their MPCs built
+cold), and the sweep steps any claim it left. ``killed_slot_s`` is that
+slot's time; the slots after it run on the survivors. ``houses_held``:
+the houses each live replica owns at the end.
 
 Counted, not timed: ``steps_missing`` (house-slots without a stored step
 at the end), ``steps_duplicated`` (commands received on Zenoh for a house
@@ -46,10 +49,13 @@ from typing import Any
 import httpx
 import numpy as np
 from sqlalchemy import Engine, func, insert, select
+from sqlalchemy.orm import Session
 
 from service.bench import Record
+from service.control.membership import owned
 from service.demo import free_port, wait_healthy
 from service.schemas import from_s
+from service.store import repo
 from service.store.db import dialect_of, make_engine
 from service.store.models import ControlStep, ForecastPoint, Sample, StepClaim
 
@@ -231,6 +237,19 @@ def _claims_of(engine: Engine, slot_s: int, pid: int) -> int:
     return int(count or 0)
 
 
+def _houses_held(engine: Engine, replicas: list[_Replica], ids: list[str]) -> list[int | None]:
+    """The houses each live replica owns by the end (rendezvous over the live leases)."""
+    with Session(engine) as db:
+        live = repo.live_replicas(db, repo.now_s())
+    if len(live) <= 1 and dialect_of(str(engine.url)) == "sqlite":
+        return [len(ids) if r.alive else None for r in replicas]
+    out: list[int | None] = []
+    for replica in replicas:
+        name = next((n for n in live if f":{replica.process.pid}:" in n), None)
+        out.append(None if name is None or not replica.alive else len(owned(ids, name, live)))
+    return out
+
+
 def run_fleet(options: FleetOptions, runs: int) -> Record:
     """Run the fleet over a cold slot, ``runs`` warm slots and, with ``kill_one``, one more."""
     import zenoh
@@ -316,6 +335,7 @@ def run_fleet(options: FleetOptions, runs: int) -> Record:
                     break  # a slot short of steps ends the run: the count says so
             time.sleep(2.0)  # the last commands on their way
             rss = [r.rss_mb() for r in replicas]
+            houses_held = _houses_held(engine, replicas, ids)
             session.close()
             with engine.connect() as connection:
                 steps = int(
@@ -348,6 +368,7 @@ def run_fleet(options: FleetOptions, runs: int) -> Record:
         "rss_kb_per_house": [
             None if r is None else round(1024 * r / options.houses, 1) for r in rss
         ],
+        "houses_held": houses_held,
         "step_lease_s": STEP_LEASE_S,
         "load_before": [round(x, 2) for x in load_before],
         "load_after": [round(x, 2) for x in os.getloadavg()],

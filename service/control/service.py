@@ -51,12 +51,14 @@ from collections.abc import AsyncIterator, Awaitable, Callable, Iterator, Sequen
 from dataclasses import dataclass
 from typing import Any
 
+from sqlalchemy import insert
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session, sessionmaker
 
 from service.control.data import step_row
 from service.control.houses import queue_job
 from service.control.incidents import Incidents
+from service.control.ingest import store_messages
 from service.control.loader import (
     SLOT_S,
     SlotData,
@@ -65,6 +67,7 @@ from service.control.loader import (
     load_extras,
     load_slot,
 )
+from service.control.membership import Held, owned, owner_of
 from service.control.prices_backoff import backoff_due, learn_backoffs, prior_row, with_extras
 from service.core.mpc import INACCURATE, MPC, OPTIMAL, MPCSettings
 from service.core.readings import SensorRules
@@ -72,11 +75,11 @@ from service.core.step import MANUAL, Decision, ModelVersion, control_step
 from service.io.params_json import params_from_dict
 from service.observability.logs import log_step
 from service.observability.metrics import record_step
-from service.schemas import CommandMessage, from_s
+from service.schemas import BusMessage, CommandMessage, from_s
 from service.settings import Settings
 from service.store import repo
 from service.store.db import dialect_of
-from service.store.models import BackoffRow, House
+from service.store.models import BackoffRow, ControlStep, House
 
 log = logging.getLogger(__name__)
 
@@ -132,6 +135,11 @@ class ControlService:
         self._waiting: dict[str, int] = {}  # wall clock: house → slot awaiting its sample
         self._arrived: dict[str, list[asyncio.Future[None]]] = {}  # sim clock: to step
         self._gathering: asyncio.Task[None] | None = None
+        # Replicas (shared): the live ones, as this one last read them; until it has
+        # joined, it owns every house (the claims keep a step single meanwhile).
+        self.live: tuple[str, ...] = ()
+        self.held: Held[BusMessage] = Held(3 * settings.step_lease_s)
+        self._takeovers: set[asyncio.Task[list[StepResult]]] = set()
         self.sensor = SensorRules(
             spike_k=settings.sensor_spike_k,
             silent_limit_slots=round(settings.sensor_silent_limit_s / SLOT_S),
@@ -143,6 +151,95 @@ class ControlService:
     def lock(self, house_id: str) -> asyncio.Lock:
         """The house's lock: its steps, and the recording of its job results, one at a time."""
         return self._locks[house_id]
+
+    # --- the houses this replica owns (shared: docs/replicas.md) -----------
+
+    def owns(self, house_id: str) -> bool:
+        """Whether ``house_id`` is this replica's to ingest (Zenoh), cache and step."""
+        if not self.shared or not self.live:
+            return True
+        return owner_of(house_id, self.live) == self.replica
+
+    def mine(self, house_ids: Sequence[str]) -> list[str]:
+        if not self.shared or not self.live:
+            return list(house_ids)
+        return owned(house_ids, self.replica, self.live)
+
+    def hold(self, message: BusMessage) -> None:
+        """A Zenoh message of another replica's house: kept, for a takeover, not stored."""
+        self.held.hold(message.house, message)
+
+    async def join(self) -> None:
+        """Write this replica's lease and read the live replicas (once, at start-up)."""
+        if self.shared and not self.live:
+            await self._membership()
+
+    async def membership(self) -> None:
+        """Every third of the lease: renew this replica's lease, read who is live; the
+        houses it gains are taken over (:meth:`_membership`). On the way out, its row
+        goes, so that the others take its houses at once."""
+        try:
+            while True:
+                try:
+                    await self._membership()
+                except asyncio.CancelledError:
+                    raise
+                except Exception as err:
+                    self.incidents.failed("replicas", "the replicas' leases", "", _cause(err))
+                else:
+                    self.incidents.cleared("replicas", "")
+                await asyncio.sleep(self.settings.step_lease_s / 3)
+        finally:
+            for task in list(self._takeovers):
+                task.cancel()
+            with contextlib.suppress(Exception):
+                await asyncio.to_thread(self._leave)
+
+    async def _membership(self) -> asyncio.Task[list[StepResult]] | None:
+        """Renew the lease, read the live replicas; the takeover of the houses gained, if
+        any, runs as a task of its own (a cold batch of them can outlast a lease, which
+        must be renewed meanwhile)."""
+        if not self.shared:
+            return None
+        live = tuple(await asyncio.to_thread(self._renew_replica))
+        before = self.live
+        self.held.prune()
+        if live == before:
+            return None
+        self.live = live
+        log.info("replicas live: %d (%s)", len(live), ", ".join(live))
+        if not before:
+            return None  # joining: its houses' samples are stored already, or held by others
+        ids = await asyncio.to_thread(self._house_ids)
+        gained = [h for h in self.mine(ids) if owner_of(h, before) != self.replica]
+        with self._versions_guard:  # the houses it lost: their MPCs go with them
+            for key in [k for k in self._versions if not self.owns(k[0])]:
+                del self._versions[key]
+        if not gained:
+            return None
+        log.info("taking over %d house(s)", len(gained))
+        task = asyncio.create_task(self.take_over(gained))
+        self._takeovers.add(task)
+        task.add_done_callback(self._takeovers.discard)
+        return task
+
+    async def take_over(self, house_ids: Sequence[str]) -> list[StepResult]:
+        """Houses that passed to this replica: store what it held of theirs, then (sim clock)
+        step their newest sampled slots; the wall clock's slot offers them by itself."""
+        try:
+            held = self.held.take(house_ids)
+            if held:
+                await asyncio.to_thread(self._store_held, held)
+            if self.settings.clock != "sim":
+                return []
+            results = await self.step_newest(house_ids)
+        except asyncio.CancelledError:
+            raise
+        except Exception as err:  # the sweep and the next slot's arrivals step them still
+            self.incidents.failed("takeover", "the takeover of houses", "", _cause(err), exc=err)
+            return []
+        self.incidents.cleared("takeover", "")
+        return results
 
     @contextlib.asynccontextmanager
     async def _locked(self, house_ids: Sequence[str]) -> AsyncIterator[None]:
@@ -209,9 +306,11 @@ class ControlService:
         return results
 
     async def catch_up(self) -> None:
-        """Sim clock, at start-up: the slots whose samples arrived while the service was down."""
+        """Sim clock, at start-up: the slots whose samples arrived while the service was down
+        (of its own houses, once it has joined the replicas)."""
+        await self.join()
         ids = await asyncio.to_thread(self._house_ids)
-        await self.step_newest(ids)
+        await self.step_newest(self.mine(ids))
 
     async def plan_now(self, house_id: str) -> int | None:
         """Step the current slot now, if it has not been: the wall clock's slot now, the
@@ -314,8 +413,18 @@ class ControlService:
         return results
 
     async def run(self) -> None:
-        """The clock's own loop: the wall clock's slots, or the sim clock's sweep (shared)."""
-        await (self.wall_clock() if self.settings.clock == "wall" else self.sweep())
+        """The clock's own loop: the wall clock's slots, or the sim clock's sweep (shared);
+        shared, beside it, the replica's lease and the membership."""
+        if not self.shared:
+            await (self.wall_clock() if self.settings.clock == "wall" else self.sweep())
+            return
+        try:
+            await self.join()
+            clock = self.wall_clock() if self.settings.clock == "wall" else self.sweep()
+            await asyncio.gather(self.membership(), clock)
+        finally:  # stopped (even while joining): the others take its houses at once
+            with contextlib.suppress(Exception):
+                await asyncio.to_thread(self._leave)
 
     async def sweep(self) -> None:
         """Sim clock, shared: every third of the lease, step what dead replicas' claims left."""
@@ -353,19 +462,22 @@ class ControlService:
         """One wall-clock slot: the houses with their reading in, the others after the grace,
         then what is left (a dead replica's houses, once their claims' leases end) until
         ``deadline_s``."""
-        houses = await asyncio.to_thread(self._house_ids)
+        houses = self.mine(await asyncio.to_thread(self._house_ids))
         for house_id in houses:
             self._waiting[house_id] = slot_s
-        await self.step_houses(slot_s, await asyncio.to_thread(self._with_reading, slot_s))
+        with_reading = self.mine(await asyncio.to_thread(self._with_reading, slot_s))
+        await self.step_houses(slot_s, with_reading)
         await asyncio.sleep(max(0.0, slot_s + self.settings.grace_s - time.time()))
         while time.time() < deadline_s:
-            offered = await asyncio.to_thread(self._to_step, slot_s)
+            offered = self.mine(await asyncio.to_thread(self._to_step, slot_s))
             if not offered:
                 if not await asyncio.to_thread(self._unstepped, slot_s):
                     break  # every house has its step
-                await asyncio.sleep(self.settings.step_lease_s / 3)  # others hold the rest
+                # Others own or hold the rest; a dead one's pass to this replica with
+                # the membership, or are offered here once their claims' leases end.
+                await asyncio.sleep(self.settings.step_lease_s / 3)
                 continue
-            await self.step_houses(slot_s, offered)
+            await self.step_houses(slot_s, offered[:STEP_BATCH])
         for house_id, waiting in list(self._waiting.items()):
             if waiting == slot_s:
                 del self._waiting[house_id]
@@ -387,13 +499,35 @@ class ControlService:
             return repo.houses_with_reading(db, slot_s)
 
     def _to_step(self, slot_s: int) -> list[str]:
-        with self.sessions() as db:
-            return repo.houses_to_step(db, slot_s, repo.now_s(), STEP_BATCH)
+        with self.sessions() as db:  # every candidate: this replica's are picked from them
+            return repo.houses_to_step(db, slot_s, repo.now_s(), 2**31)
 
     def _unstepped(self, slot_s: int) -> bool:
         """Some house with a model has no step at ``slot_s``, claimed or not."""
         with self.sessions() as db:
             return bool(repo.houses_to_step(db, slot_s, 2**62, 1))
+
+    def _renew_replica(self) -> list[str]:
+        now = repo.now_s()
+        lease_s = self.settings.step_lease_s
+        with self.sessions.begin() as db:
+            repo.prune_replicas(db, now - 10 * lease_s)
+            live = repo.renew_replica(db, self.replica, now, lease_s)
+        return live
+
+    def _leave(self) -> None:
+        with self.sessions.begin() as db:
+            repo.remove_replica(db, self.replica)
+
+    def _store_held(self, held: dict[str, list[BusMessage]]) -> None:
+        """Store the messages held of houses taken over (the upserts make a repeat harmless)."""
+        messages = [m for ms in held.values() for m in ms]
+        with self.sessions.begin() as db:
+            stored = store_messages(db, messages)
+        for i in stored.unknown:  # its house deleted meanwhile, say
+            log.warning("a held message of %s not stored: no such house", messages[i].house)
+        for i, why in stored.unstorable:
+            log.warning("a held message of %s not stored: %s", messages[i].house, why)
 
     def _abandoned(self) -> list[str]:
         with self.sessions() as db:
@@ -436,10 +570,16 @@ class ControlService:
             stored = repo.parameter_set(db, house.id, house.active_version)
             assert stored is not None
             params, _ = params_from_dict(stored.params)
+            cap = self.settings.mpc_resident_houses
+            with self._versions_guard:  # past the cap, a house keeps its working set alone
+                resident = cap is None or cap > sum(
+                    v.mpc.settings.resident for k, v in self._versions.items() if k[0] != house.id
+                )
             settings = MPCSettings(
                 horizon=house.horizon_slots,
                 q_max_w=house.q_max_w,
                 time_limit_s=self.settings.mpc_time_limit_s,
+                resident=resident,
             )
             version = ModelVersion.of(
                 house.active_version, params, MPC(params, settings, version=house.active_version)
@@ -467,19 +607,30 @@ class ControlService:
 
     def _try_batch(self, slot_s: int, house_ids: Sequence[str]) -> dict[str, Outcome]:
         outcomes: dict[str, Outcome] = {}
+        rows: list[dict[str, Any]] = []
         with self.sessions.begin() as db:
             data = load_slot(db, house_ids, slot_s, self.sensor, lock=self.shared)
             extras = load_extras(db, data)
             for house_id in data.rules:
                 try:
-                    outcomes[house_id] = self._decide(db, data, data.houses[house_id], extras)
+                    outcomes[house_id] = self._decide(db, data, data.houses[house_id], extras, rows)
                 except Exception as err:  # this house's data or model: the others go on
                     outcomes[house_id] = err
+            if rows:  # the batch's steps in one statement (plain rows, not ORM objects)
+                db.execute(insert(ControlStep), rows)
             if self.shared:  # the steps are the proof now; what is left is a dead replica's
                 repo.release_steps(db, slot_s, house_ids, self.replica)
         return outcomes
 
-    def _decide(self, db: Session, data: SlotData, house: House, extras: Extras) -> StepResult:
+    def _decide(
+        self,
+        db: Session,
+        data: SlotData,
+        house: House,
+        extras: Extras,
+        rows: list[dict[str, Any]],
+    ) -> StepResult:
+        """One house's step; its row is appended to ``rows``, stored with the batch's."""
         slot_s = data.slot_s
         version = self.version_of(db, house)
         state, reading = house_state(data, house, version)
@@ -489,7 +640,8 @@ class ControlService:
         if not backoffs and (prior := prior_row(house, slot_s)) is not None:
             db.add(prior)  # learned at the house's phase of the day, not all in this slot
         _, decision = control_step(state, reading, inputs, version, data.rules[house.id])
-        db.add(step_row(house, decision))
+        plan = None if decision.plan is None else decision.plan.as_dict()  # stored, published
+        rows.append(step_row(house, decision, plan))
         job_id = None
         if decision.reidentify:
             job = queue_job(db, house, slot_s + SLOT_S, trigger="error_s", strategy=house.strategy)
@@ -510,8 +662,8 @@ class ControlService:
                 parameter_version=version.version,
             )
         plan_doc = None
-        if decision.plan is not None:
-            plan_doc = {"schema_version": 1, "house": house.id, **decision.plan.as_dict()}
+        if plan is not None:
+            plan_doc = {"schema_version": 1, "house": house.id, **plan}
         due = backoff_due(house, backoffs, slot_s)
         return StepResult(house.id, slot_s, command, plan_doc, job_id, decision, due)
 

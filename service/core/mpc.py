@@ -50,7 +50,13 @@ two-day closed loop the energy moved by 6e-9 (relative), with ``δ = 1e-4``
 by 0.06 %. A house's MPC keeps its DAQP workspace, so a step updates
 only the bounds and starts from the last step's working set (7 iterations
 a step in the median, against some 300 from cold). ``Γ``, ``Φ``, ``Ψ`` are
-built once per model version.
+built once per model version; the Hessian ``δ I`` is one array for every
+house of a horizon. Measured, 400 houses' MPCs in one process: 339 kB of
+resident memory a house (Γ 74 kB, DAQP's workspace about 190 kB). With
+``MPCSettings.resident`` off a house keeps only its working set (DAQP's
+``sense`` flags) and the workspace is set up again at each solve, warm
+from that set: 89 kB a house, for about 1.5 ms more a solve on a quiet
+core (:class:`FastSolver`).
 
 Every version is checked once, when its MPC is built: one representative
 problem (:func:`representative_inputs`: from below the band, 0 ± 3 °C
@@ -159,6 +165,10 @@ class MPCSettings:
     """Clarabel's gap and feasibility tolerances, on the reference path."""
     regularisation: float = HEATING_REGULARISATION
     """``δ`` of the fast path (module docstring)."""
+    resident: bool = True
+    """The fast path keeps its DAQP workspace (some 190 kB at N = 96) from step to step;
+    without, it keeps only the working set and sets the workspace up at each solve
+    (about 1.5 ms more, :class:`FastSolver`)."""
 
     @property
     def comfort_weight(self) -> float:
@@ -334,21 +344,60 @@ _DAQP_STATUS: Final = {1: OPTIMAL, 2: OPTIMAL, -7: TIME_LIMIT}
 """DAQP's exit flags: 2 is optimal with soft rows violated; the rest are failures."""
 
 
+_HESSIANS: dict[tuple[int, float], FloatArray] = {}
+_HESSIANS_GUARD = threading.Lock()
+
+
+def _hessian(n: int, regularisation: float) -> FloatArray:
+    """``δ I`` (N, N), one array for every house of a horizon: DAQP holds a reference to
+    the Hessian it was set up with (74 kB at N = 96) and only reads it."""
+    key = (n, regularisation)
+    with _HESSIANS_GUARD:
+        hessian = _HESSIANS.get(key)
+        if hessian is None:
+            hessian = _HESSIANS[key] = regularisation * np.eye(n)
+        return hessian
+
+
+_TYPICAL: dict[tuple[int, float], NDArray[np.intc]] = {}
+"""The working set of the last house's first solve (its MPC's check, on the same
+representative problem for every house): the next house starts from it, a few
+iterations instead of some 300 from cold."""
+
+_ACTIVE: Final = 1
+_LOWER: Final = 2
+"""DAQP's flags of a constraint in ``sense``: in the working set, at its lower bound."""
+
+
 class FastSolver:
     """One house's DAQP workspace over its :class:`CondensedQP`, warm from step to step.
 
     The first solve (and the first after a failure) sets the problem up from
     cold; later ones update only the bounds, and DAQP starts from the working
     set of the solve before. The workspace is this object's alone.
+
+    Not ``resident``: the workspace (some 190 kB at N = 96, most of a
+    house's memory) is dropped after each solve and only the working set is
+    kept, as DAQP's ``sense`` flags (768 bytes); the next solve sets the
+    workspace up from it, which DAQP then confirms in an iteration or two
+    (about 1.5 ms, against 0.05 ms for a resident update and some 3 ms from
+    cold).
     """
 
     def __init__(self, qp: CondensedQP, settings: MPCSettings):
         self.qp = qp
         n = qp.gamma.shape[0]
-        self._hessian = settings.regularisation * np.eye(n)
+        self._resident = settings.resident
+        self._hessian = _hessian(n, settings.regularisation)
         self._cost = np.full(n, qp.cost_per_kw)
         """The linear cost the workspace holds: ``s dt w`` (module docstring)."""
+        self._key = (n, settings.regularisation)
         self._sense = np.r_[np.zeros(n), np.full(n, 8)].astype(np.intc)  # 8: soft
+        with _HESSIANS_GUARD:  # the first solve starts where the last house's first ended
+            typical = _TYPICAL.get(self._key)
+        if typical is not None:
+            self._sense = typical.copy()
+        self._first = True
         self._rho = np.r_[np.zeros(n), np.full(n, qp.soft_rho)]
         self._time_limit_s = settings.time_limit_s
         self._scale, self._dt_h = settings.objective_scale, settings.dt_h
@@ -371,23 +420,44 @@ class FastSolver:
         np.subtract(inputs.t_up_effective_c, free, out=upper[n:])
         np.subtract(inputs.t_low_effective_c, free, out=lower[n:])
         cost = qp.cost_per_kw * energy_weights(inputs.price_per_kwh, n)
-        if self._model is None:
-            model = daqp.Model()
-            model.settings = {"time_limit": self._time_limit_s}
-            if model.setup(self._hessian, cost, qp.gamma, upper, lower, self._sense)[0] < 0:
-                return None, FAILED
-            model.soft_weights(rho_l=self._rho, rho_u=self._rho)
-            self._model = model
-        elif np.array_equal(cost, self._cost):
-            self._model.update(bupper=upper, blower=lower)
-        else:
-            self._model.update(f=cost, bupper=upper, blower=lower)
-        self._cost = cost
-        q_kw, _, flag, _ = self._model.solve()
-        status = _DAQP_STATUS.get(int(flag), FAILED)
-        if status != OPTIMAL:
+        fresh = self._model is None
+        while True:
+            if self._model is None:
+                model = daqp.Model()
+                model.settings = {"time_limit": self._time_limit_s}
+                # DAQP reads the working set to start from in ``sense`` (and writes to it).
+                sense = self._sense.copy()
+                if model.setup(self._hessian, cost, qp.gamma, upper, lower, sense)[0] >= 0:
+                    model.soft_weights(rho_l=self._rho, rho_u=self._rho)
+                    self._model = model
+            elif np.array_equal(cost, self._cost):
+                self._model.update(bupper=upper, blower=lower)
+            else:
+                self._model.update(f=cost, bupper=upper, blower=lower)
+            status, q_kw, info = FAILED, None, None
+            if self._model is not None:
+                self._cost = cost
+                q_kw, _, flag, info = self._model.solve()
+                status = _DAQP_STATUS.get(int(flag), FAILED)
+            if status == OPTIMAL:
+                break
             self._model = None  # the next step starts afresh, not from this working set
-            return None, status
+            warm = bool((self._sense & _ACTIVE).any())
+            self._sense[:] &= ~(_ACTIVE | _LOWER)
+            if not (fresh and warm):
+                return None, status
+            # A working set borrowed (another house's, or the last step's) that does not
+            # suit this problem: once more from cold.
+        if self._first or not self._resident:
+            assert info is not None
+            working = _working_set(self._sense, np.asarray(info["lam"]))
+            if self._first:  # the next house's first solve starts from this one's
+                with _HESSIANS_GUARD:
+                    _TYPICAL[self._key] = working
+                self._first = False
+            if not self._resident:  # keep the working set alone
+                self._sense = working
+                self._model = None
         return np.asarray(q_kw, dtype=float), status
 
     def _solve_with_peak(self, free: FloatArray, inputs: HorizonInputs, weight: float) -> Solution:
@@ -422,6 +492,14 @@ class FastSolver:
         if status != OPTIMAL:
             return None, status
         return np.asarray(z, dtype=float)[:n], status
+
+
+def _working_set(sense: NDArray[np.intc], lam: FloatArray) -> NDArray[np.intc]:
+    """``sense`` with DAQP's working set of a solve: ``λ ≠ 0`` active, ``λ < 0`` at its lower."""
+    out = sense & ~(_ACTIVE | _LOWER)
+    out[lam != 0] |= _ACTIVE
+    out[lam < 0] |= _LOWER
+    return out.astype(np.intc)
 
 
 class ReferenceQP:

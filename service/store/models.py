@@ -240,3 +240,18 @@ class BackoffRow(Base):
     by_clock_k: Mapped[list[Any] | None] = mapped_column(JSON, nullable=True)
     readings: Mapped[int] = mapped_column(Integer)
     created_s: Mapped[int] = mapped_column(Seconds)
+
+
+class Replica(Base):
+    """A live ``heatmpc serve`` on this database, until its lease ends (docs/replicas.md).
+
+    The houses are shared over the replicas whose lease has not ended, by
+    rendezvous hashing of the house id; a replica that stops renewing its
+    lease leaves its houses to the others.
+    """
+
+    __tablename__ = "replicas"
+
+    name: Mapped[str] = mapped_column(String(64), primary_key=True)
+    started_s: Mapped[int] = mapped_column(Seconds)
+    lease_expires_s: Mapped[int] = mapped_column(Seconds)

@@ -15,6 +15,7 @@ from tests.bus.test_zenoh import service  # noqa: F401 - the fixture
 
 START = 1761955200  # 2025-11-01T00:00Z
 HISTORY_DAYS, LIVE_DAYS = 7, 2
+# The plant's weather and gains cover the longest run: LIVE_DAYS + 2 days of re-asking.
 
 
 def row(m, q_heat_w):
@@ -31,7 +32,7 @@ def row(m, q_heat_w):
 def test_a_drifting_house_gets_a_new_version_without_a_missed_slot(service):  # noqa: F811
     client, session, _ = service
     client.patch("/api/v1/houses/h1", json={"strategy": "full", "error_mode": "open_loop"})
-    times = START + 900 * np.arange((HISTORY_DAYS + LIVE_DAYS + 2) * 96, dtype=np.int64)
+    times = START + 900 * np.arange((HISTORY_DAYS + LIVE_DAYS + 4) * 96, dtype=np.int64)
     rng = np.random.default_rng(5)
     weather = synthetic_weather(times, rng)
     leaky = EXAMPLE_HOUSE.with_values(Ai=7.0, UAinf=0.045)
@@ -61,7 +62,8 @@ def test_a_drifting_house_gets_a_new_version_without_a_missed_slot(service):  # 
     )
     time.sleep(0.3)
     live_slots = []
-    for _ in range(LIVE_DAYS * 96 + 1):
+
+    def live_slot():
         m = plant.measure()
         session.put(
             "heatmpc/h1/measurements", json.dumps({"house": "h1", "samples": [row(m, None)]})
@@ -70,18 +72,30 @@ def test_a_drifting_house_gets_a_new_version_without_a_missed_slot(service):  # 
         assert command["slot"][:19] == from_s(m.time_s).isoformat()[:19]
         live_slots.append(m.time_s)
         plant.apply(command["q_heat_w"])
+
+    def accepted_after_jobs():
+        jobs = client.get("/api/v1/houses/h1/jobs").json()
+        deadline = time.monotonic() + 90
+        while time.monotonic() < deadline and any(j["status"] != "done" for j in jobs):
+            time.sleep(0.2)
+            jobs = client.get("/api/v1/houses/h1/jobs").json()
+        assert jobs and all(j["trigger"] == "error_s" for j in jobs)
+        versions = client.get("/api/v1/houses/h1/parameter-sets").json()
+        return [v for v in versions if v["status"] == "accepted" and v["trigger"] == "error_s"]
+
+    for _ in range(LIVE_DAYS * 96 + 1):
+        live_slot()
+    # The first re-fit's week is mostly the house before the change, and may be refused;
+    # the error stays high and asks again, each time with more of the changed house.
+    accepted = accepted_after_jobs()
+    while not accepted and len(live_slots) < (LIVE_DAYS + 2) * 96:
+        for _ in range(12):
+            live_slot()
+        accepted = accepted_after_jobs()
     steps = client.get("/api/v1/houses/h1/steps", params={"limit": 10000}).json()
     live = [s for s in steps if s["slot"][:19] >= from_s(live_slots[0]).isoformat()[:19]]
     assert len(live) == len(live_slots)  # one step, one command, every slot
-    jobs = client.get("/api/v1/houses/h1/jobs").json()
-    assert jobs and all(j["trigger"] == "error_s" for j in jobs)
-    deadline = time.monotonic() + 90
-    while time.monotonic() < deadline and any(j["status"] != "done" for j in jobs):
-        time.sleep(0.2)
-        jobs = client.get("/api/v1/houses/h1/jobs").json()
-    versions = client.get("/api/v1/houses/h1/parameter-sets").json()
-    accepted = [v for v in versions if v["status"] == "accepted" and v["trigger"] == "error_s"]
-    assert accepted, versions
+    assert accepted, client.get("/api/v1/houses/h1/parameter-sets").json()
     active = client.get("/api/v1/houses/h1").json()["active_version"]
     assert active == accepted[-1]["version"]
     # The loop goes on with the new version at the next slot.
