@@ -1,5 +1,10 @@
+import contextlib
+import io
+import itertools
+import logging
 import os
 import shutil
+import sqlite3
 import subprocess
 import sys
 from pathlib import Path
@@ -10,6 +15,7 @@ from service.emulator.epw import bundled_epw
 
 REPO = Path(__file__).resolve().parents[1]
 OSLO_EPW = bundled_epw()
+COPIES = itertools.count(1)
 
 
 def heatmpc_executable() -> str:
@@ -36,6 +42,59 @@ def heatmpc():
         )
 
     return run
+
+
+@pytest.fixture
+def heatmpc_here():
+    """``heatmpc ARGS…`` run in this process by the console script's own ``main``.
+
+    For the runs that end at once (bad input, exit 2, a key printed): a new process would
+    spend a second or more importing heatmpc for them. What is about the process itself (the
+    console script, a terminal, a pipe, signals, a server) runs through ``heatmpc``.
+    """
+    from service.cli.main import main
+
+    def run(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
+        stdout, stderr = io.StringIO(), io.StringIO()
+        root, quiet = logging.getLogger(), logging.getLogger("httpx")
+        kept = (root.level, list(root.handlers), quiet.level)
+        with contextlib.ExitStack() as stack:
+            if cwd is not None:
+                stack.enter_context(contextlib.chdir(cwd))
+            stack.enter_context(contextlib.redirect_stdout(stdout))
+            stack.enter_context(contextlib.redirect_stderr(stderr))
+            try:
+                code = main(list(args))
+            except SystemExit as exit_:  # argparse's exit 2, --version's 0
+                if isinstance(exit_.code, str):
+                    print(exit_.code, file=sys.stderr)
+                code = exit_.code if isinstance(exit_.code, int) else int(exit_.code is not None)
+            finally:
+                root.setLevel(kept[0])
+                root.handlers[:] = kept[1]
+                quiet.setLevel(kept[2])
+        return subprocess.CompletedProcess(args, code, stdout.getvalue(), stderr.getvalue())
+
+    return run
+
+
+@pytest.fixture(scope="session")
+def router_demo(tmp_path_factory):
+    """A day of ``heatmpc demo --router``, run once for the session.
+
+    Its end to end test checks the run, the dashboard's browser test the pages of a service
+    started on its database afterwards.
+    """
+    workdir = tmp_path_factory.mktemp("router-demo")
+    args = ["--days", "1", "--router", "--start", "2025-11-01", "--epw", str(OSLO_EPW)]
+    done = subprocess.run(
+        [heatmpc_executable(), "demo", *args, "--json", "--workdir", str(workdir)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+    )
+    return done, workdir
 
 
 @pytest.fixture(scope="session")
@@ -70,3 +129,96 @@ def db_url(request, tmp_path):
     if request.param == "sqlite":
         return f"sqlite:///{tmp_path / 'heatmpc.db'}"
     return request.getfixturevalue("pg_url")
+
+
+# A service in process migrates its database at start-up: a second on SQLite, more on
+# PostgreSQL. The tests that are about something else start on a copy of a database migrated
+# once per session (SQLite's backup, PostgreSQL's CREATE DATABASE … TEMPLATE); the migrations
+# themselves are run from an empty database by tests/store/test_db.py, `heatmpc db upgrade`
+# and every `heatmpc serve` process the tests start.
+@pytest.fixture(scope="session")
+def migrated_sqlite(tmp_path_factory) -> Path:
+    """A SQLite database at the head revision, to be copied, never opened."""
+    from service.store.db import upgrade
+
+    path = tmp_path_factory.mktemp("migrated") / "template.db"
+    upgrade(f"sqlite:///{path}")
+    return path
+
+
+@pytest.fixture(scope="session")
+def migrated_pg(pg_cluster) -> str:
+    """The name of a PostgreSQL database at the head revision, a template for copies."""
+    from service.store.db import upgrade
+
+    url = pg_cluster.create_database()
+    upgrade(url)
+    name = url.rsplit("/", 1)[1]
+    # A template may have no session open while it is copied.
+    pg_cluster._admin(
+        "SELECT pg_terminate_backend(pid) FROM pg_stat_activity "
+        f"WHERE datname = '{name}' AND pid <> pg_backend_pid()"
+    )
+    return name
+
+
+def copy_sqlite(template: Path, target: Path) -> str:
+    """A copy of the template database at ``target``, as a URL."""
+    source, copy = sqlite3.connect(template), sqlite3.connect(target)
+    try:
+        source.backup(copy)
+    finally:
+        source.close()
+        copy.close()
+    return f"sqlite:///{target}"
+
+
+@pytest.fixture
+def migrated_sqlite_url(tmp_path, migrated_sqlite) -> str:
+    """A SQLite database of the test's own, already at the head revision."""
+    return copy_sqlite(migrated_sqlite, tmp_path / "heatmpc.db")
+
+
+@pytest.fixture(params=["sqlite", pytest.param("postgresql", marks=pytest.mark.slow)])
+def migrated_db_url(request, tmp_path):
+    """As ``db_url``, but already at the head revision: a copy of a database migrated once."""
+    if request.param == "sqlite":
+        yield request.getfixturevalue("migrated_sqlite_url")
+        return
+    cluster = request.getfixturevalue("pg_cluster")
+    template = request.getfixturevalue("migrated_pg")
+    name = f"{template}_copy_{next(COPIES)}"
+    url = cluster.url(name)
+    cluster._admin(f'CREATE DATABASE "{name}" TEMPLATE "{template}"')
+    yield url
+    cluster.drop_database(url)
+
+
+@contextlib.contextmanager
+def in_process(db_url: str, **settings):
+    """The service in process (no bus, sim clock unless said) on ``db_url``: a TestClient."""
+    from fastapi.testclient import TestClient
+
+    from service.api.app import create_app
+    from service.settings import Settings
+
+    options = {"zenoh_enabled": False, "clock": "sim", **settings}
+    with TestClient(create_app(Settings(db_url=db_url, **options))) as client:
+        yield client
+
+
+@pytest.fixture
+def serve(tmp_path, migrated_sqlite):
+    """``serve(read_token=…, …)``: the service in process with those settings, for this test.
+
+    Each on a SQLite copy of its own of the migrated database unless ``db_url`` names one.
+    """
+    copies = itertools.count(1)
+    with contextlib.ExitStack() as stack:
+
+        def start(*, db_url: str | None = None, **settings):
+            if db_url is None:
+                db_url = copy_sqlite(migrated_sqlite, tmp_path / f"served-{next(copies)}.db")
+            return stack.enter_context(in_process(db_url, **settings))
+
+        yield start

@@ -1,24 +1,18 @@
 import pytest
-from fastapi.testclient import TestClient
-
-from service.api.app import create_app
-from service.settings import Settings
 
 TOKEN = "s3cret-token"
 
 
 @pytest.fixture
-def client(db_url):
-    """The service (no bus, sim clock) on each engine: SQLite, then PostgreSQL."""
-    settings = Settings(
-        db_url=db_url,
-        zenoh_enabled=False,
-        clock="sim",
-        api_token=TOKEN,
-    )
-    with TestClient(create_app(settings)) as test_client:
-        test_client.headers["Authorization"] = f"Bearer {TOKEN}"
-        yield test_client
+def client(serve, migrated_db_url):
+    """The service (no bus, sim clock) on each engine: SQLite, then PostgreSQL.
+
+    The database is a copy of one migrated once (tests/conftest.py): the tests here are about
+    the API, and a migration from scratch at each start cost a second a test.
+    """
+    test_client = serve(db_url=migrated_db_url, api_token=TOKEN)
+    test_client.headers["Authorization"] = f"Bearer {TOKEN}"
+    return test_client
 
 
 @pytest.fixture

@@ -7,11 +7,8 @@ both the answer (a 4xx naming the field) and that nothing was stored.
 import json
 
 import pytest
-from fastapi.testclient import TestClient
 
-from service.api.app import create_app
 from service.io.params_json import params_to_dict
-from service.settings import Settings
 from service.sim.rc_plant import EXAMPLE_HOUSE
 from service.store.db import make_engine
 from service.store.models import ParameterSet
@@ -106,8 +103,8 @@ def test_a_deeply_nested_parameter_set_is_refused_whole_and_nothing_activated(
     assert send(client, "/api/v1/houses/h1/parameter-sets", text).status_code in (400, 422)
 
 
-def test_a_set_stored_nested_before_the_bounds_held_stays_readable(client, house, db_url):
-    engine = make_engine(db_url)
+def test_a_set_stored_nested_before_the_bounds_held_stays_readable(client, house):
+    engine = make_engine(client.app.state.settings.db_url)
     with engine.begin() as connection:  # as an earlier release let it in
         connection.execute(
             ParameterSet.__table__.insert().values(
@@ -147,20 +144,11 @@ def test_the_bearer_scheme_is_matched_in_any_case(client, house, scheme):
 
 
 @pytest.fixture
-def guarded(tmp_path):
-    settings = Settings(
-        db_url=f"sqlite:///{tmp_path / 'heatmpc.db'}",
-        zenoh_enabled=False,
-        clock="sim",
-        api_token=TOKEN,
-        read_token=READ_TOKEN,
-    )
-    with TestClient(create_app(settings)) as test_client:
-        assert (
-            test_client.post("/api/v1/houses", json={"id": "h1"}, headers=bearer(TOKEN)).status_code
-            == 201
-        )
-        yield test_client
+def guarded(serve):
+    test_client = serve(api_token=TOKEN, read_token=READ_TOKEN)
+    response = test_client.post("/api/v1/houses", json={"id": "h1"}, headers=bearer(TOKEN))
+    assert response.status_code == 201
+    return test_client
 
 
 def test_with_a_read_token_health_tells_anonymous_callers_only_that_it_lives(guarded):

@@ -5,10 +5,7 @@ import logging
 from pathlib import Path
 
 import pytest
-from fastapi.testclient import TestClient
 
-from service.api.app import create_app
-from service.settings import Settings
 from tests.api.conftest import TOKEN
 
 READ_TOKEN = "r3ad-only"
@@ -64,17 +61,8 @@ def test_a_token_differing_only_at_its_end_or_in_length_is_refused(client, house
 
 
 @pytest.fixture
-def guarded(tmp_path):
-    settings = Settings(
-        db_url=f"sqlite:///{tmp_path / 'heatmpc.db'}",
-        zenoh_enabled=False,
-        clock="sim",
-        api_token=TOKEN,
-        read_token=READ_TOKEN,
-        max_body_bytes=64 * 1024,
-    )
-    with TestClient(create_app(settings)) as test_client:
-        yield test_client
+def guarded(serve):
+    return serve(api_token=TOKEN, read_token=READ_TOKEN, max_body_bytes=64 * 1024)
 
 
 def bearer(token: str) -> dict[str, str]:

@@ -3,8 +3,8 @@ import json
 import pytest
 
 
-def test_bench_prints_one_json_object_per_line_with_its_baseline(heatmpc):
-    done = heatmpc("bench", "objective", "--runs", "1")
+def test_bench_prints_one_json_object_per_line_with_its_baseline(heatmpc_here):
+    done = heatmpc_here("bench", "objective", "--runs", "1")
     assert done.returncode == 0, done.stderr
     records = [json.loads(line) for line in done.stdout.splitlines()]
     names = [r["bench"] for r in records]
@@ -16,8 +16,8 @@ def test_bench_prints_one_json_object_per_line_with_its_baseline(heatmpc):
     assert one_step["agreement_c"] < 1e-9
 
 
-def test_unknown_bench_exits_2(heatmpc):
-    done = heatmpc("bench", "nonsense")
+def test_unknown_bench_exits_2(heatmpc_here):
+    done = heatmpc_here("bench", "nonsense")
     assert done.returncode == 2
     assert "unknown benchmark(s) nonsense" in done.stderr
 
@@ -45,9 +45,9 @@ def test_mpc_bench_puts_each_solver_beside_clarabel_on_the_same_instances(heatmp
     assert build["runs"] == 10
 
 
-def test_step_claims_bench_claims_every_house_on_each_engine(heatmpc, pg_url, monkeypatch):
+def test_step_claims_bench_claims_every_house_on_each_engine(heatmpc_here, pg_url, monkeypatch):
     monkeypatch.setenv("HEATMPC_BENCH_PG_URL", pg_url)
-    done = heatmpc("bench", "step_claims", "--runs", "1")
+    done = heatmpc_here("bench", "step_claims", "--runs", "1")
     assert done.returncode == 0, done.stderr
     records = [json.loads(line) for line in done.stdout.splitlines()]
     assert [(r["bench"], r["db"]) for r in records] == [

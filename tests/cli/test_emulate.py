@@ -100,8 +100,8 @@ def test_epw_generated_runs_on_the_synthetic_oslo_year(heatmpc, tmp_path):
     assert np.mean(np.abs(series.t_out_c - t_out_c)) < 0.1
 
 
-def test_bad_emulate_options_exit_2(heatmpc, tmp_path):
-    done = heatmpc(
+def test_bad_emulate_options_exit_2(heatmpc_here, tmp_path):
+    done = heatmpc_here(
         "emulate",
         "--mode",
         "prbs",
@@ -115,7 +115,7 @@ def test_bad_emulate_options_exit_2(heatmpc, tmp_path):
     assert done.returncode == 2 and "--end" in done.stderr
     bad = tmp_path / "bad.epw"
     bad.write_text("nonsense\n")
-    done = heatmpc(
+    done = heatmpc_here(
         "emulate",
         "--mode",
         "prbs",

@@ -14,7 +14,9 @@ from tests.conftest import heatmpc_executable
 SECRET = "an operator's command secret of 32 characters or more"
 
 
-def test_the_key_printed_for_a_house_is_the_one_its_commands_are_signed_with(heatmpc, tmp_path):
+def test_the_key_printed_for_a_house_is_the_one_its_commands_are_signed_with(
+    heatmpc_here, tmp_path
+):
     env_done = subprocess.run(
         [heatmpc_executable(), "gateway-key", "--house", "demo"],
         capture_output=True,
@@ -26,23 +28,23 @@ def test_the_key_printed_for_a_house_is_the_one_its_commands_are_signed_with(hea
     assert env_done.stdout.strip() == house_key(SECRET.encode(), "demo").hex()
     config = tmp_path / "settings.json"
     config.write_text(json.dumps({"command_secret": SECRET}))
-    from_file = heatmpc("gateway-key", "--house", "demo", "--config", str(config))
+    from_file = heatmpc_here("gateway-key", "--house", "demo", "--config", str(config))
     assert from_file.stdout == env_done.stdout
-    other = heatmpc("gateway-key", "--house", "other", "--config", str(config))
+    other = heatmpc_here("gateway-key", "--house", "other", "--config", str(config))
     assert other.stdout != env_done.stdout  # each house its own key
-    unset = heatmpc("gateway-key", "--house", "demo")
+    unset = heatmpc_here("gateway-key", "--house", "demo")
     assert unset.returncode == 2 and "HEATMPC_COMMAND_SECRET" in unset.stderr
-    bad = heatmpc("gateway-key", "--house", "Bad House!", "--config", str(config))
+    bad = heatmpc_here("gateway-key", "--house", "Bad House!", "--config", str(config))
     assert bad.returncode == 2 and "id" in bad.stderr
 
 
-def test_a_gateway_without_its_key_does_not_start(heatmpc, tmp_path):
+def test_a_gateway_without_its_key_does_not_start(heatmpc_here, tmp_path):
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    done = heatmpc("gateway", "--house", "demo", "--connect", endpoint, "--idle-exit-s", "1")
+    done = heatmpc_here("gateway", "--house", "demo", "--connect", endpoint, "--idle-exit-s", "1")
     assert done.returncode == 2
     assert "--key-file" in done.stderr and "heatmpc gateway-key" in done.stderr
     (tmp_path / "key").write_text("abc")
-    short = heatmpc("gateway", "--house", "demo", "--key-file", str(tmp_path / "key"))
+    short = heatmpc_here("gateway", "--house", "demo", "--key-file", str(tmp_path / "key"))
     assert short.returncode == 2 and "64 hex digits" in short.stderr
 
 

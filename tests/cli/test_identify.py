@@ -47,13 +47,13 @@ def test_identify_writes_a_parameter_set_with_its_fit_record(heatmpc, example_cs
     assert params.UAie == pytest.approx(truth.UAie, rel=0.3)
 
 
-def test_identify_only_ai_from_a_starting_set(heatmpc, example_csv, tmp_path):
+def test_identify_only_ai_from_a_starting_set(heatmpc_here, example_csv, tmp_path):
     start = tmp_path / "start.json"
     doc = json.loads((example_csv.parent / "truth.json").read_text())
     doc["Ai"] = 8.0
     start.write_text(json.dumps(doc))
     out = tmp_path / "ai.json"
-    done = heatmpc(
+    done = heatmpc_here(
         "identify", str(example_csv), "--out", str(out), "--only", "Ai", "--init", str(start)
     )
     assert done.returncode == 0, done.stderr
@@ -64,7 +64,7 @@ def test_identify_only_ai_from_a_starting_set(heatmpc, example_csv, tmp_path):
 
 
 def test_a_malformed_csv_exits_2_naming_line_and_column_and_writes_nothing(
-    heatmpc, example_csv, tmp_path
+    heatmpc_here, example_csv, tmp_path
 ):
     lines = example_csv.read_text().splitlines()
     fields = lines[5].split(",")
@@ -73,7 +73,7 @@ def test_a_malformed_csv_exits_2_naming_line_and_column_and_writes_nothing(
     bad = tmp_path / "bad.csv"
     bad.write_text("\n".join(lines) + "\n")
     out = tmp_path / "p.json"
-    done = heatmpc("identify", str(bad), "--out", str(out))
+    done = heatmpc_here("identify", str(bad), "--out", str(out))
     assert done.returncode == 2
     assert "line 6, column 't_out_c': 'warm' is not a number" in done.stderr
     assert not out.exists()
@@ -88,8 +88,8 @@ def test_a_malformed_csv_exits_2_naming_line_and_column_and_writes_nothing(
         (["--init", "missing.json"], "missing.json"),
     ],
 )
-def test_bad_options_exit_2(heatmpc, example_csv, tmp_path, args, message):
-    done = heatmpc(
+def test_bad_options_exit_2(heatmpc_here, example_csv, tmp_path, args, message):
+    done = heatmpc_here(
         "identify", str(example_csv), "--out", str(tmp_path / "p.json"), *args, cwd=tmp_path
     )
     assert done.returncode == 2
@@ -97,13 +97,13 @@ def test_bad_options_exit_2(heatmpc, example_csv, tmp_path, args, message):
     assert not (tmp_path / "p.json").exists()
 
 
-def test_a_missing_column_and_nan_exit_2(heatmpc, tmp_path):
+def test_a_missing_column_and_nan_exit_2(heatmpc_here, tmp_path):
     data = tmp_path / "d.csv"
     data.write_text("time,t_in_c,q_heat_w\n2025-11-23T00:00:00Z,20,0\n")
-    done = heatmpc("identify", str(data), "--out", str(tmp_path / "p.json"))
+    done = heatmpc_here("identify", str(data), "--out", str(tmp_path / "p.json"))
     assert done.returncode == 2
     assert "line 1: missing required column(s) t_out_c" in done.stderr
     data.write_text("time,t_in_c,t_out_c,q_heat_w\n2025-11-23T00:00:00Z,20,NaN,0\n")
-    done = heatmpc("identify", str(data), "--out", str(tmp_path / "p.json"))
+    done = heatmpc_here("identify", str(data), "--out", str(tmp_path / "p.json"))
     assert done.returncode == 2
     assert "line 2, column 't_out_c': 'NaN' is not a finite number" in done.stderr

@@ -67,10 +67,10 @@ def test_plan_writes_the_plan_of_design_md(heatmpc, files, tmp_path):
     assert np.all(t_in >= low - 0.01)
 
 
-def test_without_forecast_the_plan_says_it_used_persistence(heatmpc, files, tmp_path):
+def test_without_forecast_the_plan_says_it_used_persistence(heatmpc_here, files, tmp_path):
     folder, at = files
     out = tmp_path / "plan.json"
-    done = heatmpc(
+    done = heatmpc_here(
         "plan",
         "--params",
         str(folder / "params.json"),
@@ -97,10 +97,10 @@ def test_without_forecast_the_plan_says_it_used_persistence(heatmpc, files, tmp_
         (["--time-zone", "Mars/X"], "'Mars/X' is not an IANA time zone"),
     ],
 )
-def test_bad_plan_options_exit_2(heatmpc, files, tmp_path, args, message):
+def test_bad_plan_options_exit_2(heatmpc_here, files, tmp_path, args, message):
     folder, _ = files
     out = tmp_path / "plan.json"
-    done = heatmpc(
+    done = heatmpc_here(
         "plan",
         "--params",
         str(folder / "params.json"),
@@ -116,11 +116,11 @@ def test_bad_plan_options_exit_2(heatmpc, files, tmp_path, args, message):
     assert not out.exists()
 
 
-def test_a_bad_forecast_names_line_and_column(heatmpc, files, tmp_path):
+def test_a_bad_forecast_names_line_and_column(heatmpc_here, files, tmp_path):
     folder, at = files
     bad = tmp_path / "forecast.csv"
     bad.write_text(f"time,t_out_c,ghi_wm2\n{format_time(at)},cold,0\n")
-    done = heatmpc(
+    done = heatmpc_here(
         "plan",
         "--params",
         str(folder / "params.json"),

@@ -124,10 +124,10 @@ def test_writes_without_the_token_are_refused(service):
     assert client.get("/api/v1/houses").json() == []
 
 
-def test_bad_settings_stop_the_service_at_start_up_with_the_field(heatmpc, tmp_path):
+def test_bad_settings_stop_the_service_at_start_up_with_the_field(heatmpc_here, tmp_path):
     config = tmp_path / "heatmpc.json"
     config.write_text('{"zenoh_prefix": "a/*"}')
-    done = heatmpc("serve", "--config", str(config), "--no-zenoh")
+    done = heatmpc_here("serve", "--config", str(config), "--no-zenoh")
     assert done.returncode == 2
     assert "setting zenoh_prefix" in done.stderr
 
@@ -140,16 +140,16 @@ def test_an_unreadable_zenoh_configuration_stops_the_service_at_start_up(heatmpc
     assert "the Zenoh configuration" in done.stderr
 
 
-def test_db_upgrade_migrates_a_fresh_file(heatmpc, tmp_path):
-    done = heatmpc("db", "upgrade", "--db", f"sqlite:///{tmp_path / 'new.db'}")
+def test_db_upgrade_migrates_a_fresh_file(heatmpc_here, tmp_path):
+    done = heatmpc_here("db", "upgrade", "--db", f"sqlite:///{tmp_path / 'new.db'}")
     assert done.returncode == 0, done.stderr
     assert (tmp_path / "new.db").exists()
 
 
-def test_db_upgrade_migrates_a_postgresql_database_from_a_plain_url(heatmpc, pg_url):
+def test_db_upgrade_migrates_a_postgresql_database_from_a_plain_url(heatmpc_here, pg_url):
     assert pg_url.startswith("postgresql://")  # as a user writes it, without the driver
-    done = heatmpc("db", "upgrade", "--db", pg_url)
+    done = heatmpc_here("db", "upgrade", "--db", pg_url)
     assert done.returncode == 0, done.stderr
-    again = heatmpc("db", "upgrade", "--db", pg_url)
+    again = heatmpc_here("db", "upgrade", "--db", pg_url)
     assert again.returncode == 0, again.stderr
     assert "at the latest schema" in again.stdout

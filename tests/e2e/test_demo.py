@@ -37,22 +37,11 @@ def test_two_days_of_the_demo_command_every_slot_once_and_log_no_error(heatmpc, 
         assert (tmp_path / log).exists()
 
 
-def test_the_compose_topology_as_processes_a_router_and_its_clients(heatmpc, tmp_path):
-    done = heatmpc(
-        "demo",
-        "--days",
-        "1",
-        "--router",
-        "--start",
-        "2025-11-01",
-        "--json",
-        "--workdir",
-        str(tmp_path),
-        timeout=300,
-    )
+def test_the_compose_topology_as_processes_a_router_and_its_clients(router_demo):
+    done, workdir = router_demo  # heatmpc demo --days 1 --router --start 2025-11-01 --json
     assert done.returncode == 0, done.stderr[-2000:]
     kpis = json.loads(done.stdout.strip().splitlines()[-1])
     assert kpis["start"].startswith("2025-10-31T23:00")
     assert kpis["control_steps"] == kpis["commands_applied"] == 96
     assert kpis["errors"] == 0
-    assert (tmp_path / "router.log").exists()
+    assert (workdir / "router.log").exists()

@@ -46,8 +46,12 @@ def serve_json(tmp_path):
             stderr=out,
             env={**os.environ, "HEATMPC_API_TOKEN": TOKEN, "HEATMPC_READ_TOKEN": "r"},
         )
-    client = httpx.Client(
-        base_url=f"http://127.0.0.1:{port}", headers={"Authorization": f"Bearer {TOKEN}"}
+    client = (
+        httpx.Client(  # a sample's POST waits for its step: more than httpx's 5 s on a busy machine
+            base_url=f"http://127.0.0.1:{port}",
+            headers={"Authorization": f"Bearer {TOKEN}"},
+            timeout=30.0,
+        )
     )
     deadline = time.monotonic() + 30
     while True:

@@ -10,15 +10,15 @@ import shutil
 import pytest
 
 from tests.cli.test_serve import Service
-from tests.conftest import OSLO_EPW
 from tests.ui.conftest import HOUSE, READ_TOKEN, STEPPED
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 pytestmark = pytest.mark.slow
 
 
-@pytest.fixture
+@pytest.fixture(scope="module")
 def browser():
+    """One Chromium for the module; each test opens its own page."""
     playwright = pytest.importorskip("playwright.sync_api")
     if shutil.which(CHROMIUM) is None:
         pytest.fail("Debian's chromium is not installed (apt-get install -y chromium)")
@@ -133,15 +133,12 @@ def test_swagger_and_redoc_work_offline_with_the_authorize_button(page, served, 
     assert page.problems == []
 
 
-def test_the_pages_of_a_service_started_on_a_demos_database(browser, heatmpc, tmp_path):
+def test_the_pages_of_a_service_started_on_a_demos_database(browser, router_demo, tmp_path):
     """The first hour: a demo, then ``heatmpc serve`` on its database, looked at in a browser."""
-    done = heatmpc(
-        *("demo", "--days", "1", "--json", "--workdir", str(tmp_path), "--epw", str(OSLO_EPW)),
-        timeout=300,
-    )
+    done, workdir = router_demo  # a day of the demo, run once for the session
     assert done.returncode == 0, done.stderr[-2000:]
     # The demo's database (its workdir's heatmpc.db), no read token.
-    service = Service(tmp_path, f"sqlite:///{tmp_path / 'heatmpc.db'}")
+    service = Service(tmp_path, f"sqlite:///{workdir / 'heatmpc.db'}")
     service.start()
     page = browser.new_page(viewport={"width": 1400, "height": 1000})
     problems = []

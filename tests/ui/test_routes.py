@@ -3,33 +3,22 @@
 import re
 
 import pytest
-from fastapi.testclient import TestClient
 
-from service.api.app import create_app
 from service.schemas import from_s
-from service.settings import Settings
+from tests.conftest import copy_sqlite, in_process
 
 START = 1768460400  # 2026-01-15T07:00Z, 08:00 in Oslo
 WRITE, READ = "writer-t0ken", "reader-t0ken"
 
 
-@pytest.fixture
-def app_client(tmp_path):
-    settings = Settings(
-        db_url=f"sqlite:///{tmp_path / 'h.db'}",
-        zenoh_enabled=False,
-        clock="sim",
-        api_token=WRITE,
-        read_token=READ,
-    )
-    with TestClient(create_app(settings)) as client:
+@pytest.fixture(scope="module")
+def served_in_process(tmp_path_factory, migrated_sqlite):
+    """One service for the module: its tests only read, each with its own cookies."""
+    db_url = copy_sqlite(migrated_sqlite, tmp_path_factory.mktemp("ui") / "h.db")
+    with in_process(db_url, api_token=WRITE, read_token=READ) as client:
         writer = {"Authorization": f"Bearer {WRITE}"}
-        assert (
-            client.post(
-                "/api/v1/houses", json={"id": "h1", "mode": "mpc"}, headers=writer
-            ).status_code
-            == 201
-        )
+        r = client.post("/api/v1/houses", json={"id": "h1", "mode": "mpc"}, headers=writer)
+        assert r.status_code == 201
         rows = [
             {
                 "time": from_s(START + 900 * k).isoformat(),
@@ -42,6 +31,14 @@ def app_client(tmp_path):
         r = client.post("/api/v1/houses/h1/samples", json={"samples": rows}, headers=writer)
         assert r.status_code == 200
         yield client
+
+
+@pytest.fixture
+def app_client(served_in_process):
+    """The module's service, as a browser that has not signed in."""
+    served_in_process.cookies.clear()
+    yield served_in_process
+    served_in_process.cookies.clear()
 
 
 def sign_in(client, token=READ, next_path="/ui/"):
