@@ -93,6 +93,7 @@ def test_without_a_weather_file_the_bundled_oslo_year_is_used(heatmpc, tmp_path)
     assert np.mean(np.abs(series.t_out_c - t_out_c)) < 0.1
 
 
+@pytest.mark.slow  # a second EnergyPlus day; the fast tier runs the bundled year's
 def test_epw_generated_runs_on_the_synthetic_oslo_year(heatmpc, tmp_path):
     series = _emulate_thermostat_day(heatmpc, tmp_path / "thermostat.csv", "--epw", "generated")
     generated = tmp_path / "generated_oslo.epw"

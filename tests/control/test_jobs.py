@@ -80,6 +80,7 @@ def test_two_replicas_share_the_queue_and_do_every_job_exactly_once(replicas, pg
     print(json.dumps({"jobs": len(done), "by_replica": most_at_once}))
 
 
+@pytest.mark.slow  # a SIGKILL, a lease to run out and two full fits: the full suite's
 def test_a_job_of_a_replica_killed_mid_fit_is_finished_by_the_other(tmp_path, pg_url):
     """The killed replica's lease runs out; the other queues the job again and runs it."""
     lease = {"HEATMPC_JOB_LEASE_S": "8"}  # short, so that the test need not wait 30 s
