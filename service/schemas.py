@@ -488,6 +488,9 @@ class StepOut(BaseModel):
     error_c: float | None
     error_s: float | None
     command_w: float | None
+    setpoint_c: float | None = Field(
+        None, description="the indoor target sent to a device that takes setpoints"
+    )
     mode: str
     status: str
     version: int

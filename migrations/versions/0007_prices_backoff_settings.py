@@ -1,5 +1,5 @@
 """prices per slot, learned back-offs per house and version; the back-off, peak and command
-settings of a house
+settings of a house; the setpoint a step sent
 
 Revision ID: 0007
 Revises: 0006
@@ -28,6 +28,8 @@ def upgrade() -> None:
         batch.add_column(
             sa.Column("command", sa.String(16), nullable=False, server_default="power")
         )
+    # A nullable column: SQLite adds it in place, no copy of the steps' table.
+    op.add_column("control_steps", sa.Column("setpoint_c", sa.Float(), nullable=True))
     op.create_table(
         "prices",
         sa.Column(
@@ -63,6 +65,8 @@ def upgrade() -> None:
 def downgrade() -> None:
     op.drop_table("backoffs")
     op.drop_table("prices")
+    with op.batch_alter_table("control_steps") as batch:
+        batch.drop_column("setpoint_c")
     with op.batch_alter_table("houses") as batch:
         batch.drop_column("command")
         batch.drop_column("peak_weight_per_kw")

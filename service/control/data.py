@@ -185,6 +185,7 @@ def step_row(
         "ti_filt_c": decision.x_filt[0],
         "te_filt_c": decision.x_filt[1],
         "command_w": decision.command_w,
+        "setpoint_c": decision.setpoint_c,
         "mode": house.mode,
         "status": decision.status,
         "plan": plan,

@@ -16,7 +16,7 @@ one house's rows into the core's values (:class:`~service.core.step.HouseState`,
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from sqlalchemy.orm import Session
@@ -213,7 +213,7 @@ def house_inputs(data: SlotData, house: House) -> HorizonInputs:
         for o in data.overrides.get(house.id, [])
         if o.start_s < _horizon_end_s(house, slot_s) + SLOT_S
     ]
-    return build_inputs(
+    inputs = build_inputs(
         slot_s,
         house.horizon_slots,
         time_zone=house.time_zone,
@@ -223,3 +223,19 @@ def house_inputs(data: SlotData, house: House) -> HorizonInputs:
         history=history,
         gains=gains_profile(house),
     )
+    if house.peak_weight_per_kw is None:
+        return inputs
+    return replace(inputs, peak_hour_used_kwh=hour_used_kwh(data, house))
+
+
+def hour_used_kwh(data: SlotData, house: House) -> float:
+    """The heat of the slot's clock hour (UTC) before it, in kWh: what the peak term's
+    first hour holds already. Each slot's power is what the gateway reported, else its
+    step's command (:func:`~service.control.data.series_from_rows`)."""
+    hour_s = data.slot_s // 3600 * 3600
+    if hour_s == data.slot_s:
+        return 0.0
+    rows = [r for r in data.samples.get(house.id, []) if hour_s <= r.time_s < data.slot_s]
+    steps = [s for s in data.steps.get(house.id, []) if hour_s <= s.slot_s < data.slot_s]
+    q_heat_w = series_from_rows(house, rows, steps, hour_s, data.slot_s).q_heat_w
+    return float(q_heat_w.sum()) * SLOT_S / 3600 / 1000

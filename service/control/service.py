@@ -655,9 +655,9 @@ class ControlService:
                 mode=house.mode,
                 q_heat_w=decision.command_w,
                 # Manual: the house's setpoint; setpoint mode: the decision's (the plan's target).
-                setpoint_c=house.manual_setpoint_c
-                if house.mode == "manual"
-                else getattr(decision, "setpoint_c", None),
+                setpoint_c=(
+                    house.manual_setpoint_c if house.mode == "manual" else decision.setpoint_c
+                ),
                 status=decision.status,
                 parameter_version=version.version,
             )

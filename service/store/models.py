@@ -139,6 +139,8 @@ class ControlStep(Base):
     ti_filt_c: Mapped[float] = mapped_column(Float)
     te_filt_c: Mapped[float] = mapped_column(Float)
     command_w: Mapped[float | None] = mapped_column(Float, nullable=True)
+    setpoint_c: Mapped[float | None] = mapped_column(Float, nullable=True)
+    """The indoor target sent to a device that takes setpoints (house ``command``)."""
     mode: Mapped[str] = mapped_column(String(16))
     status: Mapped[str] = mapped_column(String(32))
     # None is SQL NULL (not JSON null), so that "has a plan" is ``plan IS NOT NULL``.

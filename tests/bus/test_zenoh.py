@@ -176,3 +176,22 @@ def test_the_zenoh_login_is_one_setting_away(tmp_path, monkeypatch):
     config = make_config("client")
     assert json.loads(config.get_json("transport/auth/usrpwd/user")) == "house-demo"
     assert json.loads(config.get_json("transport/auth/usrpwd/password")) == "its-own"
+
+
+def test_a_house_of_setpoints_is_sent_the_plans_target_and_no_power(service):
+    client, session, _ = service
+    commands = queue.Queue()
+    session.declare_subscriber("heatmpc/h1/command", lambda s: commands.put(s.payload.to_bytes()))
+    time.sleep(0.2)
+    client.patch("/api/v1/houses/h1", json={"command": "setpoint"}).raise_for_status()
+    session.put("heatmpc/h1/measurements", measurement(0))
+    command = json.loads(wait_for(commands))
+    verify(command, house_key(SECRET.encode(), "h1"))
+    assert command["mode"] == "mpc" and command["q_heat_w"] is None
+    plan = client.get("/api/v1/houses/h1/plan").json()
+    # The plan's indoor temperature an hour ahead, held inside the slot's band.
+    low, high = plan["t_low_effective_c"][0], plan["t_up_c"][0]
+    assert command["setpoint_c"] == pytest.approx(min(max(plan["t_in_c"][4], low), high), abs=1e-3)
+    assert low <= command["setpoint_c"] <= high
+    (step,) = client.get("/api/v1/houses/h1/steps").json()
+    assert step["command_w"] is None and step["setpoint_c"] == command["setpoint_c"]

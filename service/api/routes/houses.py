@@ -303,6 +303,7 @@ def list_steps(
                 error_c=s.error_c,
                 error_s=s.error_s,
                 command_w=s.command_w,
+                setpoint_c=s.setpoint_c,
                 mode=s.mode,
                 status=s.status,
                 version=s.version,

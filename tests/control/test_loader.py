@@ -1,0 +1,55 @@
+"""The slot's rows as the core's inputs: the peak term's hour so far."""
+
+import pytest
+from fastapi.testclient import TestClient
+
+from service.api.app import create_app
+from service.control.loader import house_inputs, load_slot
+from service.core.readings import SensorRules
+from service.schemas import from_s
+from service.settings import Settings
+from service.store.db import make_engine, make_sessions
+
+HOUR = 1763856000  # 2025-11-23T00:00Z
+
+
+@pytest.fixture
+def client(db_url):
+    settings = Settings(db_url=db_url, zenoh_enabled=False, clock="wall")
+    with TestClient(create_app(settings)) as test_client:
+        test_client.db_url = db_url
+        yield test_client
+
+
+def inputs_at(db_url, house, slot_s):
+    engine = make_engine(db_url)
+    try:
+        with make_sessions(engine)() as db:
+            data = load_slot(db, [house], slot_s, SensorRules(), lock=False)
+            return house_inputs(data, data.houses[house])
+    finally:
+        engine.dispose()
+
+
+def test_the_peak_term_starts_from_the_heat_of_the_hour_so_far(client):
+    for house, weight in (("peaky", 2.0), ("flat", None)):
+        new = {"id": house, "mode": "shadow", "peak_weight_per_kw": weight}
+        client.post("/api/v1/houses", json=new).raise_for_status()
+        # The hour before, then the clock hour's first three slots as the gateway reported.
+        powers = [8000.0] * 4 + [2000.0, 3000.0, 4000.0]
+        rows = [
+            {
+                "time": from_s(HOUR - 3600 + 900 * k).isoformat(),
+                "t_in_c": 20.5,
+                "t_out_c": -5.0,
+                "q_heat_w": q,
+            }
+            for k, q in enumerate(powers)
+        ]
+        client.post(f"/api/v1/houses/{house}/samples", json={"samples": rows}).raise_for_status()
+    peaky = inputs_at(client.db_url, "peaky", HOUR + 2700)
+    assert peaky.peak_hour_used_kwh == pytest.approx((2000 + 3000 + 4000) * 0.25 / 1000)
+    # At the hour's first slot nothing of it is used yet, and a house with no peak term
+    # reads nothing for it.
+    assert inputs_at(client.db_url, "peaky", HOUR).peak_hour_used_kwh == 0.0
+    assert inputs_at(client.db_url, "flat", HOUR + 2700).peak_hour_used_kwh == 0.0
