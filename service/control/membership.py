@@ -13,15 +13,23 @@ owner dies before storing it, the replica that takes the house over stores
 it then. The step claims stay the proof against a double step, so two
 replicas that briefly disagree on the membership may both try a house,
 and one of them steps it.
+
+A replica killed and started again (a crash, a ``systemctl restart``)
+comes back under a new name, while its old lease runs on: on joining, a
+replica removes the rows of replicas of its own host whose process is
+gone (:func:`gone_from_this_host`), so that their houses pass at once
+rather than a lease later.
 """
 
 from __future__ import annotations
 
 import hashlib
+import os
+import socket
 import threading
 import time
 from collections import deque
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from typing import Generic, TypeVar
 
 T = TypeVar("T")
@@ -43,6 +51,43 @@ def owner_of(house_id: str, replicas: Sequence[str]) -> str:
     if len(replicas) == 1:
         return replicas[0]
     return max(replicas, key=lambda r: (weight(r, house_id), r))
+
+
+def process_alive(pid: int) -> bool:
+    """Whether a process ``pid`` runs on this host (another user's counts)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def gone_from_this_host(
+    names: Iterable[str],
+    me: str,
+    alive: Callable[[int], bool] = process_alive,
+    host: str | None = None,
+) -> list[str]:
+    """The replicas among ``names`` that ran on this host in a process that is gone.
+
+    Names are ``host:pid:tag`` (:func:`service.control.jobs.replica_id`). A
+    name of this host with this process's pid but another tag is a
+    predecessor too (a container's processes restart from the same pids).
+    A pid that some other process took since is kept: its lease ends it.
+    """
+    host = socket.gethostname()[:40] if host is None else host
+    mine = os.getpid()
+    gone = []
+    for name in names:
+        parts = name.rsplit(":", 2)
+        if name == me or len(parts) != 3 or parts[0] != host or not parts[1].isdigit():
+            continue
+        pid = int(parts[1])
+        if pid == mine or not alive(pid):
+            gone.append(name)
+    return gone
 
 
 def owned(house_ids: Iterable[str], replica: str, replicas: Sequence[str]) -> list[str]:

@@ -67,7 +67,7 @@ from service.control.loader import (
     load_extras,
     load_slot,
 )
-from service.control.membership import Held, owned, owner_of
+from service.control.membership import Held, gone_from_this_host, owned, owner_of
 from service.control.prices_backoff import backoff_due, learn_backoffs, prior_row, with_extras
 from service.core.mpc import INACCURATE, MPC, OPTIMAL, MPCSettings
 from service.core.readings import SensorRules
@@ -513,6 +513,12 @@ class ControlService:
         with self.sessions.begin() as db:
             repo.prune_replicas(db, now - 10 * lease_s)
             live = repo.renew_replica(db, self.replica, now, lease_s)
+            if not self.live:  # joining: a predecessor killed on this host passes on now
+                gone = gone_from_this_host(live, self.replica)
+                for name in gone:
+                    log.info("replica %s of this host is gone: its houses pass on", name)
+                    repo.remove_replica(db, name)
+                live = [name for name in live if name not in gone]
         return live
 
     def _leave(self) -> None:

@@ -1,6 +1,8 @@
 """Houses sticky to a replica: rendezvous ownership over the replicas' leases (docs/replicas.md)."""
 
 import asyncio
+import os
+import socket
 import time
 
 import pytest
@@ -9,7 +11,7 @@ from sqlalchemy import func, select, update
 
 from service.api.app import create_app
 from service.control.ingest import store_samples
-from service.control.membership import Held, owned, owner_of
+from service.control.membership import Held, gone_from_this_host, owned, owner_of
 from service.control.service import ControlService
 from service.schemas import MeasurementMessage, PriceMessage, from_s
 from service.settings import Settings
@@ -216,3 +218,34 @@ def test_wall_clock_a_dead_replicas_houses_are_stepped_by_the_survivor_within_th
     asyncio.run(slot())
     assert steps_per_house(sessions, SLOT) == {h: 1 for h in HOUSES}
     assert time.monotonic() - started < 30  # a lease and a look, not the deadline
+
+
+def test_a_replica_knows_its_hosts_predecessors_by_their_dead_process():
+    me = f"box:{os.getpid()}:aaaaaaaa"
+    names = [
+        me,
+        f"box:{os.getpid()}:bbbbbbbb",  # this pid, another tag: a container's restart
+        "box:111:cccccccc",  # a dead process of this host
+        "box:222:dddddddd",  # a live one
+        "other:111:eeeeeeee",  # another host's: not ours to judge
+        "not-a-replica-name",
+    ]
+    gone = gone_from_this_host(names, me, alive=lambda pid: pid == 222, host="box")
+    assert gone == [f"box:{os.getpid()}:bbbbbbbb", "box:111:cccccccc"]
+
+
+def test_a_restarted_replica_takes_its_predecessors_houses_at_once(fleet):
+    sessions, db_url = fleet
+    shared_only(db_url)
+    dead = f"{socket.gethostname()[:40]}:{2**22 + 17}:deadbeef"  # beyond any pid_max
+    with sessions.begin() as db:  # killed a moment ago: its lease has a minute to run
+        repo.renew_replica(db, dead, repo.now_s(), 60)
+    other = "elsewhere:1:cafecafe"  # a live replica of another host stays
+    with sessions.begin() as db:
+        repo.renew_replica(db, other, repo.now_s(), 60)
+    a = replica(sessions, db_url, "a")
+    a.replica = f"{socket.gethostname()[:40]}:{os.getpid()}:0a0a0a0a"
+    asyncio.run(a.join())
+    assert a.live == tuple(sorted([a.replica, other]))
+    with sessions() as db:
+        assert dead not in repo.live_replicas(db, repo.now_s())
