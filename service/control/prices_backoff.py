@@ -14,7 +14,11 @@ when to learn it again (:func:`~service.core.backoff.relearn_due`, shared
 with the closed loop): at the first step of a version (whose record is then
 the data it was fitted and validated on), and once a day after, at a phase
 of the day of the house's own so that a fleet learns spread over the 96
-slots, not all in one. The control service learns it after the slot's step
+slots, not all in one. A version fitted to the house's record keeps the
+margins of the version it replaced (its parent's stored row) as a floor
+while the history still overlaps its training days (the core's
+:func:`~service.core.backoff.with_predecessor`, shared with the closed
+loop). The control service learns it after the slot's step
 is stored and published (never between the reading and the command), under
 the house's lock; the steps read it with the slot's data. Until a version
 has one, or while its record holds too few errors, the documented prior
@@ -32,7 +36,14 @@ from sqlalchemy import delete, select
 from sqlalchemy.orm import Session, sessionmaker
 
 from service.control.data import series_from_rows
-from service.core.backoff import Backoff, BackoffSettings, learned, prior_backoff, relearn_due
+from service.core.backoff import (
+    Backoff,
+    BackoffSettings,
+    learned,
+    prior_backoff,
+    relearn_due,
+    with_predecessor,
+)
 from service.core.horizon import HorizonInputs, slot_starts
 from service.core.model import Params3R2C
 from service.core.series import SLOT_S
@@ -204,7 +215,14 @@ def learn_backoff(db: Session, house: House, params: Params3R2C, slot_s: int) ->
     samples = repo.samples_between(db, house.id, start, end)
     steps = repo.steps_between(db, house.id, start, end)
     record = series_from_rows(house, samples, steps, start, end) if samples else None
-    backoff = learned(params, record, house.horizon_slots, settings)
+    predecessor, fitted_until_s = _predecessor(db, house, settings)
+    backoff = with_predecessor(
+        learned(params, record, house.horizon_slots, settings),
+        predecessor,
+        now_s=end,
+        fitted_until_s=fitted_until_s,
+        settings=settings,
+    )
     return BackoffRow(
         house_id=house.id,
         version=house.active_version,
@@ -217,6 +235,26 @@ def learn_backoff(db: Session, house: House, params: Params3R2C, slot_s: int) ->
         readings=0 if record is None else int(np.isfinite(record.t_in_c).sum()),
         created_s=repo.now_s(),
     )
+
+
+def _predecessor(
+    db: Session, house: House, settings: BackoffSettings
+) -> tuple[Backoff | None, int | None]:
+    """The stored margins of the version the active one replaced (None if none fits this
+    quantile and horizon), and the end of the active version's training days."""
+    assert house.active_version is not None
+    version = repo.parameter_set(db, house.id, house.active_version)
+    if version is None or version.parent_version is None:
+        return None, None
+    row = db.get(BackoffRow, (house.id, version.parent_version))
+    if (
+        row is None
+        or row.quantile != settings.quantile
+        or len(row.by_lead_k) != house.horizon_slots
+    ):
+        return None, version.training_end_s
+    clock = None if row.by_clock_k is None else np.asarray(row.by_clock_k, dtype=float)
+    return Backoff(np.asarray(row.by_lead_k, dtype=float), clock), version.training_end_s
 
 
 def store_backoff(db: Session, row: BackoffRow) -> None:

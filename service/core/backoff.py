@@ -38,7 +38,27 @@ slot ``s`` of the day (UTC, 96 slots), and the back-off of a horizon is
 
 each a quantile of the errors under a condition the slot meets, so the
 chance constraint holds under both (:class:`Backoff`). With fewer than
-``min_clock_errors`` errors at a time of day, ``c`` is 0 there.
+``min_clock_errors`` errors at a time of day, ``c`` is 0 there. The moment
+of that error moves by a slot from day to day with the weather (the pulse
+ends when the house is warm), so each slot takes the largest margin of its
+neighbours, ``c[s] = max(c_q[s − w], …, c_q[s + w])`` with ``w =
+clock_window`` (1), circular over midnight. With each slot's own quantile,
+the cold rooms left over two winter months of the beyond experiment sat at
+07:00 and 07:15 (the first two slots of the day's band); the window took
+0.20 of the passive house's 0.30 Kh there and 0.15 of the brick house's
+0.35 Kh, for 0.4 % and 0.1 % more energy.
+
+A new version is fitted to the last days of the same record the margins
+are learned from, and the fit minimises its error there: its errors on the
+days it was fitted to are smaller than those it will make. So while the
+history (the last ``history_days`` before ``t``) still overlaps the data
+the version was fitted to (up to ``t_fit``), the margins of the version it
+replaced stay a floor (``keep_predecessor``, :func:`with_predecessor`):
+
+    b = max(b_learned, b_predecessor)   while   t − history_days < t_fit
+
+elementwise over both margins; after that, only the version's own
+out-of-sample errors count. The closed loop and the service share the rule.
 
 The other tail guards the upper limit, with ``upper`` (off by default):
 the same margins of the warm errors ``measured − predicted``, by which the
@@ -83,12 +103,19 @@ class BackoffSettings:
     """Learn a margin of the upper limit from the warm errors too."""
     clock_leads: int = 8
     min_clock_errors: int = 28
+    clock_window: int = 1
+    """The time-of-day margin of slot ``s``: the largest of slots ``s ± clock_window``."""
+    keep_predecessor: bool = True
+    """The replaced version's margins a floor while the history overlaps the new one's fit
+    data (:func:`with_predecessor`)."""
 
     def __post_init__(self) -> None:
         if not 0.5 <= self.quantile < 1.0:
             raise ValueError(f"quantile: expected in [0.5, 1), got {self.quantile}")
         if self.min_starts < 1 or self.history_days <= 0 or self.update_every_h <= 0:
             raise ValueError("min_starts, history_days and update_every_h must be positive")
+        if self.clock_window < 0:
+            raise ValueError("clock_window must not be negative")
         if not 0 <= self.prior_cap_k <= self.cap_k:
             raise ValueError("prior_cap_k must lie between 0 and cap_k")
 
@@ -216,6 +243,49 @@ def learned(
     return Backoff(np.clip(out, 0.0, s.cap_k), clock)
 
 
+def floored(backoff: Backoff, floor: Backoff | None) -> Backoff:
+    """``max(backoff, floor)`` elementwise over both margins; a missing ``c`` counts as 0.
+
+    The lead margins must have the same length (the same horizon).
+    """
+    if floor is None:
+        return backoff
+    if floor.by_lead_k.shape != backoff.by_lead_k.shape:
+        raise ValueError(
+            f"floor: expected {backoff.by_lead_k.shape[0]} lead times, "
+            f"got {floor.by_lead_k.shape[0]}"
+        )
+    lead = np.maximum(backoff.by_lead_k, floor.by_lead_k)
+    if backoff.by_clock_k is None or floor.by_clock_k is None:
+        clock = backoff.by_clock_k if floor.by_clock_k is None else floor.by_clock_k
+    else:
+        clock = np.maximum(backoff.by_clock_k, floor.by_clock_k)
+    return Backoff(np.asarray(lead), None if clock is None else np.asarray(clock))
+
+
+def with_predecessor(
+    backoff: Backoff,
+    predecessor: Backoff | None,
+    *,
+    now_s: int,
+    fitted_until_s: int | None,
+    settings: BackoffSettings,
+) -> Backoff:
+    """``backoff`` learned at ``now_s``, floored by the replaced version's ``predecessor``
+    while ``now_s − history_days < fitted_until_s`` (module docstring).
+
+    ``fitted_until_s`` is the end of the data the version was fitted to (UTC
+    seconds, exclusive); None for a version not fitted to the house's record
+    (a default or an upload), which has no floor; so has one with no
+    ``predecessor`` or with ``keep_predecessor`` off.
+    """
+    if not settings.keep_predecessor or predecessor is None or fitted_until_s is None:
+        return backoff
+    if now_s - round(settings.history_days * 86400) >= fitted_until_s:
+        return backoff
+    return floored(backoff, predecessor)
+
+
 def _by_clock(
     cold: FloatArray, lead: NDArray[np.int64], target_s: NDArray[np.int64], s: BackoffSettings
 ) -> FloatArray:
@@ -232,4 +302,6 @@ def _by_clock(
         at = values[slot == c]
         if at.size >= s.min_clock_errors:
             out[c] = float(np.quantile(at, s.quantile))
+    # c[s] = max over c_q[s - w .. s + w], circular over midnight.
+    out = np.max([np.roll(out, shift) for shift in range(-s.clock_window, s.clock_window + 1)], 0)
     return np.asarray(np.clip(out, 0.0, s.cap_k))

@@ -18,7 +18,9 @@ Beyond the paper, two options. With ``backoff`` the lower limit is raised
 from the loop's own records (:func:`service.core.backoff.learned`, the
 active version's open-loop errors over the last ``history_days``, by lead
 time and by time of day), learned again every
-``update_every_h`` and whenever a new version comes in; the prior holds
+``update_every_h`` and whenever a new version comes in, the replaced
+version's margins a floor while that history still overlaps the new one's
+fit data (:func:`service.core.backoff.with_predecessor`); the prior holds
 until there is history. With ``prices`` the MPC sees each slot's price as
 the day-ahead market would have published it by then
 (:func:`service.core.prices.known_until_s`; ``price_publish_hour=None``
@@ -53,6 +55,7 @@ from service.core.backoff import (
     learned,
     prior_backoff,
     relearn_due,
+    with_predecessor,
 )
 from service.core.comfort import ComfortSchedule
 from service.core.horizon import build_inputs, slot_starts
@@ -186,6 +189,9 @@ def run_closed_loop(plant: Plant, params: Params3R2C, settings: LoopSettings) ->
     backoff_up = backoff if settings.backoff and settings.backoff.upper else None
     learned_for: int | None = None
     learned_at: int | None = None
+    # The margins in force when the version was adopted, and the end of its fit data.
+    predecessor: tuple[Backoff | None, Backoff | None] = (None, None)
+    fitted_until_s: int | None = None
     times = np.zeros(n, dtype=np.int64)
     statuses: list[str] = []
     updates: list[Update] = []
@@ -216,11 +222,22 @@ def run_closed_loop(plant: Plant, params: Params3R2C, settings: LoopSettings) ->
                 phase_s=int(times[0]) + warmup * SLOT_S,
             )
             if due:
-                recent = _records_as_series(times, rec, k, settings.backoff.history_days)
-                backoff = learned(version.params, recent, horizon, settings.backoff)
-                if settings.backoff.upper:
-                    backoff_up = learned(
-                        version.params, recent, horizon, settings.backoff, warm=True
+                s, now_s = settings.backoff, int(m.time_s)
+                recent = _records_as_series(times, rec, k, s.history_days)
+                backoff = with_predecessor(
+                    learned(version.params, recent, horizon, s),
+                    predecessor[0],
+                    now_s=now_s,
+                    fitted_until_s=fitted_until_s,
+                    settings=s,
+                )
+                if s.upper:
+                    backoff_up = with_predecessor(
+                        learned(version.params, recent, horizon, s, warm=True),
+                        predecessor[1],
+                        now_s=now_s,
+                        fitted_until_s=fitted_until_s,
+                        settings=s,
                     )
                 learned_for, learned_at = version.version, int(m.time_s)
             assert backoff is not None
@@ -281,6 +298,7 @@ def run_closed_loop(plant: Plant, params: Params3R2C, settings: LoopSettings) ->
             state = restart_window(state, int(m.time_s))
             accepted = job.verdict.accepted and job.candidate is not None
             if accepted and job.candidate is not None:
+                predecessor, fitted_until_s = (backoff, backoff_up), int(m.time_s) + SLOT_S
                 fitted = job.candidate.params
                 number = version.version + 1
                 version = ModelVersion.of(number, fitted, MPC(fitted, settings.mpc, version=number))

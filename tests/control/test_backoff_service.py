@@ -152,3 +152,36 @@ def test_a_house_without_a_stored_back_off_stores_the_prior_and_learns_at_its_ph
     off = with_extras(inputs, house, {}, row)
     assert off.backoff_k is None and off.price_per_kwh is None
     assert prior_row(house, slot) is None and not backoff_due(house, {3: row}, slot)
+
+
+def test_a_fitted_version_keeps_the_replaced_versions_margin_while_it_learns_on_its_fit_days(
+    client,
+):
+    from service.store.models import BackoffRow, ParameterSet
+
+    client.post("/api/v1/houses", json={"id": "b2", "mode": "mpc"}).raise_for_status()
+    history = example_series(7.0, seed=5, params=DRIFTED_HOUSE, start_s=START)
+    client.post("/api/v1/houses/b2/samples", json={"samples": sample_rows(history)})
+    assert client.get("/api/v1/houses/b2/backoff").json()["version"] == 1
+    params = client.get("/api/v1/houses/b2/parameter-sets/1").json()["params"]
+    keys = ("Ci", "Ce", "UAie", "UAea", "UAinf", "Ai", "Ae")
+    client.post(
+        "/api/v1/houses/b2/parameter-sets", json={k: params[k] for k in keys}
+    ).raise_for_status()
+    after = int(history.time_s[-1]) + 900
+    # Version 2 as a re-identification makes it: fitted to the record up to now, over
+    # version 1, whose stored margin is wider than anything the record shows.
+    with client.app.state.sessions.begin() as db:
+        version = db.query(ParameterSet).filter_by(house_id="b2", version=2).one()
+        version.training_start_s, version.training_end_s = START, after
+        parent = db.get(BackoffRow, ("b2", 1))
+        parent.by_lead_k = [1.9] * 96
+        parent.by_clock_k = [0.0] * 95 + [1.95]
+    nxt = {"time": from_s(after).isoformat(), "t_in_c": float(history.t_in_c[-1]), "t_out_c": 1.0}
+    client.post("/api/v1/houses/b2/samples", json={"samples": [nxt]}).raise_for_status()
+    learned = client.get("/api/v1/houses/b2/backoff").json()
+    assert learned["version"] == 2 and learned["source"] == "learned"
+    # b = max(b_learned, b_predecessor), both margins.
+    assert np.all(np.array(learned["by_lead_k"]) >= 1.9)
+    assert learned["by_clock_k"][95] >= 1.95
+    assert min(learned["by_clock_k"][:95]) < 1.0  # the clock margin is not the lead's

@@ -6,11 +6,14 @@ import numpy as np
 import pytest
 
 from service.core.backoff import (
+    Backoff,
     BackoffSettings,
+    floored,
     lead_time_errors,
     learned,
     learned_backoff,
     prior_backoff,
+    with_predecessor,
 )
 from service.core.gains import GainsProfile
 from service.core.series import SLOT_S, Series
@@ -98,7 +101,13 @@ def test_the_quantile_is_a_setting():
 
 @pytest.mark.parametrize(
     "changes",
-    [{"quantile": 0.3}, {"quantile": 1.0}, {"min_starts": 0}, {"prior_cap_k": 3.0}],
+    [
+        {"quantile": 0.3},
+        {"quantile": 1.0},
+        {"min_starts": 0},
+        {"prior_cap_k": 3.0},
+        {"clock_window": -1},
+    ],
 )
 def test_settings_out_of_range_are_refused(changes):
     with pytest.raises(ValueError, match="must|expected"):
@@ -111,7 +120,7 @@ def test_an_error_that_comes_at_one_time_of_day_gets_its_own_margin():
     series = noiseless_series(days=8.0)
     dip = (series.time_s // 900) % 96 == 29  # 07:15 UTC
     series = replace(series, t_in_c=np.where(dip, series.t_in_c - 0.5, series.t_in_c))
-    backoff = learned(EXAMPLE_HOUSE, series, HORIZON)
+    backoff = learned(EXAMPLE_HOUSE, series, HORIZON, BackoffSettings(clock_window=0))
     assert backoff.by_clock_k is not None
     assert backoff.by_clock_k[29] == pytest.approx(0.5, abs=0.05)
     others = np.delete(backoff.by_clock_k, 29)
@@ -131,8 +140,69 @@ def test_the_upper_limits_margin_comes_from_the_warm_errors():
     series = noiseless_series(days=8.0)
     spike = (series.time_s // 900) % 96 == 29  # the house read 0.5 K warmer at 07:15 UTC
     series = replace(series, t_in_c=np.where(spike, series.t_in_c + 0.5, series.t_in_c))
-    warm = learned(EXAMPLE_HOUSE, series, HORIZON, warm=True)
-    cold = learned(EXAMPLE_HOUSE, series, HORIZON)
+    own_slot = BackoffSettings(clock_window=0)  # the slot after a spike reads cold
+    warm = learned(EXAMPLE_HOUSE, series, HORIZON, own_slot, warm=True)
+    cold = learned(EXAMPLE_HOUSE, series, HORIZON, own_slot)
     assert warm.by_clock_k is not None and cold.by_clock_k is not None
     assert warm.by_clock_k[29] == pytest.approx(0.5, abs=0.05)
     assert cold.by_clock_k[29] < 0.05  # warmer than predicted is no cold room
+
+
+def dipped(slot: int) -> Series:
+    """The noiseless record, read 0.5 K colder at ``slot`` of each UTC day."""
+    series = noiseless_series(days=8.0)
+    dip = (series.time_s // 900) % 96 == slot
+    return replace(series, t_in_c=np.where(dip, series.t_in_c - 0.5, series.t_in_c))
+
+
+@pytest.mark.parametrize(("slot", "covered"), [(29, [28, 29, 30]), (0, [95, 0, 1])])
+def test_each_time_of_day_takes_the_largest_margin_of_its_neighbours(slot, covered):
+    own = learned(EXAMPLE_HOUSE, dipped(slot), HORIZON, BackoffSettings(clock_window=0))
+    wide = learned(EXAMPLE_HOUSE, dipped(slot), HORIZON)  # clock_window 1
+    assert own.by_clock_k is not None and wide.by_clock_k is not None
+    # c[s] = max(c_q[s - 1], c_q[s], c_q[s + 1]), over midnight too.
+    expected = np.max([np.roll(own.by_clock_k, shift) for shift in (-1, 0, 1)], axis=0)
+    np.testing.assert_allclose(wide.by_clock_k, expected)
+    assert np.all(wide.by_clock_k[covered] == pytest.approx(0.5, abs=0.05))
+    assert np.delete(wide.by_clock_k, covered).max() < 0.15
+    np.testing.assert_array_equal(wide.by_lead_k, own.by_lead_k)  # the lead margin is its own
+
+
+def test_a_floor_raises_each_margin_to_its_own_and_no_further():
+    backoff = Backoff(np.array([0.1, 0.4, 0.2]), np.r_[0.3, np.zeros(95)])
+    floor = Backoff(np.array([0.2, 0.1, 0.2]), np.r_[0.0, 0.6, np.zeros(94)])
+    both = floored(backoff, floor)
+    np.testing.assert_array_equal(both.by_lead_k, [0.2, 0.4, 0.2])
+    assert both.by_clock_k is not None
+    np.testing.assert_array_equal(both.by_clock_k[:3], [0.3, 0.6, 0.0])
+    assert floored(backoff, None) is backoff
+    # A missing time-of-day margin is no margin: the other one holds.
+    only_lead = Backoff(np.array([0.0, 0.0, 0.0]))
+    np.testing.assert_array_equal(floored(only_lead, floor).by_clock_k, floor.by_clock_k)
+    np.testing.assert_array_equal(floored(backoff, only_lead).by_clock_k, backoff.by_clock_k)
+    assert floored(only_lead, only_lead).by_clock_k is None
+    with pytest.raises(ValueError, match="lead times"):
+        floored(backoff, Backoff(np.zeros(4)))
+
+
+def test_the_replaced_versions_margin_holds_while_the_history_overlaps_the_fit_days():
+    settings = BackoffSettings(history_days=7.0)
+    small, old = Backoff(np.full(3, 0.05)), Backoff(np.full(3, 0.3))
+    fitted_until = EXAMPLE_START_S  # the end of the new version's training days
+
+    def at(now_s, **changes):
+        kwargs = {"now_s": now_s, "fitted_until_s": fitted_until, "settings": settings}
+        return with_predecessor(small, old, **(kwargs | changes)).by_lead_k
+
+    week = 7 * 86400
+    np.testing.assert_array_equal(at(fitted_until), old.by_lead_k)  # all of it fit days
+    np.testing.assert_array_equal(at(fitted_until + week - 900), old.by_lead_k)  # one slot
+    np.testing.assert_array_equal(at(fitted_until + week), small.by_lead_k)  # only its own
+    # No floor for a version not fitted to the record, without a predecessor, or when off.
+    np.testing.assert_array_equal(at(fitted_until, fitted_until_s=None), small.by_lead_k)
+    none = with_predecessor(
+        small, None, now_s=fitted_until, fitted_until_s=fitted_until, settings=settings
+    )
+    assert none is small
+    off = replace(settings, keep_predecessor=False)
+    np.testing.assert_array_equal(at(fitted_until, settings=off), small.by_lead_k)
