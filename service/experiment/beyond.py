@@ -1,9 +1,10 @@
 """Beyond the paper: comfort that holds and cost that falls, on more than one house.
 
-Over the paper's period (Nov 1 – Dec 31, the first 12 h under a PI
-thermostat), each controller against its own run of the EnergyPlus house
-named by ``--house`` (:data:`service.emulator.house.HOUSES`), in parallel
-processes, on the in-process loop (:mod:`service.core.closed_loop`):
+Over the paper's period (Nov 1 – Dec 31, the MPCs' first 6 h under the
+paper's PI thermostat, not its 12 h: :data:`WARMUP_H`), each controller
+against its own run of the EnergyPlus house named by ``--house``
+(:data:`service.emulator.house.HOUSES`), in parallel processes, on the
+in-process loop (:mod:`service.core.closed_loop`):
 
 ``Thermostat``
     a household's: 21 °C by day and 17 °C by night on the band's setback
@@ -38,7 +39,7 @@ processes, on the in-process loop (:mod:`service.core.closed_loop`):
 ``results.json`` holds ``controllers.NAME.{energy_kwh, discomfort_kh, cost,
 peak_kw, parameter_updates}`` and more, the targets and whether they hold;
 ``report.md`` and ``fig_beyond.png`` beside it. ``peak_kw`` is the highest
-clock-hour mean power after the first 12 h (the MPCs' warm-up under the
+clock-hour mean power after the first 6 h (the MPCs' warm-up under the
 same PI, where every run starts at full power), ``peak_kw_with_warmup``
 over the whole run.
 """
@@ -100,8 +101,21 @@ MORNING_HOURS: Final = (7, 10)
 """Local hours of the morning warm-up after the setback, where discomfort gathers."""
 PEAK_WEIGHT_PER_KW: Final = 2.0
 """PeakAware's peak weight: 2 kWh of energy for 1 kW less peak over a horizon."""
-WARMUP_SLOTS: Final = 48
-"""The MPCs' first 12 h under the PI thermostat: the peak is judged after them."""
+WARMUP_H: Final = 6.0
+"""The MPCs' first hours under the paper's PI thermostat: 6 h, not the paper's 12 h.
+
+The run starts at midnight local time; after 12 h the first morning is
+the PI's, which heats to the band's lower limit only once it has risen at
+07:00, with no pre-heat: on the brick house that cost every MPC row the
+same 0.85 Kh on Nov 1 between 07:00 and 12:00 (three quarters of the
+household thermostat's whole two months, 1.10 Kh), a cost of the PI, not
+of the controller the row is judged by. After 6 h (06:00) the MPC plans
+the first morning as it plans every other (Robust: 0.05 Kh on Nov 1). On
+the passive house, whose first morning the PI keeps warm, the two warm-ups
+end within 0.3 kWh and 0.00 Kh of each other. The paper experiment keeps
+its 12 h."""
+WARMUP_SLOTS: Final = round(WARMUP_H * 4)
+"""The MPCs' warm-up in slots: the peak is judged after them."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -241,7 +255,13 @@ def run_beyond_experiment(out: Path, settings: BeyondSettings) -> dict[str, Any]
     )
     params = params_to_dict(fit.params)
     base = {"epw": str(settings.epw), "days": settings.days, "house": settings.house}
-    mpc = {**base, "kind": "mpc", "params": params, "error_mode": "open_loop"}
+    mpc = {
+        **base,
+        "kind": "mpc",
+        "params": params,
+        "error_mode": "open_loop",
+        "warmup_h": WARMUP_H,
+    }
     price_doc = {
         "time_s": prices.time_s.tolist(),
         "price_per_kwh": prices.price_per_kwh.tolist(),
@@ -311,6 +331,7 @@ def run_beyond_experiment(out: Path, settings: BeyondSettings) -> dict[str, Any]
                 **THERMOSTATS[settings.house],
             },
             "backoff": {"quantile": settings.quantile, "prior": "0.05 K sqrt(lead), at most 0.5 K"},
+            "mpc_warmup_h": WARMUP_H,
             "peak_weight_per_kw": settings.peak_weight_per_kw,
             "setpoint_lead_slots": SETPOINT_LEAD_SLOTS,
             "prices": source,
@@ -437,7 +458,9 @@ def write_beyond_report(
         "",
         f"{s['period']}, weather {s['weather']}, radiators {s['q_max_w']:.0f} W; "
         f"comfort {s['comfort']}. Prices: {s['prices']} "
-        f"(mean {s['price_mean_per_kwh']:.3f} per kWh). Forecasts {s['forecasts']}.",
+        f"(mean {s['price_mean_per_kwh']:.3f} per kWh). Forecasts {s['forecasts']}. "
+        f"The MPC rows' first {s.get('mpc_warmup_h', 12):g} h under the paper's PI thermostat "
+        "(the paper's 12 h would leave the first morning to the PI).",
         "",
         "| controller | energy kWh | discomfort Kh | below / above | 07-10 h | cost | "
         "peak kW | updates | not optimal |",

@@ -108,7 +108,8 @@ def run_controller(task: dict[str, Any]) -> dict[str, Any]:
     Beyond the paper's keys, an MPC task may name its ``house``, ask for the
     learned ``backoff`` (its quantile), plan with ``prices`` (``{"time_s": [...],
     "price_per_kwh": [...]}``) and a ``peak_weight_per_kw``, and command a device
-    that takes setpoints (``command``, its thermostat's ``follower`` PI settings).
+    that takes setpoints (``command``, its thermostat's ``follower`` PI settings),
+    and shorten the hours under the PI before the MPC (``warmup_h``; the paper's 12 h).
     """
     started = time.perf_counter()
     plant = task_plant(task)
@@ -126,6 +127,7 @@ def run_controller(task: dict[str, Any]) -> dict[str, Any]:
             time_zone=TIME_ZONE,
             mpc=MPCSettings(q_max_w=q_max_w),
             warmup=PIController(q_max_w=q_max_w),
+            warmup_h=task.get("warmup_h", LoopSettings().warmup_h),
             adaptation=AdaptationSettings(strategy=task["strategy"], error_mode=task["error_mode"]),
             backoff=BackoffSettings(
                 quantile=task["backoff"], upper=task.get("backoff_upper", False)
