@@ -31,7 +31,10 @@ def upgrade() -> None:
     op.create_table(
         "prices",
         sa.Column(
-            "house_id", sa.String(64), sa.ForeignKey("houses.id", ondelete="CASCADE"), nullable=False
+            "house_id",
+            sa.String(64),
+            sa.ForeignKey("houses.id", ondelete="CASCADE"),
+            nullable=False,
         ),
         sa.Column("slot_s", Seconds, nullable=False),
         sa.Column("price_per_kwh", sa.Float(), nullable=False),
@@ -41,7 +44,10 @@ def upgrade() -> None:
     op.create_table(
         "backoffs",
         sa.Column(
-            "house_id", sa.String(64), sa.ForeignKey("houses.id", ondelete="CASCADE"), nullable=False
+            "house_id",
+            sa.String(64),
+            sa.ForeignKey("houses.id", ondelete="CASCADE"),
+            nullable=False,
         ),
         sa.Column("version", sa.Integer(), nullable=False),
         sa.Column("learned_s", Seconds, nullable=False),
