@@ -376,16 +376,24 @@ def controller_kpis(run: dict[str, Any], prices: PriceSeries) -> dict[str, Any]:
     below = np.maximum(low - t_in, 0.0) * SLOT_S / 3600
     above = np.maximum(t_in - high, 0.0) * SLOT_S / 3600
     zone = ZoneInfo(TIME_ZONE)
-    hour = np.array([datetime.fromtimestamp(int(t), tz=zone).hour for t in time_s])
+    local = [datetime.fromtimestamp(int(t), tz=zone) for t in time_s]
+    hour = np.array([t.hour for t in local])
     morning = (hour >= MORNING_HOURS[0]) & (hour < MORNING_HOURS[1])
+    day = low >= low.max()  # the band's day, not its night setback
+    energy_kwh = float(q.sum() * SLOT_S / 3600 / 1000)
+    cost = run_cost(prices, time_s, q)
     kpis = dict(run["kpis"])
     kpis.update(
-        cost=run_cost(prices, time_s, q),
+        cost=cost,
+        price_paid_per_kwh=cost / energy_kwh if energy_kwh > 0 else None,
         peak_kw=peak_hour_kw(time_s[WARMUP_SLOTS:], q[WARMUP_SLOTS:]),
         peak_kw_with_warmup=peak_hour_kw(time_s, q),
         discomfort_below_kh=float(below.sum()),
         discomfort_above_kh=float(above.sum()),
         discomfort_morning_kh=float((below + above)[morning].sum()),
+        t_in_day_mean_c=float(t_in[day].mean()) if day.any() else None,
+        t_in_night_mean_c=float(t_in[~day].mean()) if (~day).any() else None,
+        **discomfort_by_day(local, below + above),
     )
     if "backoff_k" in run:
         backoff = np.array(run["backoff_k"], dtype=float)
@@ -394,14 +402,44 @@ def controller_kpis(run: dict[str, Any], prices: PriceSeries) -> dict[str, Any]:
     return kpis
 
 
+def discomfort_by_day(local: list[datetime], kh: np.ndarray) -> dict[str, Any]:
+    """Where a run's discomfort lies: by local day and by local time of day (Kh, only those
+    with any), and the worst day's first and last slot outside the band."""
+    by_day: dict[str, float] = {}
+    by_clock: dict[str, float] = {}
+    for when, value in zip(local, kh, strict=True):
+        if value > 0:
+            day, clock = when.date().isoformat(), when.strftime("%H:%M")
+            by_day[day] = by_day.get(day, 0.0) + float(value)
+            by_clock[clock] = by_clock.get(clock, 0.0) + float(value)
+    worst = None
+    if by_day:
+        name = max(by_day, key=lambda d: by_day[d])
+        slots = [
+            t for t, v in zip(local, kh, strict=True) if v > 0 and t.date().isoformat() == name
+        ]
+        worst = {
+            "date": name,
+            "kh": by_day[name],
+            "first": slots[0].strftime("%H:%M"),
+            "last": slots[-1].strftime("%H:%M"),
+        }
+    return {
+        "discomfort_by_day_kh": {d: round(v, 4) for d, v in by_day.items()},
+        "discomfort_by_clock_kh": {c: round(v, 4) for c, v in sorted(by_clock.items())},
+        "discomfort_worst_day": worst,
+    }
+
+
 def targets(controllers: dict[str, dict[str, Any]]) -> dict[str, Any]:
-    """The issue's targets, each with its figures and whether it holds."""
+    """The issue's targets, each with its figures, whether it holds, and (``why``) what the
+    run shows of a miss; None where it holds."""
     thermostat, robust, price = (controllers[n] for n in ("Thermostat", "Robust", "PriceAware"))
     energy_saving = 1.0 - robust["energy_kwh"] / thermostat["energy_kwh"]
     cost_saving = 1.0 - price["cost"] / robust["cost"] if robust["cost"] > 0 else 0.0
     same = max(SAME_DISCOMFORT_KH, 0.1 * robust["discomfort_kh"])
     not_optimal = {name: kpis.get("not_optimal_steps", 0) for name, kpis in controllers.items()}
-    return {
+    found = {
         "robust_energy_saving": {
             "value": energy_saving,
             "target": ROBUST_ENERGY_SAVING,
@@ -428,6 +466,93 @@ def targets(controllers: dict[str, dict[str, Any]]) -> dict[str, Any]:
             "holds": all(v == 0 for v in not_optimal.values()),
         },
     }
+    why = {
+        "robust_energy_saving": lambda: _why_energy(robust, thermostat),
+        "robust_discomfort_vs_thermostat_kh": lambda: _why_discomfort(
+            "Robust", robust, "Thermostat", thermostat
+        ),
+        "price_aware_cost_saving": lambda: _why_cost(price, robust),
+        "price_aware_discomfort_vs_robust_kh": lambda: _why_discomfort(
+            "PriceAware", price, "Robust", robust
+        ),
+        "every_step_optimal": lambda: (
+            "not optimal: " + ", ".join(f"{name} {n} steps" for name, n in not_optimal.items() if n)
+        ),
+    }
+    for key, target in found.items():
+        target["why"] = None if target["holds"] else why[key]()
+    return found
+
+
+def _temperatures(name: str, k: dict[str, Any]) -> str:
+    return (
+        f"{name} {k.get('t_in_day_mean_c') or float('nan'):.2f} °C by day, "
+        f"{k.get('t_in_night_mean_c') or float('nan'):.2f} °C by night"
+    )
+
+
+def _why_energy(robust: dict[str, Any], thermostat: dict[str, Any]) -> str:
+    """What the run shows of Robust's energy against the target's."""
+    short = robust["energy_kwh"] - (1.0 - ROBUST_ENERGY_SAVING) * thermostat["energy_kwh"]
+    return (
+        f"Robust used {short:.1f} kWh more than the target allows; the house's mean "
+        f"temperature: {_temperatures('Robust', robust)}, "
+        f"{_temperatures('Thermostat', thermostat)}; Robust's back-off "
+        f"{robust.get('backoff_first_slot_k_median') or 0.0:.3f} K at the first slot "
+        "in the median"
+    )
+
+
+def _why_discomfort(name: str, kpis: dict[str, Any], other: str, other_kpis: dict[str, Any]) -> str:
+    """Where the run's discomfort lies against the other's: below or above, the days where
+    it has more than the other, the worst day, the times of day."""
+    text = (
+        f"{name}'s {kpis['discomfort_kh']:.2f} Kh ({kpis['discomfort_below_kh']:.2f} below, "
+        f"{kpis['discomfort_above_kh']:.2f} above the band)"
+    )
+    mine = kpis.get("discomfort_by_day_kh", {})
+    theirs = other_kpis.get("discomfort_by_day_kh", {})
+    excess = {d: v - theirs.get(d, 0.0) for d, v in mine.items() if v > theirs.get(d, 0.0)}
+    if excess:
+        most = max(excess, key=lambda d: excess[d])
+        text += (
+            f"; more than {other}'s on {len(excess)} days, +{sum(excess.values()):.2f} Kh in "
+            f"all, the most on {most} (+{excess[most]:.2f} Kh)"
+        )
+    worst = kpis.get("discomfort_worst_day")
+    if worst and worst["date"] != (max(excess, key=lambda d: excess[d]) if excess else None):
+        text += (
+            f"; its worst day {worst['date']} {worst['first']}-{worst['last']} "
+            f"({worst['kh']:.2f} Kh), where {other} had {theirs.get(worst['date'], 0.0):.2f} Kh"
+        )
+    clock = kpis.get("discomfort_by_clock_kh", {})
+    if clock:
+        top = sorted(clock, key=lambda c: -clock[c])[:3]
+        text += "; by time of day: " + ", ".join(f"{c} {clock[c]:.2f} Kh" for c in top)
+    return text
+
+
+def _why_cost(price: dict[str, Any], robust: dict[str, Any]) -> str:
+    """The cost saving as the price paid per kWh times the energy: ``(1 + Δp)(1 + ΔE) − 1``."""
+    paid_p, paid_r = price.get("price_paid_per_kwh"), robust.get("price_paid_per_kwh")
+    if not paid_p or not paid_r:
+        return "no energy used: no price paid"
+    d_price = paid_p / paid_r - 1.0
+    d_energy = price["energy_kwh"] / robust["energy_kwh"] - 1.0
+    return (
+        f"PriceAware paid {d_price:+.1%} per kWh against Robust ({paid_p:.3f} against "
+        f"{paid_r:.3f}) and used {d_energy:+.1%} energy: {1 + d_price:.3f} × "
+        f"{1 + d_energy:.3f} − 1 = {(1 + d_price) * (1 + d_energy) - 1:+.1%}; "
+        f"the house's mean temperature: {_temperatures('PriceAware', price)}, "
+        f"{_temperatures('Robust', robust)}"
+        + (
+            " (the heat bought in the cheap night hours keeps the house warm through the "
+            "setback, and a warmer house loses more of it)"
+            if d_energy > 0
+            and (price.get("t_in_night_mean_c") or 0.0) > (robust.get("t_in_night_mean_c") or 0.0)
+            else ""
+        )
+    )
 
 
 def comparisons(controllers: dict[str, dict[str, Any]]) -> dict[str, Any]:
@@ -481,18 +606,22 @@ def write_beyond_report(
         "",
         "## Targets",
         "",
-        f"- Robust uses {e['value']:.1%} less energy than Thermostat (target "
+        f"- Robust uses {e['value']:.2%} less energy than Thermostat (target "
         f"{e['target']:.0%}): {verdict[e['holds']]}"
-        + ("" if e["holds"] else f", by {e['target'] - e['value']:.1%} points")
-        + ".",
+        + ("" if e["holds"] else f", by {(e['target'] - e['value']) * 100:.2f} points")
+        + _why(e),
         f"- Robust's discomfort is {d['value']:+.2f} Kh against Thermostat's "
-        f"(target ≤ 0): {verdict[d['holds']]}.",
-        f"- PriceAware costs {p['value']:.1%} less than Robust (target {p['target']:.0%}): "
+        f"(target ≤ 0): {verdict[d['holds']]}"
+        + ("" if d["holds"] else f", by {d['value']:.2f} Kh")
+        + _why(d),
+        f"- PriceAware costs {p['value']:.2%} less than Robust (target {p['target']:.0%}): "
         f"{verdict[p['holds']]}"
-        + ("" if p["holds"] else f", by {p['target'] - p['value']:.1%} points")
-        + ".",
+        + ("" if p["holds"] else f", by {(p['target'] - p['value']) * 100:.2f} points")
+        + _why(p),
         f"- PriceAware's discomfort is {pd['value']:+.2f} Kh against Robust's (the same "
-        f"within {pd['target']:.1f} Kh): {verdict[pd['holds']]}.",
+        f"within {pd['target']:.1f} Kh): {verdict[pd['holds']]}"
+        + ("" if pd["holds"] else f", by {pd['value'] - pd['target']:.2f} Kh")
+        + _why(pd),
         f"- Every MPC step optimal: {verdict[t['every_step_optimal']['holds']]} "
         f"({t['every_step_optimal']['value']}).",
         "",
@@ -511,6 +640,11 @@ def write_beyond_report(
         "",
     ]
     (out / "report.md").write_text("\n".join(lines), encoding="utf-8")
+
+
+def _why(target: dict[str, Any]) -> str:
+    """The end of a target's line: its ``why`` from the run where it is missed."""
+    return f". Why, from the run: {target['why']}." if target.get("why") else "."
 
 
 def _comparison_lines(found: dict[str, Any]) -> list[str]:
