@@ -516,7 +516,8 @@ def _why_discomfort(name: str, kpis: dict[str, Any], other: str, other_kpis: dic
     if excess:
         most = max(excess, key=lambda d: excess[d])
         text += (
-            f"; more than {other}'s on {len(excess)} days, +{sum(excess.values()):.2f} Kh in "
+            f"; more than {other}'s on {len(excess)} day{'s' if len(excess) > 1 else ''}, "
+            f"+{sum(excess.values()):.2f} Kh in "
             f"all, the most on {most} (+{excess[most]:.2f} Kh)"
         )
     worst = kpis.get("discomfort_worst_day")

@@ -132,3 +132,65 @@ def test_three_days_on_the_brick_house_with_a_price_file(heatmpc, tmp_path):
     )
     assert "Reproduce: `heatmpc experiment beyond" in report
     assert (out / "fig_beyond.png").stat().st_size > 10_000
+
+
+def kpis(energy_kwh: float, cost: float, discomfort_kh: float, by_day: dict, **more) -> dict:
+    return {
+        "energy_kwh": energy_kwh,
+        "cost": cost,
+        "price_paid_per_kwh": cost / energy_kwh,
+        "discomfort_kh": discomfort_kh,
+        "discomfort_below_kh": discomfort_kh,
+        "discomfort_above_kh": 0.0,
+        "discomfort_by_day_kh": by_day,
+        "discomfort_by_clock_kh": {"07:00": discomfort_kh},
+        "discomfort_worst_day": None,
+        "t_in_day_mean_c": 20.2,
+        "t_in_night_mean_c": 16.5,
+        "not_optimal_steps": 0,
+        **more,
+    }
+
+
+def test_a_missed_target_says_why_from_the_runs_figures():
+    from service.experiment.beyond import targets
+
+    controllers = {
+        "Thermostat": kpis(1000.0, 1200.0, 1.0, {"2025-11-02": 1.0}),
+        "Robust": kpis(950.0, 1140.0, 1.3, {"2025-11-02": 0.3, "2025-11-03": 1.0}),
+        "PriceAware": kpis(1100.0, 1083.0, 1.3, {}, t_in_night_mean_c=21.0),
+    }
+    found = targets(controllers)
+    energy, comfort = found["robust_energy_saving"], found["robust_discomfort_vs_thermostat_kh"]
+    cost = found["price_aware_cost_saving"]
+    assert not energy["holds"] and energy["value"] == pytest.approx(0.05)
+    assert "20.0 kWh more than the target allows" in energy["why"]  # 950 − 0.93 · 1000
+    assert not comfort["holds"]
+    assert (
+        "more than Thermostat's on 1 day, +1.00 Kh in all, the most on 2025-11-03"
+        in (comfort["why"])
+    )
+    # The cost saving is the price paid per kWh times the energy: 0.820 × 1.158 − 1.
+    assert not cost["holds"] and cost["value"] == pytest.approx(0.05)
+    assert "paid -18.0% per kWh" in cost["why"] and "used +15.8% energy" in cost["why"]
+    assert "0.820 × 1.158 − 1 = -5.0%" in cost["why"]
+    assert "warmer house loses more" in cost["why"]  # PriceAware's nights are warmer
+    assert found["price_aware_discomfort_vs_robust_kh"]["why"] is None  # it holds
+    assert found["every_step_optimal"]["why"] is None
+
+
+def test_discomfort_by_day_and_time_of_day_in_local_time():
+    from service.experiment.beyond import discomfort_by_day
+
+    local = [datetime(2025, 11, 2, 7, 0, tzinfo=OSLO), datetime(2025, 11, 2, 7, 15, tzinfo=OSLO)]
+    local += [datetime(2025, 11, 3, 7, 0, tzinfo=OSLO), datetime(2025, 11, 3, 12, 0, tzinfo=OSLO)]
+    found = discomfort_by_day(local, np.array([0.05, 0.025, 0.025, 0.0]))
+    assert found["discomfort_by_day_kh"] == {"2025-11-02": 0.075, "2025-11-03": 0.025}
+    assert found["discomfort_by_clock_kh"] == {"07:00": 0.075, "07:15": 0.025}
+    assert found["discomfort_worst_day"] == {
+        "date": "2025-11-02",
+        "kh": pytest.approx(0.075),
+        "first": "07:00",
+        "last": "07:15",
+    }
+    assert discomfort_by_day(local, np.zeros(4))["discomfort_worst_day"] is None
