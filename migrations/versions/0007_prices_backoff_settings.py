@@ -1,5 +1,5 @@
 """prices per slot, learned back-offs per house and version; the back-off, peak and command
-settings of a house; the setpoint a step sent
+settings of a house; the setpoint a step sent and the power it expected
 
 Revision ID: 0007
 Revises: 0006
@@ -30,6 +30,7 @@ def upgrade() -> None:
         )
     # A nullable column: SQLite adds it in place, no copy of the steps' table.
     op.add_column("control_steps", sa.Column("setpoint_c", sa.Float(), nullable=True))
+    op.add_column("control_steps", sa.Column("expected_w", sa.Float(), nullable=True))
     op.create_table(
         "prices",
         sa.Column(
@@ -66,6 +67,7 @@ def downgrade() -> None:
     op.drop_table("backoffs")
     op.drop_table("prices")
     with op.batch_alter_table("control_steps") as batch:
+        batch.drop_column("expected_w")
         batch.drop_column("setpoint_c")
     with op.batch_alter_table("houses") as batch:
         batch.drop_column("command")

@@ -42,6 +42,8 @@ class StepLike(Protocol):
     @property
     def command_w(self) -> float | None: ...
     @property
+    def expected_w(self) -> float | None: ...
+    @property
     def reading(self) -> str | None: ...
     @property
     def ti_filt_c(self) -> float: ...
@@ -75,7 +77,8 @@ def series_from_rows(
     """The house's record on the grid ``[start_s, end_s)``.
 
     ``q_heat_w`` is what the gateway reported as applied, else the command
-    of that slot's control step, else 0. A reading its step judged a spike
+    of that slot's control step (for a device of setpoints, the power its
+    plan expected), else 0. A reading its step judged a spike
     or stuck is left out (see :mod:`service.core.readings`). Slots without a sample have no
     measurement and hold the last weather seen (the first one seen before
     any); internal gains not reported come from the residential profile.
@@ -89,8 +92,9 @@ def series_from_rows(
     q_int = gains_profile(house).q_int_w(time_s, house.time_zone)
     for step in steps:
         k = (step.slot_s - start_s) // SLOT_S
-        if 0 <= k < n and step.command_w is not None:
-            q_heat[k] = step.command_w
+        power_w = step.command_w if step.command_w is not None else step.expected_w
+        if 0 <= k < n and power_w is not None:
+            q_heat[k] = power_w
     for sample in samples:
         k = (sample.time_s - start_s) // SLOT_S
         if not 0 <= k < n:
@@ -186,6 +190,11 @@ def step_row(
         "te_filt_c": decision.x_filt[1],
         "command_w": decision.command_w,
         "setpoint_c": decision.setpoint_c,
+        "expected_w": (
+            decision.plan.command_w
+            if decision.setpoint_c is not None and decision.plan is not None
+            else None
+        ),
         "mode": house.mode,
         "status": decision.status,
         "plan": plan,

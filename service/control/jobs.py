@@ -36,6 +36,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from service.control import houses
 from service.control.data import series_from_rows
+from service.control.membership import namespace_key
 from service.core.adaptation import AdaptationSettings, Strategy, reidentify
 from service.core.series import Series
 from service.io.params_json import params_from_dict, params_to_dict
@@ -54,8 +55,9 @@ IDLE_POLL_S = 5.0
 
 
 def replica_id() -> str:
-    """This process among the replicas: host, process id and a random tag (≤ 64 characters)."""
-    return f"{socket.gethostname()[:40]}:{os.getpid()}:{uuid.uuid4().hex[:8]}"
+    """This process among the replicas: host, process id and a tag (≤ 64 characters): the
+    pid namespace's key (:func:`~service.control.membership.namespace_key`), then random."""
+    return f"{socket.gethostname()[:40]}:{os.getpid()}:{namespace_key()}{uuid.uuid4().hex[:4]}"
 
 
 @dataclass(frozen=True)

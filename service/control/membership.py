@@ -18,18 +18,20 @@ A replica killed and started again (a crash, a ``systemctl restart``)
 comes back under a new name, while its old lease runs on: on joining, a
 replica removes the rows of replicas of its own host whose process is
 gone (:func:`gone_from_this_host`), so that their houses pass at once
-rather than a lease later.
+rather than a lease later. Only the same pid namespace is judged (a
+restarted container has a new one, and waits for the lease).
 """
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import os
-import socket
 import threading
 import time
 from collections import deque
 from collections.abc import Callable, Iterable, Sequence
+from pathlib import Path
 from typing import Generic, TypeVar
 
 T = TypeVar("T")
@@ -54,7 +56,7 @@ def owner_of(house_id: str, replicas: Sequence[str]) -> str:
 
 
 def process_alive(pid: int) -> bool:
-    """Whether a process ``pid`` runs on this host (another user's counts)."""
+    """Whether a process ``pid`` runs in this process's pid namespace (another user's counts)."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
@@ -64,25 +66,51 @@ def process_alive(pid: int) -> bool:
     return True
 
 
+@functools.cache
+def namespace_key() -> str:
+    """4 hex digits of this machine's boot and this process's pid namespace.
+
+    Two processes with the same key see the same pids: a pid that is gone is
+    gone for both. A container started again gets a new pid namespace (and
+    so a new key), and a machine a new boot id.
+    """
+    parts = []
+    for read, path in (
+        (Path.read_text, "/proc/sys/kernel/random/boot_id"),
+        (os.readlink, "/proc/self/ns/pid"),
+    ):
+        try:
+            parts.append(str(read(Path(path))))
+        except OSError:
+            parts.append("")
+    return hashlib.blake2b("\0".join(parts).encode(), digest_size=2).hexdigest()
+
+
 def gone_from_this_host(
     names: Iterable[str],
     me: str,
     alive: Callable[[int], bool] = process_alive,
-    host: str | None = None,
 ) -> list[str]:
-    """The replicas among ``names`` that ran on this host in a process that is gone.
+    """The replicas among ``names`` whose process, on this host, is gone.
 
-    Names are ``host:pid:tag`` (:func:`service.control.jobs.replica_id`). A
-    name of this host with this process's pid but another tag is a
-    predecessor too (a container's processes restart from the same pids).
-    A pid that some other process took since is kept: its lease ends it.
+    Names are ``host:pid:tag`` (:func:`service.control.jobs.replica_id`), the
+    tag's first 4 hex digits the :func:`namespace_key`. Only a name of this
+    host and namespace is judged (``me``'s host and key): another
+    namespace's pids are not this one's to look up. A name with this
+    process's own pid but another tag is a predecessor (pids are reused); a
+    pid some other process took since is kept, and its lease ends it.
     """
-    host = socket.gethostname()[:40] if host is None else host
+    ours = me.rsplit(":", 2)
+    if len(ours) != 3:
+        return []  # a name given by hand: nothing to judge others by
+    host, tag = ours[0], ours[2]
     mine = os.getpid()
     gone = []
     for name in names:
         parts = name.rsplit(":", 2)
         if name == me or len(parts) != 3 or parts[0] != host or not parts[1].isdigit():
+            continue
+        if parts[2][:4] != tag[:4]:
             continue
         pid = int(parts[1])
         if pid == mine or not alive(pid):
@@ -101,8 +129,9 @@ class Held(Generic[T]):
     Bounded: the newest :data:`HELD_PER_HOUSE` of a house, and nothing older
     than ``keep_s`` once :meth:`prune` runs (every heartbeat). What its owner
     stored already is stored again on a takeover: the samples' upsert makes
-    that harmless. Held from the bus's worker threads, taken and pruned on
-    the event loop: under a lock.
+    that harmless (forecasts and prices are stored only if nothing newer
+    was). Held from the bus's worker threads, taken and pruned on the event
+    loop: under a lock.
     """
 
     def __init__(self, keep_s: float):
@@ -121,6 +150,11 @@ class Held(Generic[T]):
             if queue is None:
                 queue = self._held[house_id] = deque(maxlen=HELD_PER_HOUSE)
             queue.append((at, message))
+
+    def houses(self) -> list[str]:
+        """The houses with messages held."""
+        with self._guard:
+            return list(self._held)
 
     def take(self, house_ids: Iterable[str]) -> dict[str, list[T]]:
         """The messages held of ``house_ids``, oldest first; they are held no more."""

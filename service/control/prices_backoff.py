@@ -30,6 +30,7 @@ from __future__ import annotations
 import zlib
 from collections.abc import Callable, Sequence
 from dataclasses import replace
+from typing import Any
 
 import numpy as np
 from sqlalchemy import delete, select
@@ -260,8 +261,17 @@ def _predecessor(
 def store_backoff(db: Session, row: BackoffRow) -> None:
     """Store a learned back-off, replacing the one of its house and version: one upsert, whose
     first statement is the write (SQLite then waits for its writer's lock, never fails)."""
-    fields = {c.name: getattr(row, c.name) for c in BackoffRow.__table__.columns}
-    repo.upsert(db, BackoffRow, [fields], keys=("house_id", "version"))
+    repo.upsert(db, BackoffRow, [_fields(row)], keys=("house_id", "version"))
+
+
+def store_prior(db: Session, row: BackoffRow) -> None:
+    """Store the prior of a house with no back-off yet, unless another step stored one
+    meanwhile (two replicas may both step a new house's first slots): a key taken is kept."""
+    repo.insert_missing(db, BackoffRow, [_fields(row)], keys=("house_id", "version"))
+
+
+def _fields(row: BackoffRow) -> dict[str, Any]:
+    return {c.name: getattr(row, c.name) for c in BackoffRow.__table__.columns}
 
 
 def learn_backoffs(

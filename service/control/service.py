@@ -49,7 +49,7 @@ import time
 from collections import defaultdict
 from collections.abc import AsyncIterator, Awaitable, Callable, Iterator, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal
 
 from sqlalchemy import insert
 from sqlalchemy.exc import IntegrityError
@@ -68,14 +68,20 @@ from service.control.loader import (
     load_slot,
 )
 from service.control.membership import Held, gone_from_this_host, owned, owner_of
-from service.control.prices_backoff import backoff_due, learn_backoffs, prior_row, with_extras
+from service.control.prices_backoff import (
+    backoff_due,
+    learn_backoffs,
+    prior_row,
+    store_prior,
+    with_extras,
+)
 from service.core.mpc import INACCURATE, MPC, OPTIMAL, MPCSettings
 from service.core.readings import SensorRules
 from service.core.step import MANUAL, Decision, ModelVersion, control_step
 from service.io.params_json import params_from_dict
 from service.observability.logs import log_step
 from service.observability.metrics import record_step
-from service.schemas import BusMessage, CommandMessage, from_s
+from service.schemas import BusMessage, CommandMessage, MeasurementMessage, PriceMessage, from_s
 from service.settings import Settings
 from service.store import repo
 from service.store.db import dialect_of
@@ -138,7 +144,8 @@ class ControlService:
         # Replicas (shared): the live ones, as this one last read them; until it has
         # joined, it owns every house (the claims keep a step single meanwhile).
         self.live: tuple[str, ...] = ()
-        self.held: Held[BusMessage] = Held(3 * settings.step_lease_s)
+        self.held: Held[tuple[int, BusMessage]] = Held(3 * settings.step_lease_s)
+        self._known: set[str] | None = None  # the houses' ids as of the last renewal
         self._takeovers: set[asyncio.Task[list[StepResult]]] = set()
         self.sensor = SensorRules(
             spike_k=settings.sensor_spike_k,
@@ -166,8 +173,13 @@ class ControlService:
         return owned(house_ids, self.replica, self.live)
 
     def hold(self, message: BusMessage) -> None:
-        """A Zenoh message of another replica's house: kept, for a takeover, not stored."""
-        self.held.hold(message.house, message)
+        """A Zenoh message of another replica's house: kept, for a takeover, not stored.
+
+        Only of a house known at the last renewal: ids that name no house
+        are the owner's to count as dropped, not everyone's to keep.
+        """
+        if self._known is None or message.house in self._known:
+            self.held.hold(message.house, (repo.now_s(), message))
 
     async def join(self) -> None:
         """Write this replica's lease and read the live replicas (once, at start-up)."""
@@ -212,22 +224,32 @@ class ControlService:
             return None  # joining: its houses' samples are stored already, or held by others
         ids = await asyncio.to_thread(self._house_ids)
         gained = [h for h in self.mine(ids) if owner_of(h, before) != self.replica]
+        # What it held of a departed replica's houses, whoever owns them now (a replica
+        # joining in its place holds nothing of them): stored here, with the takeover.
+        departed = set(before) - set(live)
+        orphaned = [
+            h for h in self.held.houses() if owner_of(h, before) in departed and not self.owns(h)
+        ]
         with self._versions_guard:  # the houses it lost: their MPCs go with them
             for key in [k for k in self._versions if not self.owns(k[0])]:
                 del self._versions[key]
-        if not gained:
+        if not gained and not orphaned:
             return None
         log.info("taking over %d house(s)", len(gained))
-        task = asyncio.create_task(self.take_over(gained))
+        task = asyncio.create_task(self.take_over(gained, orphaned))
         self._takeovers.add(task)
         task.add_done_callback(self._takeovers.discard)
         return task
 
-    async def take_over(self, house_ids: Sequence[str]) -> list[StepResult]:
-        """Houses that passed to this replica: store what it held of theirs, then (sim clock)
-        step their newest sampled slots; the wall clock's slot offers them by itself."""
+    async def take_over(
+        self, house_ids: Sequence[str], orphaned: Sequence[str] = ()
+    ) -> list[StepResult]:
+        """Houses that passed to this replica: store what it held of theirs (and of the
+        ``orphaned``, a departed replica's houses that passed to another), then (sim
+        clock) step their newest sampled slots; the wall clock's slot offers them by
+        itself."""
         try:
-            held = self.held.take(house_ids)
+            held = self.held.take([*house_ids, *orphaned])
             if held:
                 await asyncio.to_thread(self._store_held, held)
             if self.settings.clock != "sim":
@@ -419,7 +441,10 @@ class ControlService:
             await (self.wall_clock() if self.settings.clock == "wall" else self.sweep())
             return
         try:
-            await self.join()
+            try:
+                await self.join()
+            except Exception as err:  # the database not up yet, say: the renewals retry
+                self.incidents.failed("replicas", "the replicas' leases", "", _cause(err))
             clock = self.wall_clock() if self.settings.clock == "wall" else self.sweep()
             await asyncio.gather(self.membership(), clock)
         finally:  # stopped (even while joining): the others take its houses at once
@@ -513,6 +538,7 @@ class ControlService:
         with self.sessions.begin() as db:
             repo.prune_replicas(db, now - 10 * lease_s)
             live = repo.renew_replica(db, self.replica, now, lease_s)
+            self._known = set(repo.house_ids(db))
             if not self.live:  # joining: a predecessor killed on this host passes on now
                 gone = gone_from_this_host(live, self.replica)
                 for name in gone:
@@ -525,10 +551,18 @@ class ControlService:
         with self.sessions.begin() as db:
             repo.remove_replica(db, self.replica)
 
-    def _store_held(self, held: dict[str, list[BusMessage]]) -> None:
-        """Store the messages held of houses taken over (the upserts make a repeat harmless)."""
-        messages = [m for ms in held.values() for m in ms]
+    def _store_held(self, held: dict[str, list[tuple[int, BusMessage]]]) -> None:
+        """Store the messages held of houses taken over: the samples all (their upsert
+        makes a repeat harmless), a forecast or prices only if nothing of that house was
+        stored since it came (a correction over REST, say, is not overwritten)."""
         with self.sessions.begin() as db:
+            messages = [
+                message
+                for entries in held.values()
+                for received_s, message in entries
+                if isinstance(message, MeasurementMessage)
+                or not repo.stored_since(db, message.house, _kind_of(message), received_s)
+            ]
             stored = store_messages(db, messages)
         for i in stored.unknown:  # its house deleted meanwhile, say
             log.warning("a held message of %s not stored: no such house", messages[i].house)
@@ -644,7 +678,7 @@ class ControlService:
         backoff = backoffs.get(house.active_version or 0)
         inputs = with_extras(house_inputs(data, house), house, extras[0].get(house.id, {}), backoff)
         if not backoffs and (prior := prior_row(house, slot_s)) is not None:
-            db.add(prior)  # learned at the house's phase of the day, not all in this slot
+            store_prior(db, prior)  # learned at the house's phase of the day, not all at once
         _, decision = control_step(state, reading, inputs, version, data.rules[house.id])
         plan = None if decision.plan is None else decision.plan.as_dict()  # stored, published
         rows.append(step_row(house, decision, plan))
@@ -672,6 +706,10 @@ class ControlService:
             plan_doc = {"schema_version": 1, "house": house.id, **plan}
         due = backoff_due(house, backoffs, slot_s)
         return StepResult(house.id, slot_s, command, plan_doc, job_id, decision, due)
+
+
+def _kind_of(message: BusMessage) -> Literal["forecast", "prices"]:
+    return "prices" if isinstance(message, PriceMessage) else "forecast"
 
 
 def _cause(err: BaseException) -> str:

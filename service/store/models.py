@@ -141,6 +141,8 @@ class ControlStep(Base):
     command_w: Mapped[float | None] = mapped_column(Float, nullable=True)
     setpoint_c: Mapped[float | None] = mapped_column(Float, nullable=True)
     """The indoor target sent to a device that takes setpoints (house ``command``)."""
+    expected_w: Mapped[float | None] = mapped_column(Float, nullable=True)
+    """With a setpoint: the plan's power, what the model assumes until the device reports."""
     mode: Mapped[str] = mapped_column(String(16))
     status: Mapped[str] = mapped_column(String(32))
     # None is SQL NULL (not JSON null), so that "has a plan" is ``plan IS NOT NULL``.

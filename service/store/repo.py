@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Sequence
-from typing import Any, NamedTuple
+from typing import Any, Literal, NamedTuple
 
 from sqlalchemy import and_, delete, func, or_, select, update
 from sqlalchemy.dialects.sqlite import insert as sqlite_insert
@@ -24,6 +24,7 @@ from service.store.models import (
     Job,
     Override,
     ParameterSet,
+    Price,
     Replica,
     Sample,
     StepClaim,
@@ -180,6 +181,14 @@ def open_job(session: Session, house_id: str) -> Job | None:
     return session.scalars(
         select(Job).where(Job.house_id == house_id, Job.status.in_(("queued", "running")))
     ).first()
+
+
+def insert_missing(
+    session: Session, model: Any, rows: Sequence[dict[str, Any]], keys: Sequence[str]
+) -> None:
+    """Insert those of ``rows`` whose key is not stored yet (``ON CONFLICT DO NOTHING``)."""
+    if rows:
+        session.execute(_insert(session, model).on_conflict_do_nothing(index_elements=keys), rows)
 
 
 def _insert(session: Session, model: Any) -> Any:
@@ -361,6 +370,22 @@ def houses(session: Session) -> list[House]:
     return list(session.scalars(select(House).order_by(House.id)))
 
 
+def house_ids(session: Session) -> list[str]:
+    return list(session.scalars(select(House.id)))
+
+
+def stored_since(
+    session: Session, house_id: str, kind: Literal["forecast", "prices"], since_s: int
+) -> bool:
+    """Whether a forecast point (or a price) of the house was stored at ``since_s`` or later."""
+    if kind == "forecast":
+        column, model_house = ForecastPoint.issued_s, ForecastPoint.house_id
+    else:
+        column, model_house = Price.received_s, Price.house_id
+    newer = select(column).where(model_house == house_id, column >= since_s).limit(1)
+    return session.scalar(newer) is not None
+
+
 # --- a slot's reads for a batch of houses (the control step's loader) -------------------
 
 
@@ -425,6 +450,7 @@ class StepRow(NamedTuple):
     house_id: str
     slot_s: int
     command_w: float | None
+    expected_w: float | None
     reading: str | None
     ti_filt_c: float
     te_filt_c: float

@@ -53,3 +53,18 @@ def test_the_peak_term_starts_from_the_heat_of_the_hour_so_far(client):
     # reads nothing for it.
     assert inputs_at(client.db_url, "peaky", HOUR).peak_hour_used_kwh == 0.0
     assert inputs_at(client.db_url, "flat", HOUR + 2700).peak_hour_used_kwh == 0.0
+
+
+def test_a_setpoint_steps_expected_power_stands_until_the_device_reports_its_own():
+    from service.control.data import series_from_rows
+    from service.store.models import House
+    from service.store.repo import SampleRow, StepRow
+
+    house = House(id="sp", time_zone="Europe/Oslo", floor_area_m2=160.0)
+    steps = [
+        StepRow("sp", HOUR + 900 * k, None, expected, "ok", 20.0, 15.0)
+        for k, expected in enumerate([1500.0, 2500.0, None])
+    ]
+    reported = SampleRow("sp", HOUR + 900, 20.4, -5.0, 0.0, 900.0, None)  # the device's own
+    series = series_from_rows(house, [reported], steps, HOUR, HOUR + 2700)
+    assert series.q_heat_w.tolist() == [1500.0, 900.0, 0.0]

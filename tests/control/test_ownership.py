@@ -10,14 +10,21 @@ from fastapi.testclient import TestClient
 from sqlalchemy import func, select, update
 
 from service.api.app import create_app
-from service.control.ingest import store_samples
-from service.control.membership import Held, gone_from_this_host, owned, owner_of
+from service.control.ingest import store_forecast, store_samples
+from service.control.jobs import replica_id
+from service.control.membership import Held, gone_from_this_host, namespace_key, owned, owner_of
 from service.control.service import ControlService
-from service.schemas import MeasurementMessage, PriceMessage, from_s
+from service.schemas import (
+    ForecastMessage,
+    ForecastPointIn,
+    MeasurementMessage,
+    PriceMessage,
+    from_s,
+)
 from service.settings import Settings
 from service.store import repo
 from service.store.db import make_engine, make_sessions
-from service.store.models import ControlStep, Price, Replica, Sample
+from service.store.models import ControlStep, ForecastPoint, Price, Replica, Sample
 
 SLOT = 1764547200  # 2025-12-01T00:00Z
 HOUSES = [f"h{i}" for i in range(12)]
@@ -221,31 +228,71 @@ def test_wall_clock_a_dead_replicas_houses_are_stepped_by_the_survivor_within_th
 
 
 def test_a_replica_knows_its_hosts_predecessors_by_their_dead_process():
-    me = f"box:{os.getpid()}:aaaaaaaa"
+    me = f"box:{os.getpid()}:54a6aaaa"
     names = [
         me,
-        f"box:{os.getpid()}:bbbbbbbb",  # this pid, another tag: a container's restart
-        "box:111:cccccccc",  # a dead process of this host
-        "box:222:dddddddd",  # a live one
-        "other:111:eeeeeeee",  # another host's: not ours to judge
+        f"box:{os.getpid()}:54a6bbbb",  # this pid, another tag: a predecessor (pids reused)
+        "box:111:54a6cccc",  # a dead process of this host and namespace
+        "box:222:54a6dddd",  # a live one
+        "box:111:9f00eeee",  # another pid namespace (a container): not ours to judge
+        "other:111:54a6ffff",  # another host's
         "not-a-replica-name",
     ]
-    gone = gone_from_this_host(names, me, alive=lambda pid: pid == 222, host="box")
-    assert gone == [f"box:{os.getpid()}:bbbbbbbb", "box:111:cccccccc"]
+    gone = gone_from_this_host(names, me, alive=lambda pid: pid == 222)
+    assert gone == [f"box:{os.getpid()}:54a6bbbb", "box:111:54a6cccc"]
 
 
 def test_a_restarted_replica_takes_its_predecessors_houses_at_once(fleet):
     sessions, db_url = fleet
     shared_only(db_url)
-    dead = f"{socket.gethostname()[:40]}:{2**22 + 17}:deadbeef"  # beyond any pid_max
+    dead = f"{socket.gethostname()[:40]}:{2**22 + 17}:{namespace_key()}beef"  # past pid_max
     with sessions.begin() as db:  # killed a moment ago: its lease has a minute to run
         repo.renew_replica(db, dead, repo.now_s(), 60)
     other = "elsewhere:1:cafecafe"  # a live replica of another host stays
     with sessions.begin() as db:
         repo.renew_replica(db, other, repo.now_s(), 60)
     a = replica(sessions, db_url, "a")
-    a.replica = f"{socket.gethostname()[:40]}:{os.getpid()}:0a0a0a0a"
+    a.replica = replica_id()
     asyncio.run(a.join())
     assert a.live == tuple(sorted([a.replica, other]))
     with sessions() as db:
         assert dead not in repo.live_replicas(db, repo.now_s())
+
+
+def test_a_departed_replicas_held_messages_are_stored_whoever_owns_its_houses_now(fleet):
+    sessions, db_url = fleet
+    shared_only(db_url)
+    a, b = replica(sessions, db_url, "a", lease_s=60), replica(sessions, db_url, "b", lease_s=60)
+    asyncio.run(b.join())
+    asyncio.run(a.join())
+    theirs = [h for h in HOUSES if not a.owns(h)]
+    for house in theirs:
+        a.hold(measurement(house, SLOT))
+    # A forecast a held, then corrected over REST after it: the correction stays.
+    late = {"time": from_s(SLOT + 900).isoformat(), "t_out_c": -9.0}
+    a.hold(ForecastMessage.model_validate({"house": theirs[0], "forecast": [late]}))
+    time.sleep(1.1)  # the correction comes a second later
+    with sessions.begin() as db:
+        store_forecast(db, theirs[0], [ForecastPointIn(time=from_s(SLOT + 900), t_out_c=-3.0)])
+    # b dies and c starts in its place: some of b's houses pass to c, which holds nothing.
+    with sessions.begin() as db:
+        repo.remove_replica(db, "b")
+        repo.renew_replica(db, "c", repo.now_s(), 60)
+
+    async def renewal():
+        takeover = await a._membership()
+        assert takeover is not None
+        return await takeover
+
+    asyncio.run(renewal())
+    assert a.live == ("a", "c")
+    assert any(not a.owns(h) for h in theirs)  # c's now
+    with sessions() as db:
+        stored = db.scalars(select(Sample.house_id).where(Sample.time_s == SLOT)).all()
+        t_out = db.scalar(
+            select(ForecastPoint.t_out_c).where(
+                ForecastPoint.house_id == theirs[0], ForecastPoint.time_s == SLOT + 900
+            )
+        )
+    assert set(theirs) <= set(stored)
+    assert t_out == -3.0
