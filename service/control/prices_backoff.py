@@ -55,9 +55,15 @@ DAY_S = 86400
 
 
 def store_prices(db: Session, house_id: str, rows: Sequence[PriceIn]) -> tuple[int, int, int]:
-    """Replace the house's prices over the range of ``rows``: ``(first slot, end, slots)``."""
+    """Replace the house's prices over the range of ``rows``: ``(first slot, end, slots)``.
+
+    Takes the house's row lock first (PostgreSQL; SQLite has one writer): two
+    overlapping batches under read committed would otherwise both delete the
+    range and the second's insert fail on the slots the first inserted.
+    """
     slots = price_slots(list(rows))
     first, end = slots[0][0], slots[-1][0] + SLOT_S
+    db.execute(select(House.id).where(House.id == house_id).with_for_update())
     db.execute(
         delete(Price).where(Price.house_id == house_id, Price.slot_s >= first, Price.slot_s < end)
     )

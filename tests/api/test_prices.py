@@ -1,5 +1,8 @@
 """Prices over REST: stored per slot, a PUT replaces its range whole, bad rows store nothing."""
 
+import threading
+from concurrent.futures import ThreadPoolExecutor
+
 from service.schemas import MAX_PRICE_SLOTS, from_s
 
 START = 1763856000  # 2025-11-23T00:00Z
@@ -133,3 +136,29 @@ def test_prices_need_the_token_and_a_house(client, house):
     assert client.put("/api/v1/houses/nobody/prices", json=body).status_code == 404
     assert client.get("/api/v1/houses/nobody/prices").status_code == 404
     assert stored(client, house) == []
+
+
+def test_overlapping_puts_at_once_on_postgresql_are_all_stored_whole(serve, pg_url):
+    """Writes of one house's prices are serialised: none fails on the slots another wrote."""
+    client = serve(db_url=pg_url, api_token="s3cret")
+    client.headers["Authorization"] = "Bearer s3cret"
+    assert client.post("/api/v1/houses", json={"id": "h1"}).status_code == 201
+    url = "/api/v1/houses/h1/prices"
+    # Sixteen bodies of 12 h each from 00:00 to 07:00: body i has price 1 + i throughout.
+    firsts = [i % 8 for i in range(16)]
+    bodies = [hourly([1.0 + i] * 12, first=first) for i, first in enumerate(firsts)]
+    barrier = threading.Barrier(len(bodies))
+
+    def put(body):
+        barrier.wait()
+        return client.put(url, json=body)
+
+    for _ in range(3):
+        with ThreadPoolExecutor(len(bodies)) as pool:
+            responses = list(pool.map(put, bodies))
+        assert [r.status_code for r in responses] == [200] * len(bodies)
+        rows = stored(client, "h1")
+        assert [time for time, _ in rows] == [at(k).replace("+00:00", "Z") for k in range(4 * 19)]
+        for k, (_, price) in enumerate(rows):
+            covering = {1.0 + i for i, h in enumerate(firsts) if 4 * h <= k < 4 * h + 48}
+            assert price in covering, (k, price)
