@@ -34,7 +34,10 @@ no power; the device's own thermostat (the gateway's, for an emulated one)
 heats to it. The target is the plan's indoor temperature at the end of the
 slot :data:`SETPOINT_LEAD_SLOTS` ahead, within the slot's band
 (:func:`plan_setpoint_c`); the state assumes the plan's power until the
-power applied is known (:func:`applied`).
+power applied is known (:func:`applied`). Without a plan to follow (one
+that failed, or a target that is not finite) and silent too long, it is
+:func:`safe_setpoint_c`, flagged :data:`~service.core.mpc.SAFE_COMMAND` as
+the power path's fallback is.
 """
 
 from __future__ import annotations
@@ -50,7 +53,7 @@ from service.core.horizon import HorizonInputs
 from service.core.identify import IdentificationError, estimate_te0
 from service.core.kalman import SeriesFilter, correct, predict
 from service.core.model import DiscreteModel, Params3R2C
-from service.core.mpc import MPC, SAFE_COMMAND, Plan, fallback_power_w
+from service.core.mpc import INACCURATE, MPC, OPTIMAL, SAFE_COMMAND, Plan, fallback_power_w
 from service.core.readings import (
     MISSING,
     OK,
@@ -193,18 +196,29 @@ class Decision:
     setpoint_c: float | None = None
 
 
-def plan_setpoint_c(plan: Plan, lead_slots: int = SETPOINT_LEAD_SLOTS) -> float:
+def plan_setpoint_c(plan: Plan, lead_slots: int = SETPOINT_LEAD_SLOTS) -> float | None:
     """The plan's indoor target for its first slot, for a thermostat that follows it.
 
     The planned indoor temperature at the end of slot ``lead_slots`` (0: the
     first), held within the first slot's band: a plan that cannot reach the
     band yet asks for its lower limit (the thermostat heats flat out all the
-    same), and a thermostat never aims outside the band.
+    same), and a thermostat never aims outside the band. ``None`` when there
+    is no plan to follow: its status is neither optimal nor inaccurate, or
+    the target is not finite (the caller sends :func:`safe_setpoint_c`).
     """
     target = float(plan.t_in_c[min(lead_slots, plan.t_in_c.shape[0] - 1)])
+    if plan.status not in (OPTIMAL, INACCURATE) or not np.isfinite(target):
+        return None
     low = float(plan.t_low_c[0] if plan.t_low_effective_c is None else plan.t_low_effective_c[0])
     high = float(plan.t_up_c[0])
     return min(max(target, min(low, high)), high)
+
+
+def safe_setpoint_c(inputs: HorizonInputs) -> float:
+    """The setpoint without a plan to follow: the first slot's lower limit + 0.5 K, at most
+    its upper limit (the setpoint's counterpart of :func:`~service.core.mpc.fallback_power_w`,
+    which heats to the same)."""
+    return min(float(inputs.t_low_c[0]) + 0.5, float(inputs.t_up_c[0]))
 
 
 def control_step(
@@ -251,14 +265,17 @@ def control_step(
             q_heat_w = plan.q_heat_w.copy()
             q_heat_w[0] = fallback_power_w(version.params, float("nan"), inputs, rules.q_max_w)
             fallbacks += [SENSOR_LIMIT, SAFE_COMMAND]
+        if rules.mode == "mpc" and rules.command == "setpoint":
+            # Its thermostat heats; silent too long or without a plan to follow, it holds
+            # the lower limit + 0.5 K.
+            setpoint_c = None if too_long_silent else plan_setpoint_c(plan)
+            if setpoint_c is None:
+                setpoint_c = safe_setpoint_c(inputs)
+                fallbacks.append(SAFE_COMMAND)
         flags = tuple(dict.fromkeys(fallbacks))
         plan = replace(plan, q_heat_w=q_heat_w, fallbacks=flags)
         status = plan.status
-        if rules.mode == "mpc" and rules.command == "setpoint":
-            # Its thermostat heats; silent too long, it holds the lower limit + 0.5 K.
-            low, high = float(inputs.t_low_c[0]), float(inputs.t_up_c[0])
-            setpoint_c = min(low + 0.5, high) if too_long_silent else plan_setpoint_c(plan)
-        elif rules.mode == "mpc":
+        if rules.mode == "mpc" and rules.command == "power":
             command_w = plan.command_w
 
     history_slots = state.history_slots + 1

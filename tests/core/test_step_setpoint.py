@@ -1,9 +1,11 @@
 """Setpoint command mode through the control step: the decision carries a setpoint, no power."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
-from service.core.mpc import SAFE_COMMAND
+from service.core.mpc import FAILED, INACCURATE, OPTIMAL, SAFE_COMMAND, TIME_LIMIT
 from service.core.readings import SENSOR_LIMIT
 from service.core.step import (
     SETPOINT_LEAD_SLOTS,
@@ -11,6 +13,7 @@ from service.core.step import (
     StepRules,
     control_step,
     plan_setpoint_c,
+    safe_setpoint_c,
 )
 from tests.core.test_step import START, inputs_at, run
 from tests.core.test_step import version as version
@@ -55,6 +58,47 @@ def test_silent_too_long_the_setpoint_holds_the_lower_limit_plus_half_a_kelvin(v
     assert SENSOR_LIMIT in last.flags and SAFE_COMMAND in last.flags
     assert last.setpoint_c == 16.5  # the night band's 16 °C + 0.5 K
     assert last.command_w is None
+
+
+class Solved:
+    """The MPC of a version, its plans' status and trajectory replaced by the test's."""
+
+    def __init__(self, mpc, status, *, finite):
+        self.mpc, self.status, self.finite = mpc, status, finite
+
+    def solve(self, x0, inputs):
+        plan = self.mpc.solve(x0, inputs)
+        t_in_c = plan.t_in_c if self.finite else np.full_like(plan.t_in_c, np.nan)
+        return replace(plan, status=self.status, t_in_c=t_in_c)
+
+
+@pytest.mark.parametrize(
+    ("status", "finite"), [(FAILED, False), (TIME_LIMIT, True), (OPTIMAL, False)]
+)
+def test_without_a_plan_to_follow_the_setpoint_is_the_safe_one_and_flagged(version, status, finite):
+    failing = replace(version, mpc=Solved(version.mpc, status, finite=finite))
+    _, decisions = run(failing, StepRules(command="setpoint"), [20.4, 20.3])
+    for decision in decisions:
+        assert decision.setpoint_c == 16.5  # the night band's 16 °C + 0.5 K, never NaN
+        assert SAFE_COMMAND in decision.flags and decision.command_w is None
+        assert decision.plan is not None and SAFE_COMMAND in decision.plan.fallbacks
+        assert plan_setpoint_c(decision.plan) is None
+
+
+def test_an_inaccurate_plan_is_still_followed(version):
+    _, followed = run(version, StepRules(command="setpoint"), [20.4])
+    inaccurate = replace(version, mpc=Solved(version.mpc, INACCURATE, finite=True))
+    _, decisions = run(inaccurate, StepRules(command="setpoint"), [20.4])
+    assert decisions[0].setpoint_c == pytest.approx(followed[0].setpoint_c)
+    assert decisions[0].setpoint_c != safe_setpoint_c(inputs_at(START))
+    assert SAFE_COMMAND not in decisions[0].flags
+
+
+def test_the_safe_setpoint_is_at_most_the_upper_limit():
+    inputs = inputs_at(START)
+    narrow = replace(inputs, t_up_c=inputs.t_low_c + 0.2)
+    assert safe_setpoint_c(inputs) == float(inputs.t_low_c[0]) + 0.5
+    assert safe_setpoint_c(narrow) == pytest.approx(float(inputs.t_low_c[0]) + 0.2)
 
 
 def test_an_unknown_command_kind_is_refused():
