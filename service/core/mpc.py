@@ -100,7 +100,9 @@ both formulations (each test checks one against the other):
   ``c`` the first hour's energy used before the horizon,
   ``peak_hour_used_kwh``), for tariffs that charge the month's highest
   hourly peaks. The reference gets the variable and the rows; the fast path
-  the variable as an (n+1)-th unknown with the rows hard, solved from cold
+  the variable as an (n+1)-th unknown, bounded below by 0 alone as the
+  reference's (the first hour's earlier energy can put that hour above
+  ``Qmax``), with the rows hard, solved from cold
   (no workspace of its own, so the workspace stays the paper's QP: 7.7 ms
   in the median, p90 25 ms, over 60 solves on the shared machine, against
   0.19 ms warm without the term); the plan reports its peak hour
@@ -340,6 +342,9 @@ Solution = tuple[FloatArray | None, str]
 """The heating in kW (None without one), and the status."""
 
 
+_NO_BOUND: Final = 1e30
+"""DAQP's infinity: a bound at or beyond it is no bound."""
+
 _DAQP_STATUS: Final = {1: OPTIMAL, 2: OPTIMAL, -7: TIME_LIMIT}
 """DAQP's exit flags: 2 is optimal with soft rows violated; the rest are failures."""
 
@@ -476,8 +481,10 @@ class FastSolver:
         a[:n, :n] = qp.gamma
         a[n:, :n] = hours
         a[n:, n] = -1.0
-        upper = np.r_[np.full(n + 1, qp.q_max_kw), inputs.t_up_effective_c - free, -held]
-        lower = np.r_[np.zeros(n + 1), inputs.t_low_effective_c - free, np.full(m, -1e30)]
+        # P unbounded above (DAQP reads ±1e30 as no bound), as in the reference: the first
+        # hour's earlier energy can put its mean power above q_max whatever the plan does.
+        upper = np.r_[np.full(n, qp.q_max_kw), _NO_BOUND, inputs.t_up_effective_c - free, -held]
+        lower = np.r_[np.zeros(n + 1), inputs.t_low_effective_c - free, np.full(m, -_NO_BOUND)]
         cost = np.r_[qp.cost_per_kw * energy_weights(inputs.price_per_kwh, n), self._scale * weight]
         sense = np.r_[np.zeros(n + 1), np.full(n, 8), np.zeros(m)].astype(np.intc)
         rho = np.r_[np.zeros(n + 1), np.full(n, qp.soft_rho), np.zeros(m)]

@@ -99,3 +99,19 @@ def test_the_energy_already_used_in_the_first_hour_counts_toward_its_peak(mpc):
     assert mpc.solve(x0, used).peak_kw >= 2.25
     with pytest.raises(ValueError, match="peak_hour_used_kwh"):
         replace(fresh, peak_hour_used_kwh=-1.0)
+
+
+@pytest.mark.parametrize("start", [START + 2700, START + 900])
+def test_an_hour_already_above_q_max_is_planned_alike_in_both_formulations(mpc, start):
+    # The hour's earlier slots drew more than q_max × 1 h (a report above the limit, or a
+    # version with a larger one): its mean power is above q_max whatever the plan does.
+    q_max_kw = mpc.settings.q_max_w / 1000
+    inputs = horizon(-5.0, start=start, seed=14)
+    used = replace(inputs, peak_weight_per_kw=5.0, peak_hour_used_kwh=q_max_kw + 0.5)
+    x0 = np.array([20.5, 16.0])
+    fast, reference = mpc.solve(x0, used), mpc.solve(x0, used, via_reference=True)
+    assert fast.status == OPTIMAL and reference.status == OPTIMAL
+    assert "safe_command" not in fast.fallbacks
+    assert disagreement(fast, reference) is None
+    assert fast.peak_kw == pytest.approx(reference.peak_kw, abs=1e-3)
+    assert fast.peak_kw >= q_max_kw + 0.5  # the first hour's, the whole hour counted
