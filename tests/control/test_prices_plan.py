@@ -7,6 +7,8 @@ from fastapi.testclient import TestClient
 from service.api.app import create_app
 from service.schemas import from_s
 from service.settings import Settings
+from service.store import repo
+from service.store.db import make_engine, make_sessions
 
 START = 1763856000  # 2025-11-23T00:00Z, 01:00 in Oslo: night setback until 07:00
 TOKEN = "prices-token"
@@ -72,3 +74,42 @@ def test_slots_past_the_known_prices_are_planned_for_energy(client):
     assert plan["status"] == "optimal" and len(plan["q_heat_w"]) == 96
     q = np.array(plan["q_heat_w"])
     assert plan["cost"] == pytest.approx(float(q[:48].sum()) * 0.25 / 1000, rel=1e-6)
+
+
+def stored_plan(db_url, house):
+    engine = make_engine(db_url)
+    try:
+        with make_sessions(engine)() as db:
+            step = repo.last_plan_step(db, house)
+            assert step is not None and step.plan is not None
+            return step.slot_s, step.plan
+    finally:
+        engine.dispose()
+
+
+def test_the_plan_answered_keeps_its_peak_with_the_hours_heat_so_far(client, db_url):
+    new = {"id": "peaky", "mode": "mpc", "backoff_quantile": None, "peak_weight_per_kw": 5.0}
+    client.post("/api/v1/houses", json=new).raise_for_status()
+    forecast = [
+        {"time": from_s(START + 3600 * h).isoformat(), "t_out_c": 5.0, "ghi_wm2": 0.0}
+        for h in range(27)
+    ]
+    client.post("/api/v1/houses/peaky/forecasts", json={"forecast": forecast}).raise_for_status()
+    # The clock hour's first three slots heated hard, as the gateway reported; the last
+    # sample's slot (:45) is the plan's first, mid-hour.
+    samples = [
+        {"time": from_s(START + 900 * k).isoformat(), "t_in_c": 20.5, "t_out_c": 5.0}
+        | ({"q_heat_w": 3200.0} if k < 3 else {})
+        for k in range(4)
+    ]
+    client.post("/api/v1/houses/peaky/samples", json={"samples": samples}).raise_for_status()
+    answered = client.get("/api/v1/houses/peaky/plan").json()
+    slot_s, stored = stored_plan(db_url, "peaky")
+    assert slot_s == START + 2700 and answered["start"].startswith("2025-11-23T00:45")
+    assert stored["peak_kw"] is not None
+    assert answered["peak_kw"] == pytest.approx(stored["peak_kw"])
+    # The first hour's own 2.4 kWh so far count: above any hour the plan heats (a mild day).
+    first_slot_kwh = answered["q_heat_w"][0] * 0.25 / 1000
+    assert answered["peak_kw"] == pytest.approx(2.4 + first_slot_kwh, abs=1e-6)
+    hours = np.array(answered["q_heat_w"][1:-3]).reshape(-1, 4).mean(axis=1) / 1000
+    assert hours.max() < 2.4 - 0.1

@@ -226,15 +226,22 @@ def get_plan(house_id: str, store: StoreDep) -> PlanOut:
 
 def plan_out(house_id: str, doc: dict[str, Any]) -> PlanOut:
     """A stored plan as answered: the limits it held (the band's, without a back-off), its
-    peak hour; plans stored before these keys existed get them here."""
+    peak hour; plans stored before these keys existed get them here.
+
+    A plan's own peak (the peak term's) counts the energy its first clock hour
+    used before it, which the heating planned does not show: it is kept.
+    """
     plan = PlanOut(house=house_id, **doc)
-    start_s = to_s(plan.start)
-    times = np.arange(len(plan.q_heat_w), dtype=np.int64) * SLOT_S + start_s
+    peak_kw = plan.peak_kw
+    if peak_kw is None:
+        start_s = to_s(plan.start)
+        times = np.arange(len(plan.q_heat_w), dtype=np.int64) * SLOT_S + start_s
+        peak_kw = peak_hour_kw(times, np.asarray(plan.q_heat_w, dtype=float))
     return plan.model_copy(
         update={
             "t_low_effective_c": plan.t_low_effective_c or plan.t_low_c,
             "t_up_effective_c": plan.t_up_effective_c or plan.t_up_c,
-            "peak_kw": peak_hour_kw(times, np.asarray(plan.q_heat_w, dtype=float)),
+            "peak_kw": peak_kw,
         }
     )
 
