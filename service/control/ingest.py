@@ -28,22 +28,23 @@ KEEP_IF_NULL = ("t_in_c", "q_heat_w", "q_int_w")
 def store_samples(db: Session, house_id: str, samples: Sequence[SampleIn]) -> tuple[int, int]:
     """Upsert on (house, time); returns the first and last slot stored."""
     received = repo.now_s()
-    rows = [
-        {
-            "house_id": house_id,
-            "time_s": to_s(s.time),
-            "t_in_c": s.t_in_c,
-            "t_out_c": s.t_out_c,
-            "ghi_wm2": s.ghi_wm2,
-            "q_heat_w": s.q_heat_w,
-            "q_int_w": s.q_int_w,
-            "received_s": received,
-        }
-        for s in samples
-    ]
+    rows = [_sample_row(house_id, s, received) for s in samples]
     repo.upsert(db, Sample, rows, keys=("house_id", "time_s"), keep_if_null=KEEP_IF_NULL)
     times = [to_s(s.time) for s in samples]
     return min(times), max(times)
+
+
+def _sample_row(house_id: str, s: SampleIn, received_s: int) -> dict[str, Any]:
+    return {
+        "house_id": house_id,
+        "time_s": to_s(s.time),
+        "t_in_c": s.t_in_c,
+        "t_out_c": s.t_out_c,
+        "ghi_wm2": s.ghi_wm2,
+        "q_heat_w": s.q_heat_w,
+        "q_int_w": s.q_int_w,
+        "received_s": received_s,
+    }
 
 
 def store_forecast(db: Session, house_id: str, points: Sequence[ForecastPointIn]) -> int:
@@ -96,17 +97,8 @@ def store_messages(db: Session, messages: Sequence[BusMessage]) -> Stored:
         elif isinstance(message, MeasurementMessage):
             measured.append(i)
             for s in message.samples:
-                key = (message.house, to_s(s.time))
-                row = {
-                    "house_id": message.house,
-                    "time_s": key[1],
-                    "t_in_c": s.t_in_c,
-                    "t_out_c": s.t_out_c,
-                    "ghi_wm2": s.ghi_wm2,
-                    "q_heat_w": s.q_heat_w,
-                    "q_int_w": s.q_int_w,
-                    "received_s": received,
-                }
+                row = _sample_row(message.house, s, received)
+                key = (message.house, row["time_s"])
                 before = merged.get(key)
                 if before is not None:
                     for c in KEEP_IF_NULL:

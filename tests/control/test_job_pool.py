@@ -2,11 +2,14 @@
 
 import time
 
+import pytest
+
 from service.schemas import sample_rows
 from service.sim.rc_plant import example_series
 from tests.cli.test_serve import Service
 
 
+@pytest.mark.slow  # a service as a process, a full job in its pool, its shutdown
 def test_a_service_that_ran_a_job_stops_without_leaking_its_pools_semaphores(tmp_path):
     service = Service(tmp_path, f"sqlite:///{tmp_path / 'heatmpc.db'}")
     client = service.start()

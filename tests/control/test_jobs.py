@@ -27,6 +27,7 @@ def replicas(tmp_path, pg_url):
         replica.stop()
 
 
+@pytest.mark.slow  # two services as processes, six fits
 def test_two_replicas_share_the_queue_and_do_every_job_exactly_once(replicas, pg_url):
     first, second = (replica.start() for replica in replicas)
     history = sample_rows(example_series(7.0, seed=4, start_s=START))
