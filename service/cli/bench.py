@@ -8,7 +8,6 @@ import sys
 from typing import Any
 
 from service.bench import registry
-from service.bench.fleet import FleetOptions, bench_fleet
 from service.cli.common import EXIT_OK, CommandError
 
 
@@ -35,6 +34,10 @@ def run(args: argparse.Namespace) -> int:
         for name, fn in benches.items():
             print(f"{name}: {(fn.__doc__ or '').strip().splitlines()[0]}")
         return EXIT_OK
+    # The fleet bench imports the store and the service's schemas: every other command
+    # (the gateway's, the router's) would pay for them at start-up.
+    from service.bench.fleet import FleetOptions, bench_fleet
+
     unknown = [n for n in args.names if n not in benches]
     if unknown:
         raise CommandError(

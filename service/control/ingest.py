@@ -30,7 +30,7 @@ def store_samples(db: Session, house_id: str, samples: Sequence[SampleIn]) -> tu
     received = repo.now_s()
     rows = [_sample_row(house_id, s, received) for s in samples]
     repo.upsert(db, Sample, rows, keys=("house_id", "time_s"), keep_if_null=KEEP_IF_NULL)
-    times = [to_s(s.time) for s in samples]
+    times = [row["time_s"] for row in rows]
     return min(times), max(times)
 
 
