@@ -190,11 +190,7 @@ def step_row(
         "te_filt_c": decision.x_filt[1],
         "command_w": decision.command_w,
         "setpoint_c": decision.setpoint_c,
-        "expected_w": (
-            decision.plan.command_w
-            if decision.setpoint_c is not None and decision.plan is not None
-            else None
-        ),
+        "expected_w": decision.expected_w if decision.setpoint_c is not None else None,
         "mode": house.mode,
         "status": decision.status,
         "plan": plan,

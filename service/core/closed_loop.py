@@ -1,9 +1,9 @@
 """The whole controller against a plant, in process: predictor, MPC, ErrorS, re-fits.
 
-Each 15-min slot k, the service's own control step
-(:func:`service.core.step.control_step`), then the plant::
+Each 15-min slot k, the house's controller (:mod:`service.core.controller`,
+the one the service runs), then the plant::
 
-    measure y[k] → control_step → apply Qh[k] → x[k+1|k] with what was applied
+    measure y[k] → horizon_inputs → step → apply Qh[k] → x[k+1|k] with what was applied
 
 with a local PI thermostat instead of the MPC for the first ``warmup_h``
 hours (the paper's initialisation: the step runs in ``manual`` mode). When
@@ -17,11 +17,12 @@ Beyond the paper, two options. With ``backoff`` the lower limit is raised
 (and with its ``upper`` the upper limit lowered) by the back-off learned
 from the loop's own records (:func:`service.core.backoff.learned`, the
 active version's open-loop errors over the last ``history_days``, by lead
-time and by time of day), learned again every
-``update_every_h`` and whenever a new version comes in, the replaced
+time and by time of day), learned again daily at the house's phase
+(``house_id``) and whenever a new version comes in, the replaced
 version's margins a floor while that history still overlaps the new one's
 fit data (:func:`service.core.backoff.with_predecessor`); the prior holds
-until there is history. With ``prices`` the MPC sees each slot's price as
+until there is history. When, and from what, is the controller's rule
+(:func:`service.core.controller.relearn_due`). With ``prices`` the MPC sees each slot's price as
 the day-ahead market would have published it by then
 (:func:`service.core.prices.known_until_s`; ``price_publish_hour=None``
 knows the whole series). With ``peak_weight_per_kw`` the MPC weighs the
@@ -49,35 +50,31 @@ import numpy as np
 from numpy.typing import NDArray
 
 from service.core.adaptation import AdaptationSettings, reidentify
-from service.core.backoff import (
-    Backoff,
-    BackoffSettings,
-    learned,
-    prior_backoff,
-    relearn_due,
-    with_predecessor,
-)
+from service.core.backoff import BackoffSettings
 from service.core.comfort import ComfortSchedule
-from service.core.horizon import build_inputs, slot_starts
+from service.core.controller import (
+    ControllerState,
+    HouseConfig,
+    adopt,
+    horizon_inputs,
+    hour_used_kwh,
+    phase_of,
+    prior,
+    relearn,
+    relearn_due,
+    step,
+)
+from service.core.horizon import slot_starts
 from service.core.local_control import PIController, setpoint_follower
 from service.core.model import Params3R2C
 from service.core.mpc import MPC, MPCSettings, discomfort_kh
 from service.core.plant import Plant
-from service.core.prices import (
-    PUBLISH_HOUR,
-    PriceSeries,
-    horizon_prices,
-    known_until_s,
-    peak_hour_kw,
-    run_cost,
-)
+from service.core.prices import PUBLISH_HOUR, PriceSeries, peak_hour_kw, run_cost
 from service.core.series import SLOT_S, Series
 from service.core.step import (
-    HouseState,
     ModelVersion,
     StepRules,
     applied,
-    control_step,
     initial_state,
     restart_window,
 )
@@ -107,6 +104,8 @@ class LoopSettings:
     """What the device takes: ``power`` (W) or ``setpoint`` (°C, its thermostat heats)."""
     setpoint_follower: PIController | None = None
     """The device's thermostat in setpoint mode; None: :func:`setpoint_follower` of Qmax."""
+    house_id: str = ""
+    """The house's name: its phase of the day for the daily learning (as in the service)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -163,19 +162,41 @@ class LoopResult:
         }
 
 
+def house_config(settings: LoopSettings) -> HouseConfig:
+    """The loop's house as its controller reads it (:mod:`service.core.controller`)."""
+    return HouseConfig(
+        rules=StepRules(
+            mode="mpc",
+            q_max_w=settings.mpc.q_max_w,
+            adaptation=settings.adaptation,
+            command=settings.command,
+        ),
+        horizon_slots=settings.mpc.horizon,
+        time_zone=settings.time_zone,
+        schedule=settings.schedule,
+        backoff=settings.backoff,
+        peak_weight_per_kw=settings.peak_weight_per_kw,
+        price_publish_hour=settings.price_publish_hour,
+        phase_s=phase_of(settings.house_id),
+    )
+
+
 def run_closed_loop(plant: Plant, params: Params3R2C, settings: LoopSettings) -> LoopResult:
-    """Run the controller against ``plant`` from its current slot for ``settings.days``."""
+    """Run the controller against ``plant`` from its current slot for ``settings.days``.
+
+    The in-memory adapter of :mod:`service.core.controller`: it feeds the
+    house's controller the plant's readings and forecasts and the loop's own
+    records, applies its commands, and runs a re-identification at once when
+    a step asks (the service queues a job instead); no rule of its own.
+    """
     started = time.perf_counter()
     n = round(settings.days * 86400 / SLOT_S)
     warmup = round(settings.warmup_h * 3600 / SLOT_S)
     adapt = settings.adaptation
-    horizon = settings.mpc.horizon
-    rules = StepRules(
-        mode="mpc", q_max_w=settings.mpc.q_max_w, adaptation=adapt, command=settings.command
-    )
+    config = house_config(settings)
+    warming = replace(config.rules, mode="manual")
     follower = settings.setpoint_follower or setpoint_follower(settings.mpc.q_max_w)
     setpoint_at = np.full(n, np.nan)
-    warming = replace(rules, mode="manual")
 
     rec = {
         name: np.full(n, np.nan)
@@ -185,87 +206,43 @@ def run_closed_loop(plant: Plant, params: Params3R2C, settings: LoopSettings) ->
     solve_time = np.full(n, np.nan)
     version_at = np.zeros(n, dtype=np.int64)
     backoff_at = np.full(n, np.nan)
-    backoff = Backoff(prior_backoff(horizon, settings.backoff)) if settings.backoff else None
-    backoff_up = backoff if settings.backoff and settings.backoff.upper else None
-    learned_for: int | None = None
-    learned_at: int | None = None
-    # The margins in force when the version was adopted, and the end of its fit data.
-    predecessor: tuple[Backoff | None, Backoff | None] = (None, None)
-    fitted_until_s: int | None = None
     times = np.zeros(n, dtype=np.int64)
     statuses: list[str] = []
     updates: list[Update] = []
 
     version = ModelVersion.of(0, params, MPC(params, settings.mpc, version=0))
-    state = HouseState()
+    state = ControllerState()
     integral_kh = 0.0
+    history_days = settings.backoff.history_days if settings.backoff else 0.0
 
     for k in range(n):
         m = plant.measure()
-        times[k] = m.time_s
+        now_s = int(m.time_s)
+        times[k] = now_s
         rec["t_in_c"][k], rec["t_out_c"][k] = m.t_in_c, m.t_out_c
         rec["ghi_wm2"][k], rec["q_int_w"][k] = m.ghi_wm2, m.q_int_w
-        inputs = build_inputs(
-            m.time_s,
-            horizon,
-            time_zone=settings.time_zone,
-            schedule=settings.schedule,
-            forecast=plant.forecast(m.time_s, horizon),
-        )
-        if settings.backoff is not None:
-            due = k >= warmup and relearn_due(
-                int(m.time_s),
-                settings.backoff,
-                version=version.version,
-                learned_version=learned_for,
-                learned_s=learned_at,
-                phase_s=int(times[0]) + warmup * SLOT_S,
-            )
-            if due:
-                s, now_s = settings.backoff, int(m.time_s)
-                recent = _records_as_series(times, rec, k, s.history_days)
-                backoff = with_predecessor(
-                    learned(version.params, recent, horizon, s),
-                    predecessor[0],
-                    now_s=now_s,
-                    fitted_until_s=fitted_until_s,
-                    settings=s,
-                )
-                if s.upper:
-                    backoff_up = with_predecessor(
-                        learned(version.params, recent, horizon, s, warm=True),
-                        predecessor[1],
-                        now_s=now_s,
-                        fitted_until_s=fitted_until_s,
-                        settings=s,
-                    )
-                learned_for, learned_at = version.version, int(m.time_s)
-            assert backoff is not None
-            backoff_k = backoff.for_horizon(m.time_s)
-            inputs = replace(
-                inputs,
-                backoff_k=backoff_k,
-                backoff_up_k=None if backoff_up is None else backoff_up.for_horizon(m.time_s),
-            )
-            backoff_at[k] = backoff_k[0]
+        if state.margins is None:
+            state = replace(state, margins=prior(config, version.version, now_s))
+        if relearn_due(config, state, version.version, now_s):
+            record = _records_as_series(times, rec, k, history_days)
+            state = relearn(config, state, version, record, now_s)
+        prices = None
         if settings.prices is not None:
-            until = (
-                None
-                if settings.price_publish_hour is None
-                else known_until_s(m.time_s, settings.time_zone, settings.price_publish_hour)
-            )
-            starts = slot_starts(m.time_s, horizon)
-            inputs = replace(inputs, price_per_kwh=horizon_prices(settings.prices, starts, until))
-        if settings.peak_weight_per_kw is not None:
-            this_hour = (times[:k] // 3600) == m.time_s // 3600
-            used_kwh = float(rec["q_heat_w"][:k][this_hour].sum() * SLOT_S / 3600 / 1000)
-            inputs = replace(
-                inputs, peak_weight_per_kw=settings.peak_weight_per_kw, peak_hour_used_kwh=used_kwh
-            )
-        low_now, high_now = settings.schedule.band(np.array([m.time_s]), settings.time_zone)
+            prices = settings.prices.at(slot_starts(now_s, config.horizon_slots))
+        inputs = horizon_inputs(
+            config,
+            state,
+            now_s,
+            forecast=plant.forecast(now_s, config.horizon_slots),
+            price_per_kwh=prices,
+            hour_used_kwh=hour_used_kwh(now_s, times[:k], rec["q_heat_w"][:k]),
+        )
+        if inputs.backoff_k is not None:
+            backoff_at[k] = inputs.backoff_k[0]
+        low_now, high_now = settings.schedule.band(np.array([now_s]), settings.time_zone)
         rec_low[k], rec_high[k] = low_now[0], high_now[0]
-        state, decision = control_step(
-            state, m.t_in_c, inputs, version, warming if k < warmup else rules
+        state, decision = step(
+            config, state, m.t_in_c, inputs, version, warming if k < warmup else None
         )
         rec["innov"][k] = decision.innovation_c
         if decision.plan is None:  # the warm-up: the local thermostat heats
@@ -282,37 +259,39 @@ def run_closed_loop(plant: Plant, params: Params3R2C, settings: LoopSettings) ->
             else:
                 assert decision.command_w is not None
                 command = decision.command_w
-            assert decision.plan is not None
             solve_time[k] = decision.plan.solve_time_s
             statuses.append(decision.status)
         q_heat = plant.apply(command)
         rec["q_heat_w"][k] = q_heat
         u = np.array([m.t_out_c, q_heat / 1000.0, m.q_int_w / 1000.0, m.ghi_wm2])
-        state = applied(state, u, version.model)
+        state = replace(state, step=applied(state.step, u, version.model))
         rec["error_s"][k] = np.nan if decision.error_s is None else decision.error_s
         version_at[k] = version.version
         if decision.reidentify:
             training = _records_as_series(times, rec, k + 1, adapt.training_days)
             seed = settings.seed + len(updates)
             job = reidentify(adapt, version.params, training, seed=seed)
-            state = restart_window(state, int(m.time_s))
+            state = replace(state, step=restart_window(state.step, now_s))
             accepted = job.verdict.accepted and job.candidate is not None
             if accepted and job.candidate is not None:
-                predecessor, fitted_until_s = (backoff, backoff_up), int(m.time_s) + SLOT_S
                 fitted = job.candidate.params
                 number = version.version + 1
                 version = ModelVersion.of(number, fitted, MPC(fitted, settings.mpc, version=number))
                 x_pred = initial_state(fitted, training, job.candidate.fit.te0_c)
-                state = replace(state, x_pred=None if x_pred is None else _pair(x_pred))
+                state = adopt(state, x_pred, now_s + SLOT_S)
             updates.append(
                 Update(
-                    time_s=int(m.time_s),
+                    time_s=now_s,
                     accepted=job.verdict.accepted,
                     reason=job.verdict.reason,
                     params=job.candidate.params if job.candidate else None,
                     version=version.version if job.verdict.accepted else None,
                 )
             )
+        following = now_s + SLOT_S  # the margins of the next slot, from the record up to this one
+        if k + 1 < n and relearn_due(config, state, version.version, following):
+            record = _records_as_series(times, rec, k + 1, history_days)
+            state = relearn(config, state, version, record, following)
 
     return LoopResult(
         time_s=times,
@@ -332,10 +311,6 @@ def run_closed_loop(plant: Plant, params: Params3R2C, settings: LoopSettings) ->
         prices=settings.prices,
         setpoint_c=setpoint_at if settings.command == "setpoint" else None,
     )
-
-
-def _pair(x: FloatArray) -> tuple[float, float]:
-    return (float(x[0]), float(x[1]))
 
 
 def _records_as_series(

@@ -195,6 +195,15 @@ class Decision:
     reidentify: bool
     setpoint_c: float | None = None
 
+    @property
+    def expected_w(self) -> float | None:
+        """The power the step expects its command to draw over the slot (W): the power
+        commanded, or for a setpoint what the plan's first slot needs (until the power
+        applied is known, :func:`applied`); None when it commands nothing."""
+        if self.setpoint_c is not None and self.plan is not None:
+            return self.plan.command_w
+        return self.command_w
+
 
 def plan_setpoint_c(plan: Plan, lead_slots: int = SETPOINT_LEAD_SLOTS) -> float | None:
     """The plan's indoor target for its first slot, for a thermostat that follows it.
@@ -297,10 +306,7 @@ def control_step(
         setpoint_c=setpoint_c,
     )
     d = inputs.disturbances()[0]
-    expected_w = command_w
-    if setpoint_c is not None and plan is not None:
-        expected_w = plan.command_w  # what the thermostat should need, until applied() knows
-    assumed = (float(d[0]), (expected_w or 0.0) / 1000.0, float(d[1]), float(d[2]))
+    assumed = (float(d[0]), (decision.expected_w or 0.0) / 1000.0, float(d[1]), float(d[2]))
     record = SlotRecord(slot_s, float(reading_c), assumed, verdict, _pair(x_filt))
     after = HouseState(
         x_pred=None if guessed else _pair(predict(x_filt, np.array(assumed), model)),
