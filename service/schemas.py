@@ -329,6 +329,11 @@ class HouseSettings(Strict):
             "the model's own errors; null: no back-off (the paper's MPC)",
         ),
     ] = 0.95
+    backoff_upper: bool = Field(
+        False,
+        description="keep a back-off below the upper limit too, from the model's warm errors "
+        "(for a plan that stores heat ahead of dear hours)",
+    )
     peak_weight_per_kw: Annotated[
         float | None,
         Field(
@@ -366,6 +371,7 @@ class HouseUpdate(Strict):
     backoff_quantile: Annotated[
         float | None, Field(ge=0.5, lt=1.0, description="null: no back-off")
     ] = None
+    backoff_upper: bool | None = None
     peak_weight_per_kw: Annotated[
         float | None, Field(ge=0.0, le=1000.0, description="null: no peak term")
     ] = None

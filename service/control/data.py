@@ -1,4 +1,5 @@
-"""From stored rows to the core's values and back: series on the slot grid, rules, steps."""
+"""From stored rows to the core's values and back: series on the slot grid, a house's
+settings as its controller reads them, steps."""
 
 from __future__ import annotations
 
@@ -8,7 +9,9 @@ from typing import Any, Protocol
 import numpy as np
 
 from service.core.adaptation import AdaptationSettings
+from service.core.backoff import BackoffSettings
 from service.core.comfort import ComfortSchedule, Period
+from service.core.controller import HouseConfig, phase_of
 from service.core.gains import GainsProfile
 from service.core.readings import OK, SPIKE, STUCK, SensorRules
 from service.core.series import SLOT_S, Series
@@ -123,20 +126,41 @@ def series_from_rows(
     )
 
 
-def step_rules(house: House, sensor: SensorRules) -> StepRules:
-    """The house's settings as the rules of its control step."""
-    return StepRules(
-        mode=house.mode,  # type: ignore[arg-type]  # checked by the schema and the step
-        q_max_w=house.q_max_w,
-        adaptation=AdaptationSettings(
-            strategy=house.strategy,  # type: ignore[arg-type]
-            error_mode=house.error_mode,  # type: ignore[arg-type]
-            window=house.error_window,
-            threshold_k=house.error_threshold_k,
-            training_days=house.training_days,
+def backoff_settings(house: House) -> BackoffSettings | None:
+    """The house's back-off settings; None when it is off (the paper's band)."""
+    if house.backoff_quantile is None:
+        return None
+    return BackoffSettings(quantile=house.backoff_quantile, upper=house.backoff_upper)
+
+
+def house_config(house: House, sensor: SensorRules) -> HouseConfig:
+    """The house's settings as its controller reads them (:mod:`service.core.controller`).
+
+    Prices are known as they are stored (no publication hour): a client puts
+    a day's prices when the market publishes them.
+    """
+    return HouseConfig(
+        rules=StepRules(
+            mode=house.mode,  # type: ignore[arg-type]  # checked by the schema and the step
+            q_max_w=house.q_max_w,
+            adaptation=AdaptationSettings(
+                strategy=house.strategy,  # type: ignore[arg-type]
+                error_mode=house.error_mode,  # type: ignore[arg-type]
+                window=house.error_window,
+                threshold_k=house.error_threshold_k,
+                training_days=house.training_days,
+            ),
+            sensor=sensor,
+            command=house.command,
         ),
-        sensor=sensor,
-        command=house.command,
+        horizon_slots=house.horizon_slots,
+        time_zone=house.time_zone,
+        schedule=comfort_schedule(house.comfort),
+        gains=gains_profile(house),
+        backoff=backoff_settings(house),
+        peak_weight_per_kw=house.peak_weight_per_kw,
+        price_publish_hour=None,
+        phase_s=phase_of(house.id),
     )
 
 

@@ -9,16 +9,17 @@ from typing import Any
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from service.control.prices_backoff import store_prices
 from service.schemas import (
     BusMessage,
     ForecastPointIn,
     MeasurementMessage,
+    PriceIn,
     PriceMessage,
     SampleIn,
+    price_slots,
     to_s,
 )
-from service.store import repo
+from service.store import prices, repo
 from service.store.models import ForecastPoint, House, Sample
 
 KEEP_IF_NULL = ("t_in_c", "q_heat_w", "q_int_w")
@@ -32,6 +33,12 @@ def store_samples(db: Session, house_id: str, samples: Sequence[SampleIn]) -> tu
     repo.upsert(db, Sample, rows, keys=("house_id", "time_s"), keep_if_null=KEEP_IF_NULL)
     times = [row["time_s"] for row in rows]
     return min(times), max(times)
+
+
+def store_prices(db: Session, house_id: str, rows: Sequence[PriceIn]) -> tuple[int, int]:
+    """Replace the house's prices over the range of ``rows``, expanded to 15-min slots
+    (:func:`~service.schemas.price_slots`): the first slot and the end."""
+    return prices.replace(db, house_id, price_slots(list(rows)))
 
 
 def _sample_row(house_id: str, s: SampleIn, received_s: int) -> dict[str, Any]:

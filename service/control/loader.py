@@ -3,41 +3,40 @@
 A step of house h at slot k needs: the house, its last step before k (the
 state carried), its samples and steps since ``k − memory`` (a week back
 for a house without a state to carry), its forecast over the horizon (or,
-where none covers it, two days of weather for persistence), its overrides
-and whether a job is open. One query each for the whole batch, grouped by
-house, instead of one each per house: a tenth of the queries' round trips,
-and the step's cost is then mostly its arithmetic.
+where none covers it, two days of weather for persistence), its overrides,
+its prices over the horizon, its back-offs and whether a job is open. One
+query each for the whole batch, grouped by house, instead of one each per
+house: a tenth of the queries' round trips, and the step's cost is then
+mostly its arithmetic.
 
 :func:`load_slot` reads; :func:`house_state` and :func:`house_inputs` turn
-one house's rows into the core's values (:class:`~service.core.step.HouseState`,
+one house's rows into its controller's values
+(:class:`~service.core.controller.ControllerState`, and through
+:func:`~service.core.controller.horizon_inputs` the
 :class:`~service.core.horizon.HorizonInputs`). Nothing here decides.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 from sqlalchemy.orm import Session
 
-from service.control.data import (
-    comfort_schedule,
-    gains_profile,
-    recent_slots,
-    series_from_rows,
-    step_rules,
-)
-from service.control.prices_backoff import backoffs_of, prices_of
+from service.control.backoffs import margins_of
+from service.control.data import house_config, recent_slots, series_from_rows
 from service.core.comfort import Override as CoreOverride
-from service.core.horizon import Forecast, HorizonInputs, build_inputs
+from service.core.controller import ControllerState, HouseConfig, horizon_inputs, hour_used_kwh
+from service.core.controller import prior as prior_margins
+from service.core.horizon import Forecast, HorizonInputs, slot_starts
 from service.core.readings import SensorRules
-from service.core.step import HouseState, ModelVersion, StepRules, carried, initial_state
-from service.store import repo
+from service.core.series import SLOT_S, Series
+from service.core.step import HouseState, ModelVersion, carried, initial_state
+from service.store import backoffs, prices, repo
 from service.store.models import BackoffRow, ControlStep, House, Override
 from service.store.repo import ForecastRow, SampleRow, StepRow
 
-SLOT_S = 900
 DAY_S = 86400
 STATE_HISTORY_DAYS = 7
 """The history a new version's state is estimated from."""
@@ -52,7 +51,7 @@ class SlotData:
     slot_s: int
     houses: dict[str, House]
     stepped: set[str]
-    rules: dict[str, StepRules]
+    configs: dict[str, HouseConfig]
     previous: dict[str, ControlStep]
     start_s: dict[str, int]
     samples: dict[str, list[SampleRow]]
@@ -62,6 +61,8 @@ class SlotData:
     history: dict[str, list[SampleRow]]
     overrides: dict[str, list[Override]]
     open_jobs: set[str]
+    prices: dict[str, dict[int, float]]
+    backoffs: dict[str, dict[int, BackoffRow]]
 
     def carries(self, house: House) -> bool:
         """The state is carried from the last step: same version, at most a day before, and
@@ -88,12 +89,13 @@ def load_slot(
     ids = [h for h in house_ids if h in houses]
     stepped = repo.stepped_at(db, slot_s, ids)
     ids = [h for h in ids if h not in stepped and houses[h].active_version is not None]
-    rules = {h: step_rules(houses[h], sensor) for h in ids}
+    configs = {h: house_config(houses[h], sensor) for h in ids}
+    horizon_end = slot_s + max((houses[h].horizon_slots for h in ids), default=0) * SLOT_S
     data = SlotData(
         slot_s=slot_s,
         houses=houses,
         stepped=stepped,
-        rules=rules,
+        configs=configs,
         previous=repo.last_steps(db, ids, slot_s),
         start_s={},
         samples={},
@@ -103,10 +105,12 @@ def load_slot(
         history={},
         overrides={},
         open_jobs=repo.houses_with_open_job(db, ids),
+        prices=prices.of_houses(db, ids, slot_s, horizon_end),
+        backoffs=backoffs.of_houses(db, ids),
     )
     by_start: dict[int, list[str]] = {}
     for h in ids:
-        start = slot_s - rules[h].memory_slots * SLOT_S
+        start = slot_s - configs[h].rules.memory_slots * SLOT_S
         if data.carries(houses[h]):
             start = min(start, data.previous[h].slot_s)
         else:
@@ -117,7 +121,6 @@ def load_slot(
         data.samples.update(repo.samples_of(db, group, start, slot_s + SLOT_S))
         data.steps.update(repo.steps_of(db, group, start, slot_s))
     if ids:
-        horizon_end = slot_s + max(houses[h].horizon_slots for h in ids) * SLOT_S
         data.forecasts.update(repo.forecasts_of(db, ids, slot_s - SLOT_S, horizon_end))
         data.overrides.update(repo.overrides_of(db, ids, slot_s, horizon_end + SLOT_S))
     persisting = [
@@ -127,16 +130,6 @@ def load_slot(
         start = slot_s - PERSISTENCE_DAYS * DAY_S
         data.history.update(repo.samples_of(db, persisting, start, slot_s))
     return data
-
-
-def load_extras(
-    db: Session, data: SlotData
-) -> tuple[dict[str, dict[int, float]], dict[str, dict[int, BackoffRow]]]:
-    """The batch's prices over its horizons and its houses' back-offs by version
-    (:mod:`service.control.prices_backoff`), two queries for the whole batch."""
-    ids = list(data.rules)
-    end = data.slot_s + max((data.houses[h].horizon_slots for h in ids), default=0) * SLOT_S
-    return prices_of(db, ids, data.slot_s, end), backoffs_of(db, ids)
 
 
 def _horizon_end_s(house: House, slot_s: int) -> int:
@@ -153,14 +146,19 @@ def _covered(data: SlotData, house: House) -> bool:
     return bool(points) and points[-1].time_s >= _horizon_end_s(house, data.slot_s) - SLOT_S
 
 
-def house_state(data: SlotData, house: House, version: ModelVersion) -> tuple[HouseState, float]:
-    """The house's :class:`HouseState` at the slot and the slot's indoor reading.
+def house_state(
+    data: SlotData, house: House, version: ModelVersion
+) -> tuple[ControllerState, float]:
+    """The house's controller state at the slot and the slot's indoor reading.
 
     ``x[k|k−1]`` is carried from the last step of the same version
     through the samples recorded since; after a gap of more than a day,
-    or for a new version, it is re-estimated from a week of history.
+    or for a new version, it is re-estimated from a week of history. The
+    margins are the version's stored ones (None where they are still to be
+    learned); a house with none stored at all starts from the prior
+    (:func:`needs_prior`).
     """
-    slot_s, rules = data.slot_s, data.rules[house.id]
+    slot_s, config = data.slot_s, data.configs[house.id]
     start = data.start_s[house.id]
     rows = data.samples.get(house.id, [])
     steps = data.steps.get(house.id, [])
@@ -178,19 +176,30 @@ def house_state(data: SlotData, house: House, version: ModelVersion) -> tuple[Ho
     else:
         x_pred = initial_state(version.params, record)
     first_sample_s = data.first_sample_s.get(house.id)
-    state = HouseState(
+    step = HouseState(
         x_pred=None if x_pred is None else (float(x_pred[0]), float(x_pred[1])),
-        recent=recent_slots(record, rows, steps, rules.memory_slots),
+        recent=recent_slots(record, rows, steps, config.rules.memory_slots),
         window_start_s=house.window_start_s,
         history_slots=0 if first_sample_s is None else (slot_s - first_sample_s) // SLOT_S,
         job_open=house.id in data.open_jobs,
     )
-    return state, reading
+    stored = data.backoffs.get(house.id, {})
+    margins = margins_of(stored.get(version.version), config)
+    if needs_prior(data, house):
+        margins = prior_margins(config, version.version, slot_s)
+    return ControllerState(step=step, margins=margins), reading
 
 
-def house_inputs(data: SlotData, house: House) -> HorizonInputs:
-    """The horizon's forecast, band and gains for the house's step."""
-    slot_s = data.slot_s
+def needs_prior(data: SlotData, house: House) -> bool:
+    """The house learns a back-off and has none stored at all: its step stores the prior."""
+    return data.configs[house.id].backoff is not None and not data.backoffs.get(house.id)
+
+
+def house_inputs(data: SlotData, house: House, state: ControllerState) -> HorizonInputs:
+    """The horizon of the house's step (:func:`~service.core.controller.horizon_inputs`) from
+    its rows: the forecast (else two days of weather for persistence), the overrides, the
+    prices stored for the horizon's slots, the heat of the hour so far."""
+    slot_s, config = data.slot_s, data.configs[house.id]
     points = _forecast_points(data, house)
     forecast = None
     if points:
@@ -213,29 +222,31 @@ def house_inputs(data: SlotData, house: House) -> HorizonInputs:
         for o in data.overrides.get(house.id, [])
         if o.start_s < _horizon_end_s(house, slot_s) + SLOT_S
     ]
-    inputs = build_inputs(
+    stored = data.prices.get(house.id)
+    price = None
+    if stored:
+        starts = slot_starts(slot_s, config.horizon_slots)
+        price = np.array([stored.get(int(t), np.nan) for t in starts])
+    used_kwh = 0.0
+    if config.peak_weight_per_kw is not None:
+        record = _hour_so_far(data, house)
+        used_kwh = hour_used_kwh(slot_s, record.time_s, record.q_heat_w)
+    return horizon_inputs(
+        config,
+        state,
         slot_s,
-        house.horizon_slots,
-        time_zone=house.time_zone,
-        schedule=comfort_schedule(house.comfort),
-        overrides=overrides,
         forecast=forecast,
         history=history,
-        gains=gains_profile(house),
+        overrides=overrides,
+        price_per_kwh=price,
+        hour_used_kwh=used_kwh,
     )
-    if house.peak_weight_per_kw is None:
-        return inputs
-    return replace(inputs, peak_hour_used_kwh=hour_used_kwh(data, house))
 
 
-def hour_used_kwh(data: SlotData, house: House) -> float:
-    """The heat of the slot's clock hour (UTC) before it, in kWh: what the peak term's
-    first hour holds already. Each slot's power is what the gateway reported, else its
-    step's command (:func:`~service.control.data.series_from_rows`)."""
-    hour_s = data.slot_s // 3600 * 3600
-    if hour_s == data.slot_s:
-        return 0.0
+def _hour_so_far(data: SlotData, house: House) -> Series:
+    """The slots of the slot's clock hour (UTC) before it: each slot's power is what the
+    gateway reported, else its step's command (:func:`~service.control.data.series_from_rows`)."""
+    hour_s = min(data.slot_s // 3600 * 3600, data.slot_s - SLOT_S)
     rows = [r for r in data.samples.get(house.id, []) if hour_s <= r.time_s < data.slot_s]
     steps = [s for s in data.steps.get(house.id, []) if hour_s <= s.slot_s < data.slot_s]
-    q_heat_w = series_from_rows(house, rows, steps, hour_s, data.slot_s).q_heat_w
-    return float(q_heat_w.sum()) * SLOT_S / 3600 / 1000
+    return series_from_rows(house, rows, steps, hour_s, data.slot_s)

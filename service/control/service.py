@@ -48,44 +48,33 @@ import threading
 import time
 from collections import defaultdict
 from collections.abc import AsyncIterator, Awaitable, Callable, Iterator, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Literal
 
 from sqlalchemy import insert
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session, sessionmaker
 
+from service.control.backoffs import learn, learn_after_steps, row_of
 from service.control.data import step_row
 from service.control.houses import queue_job
 from service.control.incidents import Incidents
 from service.control.ingest import store_messages
-from service.control.loader import (
-    SLOT_S,
-    SlotData,
-    house_inputs,
-    house_state,
-    load_extras,
-    load_slot,
-)
+from service.control.loader import SlotData, house_inputs, house_state, load_slot, needs_prior
 from service.control.membership import Held, gone_from_this_host, owned, owner_of
-from service.control.prices_backoff import (
-    backoff_due,
-    learn_backoffs,
-    prior_row,
-    store_prior,
-    with_extras,
-)
+from service.core import controller
 from service.core.mpc import INACCURATE, MPC, OPTIMAL, MPCSettings
 from service.core.readings import SensorRules
-from service.core.step import MANUAL, Decision, ModelVersion, control_step
+from service.core.series import SLOT_S
+from service.core.step import MANUAL, Decision, ModelVersion
 from service.io.params_json import params_from_dict
 from service.observability.logs import log_step
 from service.observability.metrics import record_step
 from service.schemas import BusMessage, CommandMessage, MeasurementMessage, PriceMessage, from_s
 from service.settings import Settings
-from service.store import repo
+from service.store import backoffs, repo
 from service.store.db import dialect_of
-from service.store.models import BackoffRow, ControlStep, House
+from service.store.models import ControlStep, House
 
 log = logging.getLogger(__name__)
 
@@ -104,12 +93,11 @@ class StepResult:
     job_id: int | None
     decision: Decision
     learn_backoff: bool = False
-    """Its back-off is due (:mod:`service.control.prices_backoff`): learned after publishing."""
+    """Its margins are due for the next slot (:func:`~service.core.controller.relearn_due`):
+    learned after publishing (:mod:`service.control.backoffs`)."""
 
 
 Publisher = Callable[[StepResult], Awaitable[None]]
-Extras = tuple[dict[str, dict[int, float]], dict[str, dict[int, BackoffRow]]]
-"""A batch's prices by house and slot, and its back-offs (:func:`load_extras`)."""
 Outcome = StepResult | Exception
 """A house's step in a batch: its result, or why it could not be decided."""
 
@@ -418,10 +406,14 @@ class ControlService:
             self.job_queued()
         learning = [r.house_id for r in results if r.learn_backoff]
         if learning:  # after the commands are out; the houses' locks are still held
-            params = lambda db, house: self.version_of(db, house).params  # noqa: E731
             try:
                 failed = await asyncio.to_thread(
-                    learn_backoffs, self.sessions, params, slot_s, learning
+                    learn_after_steps,
+                    self.sessions,
+                    self.version_of,
+                    self.sensor,
+                    slot_s + SLOT_S,
+                    learning,
                 )
             except Exception as err:  # the steps go on with the back-off they had
                 failed = dict.fromkeys(learning, err)
@@ -650,10 +642,9 @@ class ControlService:
         rows: list[dict[str, Any]] = []
         with self.sessions.begin() as db:
             data = load_slot(db, house_ids, slot_s, self.sensor, lock=self.shared)
-            extras = load_extras(db, data)
-            for house_id in data.rules:
+            for house_id in data.configs:
                 try:
-                    outcomes[house_id] = self._decide(db, data, data.houses[house_id], extras, rows)
+                    outcomes[house_id] = self._decide(db, data, data.houses[house_id], rows)
                 except Exception as err:  # this house's data or model: the others go on
                     outcomes[house_id] = err
             if rows:  # the batch's steps in one statement (plain rows, not ORM objects)
@@ -663,23 +654,23 @@ class ControlService:
         return outcomes
 
     def _decide(
-        self,
-        db: Session,
-        data: SlotData,
-        house: House,
-        extras: Extras,
-        rows: list[dict[str, Any]],
+        self, db: Session, data: SlotData, house: House, rows: list[dict[str, Any]]
     ) -> StepResult:
-        """One house's step; its row is appended to ``rows``, stored with the batch's."""
-        slot_s = data.slot_s
+        """One house's step by its controller (:mod:`service.core.controller`); its row is
+        appended to ``rows``, stored with the batch's."""
+        slot_s, config = data.slot_s, data.configs[house.id]
         version = self.version_of(db, house)
         state, reading = house_state(data, house, version)
-        backoffs = extras[1].get(house.id, {})
-        backoff = backoffs.get(house.active_version or 0)
-        inputs = with_extras(house_inputs(data, house), house, extras[0].get(house.id, {}), backoff)
-        if not backoffs and (prior := prior_row(house, slot_s)) is not None:
-            store_prior(db, prior)  # learned at the house's phase of the day, not all at once
-        _, decision = control_step(state, reading, inputs, version, data.rules[house.id])
+        if needs_prior(data, house) and state.margins is not None:
+            # Learned at the house's phase of the day, not all at once.
+            backoffs.store_missing(db, [row_of(house, config, state.margins, 0)])
+        elif controller.relearn_due(config, state, version.version, slot_s):
+            # A version adopted since the last step: its own margins before its first step.
+            margins, readings = learn(db, house, config, version, slot_s)
+            backoffs.store(db, [row_of(house, config, margins, readings)])
+            state = replace(state, margins=margins)
+        inputs = house_inputs(data, house, state)
+        state, decision = controller.step(config, state, reading, inputs, version)
         plan = None if decision.plan is None else decision.plan.as_dict()  # stored, published
         rows.append(step_row(house, decision, plan))
         job_id = None
@@ -704,7 +695,7 @@ class ControlService:
         plan_doc = None
         if plan is not None:
             plan_doc = {"schema_version": 1, "house": house.id, **plan}
-        due = backoff_due(house, backoffs, slot_s)
+        due = controller.relearn_due(config, state, version.version, slot_s + SLOT_S)
         return StepResult(house.id, slot_s, command, plan_doc, job_id, decision, due)
 
 

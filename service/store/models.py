@@ -66,6 +66,8 @@ class House(Base):
     backoff_quantile: Mapped[float | None] = mapped_column(Float, nullable=True)
     peak_weight_per_kw: Mapped[float | None] = mapped_column(Float, nullable=True)
     command: Mapped[str] = mapped_column(String(16), default="power", server_default="power")
+    # 0008: learn the upper limit's back-off too (from the warm errors).
+    backoff_upper: Mapped[bool] = mapped_column(Boolean, default=False, server_default=false())
 
 
 class Sample(Base):
@@ -229,7 +231,8 @@ class BackoffRow(Base):
     """The back-off learned for a house's version (service.core.backoff), as of ``learned_s``.
 
     ``learned_s`` is the slot (data time, not the wall's) up to which it was
-    learned; ``by_lead_k`` (N values) and ``by_clock_k`` (96 or None) in K.
+    learned; ``by_lead_k`` (N values) and ``by_clock_k`` (96 or None) in K, of the lower
+    limit; ``up_by_lead_k`` and ``up_by_clock_k`` likewise of the upper one.
     """
 
     __tablename__ = "backoffs"
@@ -242,6 +245,9 @@ class BackoffRow(Base):
     quantile: Mapped[float] = mapped_column(Float)
     by_lead_k: Mapped[list[Any]] = mapped_column(JSON)
     by_clock_k: Mapped[list[Any] | None] = mapped_column(JSON, nullable=True)
+    # The upper limit's margins (0008), None when the house learns none.
+    up_by_lead_k: Mapped[list[Any] | None] = mapped_column(JSON, nullable=True)
+    up_by_clock_k: Mapped[list[Any] | None] = mapped_column(JSON, nullable=True)
     readings: Mapped[int] = mapped_column(Integer)
     created_s: Mapped[int] = mapped_column(Seconds)
 

@@ -6,7 +6,7 @@ import pytest
 from fastapi.testclient import TestClient
 
 from service.api.app import create_app
-from service.control.prices_backoff import phase_s
+from service.core.controller import phase_of as phase_s
 from service.core.backoff import BackoffSettings, prior_backoff, relearn_due
 from service.schemas import from_s
 from service.settings import Settings
@@ -121,37 +121,58 @@ def test_learning_again_is_due_once_a_day_at_the_houses_own_phase():
 
 
 def test_a_house_without_a_stored_back_off_stores_the_prior_and_learns_at_its_phase():
-    from service.control.prices_backoff import backoff_due, prior_row, with_extras
-    from service.core.comfort import ComfortSchedule
-    from service.core.horizon import build_inputs
+    from service.control.backoffs import margins_of, row_of
+    from service.control.data import house_config
+    from service.core.controller import ControllerState, horizon_inputs, prior, relearn_due
+    from service.core.readings import SensorRules
     from service.store.models import House
 
     house = House(
         id="fleet-7",
         active_version=3,
         backoff_quantile=0.95,
+        backoff_upper=False,
         horizon_slots=96,
         peak_weight_per_kw=0.4,
+        mode="mpc",
+        q_max_w=3220.0,
+        strategy="full",
+        error_mode="open_loop",
+        error_window=12,
+        error_threshold_k=5.0,
+        training_days=7.0,
+        command="power",
+        time_zone="Europe/Oslo",
+        floor_area_m2=160.0,
+        comfort={"low_c": 20.0, "high_c": 24.0, "periods": []},
     )
+    config = house_config(house, SensorRules())
     slot = START + 900 * 40
-    assert not backoff_due(house, {}, slot)  # not in this slot for every house at once
-    row = prior_row(house, slot)
-    assert row.version == 3 and row.readings == 0
+    margins = prior(config, 3, slot)  # what the first step stores
+    state = ControllerState(margins=margins)
+    assert not relearn_due(config, state, 3, slot)  # not in this slot for every house at once
+    row = row_of(house, config, margins, 0)
+    assert row.version == 3 and row.readings == 0 and row.up_by_lead_k is None
+    stored = ControllerState(margins=margins_of(row, config))
     phase = START + phase_s(house.id)
-    due = [backoff_due(house, {3: row}, slot + 900 * k) for k in range(1, 97)]
+    due = [relearn_due(config, stored, 3, slot + 900 * k) for k in range(1, 97)]
     # Due from the house's own slot of the day on (until it is learned), not before.
     first = due.index(True)
     assert all(due[first:]) and ((slot + 900 * (first + 1)) - phase) % 86400 == 0
-    assert backoff_due(house, {2: row}, slot + 900)  # a new version: at once
-    inputs = build_inputs(slot, 96, time_zone="Europe/Oslo", schedule=ComfortSchedule())
-    extras = with_extras(inputs, house, {slot: 1.0}, row)
-    assert extras.peak_weight_per_kw == 0.4
-    assert extras.price_per_kwh[0] == 1.0 and np.isnan(extras.price_per_kwh[1:]).all()
-    assert np.allclose(extras.backoff_k, row.by_lead_k)
+    assert relearn_due(config, stored, 4, slot + 900)  # a new version: at once
+    price = np.full(96, np.nan)
+    price[0] = 1.0
+    inputs = horizon_inputs(config, stored, slot, price_per_kwh=price)
+    assert inputs.peak_weight_per_kw == 0.4
+    assert inputs.price_per_kwh[0] == 1.0 and np.isnan(inputs.price_per_kwh[1:]).all()
+    assert np.allclose(inputs.backoff_k, row.by_lead_k) and inputs.backoff_up_k is None
     house.backoff_quantile = None
-    off = with_extras(inputs, house, {}, row)
+    off_config = house_config(house, SensorRules())
+    off = horizon_inputs(off_config, ControllerState(), slot, price_per_kwh=np.full(96, np.nan))
     assert off.backoff_k is None and off.price_per_kwh is None
-    assert prior_row(house, slot) is None and not backoff_due(house, {3: row}, slot)
+    assert prior(off_config, 3, slot) is None
+    assert not relearn_due(off_config, stored, 3, slot)
+    assert margins_of(row, off_config) is None
 
 
 def test_a_fitted_version_keeps_the_replaced_versions_margin_while_it_learns_on_its_fit_days(

@@ -5,6 +5,7 @@ from fastapi.testclient import TestClient
 
 from service.api.app import create_app
 from service.control.loader import house_inputs, load_slot
+from service.core.controller import ControllerState
 from service.core.readings import SensorRules
 from service.schemas import from_s
 from service.settings import Settings
@@ -26,7 +27,7 @@ def inputs_at(db_url, house, slot_s):
     try:
         with make_sessions(engine)() as db:
             data = load_slot(db, [house], slot_s, SensorRules(), lock=False)
-            return house_inputs(data, data.houses[house])
+            return house_inputs(data, data.houses[house], ControllerState())
     finally:
         engine.dispose()
 

@@ -7,7 +7,7 @@ from fastapi.testclient import TestClient
 from sqlalchemy import inspect, text
 
 from service.api.app import create_app
-from service.control.data import step_rules
+from service.control.data import house_config
 from service.core.readings import SensorRules
 from service.settings import Settings
 from service.store.db import alembic_config, make_engine, make_sessions, upgrade
@@ -75,7 +75,7 @@ def test_the_step_rules_carry_the_command_setting(client):
     sessions = make_sessions(make_engine(client.db_url))
     with sessions() as db:
         house = db.get(House, "c1")
-        assert step_rules(house, SensorRules()).command == "setpoint"
+        assert house_config(house, SensorRules()).rules.command == "setpoint"
 
 
 def test_the_migration_adds_the_settings_with_defaults_and_the_tables(db_url):
@@ -95,11 +95,14 @@ def test_the_migration_adds_the_settings_with_defaults_and_the_tables(db_url):
     upgrade(db_url)
     with engine.connect() as connection:
         row = connection.execute(
-            text("select backoff_quantile, peak_weight_per_kw, command from houses")
+            text(
+                "select backoff_quantile, peak_weight_per_kw, command, backoff_upper from houses"
+            )
         ).one()
         version = connection.execute(text("select version_num from alembic_version")).scalar()
-    assert tuple(row) == (0.95, None, "power")  # a house stored before: the new defaults
-    assert version == "0007"
+    # A house stored before: the new defaults (0007), and no upper margin (0008).
+    assert tuple(row) == (0.95, None, "power", False)
+    assert version == "0008"
     tables = set(inspect(engine).get_table_names())
     assert {"prices", "backoffs"} <= tables
     command.downgrade(config, "0005")

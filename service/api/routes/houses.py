@@ -67,6 +67,7 @@ def house_out(house: House) -> HouseOut:
         horizon_slots=house.horizon_slots,
         training_days=house.training_days,
         backoff_quantile=house.backoff_quantile,
+        backoff_upper=house.backoff_upper,
         peak_weight_per_kw=house.peak_weight_per_kw,
         command=cast(Command, house.command),
         active_version=house.active_version,

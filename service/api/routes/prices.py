@@ -8,7 +8,8 @@ from fastapi import APIRouter
 from service.api.deps import StoreDep, Writer
 from service.api.errors import InvalidError
 from service.api.routes.houses import ERRORS, house_or_404
-from service.control.prices_backoff import prices_between, settings_of, store_prices
+from service.control.data import backoff_settings
+from service.control.ingest import store_prices
 from service.core.backoff import prior_backoff
 from service.schemas import (
     BackoffOut,
@@ -20,7 +21,7 @@ from service.schemas import (
     prices_refused,
     to_s,
 )
-from service.store.models import BackoffRow
+from service.store import backoffs, prices
 
 router = APIRouter(prefix="/houses/{house_id}", tags=["data"])
 
@@ -46,8 +47,8 @@ def put_prices(house_id: str, body: PricesIn, store: StoreDep) -> PricesOut:
         raise InvalidError(refused[1], ("body", *refused[0]))
     with store.begin() as db:
         house_or_404(db, house_id)
-        first, end, _ = store_prices(db, house_id, body.prices)
-        rows = prices_between(db, house_id, first, end)
+        first, end = store_prices(db, house_id, body.prices)
+        rows = prices.between(db, house_id, first, end)
         return PricesOut(house=house_id, prices=[_out(r.slot_s, r.price_per_kwh) for r in rows])
 
 
@@ -58,7 +59,7 @@ def list_prices(
     """The prices of the slots in ``[start, end)``, one row per 15-min slot, oldest first."""
     with store() as db:
         house_or_404(db, house_id)
-        rows = prices_between(
+        rows = prices.between(
             db, house_id, to_s(start) if start else 0, to_s(end) if end else 2**62
         )
         return PricesOut(house=house_id, prices=[_out(r.slot_s, r.price_per_kwh) for r in rows])
@@ -74,13 +75,13 @@ def get_backoff(house_id: str, store: StoreDep) -> BackoffOut:
     record once a day (and at a new version's first step), the prior until then."""
     with store() as db:
         house = house_or_404(db, house_id)
-        settings = settings_of(house)
+        settings = backoff_settings(house)
         version = house.active_version
         if settings is None:
             return BackoffOut(
                 house=house_id, version=version, source="off", quantile=None, by_lead_k=[]
             )
-        row = None if version is None else db.get(BackoffRow, (house_id, version))
+        row = None if version is None else backoffs.of_version(db, house_id, version)
         if row is None or row.quantile != settings.quantile or row.readings == 0:
             prior = prior_backoff(house.horizon_slots, settings)
             return BackoffOut(
