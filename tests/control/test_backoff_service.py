@@ -6,8 +6,8 @@ import pytest
 from fastapi.testclient import TestClient
 
 from service.api.app import create_app
-from service.core.controller import phase_of as phase_s
 from service.core.backoff import BackoffSettings, prior_backoff, relearn_due
+from service.core.controller import phase_of as phase_s
 from service.schemas import from_s
 from service.settings import Settings
 from service.sim.rc_plant import DRIFTED_HOUSE, example_series

@@ -95,9 +95,7 @@ def test_the_migration_adds_the_settings_with_defaults_and_the_tables(db_url):
     upgrade(db_url)
     with engine.connect() as connection:
         row = connection.execute(
-            text(
-                "select backoff_quantile, peak_weight_per_kw, command, backoff_upper from houses"
-            )
+            text("select backoff_quantile, peak_weight_per_kw, command, backoff_upper from houses")
         ).one()
         version = connection.execute(text("select version_num from alembic_version")).scalar()
     # A house stored before: the new defaults (0007), and no upper margin (0008).
