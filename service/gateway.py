@@ -42,7 +42,7 @@ import queue
 import threading
 import time
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -52,7 +52,7 @@ from pydantic import ValidationError
 
 from service.bus.signing import SignatureError, canonical, parse_key, verify
 from service.core.comfort import ComfortSchedule
-from service.core.local_control import OnOffThermostat, setpoint_follower
+from service.core.local_control import OnOffThermostat, PIController, setpoint_follower
 from service.core.series import SLOT_S
 from service.schemas import (
     SETPOINT_MAX_C,
@@ -184,6 +184,7 @@ class Gateway:
         q_max_w: float = 3220.0,
         wait_s: float = 5.0,
         time_zone: str = "Europe/Oslo",
+        follower: PIController | None = None,
     ):
         self.session = session
         self.house = house
@@ -195,7 +196,8 @@ class Gateway:
         self.time_zone = time_zone
         self.schedule = ComfortSchedule()
         self.thermostat = OnOffThermostat()
-        self.follower = setpoint_follower(q_max_w)
+        # The device's own thermostat, when its setpoints come from the plan.
+        self.follower = follower or setpoint_follower(q_max_w)
         self.state = GatewayState()
         self._refusals = threading.Lock()  # counted on Zenoh's threads, read on the gateway's
         self.commands: queue.Queue[CommandMessage] = queue.Queue()
@@ -362,6 +364,21 @@ class Gateway:
         return None
 
 
+def follower_of(args: Any) -> PIController | None:
+    """The thermostat that follows the plan's setpoints, from ``--follower-kp-w-per-k`` and
+    ``--follower-ki-w-per-kh`` (None without them: :func:`setpoint_follower`'s gains)."""
+    kp = getattr(args, "follower_kp_w_per_k", None)
+    ki = getattr(args, "follower_ki_w_per_kh", None)
+    if kp is None and ki is None:
+        return None
+    default = setpoint_follower(args.q_max_w)
+    return replace(
+        default,
+        kp_w_per_k=default.kp_w_per_k if kp is None else kp,
+        ki_w_per_kh=default.ki_w_per_kh if ki is None else ki,
+    )
+
+
 def run_gateway(args: Any) -> int:
     from service.bus.zenoh_bus import listening, make_config, open_retrying
 
@@ -376,6 +393,7 @@ def run_gateway(args: Any) -> int:
             prefix=args.prefix,
             q_max_w=args.q_max_w,
             wait_s=args.wait_s,
+            follower=follower_of(args),
         )
         log.info("gateway of %s up; Zenoh listening on %s", args.house, listening(config))
         gateway.run(stop_after_idle_s=args.idle_exit_s)

@@ -34,6 +34,11 @@ def register(sub: Any) -> None:
     emulate.add_argument("--out", type=Path, help="time-series CSV to write (local modes)")
     emulate.add_argument("--days", type=int, help="external mode: days to run from --start")
     emulate.add_argument("--house", help="external mode: the house id on Zenoh")
+    emulate.add_argument(
+        "--building",
+        default="passive",
+        help="external mode: the emulated building: passive, brick1970",
+    )
     emulate.add_argument("--connect", action="append", default=[], help="Zenoh endpoint")
     emulate.add_argument("--zenoh-mode", default="peer", choices=("peer", "client"))
     emulate.add_argument("--zenoh-config", type=Path, help=ZENOH_CONFIG)
@@ -56,6 +61,19 @@ def register(sub: Any) -> None:
         type=float,
         default=0.0,
         help="external mode: hours the house's own PI thermostat heats before the service does",
+    )
+    emulate.add_argument(
+        "--prices",
+        type=Path,
+        metavar="FILE",
+        help="external mode: CSV time,price_per_kwh published on the bus as a day-ahead market "
+        "publishes them (the next day's from --price-publish-hour local time)",
+    )
+    emulate.add_argument(
+        "--price-publish-hour",
+        type=int,
+        default=13,
+        help="external mode: the local hour from which the next day's prices are known",
     )
     emulate.add_argument("--seed", type=int, default=1, help="PRBS seed")
     emulate.add_argument("--quiet", action="store_true", help="no progress bar on stderr")
@@ -125,6 +143,20 @@ def register(sub: Any) -> None:
         default=2.0,
         help="PeakAware's peak term: kWh of energy per kW of the horizon's peak hour (default 2)",
     )
+    beyond.add_argument(
+        "--via",
+        choices=("process", "service"),
+        default="process",
+        help="run the MPCs in process, or as houses of a heatmpc serve over Zenoh and SQLite "
+        "(prices on the bus, setpoints through the gateway)",
+    )
+    beyond.add_argument(
+        "--compare",
+        type=Path,
+        metavar="RESULTS",
+        help="the results.json of another run: print whether the two agree (energy and cost "
+        "within 1 %%, discomfort within 5 %% or 1 Kh); exit 1 if not",
+    )
     beyond.add_argument("--quiet", action="store_true", help="no progress on stderr")
     beyond.set_defaults(run=run_beyond)
 
@@ -167,7 +199,14 @@ def run_emulate(args: argparse.Namespace) -> int:
 
 
 def _run_external(args: argparse.Namespace) -> int:
+    from service.cli.plan import read_prices_option
     from service.emulator.client import run_external_house
+    from service.emulator.house import HOUSES
+
+    if args.building not in HOUSES:
+        raise CommandError(f"--building: one of {', '.join(HOUSES)}, got {args.building!r}")
+    if not 0 <= args.price_publish_hour <= 23:
+        raise CommandError(f"--price-publish-hour: 0 to 23, got {args.price_publish_hour}")
 
     if not args.house or not args.days or not args.connect:
         raise CommandError("--house, --days and --connect: needed for the external mode")
@@ -197,6 +236,9 @@ def _run_external(args: argparse.Namespace) -> int:
         warmup_h=args.warmup_h,
         stats_path=args.stats,
         progress=not args.quiet,
+        prices=None if args.prices is None else read_prices_option(args.prices),
+        price_publish_hour=args.price_publish_hour,
+        spec=HOUSES[args.building],
     )
     print(json.dumps(stats))
     return EXIT_OK
@@ -277,6 +319,12 @@ def run_beyond(args: argparse.Namespace) -> int:
         raise CommandError(f"--quantile: in [0.5, 1), got {args.quantile}")
     if not 0.0 <= args.peak_weight <= 1000.0:
         raise CommandError(f"--peak-weight: in [0, 1000] kWh per kW, got {args.peak_weight}")
+    reference = None
+    if args.compare is not None:
+        try:
+            reference = json.loads(args.compare.read_text(encoding="utf-8"))["controllers"]
+        except (OSError, ValueError, KeyError, TypeError) as err:
+            raise CommandError(f"--compare: not a results.json ({err})") from err
     prices, source = None, ""
     if args.prices is not None:
         try:
@@ -297,6 +345,7 @@ def run_beyond(args: argparse.Namespace) -> int:
         peak_weight_per_kw=args.peak_weight,
         prices_file=args.prices,
         epw_option=args.epw,
+        via=args.via,
     )
     results = run_beyond_experiment(args.out, settings)
     print(f"{'controller':<16}{'energy kWh':>12}{'discomfort Kh':>15}{'cost':>10}{'peak kW':>9}")
@@ -310,4 +359,23 @@ def run_beyond(args: argparse.Namespace) -> int:
         f"wrote {args.out / 'results.json'} and {args.out / 'report.md'} "
         f"({results['wall_time_s']['total']:.0f} s)"
     )
-    return EXIT_OK
+    if reference is None:
+        return EXIT_OK
+    from service.experiment.via_service import agreement
+
+    verdicts = agreement(results["controllers"], reference)
+    print(f"against {args.compare}:")
+    for name, v in verdicts.items():
+        cost = "" if v.get("cost_diff_pct") is None else f"{v['cost_diff_pct']:>+9.2f}% cost"
+        print(
+            f"{name:<16}{v['energy_diff_pct']:>+9.2f}% energy{cost}"
+            f"{v['discomfort_diff_kh']:>+9.2f} Kh  {'agrees' if v['agrees'] else 'DIFFERS'}"
+        )
+    from service.experiment.report import agreement_lines
+
+    results["agreement"] = {"reference": str(args.compare), "controllers": verdicts}
+    path = args.out / "results.json"
+    path.write_text(json.dumps(results, indent=2) + "\n", encoding="utf-8")
+    with (args.out / "report.md").open("a", encoding="utf-8") as report:
+        report.write("\n".join(agreement_lines(results["agreement"])) + "\n")
+    return EXIT_OK if all(v["agrees"] for v in verdicts.values()) else EXIT_FAILED

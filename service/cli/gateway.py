@@ -40,6 +40,16 @@ def register(sub: Any) -> None:
         "--wait-s", type=float, default=5.0, help="how long to wait for a command, s"
     )
     parser.add_argument(
+        "--follower-kp-w-per-k",
+        type=float,
+        help="a device of setpoints: its thermostat's proportional gain, W per K",
+    )
+    parser.add_argument(
+        "--follower-ki-w-per-kh",
+        type=float,
+        help="a device of setpoints: its thermostat's integral gain, W per K·h",
+    )
+    parser.add_argument(
         "--idle-exit-s", type=float, default=None, help="stop after this long without a slot, s"
     )
     add_log_format(parser)
@@ -62,6 +72,11 @@ def run(args: argparse.Namespace) -> int:
 
     if not args.q_max_w > 0:
         raise CommandError(f"--q-max-w: expected a positive power, got {args.q_max_w}")
+    for name in ("follower_kp_w_per_k", "follower_ki_w_per_kh"):
+        value = getattr(args, name)
+        if value is not None and not 0 <= value < float("inf"):
+            option = "--" + name.replace("_", "-")
+            raise CommandError(f"{option}: expected a finite gain ≥ 0, got {value}")
     try:
         load_key(args.key_file)  # refused before anything connects
     except (OSError, ValueError) as err:

@@ -212,7 +212,9 @@ def run_closed_loop(plant: Plant, params: Params3R2C, settings: LoopSettings) ->
 
     version = ModelVersion.of(0, params, MPC(params, settings.mpc, version=0))
     state = ControllerState()
-    integral_kh = 0.0
+    integral_kh = 0.0  # the warm-up thermostat's
+    # The device's thermostat's, as the gateway's: a run of setpoints starts from none.
+    following_kh = 0.0
     history_days = settings.backoff.history_days if settings.backoff else 0.0
 
     for k in range(n):
@@ -253,8 +255,8 @@ def run_closed_loop(plant: Plant, params: Params3R2C, settings: LoopSettings) ->
         else:
             if decision.setpoint_c is not None:  # the device's thermostat follows it
                 setpoint_at[k] = decision.setpoint_c
-                command, integral_kh = follower.step(
-                    integral_kh, m.t_in_c, decision.setpoint_c - follower.offset_k, SLOT_S / 3600
+                command, following_kh = follower.step(
+                    following_kh, m.t_in_c, decision.setpoint_c - follower.offset_k, SLOT_S / 3600
                 )
             else:
                 assert decision.command_w is not None

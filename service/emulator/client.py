@@ -12,6 +12,12 @@ the radiators' own thermostat heats the slot, on-off at the band's lower
 limit (+1 K), with the source ``local``: what an electric radiator does
 when its controller is gone.
 
+With ``prices``, the house publishes them on ``{prefix}/{house}/prices`` as a
+day-ahead market would (:func:`~service.core.prices.known_until_s`): what
+is known at the start, then each day's next day from ``price_publish_hour``
+local time, before that slot's readings (a client fetching the market's
+prices for the house does the same).
+
 With ``warmup_h``, the house's own PI thermostat keeps the radiators for
 its first hours, as in the paper's initialisation: the chain runs all the
 same (the service steps, the gateway actuates), but the power applied and
@@ -36,6 +42,8 @@ from service.bus.zenoh_bus import make_config
 from service.core.comfort import ComfortSchedule
 from service.core.local_control import OnOffThermostat, PIController
 from service.core.plant import Measurement
+from service.core.prices import PUBLISH_HOUR, PriceSeries, known_until_s
+from service.emulator.house import HouseSpec
 from service.emulator.plant import EnergyPlusPlant
 from service.io.timeseries import parse_time
 from service.schemas import from_s
@@ -54,6 +62,17 @@ def _sample(m: Measurement, q_heat_w: float | None) -> dict[str, Any]:
     }
 
 
+def _price_rows(prices: PriceSeries, start_s: int | None, end_s: int) -> list[dict[str, Any]]:
+    """The rows of ``prices`` whose time lies in ``[start_s, end_s)`` (from the first)."""
+    inside = prices.time_s < end_s
+    if start_s is not None:
+        inside &= prices.time_s >= start_s
+    return [
+        {"time": from_s(int(t)).isoformat(), "price_per_kwh": float(p)}
+        for t, p in zip(prices.time_s[inside], prices.price_per_kwh[inside], strict=True)
+    ]
+
+
 def run_external_house(
     house: str,
     epw: Path,
@@ -68,10 +87,13 @@ def run_external_house(
     warmup_h: float = 0.0,
     stats_path: Path | None = None,
     progress: bool = False,
+    prices: PriceSeries | None = None,
+    price_publish_hour: int = PUBLISH_HOUR,
+    spec: HouseSpec | None = None,
 ) -> dict[str, Any]:
     from tqdm import tqdm
 
-    plant = EnergyPlusPlant(epw, start, start + timedelta(days=days - 1))
+    plant = EnergyPlusPlant(epw, start, start + timedelta(days=days - 1), spec=spec)
     thermostat = PIController(q_max_w=plant.spec.q_max_w)
     warmup_slots, integral_kh = round(warmup_h * 4), 0.0
     radiator, heating = OnOffThermostat(), False
@@ -92,6 +114,8 @@ def run_external_house(
                 f"{base}/measurements", congestion_control=block
             )
             forecasts = session.declare_publisher(f"{base}/forecast", congestion_control=block)
+            price_feed = session.declare_publisher(f"{base}/prices", congestion_control=block)
+            published_until: int | None = None
             time.sleep(1.0)  # let the peers find each other
             previous: dict[str, Any] | None = None
             # The bar shows only on a terminal (tqdm's disable=None), never in a log file.
@@ -116,6 +140,13 @@ def run_external_house(
                         )
                     ]
                     forecasts.put(json.dumps({"house": house, "forecast": points}))
+                if prices is not None:
+                    until = known_until_s(m.time_s, plant.time_zone, price_publish_hour)
+                    if published_until is None or until > published_until:
+                        rows = _price_rows(prices, published_until, until)
+                        if rows:
+                            price_feed.put(json.dumps({"house": house, "prices": rows}))
+                        published_until = until
                 samples = [previous] if previous else []
                 samples.append(_sample(m, None))
                 measurements.put(json.dumps({"house": house, "samples": samples}))

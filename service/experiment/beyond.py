@@ -78,6 +78,7 @@ from service.experiment.paper import (
     run_controller,
     task_plant,
 )
+from service.experiment.via_service import house_id, run_via_service
 from service.io.params_json import params_to_dict, write_params
 
 CONTROLLERS: Final = (
@@ -206,6 +207,9 @@ class BeyondSettings:
     epw_option: str | None = None
     """The ``--epw`` option as given (None: the default weather)."""
     progress: bool = True
+    via: str = "process"
+    """``process``: the in-process loop; ``service``: the MPC rows as houses of a
+    ``heatmpc serve`` (:mod:`service.experiment.via_service`)."""
 
 
 def run_task(task: dict[str, Any]) -> dict[str, Any]:
@@ -297,10 +301,27 @@ def run_beyond_experiment(out: Path, settings: BeyondSettings) -> dict[str, Any]
             "peak_weight_per_kw": settings.peak_weight_per_kw,
         },
     ]
+    for task in tasks:  # the house's name: its phase of the day, the same on both paths
+        task["house_id"] = house_id(str(task["name"]))
     runs: dict[str, dict[str, Any]] = {}
+    in_process = tasks
+    if settings.via == "service":
+        in_process = [t for t in tasks if t["kind"] == "household"]
+        mpcs = [t for t in tasks if t["kind"] == "mpc"]
+        _progress(f"{len(mpcs)} MPCs through heatmpc serve ...", settings)
+        runs = run_via_service(
+            mpcs,
+            out,
+            settings.epw,
+            begin,
+            settings.days,
+            time_zone=TIME_ZONE,
+            warmup_h=WARMUP_H,
+            building=settings.house,
+        )
     context = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(settings.jobs, mp_context=context) as pool:
-        futures = [pool.submit(run_task, task) for task in tasks]
+        futures = [pool.submit(run_task, task) for task in in_process]
         for future in as_completed(futures):
             run = future.result()
             runs[run["name"]] = run
@@ -338,6 +359,7 @@ def run_beyond_experiment(out: Path, settings: BeyondSettings) -> dict[str, Any]
             "command": reproduce_command(out, settings),
             "price_mean_per_kwh": float(prices.price_per_kwh.mean()),
             "forecasts": "perfect, from the same weather file",
+            "via": settings.via,
         },
         "wall_time_s": {
             "total": time.perf_counter() - started,
@@ -354,6 +376,8 @@ def run_beyond_experiment(out: Path, settings: BeyondSettings) -> dict[str, Any]
 def reproduce_command(out: Path, settings: BeyondSettings) -> str:
     """The one command that repeats this run (the same options, the same seeds)."""
     words = ["heatmpc", "experiment", "beyond", "--out", str(out), "--house", settings.house]
+    if settings.via != "process":
+        words += ["--via", settings.via]
     if settings.days != 61:
         words += ["--days", str(settings.days)]
     if settings.quantile != BackoffSettings().quantile:

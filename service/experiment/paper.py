@@ -144,6 +144,7 @@ def run_controller(task: dict[str, Any]) -> dict[str, Any]:
             command=task.get("command", "power"),
             setpoint_follower=PIController(**task["follower"]) if "follower" in task else None,
             price_publish_hour=task.get("price_publish_hour", PUBLISH_HOUR),
+            house_id=task.get("house_id", ""),
         )
         result = run_closed_loop(plant, params, settings)
     finally:

@@ -25,6 +25,7 @@ import numpy as np
 
 from service.core.comfort import ComfortSchedule
 from service.core.mpc import discomfort_kh
+from service.core.prices import PUBLISH_HOUR
 from service.core.series import SLOT_S
 from service.demo import Chain, wait_stored
 from service.io.timeseries import parse_time
@@ -32,12 +33,29 @@ from service.schemas import from_s, price_bodies
 
 WARMUP_H = 12.0
 ENERGY_TOLERANCE = 0.01  # relative
+COST_TOLERANCE = 0.01  # relative, where both runs have a cost
 DISCOMFORT_TOLERANCE = (0.05, 1.0)  # relative, or absolute Kh, whichever is larger
 
 
 def house_id(name: str) -> str:
     """``PartiallyAdaptive:open_loop`` → ``partiallyadaptive-open-loop``: a valid house id."""
     return name.lower().replace(":", "-").replace("_", "-")
+
+
+def house_settings(task: dict[str, Any], q_max_w: float) -> dict[str, Any]:
+    """The service's house of an MPC task (``run_controller``'s form): the same settings the
+    in-process loop reads (:func:`service.core.closed_loop.house_config`)."""
+    return {
+        "id": house_id(task["name"]),
+        "mode": "mpc",
+        "q_max_w": q_max_w,
+        "strategy": task["strategy"],
+        "error_mode": task["error_mode"],
+        "backoff_quantile": task.get("backoff"),  # None: the paper's MPC, no back-off
+        "backoff_upper": bool(task.get("backoff_upper", False)),
+        "peak_weight_per_kw": task.get("peak_weight_per_kw"),
+        "command": task.get("command", "power"),
+    }
 
 
 def run_via_service(
@@ -48,11 +66,23 @@ def run_via_service(
     days: int,
     *,
     time_zone: str = "Europe/Oslo",
+    warmup_h: float = WARMUP_H,
+    building: str = "passive",
 ) -> dict[str, dict[str, Any]]:
-    """Run the MPC ``tasks`` (``run_controller``'s form) through one service; their runs."""
+    """Run the MPC ``tasks`` (``run_controller``'s form) through one service; their runs.
+
+    A task's ``prices`` are published on the bus by its house as a day-ahead
+    market publishes them (``price_publish_hour``, as the in-process loop
+    knows them), or put over REST at the start when all are known at once
+    (``price_publish_hour`` None); a task that commands setpoints has its
+    gateway follow them with the task's ``follower`` PI.
+    """
+    from service.emulator.house import HOUSES
+
+    q_max_w = HOUSES[building].q_max_w
     work = out / "service"
     work.mkdir(parents=True, exist_ok=True)
-    for old in [*work.glob("heatmpc.db*"), *work.glob("*.log")]:
+    for old in [*work.glob("heatmpc.db*"), *work.glob("*.log"), *work.glob("*.prices.csv")]:
         old.unlink()
     chain = Chain(work, router=True)
     try:
@@ -60,28 +90,36 @@ def run_via_service(
         client = chain.start_service()
         houses = {house_id(task["name"]): task for task in tasks}
         for house, task in houses.items():
-            new = {
-                "id": house,
-                "mode": "mpc",
-                "strategy": task["strategy"],
-                "error_mode": task["error_mode"],
-                "backoff_quantile": None,  # the paper's MPC: no back-off
-            }
-            client.post("/api/v1/houses", json=new).raise_for_status()
-            for body in price_bodies(**task["prices"]) if task.get("prices") else ():
-                client.put(f"/api/v1/houses/{house}/prices", json=body).raise_for_status()
+            client.post("/api/v1/houses", json=house_settings(task, q_max_w)).raise_for_status()
             client.post(
                 f"/api/v1/houses/{house}/parameter-sets", json=task["params"]
             ).raise_for_status()
-        for house in houses:
-            chain.start_gateway(house, "--idle-exit-s", "300", name=f"gateway-{house}")
+            if task.get("prices") and task.get("price_publish_hour", PUBLISH_HOUR) is None:
+                for body in price_bodies(**task["prices"]):  # all known at once: over REST
+                    client.put(f"/api/v1/houses/{house}/prices", json=body).raise_for_status()
+        for house, task in houses.items():
+            gateway = ["--idle-exit-s", "300", "--q-max-w", f"{q_max_w:g}"]
+            if "follower" in task:
+                follower = task["follower"]
+                gateway += [
+                    "--follower-kp-w-per-k",
+                    f"{follower['kp_w_per_k']!r}",
+                    "--follower-ki-w-per-kh",
+                    f"{follower['ki_w_per_kh']!r}",
+                ]
+            chain.start_gateway(house, *gateway, name=f"gateway-{house}")
+            options = ["--warmup-h", f"{warmup_h:g}", "--building", building]
+            hour = task.get("price_publish_hour", PUBLISH_HOUR)
+            if task.get("prices") and hour is not None:  # day by day, on the bus
+                path = work / f"{house}.prices.csv"
+                write_prices(path, task["prices"])
+                options += ["--prices", str(path), "--price-publish-hour", str(hour)]
             chain.start_house(
                 house,
                 epw,
                 begin,
                 days,
-                "--warmup-h",
-                str(WARMUP_H),
+                *options,
                 "--stats",
                 str(work / f"{house}.json"),
                 name=f"house-{house}",
@@ -93,14 +131,30 @@ def run_via_service(
         for house, task in houses.items():
             stats = json.loads((work / f"{house}.json").read_text())
             wait_stored(client, house, stats)
-            runs[task["name"]] = _run_from_service(client, house, task["name"], stats, time_zone)
+            runs[task["name"]] = _run_from_service(
+                client, house, task["name"], stats, time_zone, warmup_h
+            )
         return runs
     finally:
         chain.stop()
 
 
+def write_prices(path: Path, prices: dict[str, Any]) -> None:
+    """A task's prices (``{"time_s": [...], "price_per_kwh": [...]}``) as the CSV of
+    ``--prices``."""
+    lines = ["time,price_per_kwh"]
+    for t, p in zip(prices["time_s"], prices["price_per_kwh"], strict=True):
+        lines.append(f"{from_s(int(t)).isoformat()},{float(p)!r}")
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+
+
 def _run_from_service(
-    client: httpx.Client, house: str, name: str, stats: dict[str, Any], time_zone: str
+    client: httpx.Client,
+    house: str,
+    name: str,
+    stats: dict[str, Any],
+    time_zone: str,
+    warmup_h: float = WARMUP_H,
 ) -> dict[str, Any]:
     """One house's run, read back from the service; ``stats`` are the house's own."""
     start_s = parse_time(stats["start"])
@@ -118,7 +172,7 @@ def _run_from_service(
     low, high = ComfortSchedule().band(time_s, time_zone)
     by_slot = {parse_time(s["slot"]): s for s in steps}
     error_s = [by_slot.get(int(t), {}).get("error_s") for t in time_s]
-    controlled_from = start_s + round(WARMUP_H * 3600)
+    controlled_from = start_s + round(warmup_h * 3600)
     solves = [
         s
         for s in steps
@@ -161,7 +215,8 @@ def _run_from_service(
 def agreement(
     service: dict[str, dict[str, Any]], in_process: dict[str, dict[str, Any]]
 ) -> dict[str, dict[str, Any]]:
-    """Per controller: both KPIs, their differences and whether they are within tolerance."""
+    """Per controller: both KPIs, their differences and whether they are within tolerance
+    (energy and, where both have one, cost within 1 %; discomfort within 5 % or 1 Kh)."""
     verdicts = {}
     for name, kpis in service.items():
         if name not in in_process:
@@ -172,12 +227,19 @@ def agreement(
         allowed_kh = max(
             DISCOMFORT_TOLERANCE[0] * reference["discomfort_kh"], DISCOMFORT_TOLERANCE[1]
         )
+        cost_diff_pct, cost_agrees = None, True
+        if kpis.get("cost") is not None and reference.get("cost"):
+            cost_diff = kpis["cost"] - reference["cost"]
+            cost_diff_pct = 100 * cost_diff / reference["cost"]
+            cost_agrees = abs(cost_diff) <= COST_TOLERANCE * abs(reference["cost"])
         verdicts[name] = {
             "energy_kwh": [reference["energy_kwh"], kpis["energy_kwh"]],
             "discomfort_kh": [reference["discomfort_kh"], kpis["discomfort_kh"]],
             "energy_diff_pct": 100 * energy_diff / reference["energy_kwh"],
             "discomfort_diff_kh": discomfort_diff,
+            "cost_diff_pct": cost_diff_pct,
             "agrees": abs(energy_diff) <= ENERGY_TOLERANCE * reference["energy_kwh"]
-            and abs(discomfort_diff) <= allowed_kh,
+            and abs(discomfort_diff) <= allowed_kh
+            and cost_agrees,
         }
     return verdicts
