@@ -236,13 +236,13 @@ def horizon_inputs(
             price[slot_starts(slot_s, n) >= until] = np.nan
         if not np.isfinite(price).any():
             price = None
-    margins = state.margins
+    margins = state.margins if config.backoff is not None else None  # off: the paper's band
     if config.backoff is not None and (margins is None or margins.lower.by_lead_k.shape[0] != n):
         margins = prior(config, 0, slot_s)
     backoff_k = backoff_up_k = None
     if margins is not None:
         backoff_k = margins.lower.for_horizon(slot_s)
-        if margins.upper is not None:
+        if margins.upper is not None and config.backoff is not None and config.backoff.upper:
             backoff_up_k = margins.upper.for_horizon(slot_s)
     return replace(
         inputs,
