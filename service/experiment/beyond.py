@@ -459,7 +459,8 @@ def targets(controllers: dict[str, dict[str, Any]]) -> dict[str, Any]:
     """The issue's targets, each with its figures, whether it holds, and (``why``) what the
     run shows of a miss; None where it holds."""
     thermostat, robust, price = (controllers[n] for n in ("Thermostat", "Robust", "PriceAware"))
-    energy_saving = 1.0 - robust["energy_kwh"] / thermostat["energy_kwh"]
+    heat = thermostat["energy_kwh"]
+    energy_saving = 1.0 - robust["energy_kwh"] / heat if heat > 0 else 0.0
     cost_saving = 1.0 - price["cost"] / robust["cost"] if robust["cost"] > 0 else 0.0
     same = max(SAME_DISCOMFORT_KH, 0.1 * robust["discomfort_kh"])
     not_optimal = {name: kpis.get("not_optimal_steps", 0) for name, kpis in controllers.items()}
