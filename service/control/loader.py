@@ -18,7 +18,8 @@ one house's rows into its controller's values
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import threading
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -63,6 +64,21 @@ class SlotData:
     open_jobs: set[str]
     prices: dict[str, dict[int, float]]
     backoffs: dict[str, dict[int, BackoffRow]]
+    kept: dict[str, Kept]
+    """The resident states that resume from the last stored step (:class:`Resident`)."""
+
+    def resumes(self, house: House, kept: Kept) -> bool:
+        """``kept`` is the state the house's last stored step left, and that step was the slot
+        just before this one, of the active version, carried (:meth:`carries`)."""
+        previous = self.previous.get(house.id)
+        return (
+            previous is not None
+            and self.carries(house)
+            and previous.slot_s == self.slot_s - SLOT_S
+            and kept.slot_s == previous.slot_s
+            and kept.version == previous.version
+            and kept.x_filt == (previous.ti_filt_c, previous.te_filt_c)
+        )
 
     def carries(self, house: House) -> bool:
         """The state is carried from the last step: same version, at most a day before, and
@@ -77,13 +93,70 @@ class SlotData:
         )
 
 
+@dataclass(frozen=True, slots=True)
+class Kept:
+    """A house's controller state as its last step left it, kept resident between slots."""
+
+    slot_s: int
+    version: int
+    x_filt: tuple[float, float]
+    state: ControllerState
+
+
+class Resident:
+    """The controller states of the houses this replica steps, kept between their slots.
+
+    A kept state is used only where it is the state the last stored step left
+    (the same slot, version and ``x[k|k]``) and that step was the slot just
+    before (:meth:`SlotData.resumes`); a restart, a takeover, a new version or a
+    slot missed rebuilds it from the rows (:func:`house_state`).
+    """
+
+    def __init__(self) -> None:
+        self._kept: dict[str, Kept] = {}
+        self._guard = threading.Lock()  # batches run in worker threads
+
+    def get(self, house_id: str) -> Kept | None:
+        with self._guard:
+            return self._kept.get(house_id)
+
+    def keep(self, house_id: str, slot_s: int, version: int, state: ControllerState) -> None:
+        last = state.step.recent[-1] if state.step.recent else None
+        if last is None or last.slot_s != slot_s or last.x_filt is None:
+            return
+        with self._guard:
+            self._kept[house_id] = Kept(slot_s, version, last.x_filt, state)
+
+    def forget(self, house_ids: Iterable[str]) -> None:
+        with self._guard:
+            for house_id in house_ids:
+                self._kept.pop(house_id, None)
+
+    def retain(self, keep: Callable[[str], bool]) -> None:
+        """Forget the houses for which ``keep`` is false (those that passed to another)."""
+        with self._guard:
+            for house_id in [h for h in self._kept if not keep(h)]:
+                del self._kept[house_id]
+
+    def __len__(self) -> int:
+        return len(self._kept)
+
+
 def load_slot(
-    db: Session, house_ids: Sequence[str], slot_s: int, sensor: SensorRules, *, lock: bool
+    db: Session,
+    house_ids: Sequence[str],
+    slot_s: int,
+    sensor: SensorRules,
+    *,
+    lock: bool,
+    resident: Resident | None = None,
 ) -> SlotData:
     """Everything the steps of ``slot_s`` read for ``house_ids``, in a few queries.
 
     The samples and steps are read from each house's own window start;
-    houses sharing a start (the steady state: all of them) share a query.
+    houses sharing a start (the steady state: all of them) share a query. A
+    house whose state is resident (:class:`Resident`) reads only from its
+    last step on.
     """
     houses = repo.houses_by_id(db, house_ids, lock=lock)
     ids = [h for h in house_ids if h in houses]
@@ -107,11 +180,19 @@ def load_slot(
         open_jobs=repo.houses_with_open_job(db, ids),
         prices=prices.of_houses(db, ids, slot_s, horizon_end),
         backoffs=backoffs.of_houses(db, ids),
+        kept={},
     )
+    if resident is not None:
+        for h in ids:
+            kept = resident.get(h)
+            if kept is not None and data.resumes(houses[h], kept):
+                data.kept[h] = kept
     by_start: dict[int, list[str]] = {}
     for h in ids:
         start = slot_s - configs[h].rules.memory_slots * SLOT_S
-        if data.carries(houses[h]):
+        if h in data.kept:
+            start = data.previous[h].slot_s
+        elif data.carries(houses[h]):
             start = min(start, data.previous[h].slot_s)
         else:
             start = min(start, slot_s - STATE_HISTORY_DAYS * DAY_S)
@@ -176,9 +257,15 @@ def house_state(
     else:
         x_pred = initial_state(version.params, record)
     first_sample_s = data.first_sample_s.get(house.id)
+    kept = data.kept.get(house.id)
+    if kept is None:
+        recent = recent_slots(record, rows, steps, config.rules.memory_slots)
+    else:  # the last slot as recorded since its step: the power applied, a late reading
+        last = recent_slots(record, rows, steps, 1)
+        recent = (*kept.state.step.recent[:-1], *last)[-config.rules.memory_slots :]
     step = HouseState(
         x_pred=None if x_pred is None else (float(x_pred[0]), float(x_pred[1])),
-        recent=recent_slots(record, rows, steps, config.rules.memory_slots),
+        recent=recent,
         window_start_s=house.window_start_s,
         history_slots=0 if first_sample_s is None else (slot_s - first_sample_s) // SLOT_S,
         job_open=house.id in data.open_jobs,
