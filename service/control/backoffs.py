@@ -55,8 +55,9 @@ def margins_of(row: BackoffRow | None, config: HouseConfig) -> Margins | None:
     return Margins(lower, upper, row.version, row.learned_s)
 
 
-def _rounded(values: np.ndarray | None) -> list[float] | None:
-    return None if values is None else [round(float(v), 5) for v in values]
+def _listed(values: np.ndarray | None) -> list[float] | None:
+    """Whole floats: the margins a step reads back are the ones learned."""
+    return None if values is None else [float(v) for v in values]
 
 
 def row_of(house: House, config: HouseConfig, margins: Margins, readings: int) -> BackoffRow:
@@ -68,10 +69,10 @@ def row_of(house: House, config: HouseConfig, margins: Margins, readings: int) -
         version=margins.version,
         learned_s=margins.learned_s,
         quantile=config.backoff.quantile,
-        by_lead_k=_rounded(margins.lower.by_lead_k),
-        by_clock_k=_rounded(margins.lower.by_clock_k),
-        up_by_lead_k=None if upper is None else _rounded(upper.by_lead_k),
-        up_by_clock_k=None if upper is None else _rounded(upper.by_clock_k),
+        by_lead_k=_listed(margins.lower.by_lead_k),
+        by_clock_k=_listed(margins.lower.by_clock_k),
+        up_by_lead_k=None if upper is None else _listed(upper.by_lead_k),
+        up_by_clock_k=None if upper is None else _listed(upper.by_clock_k),
         readings=readings,
         created_s=repo.now_s(),
     )

@@ -54,10 +54,12 @@ log = logging.getLogger(__name__)
 def _sample(m: Measurement, q_heat_w: float | None) -> dict[str, Any]:
     return {
         "time": from_s(m.time_s).isoformat(),
-        "t_in_c": round(m.t_in_c, 3),
-        "t_out_c": round(m.t_out_c, 3),
-        "ghi_wm2": round(max(m.ghi_wm2, 0.0), 2),
-        "q_int_w": round(m.q_int_w, 1),
+        # Whole floats (JSON carries them exactly): the service sees what the in-process loop
+        # sees, so that the experiment's two paths can agree.
+        "t_in_c": m.t_in_c,
+        "t_out_c": m.t_out_c,
+        "ghi_wm2": max(m.ghi_wm2, 0.0),
+        "q_int_w": m.q_int_w,
         "q_heat_w": q_heat_w,
     }
 
@@ -127,8 +129,8 @@ def run_external_house(
                     points = [
                         {
                             "time": from_s(int(t)).isoformat(),
-                            "t_out_c": round(float(a), 3),
-                            "ghi_wm2": round(max(float(g), 0.0), 2),
+                            "t_out_c": float(a),
+                            "ghi_wm2": max(float(g), 0.0),
                             "q_int_w": float(q),
                         }
                         for t, a, g, q in zip(
