@@ -6,6 +6,7 @@ import asyncio
 import contextlib
 import logging
 from collections.abc import AsyncIterator
+from importlib.metadata import version
 from typing import Any, Literal
 
 from fastapi import APIRouter, FastAPI, Request
@@ -92,7 +93,7 @@ def create_app(settings: Settings, *, start_services: bool = True) -> FastAPI:
 
     app = FastAPI(
         title="heatmpc",
-        version="0.1.0",
+        version=version("heatmpc"),
         description="Supervisory MPC of home heating with adaptive 3R2C grey-box models.",
         lifespan=lifespan,
         docs_url=None,  # served by service.ui from the package's files, not a CDN

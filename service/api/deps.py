@@ -11,6 +11,7 @@ from pydantic import SecretStr
 from sqlalchemy.orm import Session, sessionmaker
 
 from service.control.service import ControlService
+from service.core.series import FOREVER_S
 from service.settings import Settings
 
 
@@ -95,5 +96,5 @@ StoreDep = Annotated[sessionmaker[Session], Depends(get_store)]
 ControlDep = Annotated[ControlService, Depends(get_control)]
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 Writer = Depends(require_writer)
-RowId = Annotated[int, Path(ge=1, le=2**62, description="a row's number")]
+RowId = Annotated[int, Path(ge=1, le=FOREVER_S, description="a row's number")]
 Reader = Depends(require_reader)

@@ -26,13 +26,13 @@ from typing import Any
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
+from service.core.series import SLOT_S
 from service.io.params_json import ParamsFileError, params_from_dict, params_to_dict
 from service.sim.rc_plant import EXAMPLE_HOUSE
 from service.store import repo
 from service.store.models import House, Job, ParameterSet
 
 DAY_S = 86400
-SLOT_S = 900
 VERSION_ATTEMPTS = 20
 """Racing writers of one house's versions: each loses at most once per other writer."""
 METADATA_MAX_DEPTH = 8

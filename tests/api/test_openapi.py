@@ -1,5 +1,7 @@
 """The OpenAPI document: the bearer scheme for Swagger's Authorize button, units on every field."""
 
+from importlib.metadata import version
+
 from service.api.app import create_app
 from service.settings import Settings
 
@@ -8,6 +10,10 @@ UNITS = ("°C", "W/m²", "W", "RFC 3339")
 
 def document():
     return create_app(Settings(zenoh_enabled=False), start_services=False).openapi()
+
+
+def test_the_documents_version_is_the_installed_packages():
+    assert document()["info"]["version"] == version("heatmpc")
 
 
 def test_the_bearer_scheme_is_declared_and_asked_by_the_api():

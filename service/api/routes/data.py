@@ -8,6 +8,7 @@ from service.api.deps import ControlDep, SettingsDep, StoreDep, Writer
 from service.api.errors import InvalidError
 from service.api.routes.houses import ERRORS, house_or_404
 from service.control.ingest import store_forecast, store_samples
+from service.core.series import FOREVER_S
 from service.observability.metrics import record_samples
 from service.schemas import (
     ForecastIn,
@@ -66,7 +67,7 @@ def list_samples(
     with store() as db:
         house_or_404(db, house_id)
         rows = repo.samples_between(
-            db, house_id, to_s(start) if start else 0, to_s(end) if end else 2**62, limit=limit
+            db, house_id, to_s(start) if start else 0, to_s(end) if end else FOREVER_S, limit=limit
         )
         return [
             SampleOut(
@@ -102,7 +103,7 @@ def list_forecast(
     with store() as db:
         house_or_404(db, house_id)
         rows = repo.forecast_from(
-            db, house_id, to_s(start) if start else 0, to_s(end) if end else 2**62
+            db, house_id, to_s(start) if start else 0, to_s(end) if end else FOREVER_S
         )
         return [
             ForecastPointIn(

@@ -17,7 +17,7 @@ from service.control.status import house_status
 from service.core.comfort import ComfortError
 from service.core.comfort import Override as CoreOverride
 from service.core.prices import peak_hour_kw
-from service.core.series import SLOT_S
+from service.core.series import FOREVER_S, SLOT_S
 from service.schemas import (
     NULLABLE_SETTINGS,
     ComfortIn,
@@ -190,7 +190,7 @@ def override_out(row: Override) -> OverrideOut:
 def list_overrides(house_id: str, store: StoreDep) -> list[OverrideOut]:
     with store() as db:
         house_or_404(db, house_id)
-        return [override_out(r) for r in repo.overrides_over(db, house_id, 0, 2**62)]
+        return [override_out(r) for r in repo.overrides_over(db, house_id, 0, FOREVER_S)]
 
 
 @router.delete(
@@ -300,7 +300,7 @@ def list_steps(
             db,
             house_id,
             to_s(start) if start else 0,
-            to_s(end) if end else 2**62,
+            to_s(end) if end else FOREVER_S,
             limit=limit,
         )
         return [

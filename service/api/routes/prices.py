@@ -11,6 +11,7 @@ from service.api.routes.houses import ERRORS, house_or_404
 from service.control.data import backoff_settings
 from service.control.ingest import store_prices
 from service.core.backoff import prior_backoff
+from service.core.series import FOREVER_S
 from service.schemas import (
     BackoffOut,
     PriceIn,
@@ -60,7 +61,7 @@ def list_prices(
     with store() as db:
         house_or_404(db, house_id)
         rows = prices.between(
-            db, house_id, to_s(start) if start else 0, to_s(end) if end else 2**62
+            db, house_id, to_s(start) if start else 0, to_s(end) if end else FOREVER_S
         )
         return PricesOut(house=house_id, prices=[_out(r.slot_s, r.price_per_kwh) for r in rows])
 
