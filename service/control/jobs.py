@@ -13,7 +13,9 @@ receives plain data (the parameter set and the training series) and
 returns plain data; the result becomes a new parameter-set
 version, ``accepted`` (and active from the next control step) or
 ``rejected`` with its reason. Either way the house's ErrorS window
-restarts (see :mod:`service.core.adaptation`).
+restarts (see :mod:`service.core.adaptation`). A worker exits as soon as
+the service that started it is gone, SIGKILLed or not
+(:func:`exit_with_parent`).
 """
 
 from __future__ import annotations
@@ -22,8 +24,10 @@ import asyncio
 import contextlib
 import logging
 import multiprocessing
+import multiprocessing.connection
 import os
 import socket
+import threading
 import uuid
 from collections.abc import Callable
 from concurrent.futures import Future, ProcessPoolExecutor
@@ -52,6 +56,8 @@ log = logging.getLogger(__name__)
 JOB_LEASE_S = 30
 # How long an idle worker sleeps before it looks at the queue again (unless woken).
 IDLE_POLL_S = 5.0
+# A worker's exit status when it finds its service gone.
+ORPHAN_EXIT = 70
 
 
 def replica_id() -> str:
@@ -66,6 +72,28 @@ class Claim:
 
     job_id: int
     attempt: int
+
+
+def exit_with_parent() -> None:
+    """In a worker process, its initializer: a thread that ends the process once the parent
+    is gone.
+
+    The thread waits on the parent's sentinel that multiprocessing's spawn already
+    keeps: the read end of a pipe whose only write end the parent holds, so it reads
+    end-of-file when the parent exits, however it dies (SIGKILL, OOM), and at once if
+    it died before this ran. Nothing polls; unlike ``PR_SET_PDEATHSIG`` it is not tied to
+    the parent's thread that spawned the worker, nor to Linux.
+    """
+    parent = multiprocessing.parent_process()
+    if parent is None:  # not started by multiprocessing: nothing to watch
+        return
+    sentinel = parent.sentinel
+
+    def watch() -> None:
+        multiprocessing.connection.wait([sentinel])
+        os._exit(ORPHAN_EXIT)  # a fit in progress is lost with its service: its job is requeued
+
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
 
 
 def run_reidentification(payload: dict[str, Any]) -> dict[str, Any]:
@@ -112,7 +140,11 @@ class JobRunner:
         self._fits: set[Future[dict[str, Any]]] = set()  # the fits running in the pool
 
     def _new_pool(self) -> ProcessPoolExecutor:
-        return ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"))
+        return ProcessPoolExecutor(
+            self.workers,
+            mp_context=multiprocessing.get_context("spawn"),
+            initializer=exit_with_parent,
+        )
 
     def wake(self) -> None:
         """Safe from any thread: the runner looks at the queue now."""
