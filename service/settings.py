@@ -22,6 +22,12 @@ class Settings(BaseSettings):
     model_config = SettingsConfigDict(env_prefix="HEATMPC_", extra="forbid")
 
     db_url: str = "sqlite:///heatmpc.db"
+    db_connect_timeout_s: float = Field(
+        30.0,
+        ge=0.0,
+        le=3600.0,
+        description="start-up: how long to wait for the database to answer before giving up",
+    )
     host: str = "127.0.0.1"
     port: int = Field(8000, ge=0, le=65535)
     clock: Literal["wall", "sim"] = "wall"

@@ -97,9 +97,8 @@ def router_demo(tmp_path_factory):
     return done, workdir
 
 
-@pytest.fixture(scope="session")
-def pg_cluster():
-    """One PostgreSQL cluster for the session; without PostgreSQL: a failure in CI, else a skip."""
+def new_cluster():
+    """A new PostgreSQL cluster; without PostgreSQL: a failure in CI, else a skip."""
     from service.store.cluster import INSTALL, Cluster, find_bindir
 
     bindir = find_bindir()
@@ -108,7 +107,21 @@ def pg_cluster():
         if os.environ.get("CI", "").lower() == "true":
             pytest.fail(message)
         pytest.skip(message)
-    cluster = Cluster(bindir)
+    return Cluster(bindir)
+
+
+@pytest.fixture(scope="session")
+def pg_cluster():
+    """One PostgreSQL cluster for the session."""
+    cluster = new_cluster()
+    yield cluster
+    cluster.stop()
+
+
+@pytest.fixture
+def own_pg_cluster():
+    """A PostgreSQL cluster of the test's own, that it may stop (``halt``) and start again."""
+    cluster = new_cluster()
     yield cluster
     cluster.stop()
 

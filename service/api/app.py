@@ -22,7 +22,7 @@ from service.observability import routes as observability
 from service.schemas import HealthOut
 from service.settings import Settings
 from service.store import repo
-from service.store.db import make_engine, make_sessions, upgrade
+from service.store.db import make_engine, make_sessions, unavailable_cause, upgrade
 from service.ui import routes as ui
 
 log = logging.getLogger(__name__)
@@ -136,9 +136,13 @@ def create_app(settings: Settings, *, start_services: bool = True) -> FastAPI:
                     found = house_alarms(db, house, last.get(house.id))
                     alarms += [f"house {house.id}: {a}" for a in found]
             database = True
-        except Exception:  # the database itself is what failed: say so, don't raise
+            request.app.state.database_outage.up()
+        except Exception as err:  # the database itself is what failed: say so, don't raise
             database, count, queued = False, 0, 0
-            alarms.append("database unavailable")
+            cause = unavailable_cause(err)
+            if cause is not None:
+                request.app.state.database_outage.down(cause, refused=False)
+            alarms.append(f"database unavailable: {cause or type(err).__name__}")
         for task in getattr(request.app.state, "tasks", []):
             if task.done() and not task.cancelled():
                 alarms.append(f"the {task.get_name()} task has stopped")

@@ -2,24 +2,37 @@
 
 The rules of :mod:`service.control.houses` raise their own small errors;
 they are answered here: no such thing 404, not in this state 409, a
-refused document 422 naming the field.
+refused document 422 naming the field. A database that does not answer
+(down, refusing, its connection gone) is 503 with ``Retry-After``, never
+500: counted in ``/metrics``, logged once when it starts and once when
+``/health`` finds the database answering again.
 """
 
 from __future__ import annotations
 
+import logging
 import math
+import threading
 from typing import Any
 
 from fastapi import FastAPI, Request
 from fastapi.exception_handlers import http_exception_handler
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response
+from sqlalchemy.exc import DBAPIError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.routing import Match
 
 from service.control import houses
+from service.observability.metrics import record_database_unavailable
+from service.store.db import unavailable_cause
+
+log = logging.getLogger(__name__)
 
 METHODS = ("GET", "HEAD", "POST", "PUT", "PATCH", "DELETE", "OPTIONS")
+# A client asked to come back this much later while the database does not answer: a restart
+# of PostgreSQL or a failover takes seconds.
+RETRY_AFTER_S = 5
 
 
 class ServiceError(Exception):
@@ -88,7 +101,49 @@ def validation_errors(errors: Any) -> list[dict[str, Any]]:
     ]
 
 
+class DatabaseOutage:
+    """The database as the API last found it: an outage is logged when it starts and when it
+    ends, not at every request it fails. Safe from any thread."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self.cause: str | None = None
+        self.refused = 0
+
+    def down(self, cause: str, *, refused: bool) -> None:
+        """The database did not answer, for ``cause``; ``refused``: a request got 503."""
+        with self._lock:
+            new = self.cause is None
+            self.cause = cause
+            self.refused += int(refused)
+        if new:
+            log.error("the database is unavailable: %s; requests are answered 503", cause)
+
+    def up(self) -> None:
+        """The database answered."""
+        with self._lock:
+            cause, refused = self.cause, self.refused
+            self.cause, self.refused = None, 0
+        if cause is not None:
+            log.warning("the database answers again (%d request(s) answered 503)", refused)
+
+
 def install(app: FastAPI) -> None:
+    app.state.database_outage = outage = DatabaseOutage()
+
+    @app.exception_handler(DBAPIError)
+    async def _unavailable(_request: Request, err: DBAPIError) -> JSONResponse:
+        cause = unavailable_cause(err)
+        if cause is None:
+            raise err  # an error of the statement: a bug, answered 500 with its traceback
+        outage.down(cause, refused=True)
+        record_database_unavailable()
+        return JSONResponse(
+            status_code=503,
+            content={"detail": "the database is unavailable; try again later"},
+            headers={"Retry-After": str(RETRY_AFTER_S)},
+        )
+
     @app.exception_handler(ServiceError)
     async def _render(_request: Request, err: ServiceError) -> JSONResponse:
         detail = err.content() if isinstance(err, InvalidError) else err.detail

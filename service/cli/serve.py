@@ -9,6 +9,7 @@ from typing import Any
 from pydantic import ValidationError
 
 from service.cli.common import (
+    EXIT_FAILED,
     EXIT_OK,
     ZENOH_CONFIG,
     CommandError,
@@ -86,6 +87,21 @@ def _settings(args: argparse.Namespace) -> Any:
         raise CommandError(str(err)) from err
 
 
+def _wait_for_database(settings: Any) -> None:
+    """The database answers within ``db_connect_timeout_s``, or the command stops with one
+    line naming it (its password hidden) and why."""
+    from sqlalchemy.exc import ArgumentError
+
+    from service.store.db import DatabaseUnavailableError, shown_url, wait_for_database
+
+    try:
+        wait_for_database(settings.db_url, settings.db_connect_timeout_s)
+    except DatabaseUnavailableError as err:
+        raise CommandError(str(err), EXIT_FAILED) from err
+    except (ArgumentError, ImportError) as err:  # no such dialect, or its driver not installed
+        raise CommandError(f"the database {shown_url(settings.db_url)}: {err}") from err
+
+
 def run_serve(args: argparse.Namespace) -> int:
     import uvicorn
 
@@ -101,6 +117,7 @@ def run_serve(args: argparse.Namespace) -> int:
             zenoh_config(settings)
         except zenoh.ZError as err:
             raise CommandError(f"the Zenoh configuration: {err}") from err
+    _wait_for_database(settings)
     # log_config=None: uvicorn's loggers propagate to the root one, in --log-format.
     uvicorn.run(create_app(settings), host=settings.host, port=settings.port, log_config=None)
     return EXIT_OK
@@ -112,6 +129,7 @@ def run_upgrade(args: argparse.Namespace) -> int:
     from service.store.db import upgrade
 
     settings = _settings(args)
+    _wait_for_database(settings)
     upgrade(settings.db_url)
     print(f"{make_url(settings.db_url).render_as_string(hide_password=True)}: at the latest schema")
     return EXIT_OK

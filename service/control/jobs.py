@@ -47,6 +47,7 @@ from service.io.params_json import params_from_dict, params_to_dict
 from service.observability.logs import log_job
 from service.observability.metrics import JobOutcome, record_job, record_version
 from service.store import repo
+from service.store.db import unavailable_cause
 from service.store.models import House, Job
 
 log = logging.getLogger(__name__)
@@ -137,6 +138,7 @@ class JobRunner:
         self.replica = replica_id()
         self.finished = 0
         self.failures = 0
+        self._database_down: str | None = None  # why the queue cannot be read, while it cannot
         self._fits: set[Future[dict[str, Any]]] = set()  # the fits running in the pool
 
     def _new_pool(self) -> ProcessPoolExecutor:
@@ -172,6 +174,9 @@ class JobRunner:
             claim = None
             try:
                 claim = await asyncio.to_thread(self._claim)
+                if self._database_down is not None:
+                    log.warning("jobs: the database answers again; the queue runs")
+                    self._database_down = None
                 if claim is None:
                     self._wake.clear()
                     with contextlib.suppress(TimeoutError):
@@ -181,6 +186,13 @@ class JobRunner:
             except asyncio.CancelledError:
                 raise
             except Exception as err:
+                cause = unavailable_cause(err)
+                if claim is None and cause is not None:  # the queue could not be read
+                    if self._database_down is None:  # once an outage, not every second
+                        log.error("jobs: the database is unavailable: %s; the queue waits", cause)
+                    self._database_down = cause
+                    await asyncio.sleep(1.0)
+                    continue
                 self.failures += 1
                 log.exception("job %s could not be run or recorded", claim and claim.job_id)
                 if claim is not None:

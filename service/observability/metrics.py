@@ -76,6 +76,11 @@ DROPPED = Counter(
     ["reason"],
     registry=REGISTRY,
 )
+DATABASE_UNAVAILABLE = Counter(
+    "heatmpc_database_unavailable",
+    "Requests answered 503 because the database did not answer (down, refused, gone)",
+    registry=REGISTRY,
+)
 BUS_CONNECTED = Gauge(
     "heatmpc_bus_connected",
     "1 while the service's Zenoh session is open, 0 while it is connecting or off",
@@ -113,6 +118,10 @@ def record_version(accepted: bool) -> None:
 
 def record_samples(path: IngestPath, count: int) -> None:
     SAMPLES.labels(path).inc(count)
+
+
+def record_database_unavailable() -> None:
+    DATABASE_UNAVAILABLE.inc()
 
 
 def record_drop(reason: str) -> None:

@@ -69,8 +69,17 @@ class Cluster:
         ]
         if not durable:
             settings += ["-c fsync=off", "-c synchronous_commit=off", "-c full_page_writes=off"]
-        options = " ".join(settings)
+        self._options = " ".join(settings)
+        self.start()
+
+    def start(self) -> None:
+        """Start the server (again, after :meth:`halt`), and wait until it takes connections."""
+        options = self._options
         self._run("pg_ctl", "-D", str(self.data), "-l", str(self.log), "-o", options, "-w", "start")
+
+    def halt(self) -> None:
+        """Stop the server, keeping the cluster: its sessions are ended, new ones refused."""
+        self._run("pg_ctl", "-D", str(self.data), "-m", "fast", "-w", "stop")
 
     @property
     def log(self) -> Path:
@@ -110,7 +119,9 @@ class Cluster:
         self._admin(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
 
     def stop(self) -> None:
+        """Stop the server if it runs, and remove the cluster."""
         try:
-            self._run("pg_ctl", "-D", str(self.data), "-m", "immediate", "-w", "stop")
+            if (self.data / "postmaster.pid").exists():  # not halted
+                self._run("pg_ctl", "-D", str(self.data), "-m", "immediate", "-w", "stop")
         finally:
             shutil.rmtree(self.root, ignore_errors=True)

@@ -153,3 +153,51 @@ def test_db_upgrade_migrates_a_postgresql_database_from_a_plain_url(heatmpc_here
     again = heatmpc_here("db", "upgrade", "--db", pg_url)
     assert again.returncode == 0, again.stderr
     assert "at the latest schema" in again.stdout
+
+
+def test_a_database_that_is_not_there_stops_the_service_with_one_line(heatmpc, tmp_path):
+    config = tmp_path / "heatmpc.json"
+    config.write_text('{"db_connect_timeout_s": 1}')
+    port = free_port()  # nothing listens there
+    url = f"postgresql://nobody:s3cret@127.0.0.1:{port}/x"
+    done = heatmpc("serve", "--no-zenoh", "--config", str(config), "--db", url)
+    assert done.returncode == 1
+    assert done.stdout == ""
+    assert done.stderr.splitlines() == [
+        f"heatmpc serve: error: the database postgresql://nobody:***@127.0.0.1:{port}/x "
+        'did not answer in 1 s: connection failed: connection to server at "127.0.0.1", '
+        f"port {port} failed: Connection refused; "
+        "Is the server running on that host and accepting TCP/IP connections?"
+    ]
+
+
+@pytest.mark.slow  # a PostgreSQL cluster of its own, stopped and started
+def test_the_service_waits_for_a_database_that_comes_up_late(own_pg_cluster, tmp_path):
+    url = own_pg_cluster.create_database()
+    own_pg_cluster.halt()
+    port = free_port()
+    log = tmp_path / "serve.log"
+    with log.open("ab") as out:
+        process = subprocess.Popen(
+            [heatmpc_executable(), "-v", "serve", "--no-zenoh", "--db", url, "--port", str(port)],
+            stdout=out,
+            stderr=out,
+        )
+    try:
+        deadline = time.monotonic() + 30
+        while "again in" not in log.read_text():  # it tried, and waits
+            assert process.poll() is None, log.read_text()
+            assert time.monotonic() < deadline, log.read_text()
+            time.sleep(0.1)
+        own_pg_cluster.start()
+        while True:
+            assert process.poll() is None, log.read_text()
+            assert time.monotonic() < deadline + 30, log.read_text()
+            try:
+                if httpx.get(f"http://127.0.0.1:{port}/health").json()["database"] is True:
+                    break
+            except httpx.TransportError:
+                time.sleep(0.1)
+    finally:
+        process.terminate()
+        process.wait(10)

@@ -5,14 +5,17 @@ from alembic.autogenerate import compare_metadata
 from alembic.migration import MigrationContext
 from sqlalchemy import inspect, text
 
+from service.demo import free_port
 from service.store.db import (
     PG_MAX_OVERFLOW,
     PG_POOL_RECYCLE_S,
     PG_POOL_SIZE,
+    DatabaseUnavailableError,
     dialect_of,
     engine_url,
     make_engine,
     upgrade,
+    wait_for_database,
 )
 from service.store.models import Base
 
@@ -117,3 +120,26 @@ def test_a_sqlite_upgrade_leaves_the_file_sound(tmp_path):
     upgrade(f"sqlite:///{path}", "0002")
     upgrade(f"sqlite:///{path}")
     assert sqlite3.connect(path).execute("PRAGMA integrity_check").fetchall() == [("ok",)]
+
+
+def test_wait_for_database_retries_a_closed_port_with_backoff_until_its_time_is_up():
+    now = [0.0]
+    waits: list[float] = []
+
+    def sleep(seconds: float) -> None:
+        waits.append(seconds)
+        now[0] += seconds
+
+    url = f"postgresql://heatmpc:hidden@127.0.0.1:{free_port()}/x"
+    with pytest.raises(DatabaseUnavailableError) as raised:
+        wait_for_database(url, 10.0, clock=lambda: now[0], sleep=sleep)
+    assert waits == [0.25, 0.5, 1.0, 2.0, 4.0, 2.25]  # doubling, cut at the deadline
+    assert "hidden" not in str(raised.value)
+    assert "heatmpc:***@" in str(raised.value) and "Connection refused" in raised.value.cause
+
+
+def test_wait_for_database_tries_a_sqlite_file_once(tmp_path):
+    url = f"sqlite:///{tmp_path / 'no-such-folder' / 'heatmpc.db'}"
+    with pytest.raises(DatabaseUnavailableError, match="could not be opened"):
+        wait_for_database(url, 10.0, sleep=lambda _: pytest.fail("a SQLite file was waited for"))
+    assert wait_for_database(f"sqlite:///{tmp_path / 'heatmpc.db'}", 10.0) == 1
