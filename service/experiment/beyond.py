@@ -46,6 +46,7 @@ over the whole run.
 
 from __future__ import annotations
 
+import gzip
 import json
 import multiprocessing
 import sys
@@ -368,7 +369,8 @@ def run_beyond_experiment(out: Path, settings: BeyondSettings) -> dict[str, Any]
         },
     }
     (out / "results.json").write_text(json.dumps(results, indent=2) + "\n", encoding="utf-8")
-    (out / "runs.json").write_text(json.dumps(runs) + "\n", encoding="utf-8")
+    # Every slot of every run, gzipped to a quarter; mtime 0: the same runs, the same bytes.
+    (out / "runs.json.gz").write_bytes(gzip.compress(f"{json.dumps(runs)}\n".encode(), mtime=0))
     write_beyond_report(out, results, runs, prices)
     return results
 
