@@ -32,6 +32,12 @@ COMMON_RESPONSES: dict[int | str, dict[str, Any]] = {
     401: {"description": "a bearer token is required (writes; reads too with a read token)"},
     403: {"description": "the bearer token is not valid here"},
     413: {"description": "the request body is larger than the limit (max_body_bytes)"},
+    503: {
+        "description": "the database is unavailable: try again after Retry-After",
+        "headers": {
+            "Retry-After": {"description": "seconds", "schema": {"type": "integer"}},
+        },
+    },
 }
 
 

@@ -53,7 +53,8 @@ class DatabaseUnavailableError(Exception):
     """The database did not answer: its URL (the password hidden) and the driver's reason."""
 
     def __init__(self, url: str, cause: str, waited_s: float | None = None):
-        failed = "could not be opened" if waited_s is None else f"did not answer in {waited_s:g} s"
+        failed = "could not be opened" if waited_s is None else "did not answer"
+        failed += f" in {waited_s:g} s" if waited_s else ""
         super().__init__(f"the database {shown_url(url)} {failed}: {cause}")
         self.url = url
         self.cause = cause
