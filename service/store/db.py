@@ -21,6 +21,7 @@ sentence which database did not answer and why.
 from __future__ import annotations
 
 import logging
+import sqlite3
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -45,6 +46,8 @@ PG_CONNECT_TIMEOUT_S = 5
 # Start-up's first retry after this, each next one after twice as long, up to the last.
 RETRY_FIRST_S = 0.25
 RETRY_LONGEST_S = 5.0
+# What of SQLite's OperationalErrors says the file is out of reach, not the statement wrong.
+SQLITE_UNAVAILABLE = ("database is locked", "unable to open", "disk i/o error", "readonly")
 
 log = logging.getLogger(__name__)
 
@@ -87,6 +90,12 @@ def unavailable_cause(err: BaseException) -> str | None:
         return None
     # The driver's own message; SQLAlchemy's adds the statement and a link.
     cause = str(err.orig) if err.orig is not None else str(err)
+    # sqlite3 raises OperationalError for a bad statement or a missing table too.
+    sqlite_statement = isinstance(err.orig, sqlite3.Error) and not any(
+        what in cause.lower() for what in SQLITE_UNAVAILABLE
+    )
+    if sqlite_statement and not err.connection_invalidated:
+        return None
     return "; ".join(line.strip() for line in cause.splitlines() if line.strip()) or repr(err)
 
 

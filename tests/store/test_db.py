@@ -4,6 +4,7 @@ import pytest
 from alembic.autogenerate import compare_metadata
 from alembic.migration import MigrationContext
 from sqlalchemy import inspect, text
+from sqlalchemy.exc import OperationalError
 
 from service.demo import free_port
 from service.store.db import (
@@ -14,6 +15,7 @@ from service.store.db import (
     dialect_of,
     engine_url,
     make_engine,
+    unavailable_cause,
     upgrade,
     wait_for_database,
 )
@@ -143,3 +145,20 @@ def test_wait_for_database_tries_a_sqlite_file_once(tmp_path):
     with pytest.raises(DatabaseUnavailableError, match="could not be opened"):
         wait_for_database(url, 10.0, sleep=lambda _: pytest.fail("a SQLite file was waited for"))
     assert wait_for_database(f"sqlite:///{tmp_path / 'heatmpc.db'}", 10.0) == 1
+
+
+def test_a_bad_statement_on_sqlite_is_not_the_database_down(tmp_path):
+    engine = make_engine(f"sqlite:///{tmp_path / 'heatmpc.db'}")
+    try:
+        with pytest.raises(OperationalError) as raised, engine.connect() as connection:
+            connection.execute(text("SELECT * FROM no_such_table"))
+    finally:
+        engine.dispose()
+    assert unavailable_cause(raised.value) is None  # a 500: a bug to see, not a 503 to retry
+    engine = make_engine(f"sqlite:///{tmp_path / 'no-such-folder' / 'heatmpc.db'}")
+    try:
+        with pytest.raises(OperationalError) as raised, engine.connect():
+            pass
+    finally:
+        engine.dispose()
+    assert unavailable_cause(raised.value) == "unable to open database file"
