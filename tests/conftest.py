@@ -3,28 +3,18 @@ import io
 import itertools
 import logging
 import os
-import shutil
-import sqlite3
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
-from service.emulator.epw import bundled_epw
+from tests.support.cli import heatmpc_executable
+from tests.support.databases import copy_sqlite
+from tests.support.paths import OSLO_EPW
+from tests.support.services import in_process
 
-REPO = Path(__file__).resolve().parents[1]
-OSLO_EPW = bundled_epw()
 COPIES = itertools.count(1)
-
-
-def heatmpc_executable() -> str:
-    """The installed console script, as a user runs it."""
-    beside = Path(sys.executable).parent / "heatmpc"
-    found = str(beside) if beside.exists() else shutil.which("heatmpc")
-    if found is None:
-        pytest.fail("the heatmpc console script is not installed (pip install -e .[test])")
-    return found
 
 
 @pytest.fixture
@@ -162,17 +152,6 @@ def migrated_pg(pg_cluster) -> str:
     return name
 
 
-def copy_sqlite(template: Path, target: Path) -> str:
-    """A copy of the template database at ``target``, as a URL."""
-    source, copy = sqlite3.connect(template), sqlite3.connect(target)
-    try:
-        source.backup(copy)
-    finally:
-        source.close()
-        copy.close()
-    return f"sqlite:///{target}"
-
-
 @pytest.fixture
 def migrated_sqlite_url(tmp_path, migrated_sqlite) -> str:
     """A SQLite database of the test's own, already at the head revision."""
@@ -192,19 +171,6 @@ def migrated_db_url(request, tmp_path):
     cluster._admin(f'CREATE DATABASE "{name}" TEMPLATE "{template}"')
     yield url
     cluster.drop_database(url)
-
-
-@contextlib.contextmanager
-def in_process(db_url: str, **settings):
-    """The service in process (no bus, sim clock unless said) on ``db_url``: a TestClient."""
-    from fastapi.testclient import TestClient
-
-    from service.api.app import create_app
-    from service.settings import Settings
-
-    options = {"zenoh_enabled": False, "clock": "sim", **settings}
-    with TestClient(create_app(Settings(db_url=db_url, **options))) as client:
-        yield client
 
 
 @pytest.fixture

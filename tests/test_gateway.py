@@ -1,49 +1,17 @@
 """The gateway's fail-safe and its refusals, with real Zenoh peers on loopback."""
 
 import json
-import math
 import queue
 import time
 
 import pytest
 import zenoh
 
-from service.bus.signing import house_key, signature
+from service.bus.signing import house_key
 from service.bus.zenoh_bus import make_config
 from service.demo import free_port
 from service.gateway import Gateway, RefusedCommandError, check_command
-from service.schemas import from_s
-
-START = 1764540000  # 2025-11-30T22:00Z, 23:00 in Oslo: the night band
-KEY = house_key(b"the service's secret of this test, 32+ bytes", "h1")
-
-
-class Recorder:
-    def __init__(self):
-        self.applied: list[tuple[int, float, str]] = []
-
-    def apply(self, slot_s, q_heat_w, source):
-        self.applied.append((slot_s, q_heat_w, source))
-
-
-def command(slot_s, q_heat_w, *, key=KEY, mode="mpc", setpoint_c=None, house="h1"):
-    """A command as the service publishes it, signed with ``key`` (None: unsigned)."""
-    document = {
-        "schema_version": 1,
-        "house": house,
-        "slot": from_s(slot_s).isoformat(),
-        "valid_until": from_s(slot_s + 900).isoformat(),
-        "mode": mode,
-        "q_heat_w": q_heat_w,
-        "setpoint_c": setpoint_c,
-        "status": "optimal",
-        "parameter_version": 1,
-        "signature": None,
-    }
-    if key is not None:
-        finite = all(not isinstance(v, float) or math.isfinite(v) for v in (q_heat_w, setpoint_c))
-        document["signature"] = signature(document, key) if finite else "00" * 32
-    return json.dumps(document)
+from tests.support.commands import KEY, START, Recorder, command
 
 
 def test_stale_commands_are_never_applied_and_silence_brings_the_local_thermostat():

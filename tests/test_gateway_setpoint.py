@@ -10,7 +10,7 @@ from service.bus.zenoh_bus import make_config
 from service.core.local_control import setpoint_follower
 from service.demo import free_port
 from service.gateway import Gateway
-from tests.test_gateway import KEY, START, Recorder, command
+from tests.support.commands import KEY, START, Recorder, command
 
 
 def test_the_gateway_follows_setpoint_commands_with_its_thermostat():

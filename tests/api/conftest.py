@@ -1,6 +1,7 @@
 import pytest
 
-TOKEN = "s3cret-token"
+from tests.support.auth import TOKEN
+from tests.support.rest import create_house
 
 
 @pytest.fixture
@@ -17,16 +18,4 @@ def client(serve, migrated_db_url):
 
 @pytest.fixture
 def house(client):
-    assert client.post("/api/v1/houses", json={"id": "h1", "mode": "mpc"}).status_code == 201
-    return "h1"
-
-
-def sample_rows(series, *, with_gains=True):
-    """A series as the REST body's sample rows (without the gains column if asked)."""
-    from service.schemas import sample_rows as rows_of
-
-    rows = rows_of(series)
-    if not with_gains:
-        for row in rows:
-            del row["q_int_w"]
-    return rows
+    return create_house(client, "h1")

@@ -21,7 +21,8 @@ from service.sim.rc_plant import drifting_example_plant, example_series
 from service.store import repo
 from service.store.db import make_engine, make_sessions
 from service.store.models import House
-from tests.api.conftest import TOKEN, sample_rows
+from tests.support.auth import TOKEN
+from tests.support.rest import sample_rows
 
 START = 1763856000  # 2025-11-23T00:00Z
 HOUSE = "h1"

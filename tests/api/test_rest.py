@@ -6,9 +6,7 @@ import pytest
 from service.io.timeseries import parse_time
 from service.schemas import from_s
 from service.sim.rc_plant import example_series
-from tests.api.conftest import sample_rows
-
-START = 1763856000  # 2025-11-23T00:00Z
+from tests.support.rest import START, sample_rows, wait_job
 
 
 def sample(k, **changes):
@@ -207,16 +205,6 @@ def test_health(client, house):
     }
 
 
-def wait_job(client, job_id, timeout=60.0):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        job = client.get(f"/api/v1/jobs/{job_id}").json()
-        if job["status"] in ("done", "failed"):
-            return job
-        time.sleep(0.2)
-    raise AssertionError(f"job {job_id} did not finish")
-
-
 def test_a_fit_that_predicts_worse_becomes_a_rejected_version(client, house):
     # Seeded: on this week the re-fit beats the true parameters on the days it
     # saw and loses on the held-out day by more than the tolerance.
@@ -248,7 +236,7 @@ def test_plan_now_steps_a_house_just_registered_without_waiting_for_the_slot(tmp
 
     from service.api.app import create_app
     from service.settings import Settings
-    from tests.api.conftest import TOKEN
+    from tests.support.auth import TOKEN
 
     settings = Settings(
         db_url=f"sqlite:///{tmp_path / 'h.db'}", zenoh_enabled=False, clock="wall", api_token=TOKEN

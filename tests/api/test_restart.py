@@ -5,8 +5,7 @@ from service.settings import Settings
 from service.sim.rc_plant import example_series
 from service.store.db import make_engine, make_sessions
 from service.store.models import Job
-from tests.api.conftest import sample_rows
-from tests.api.test_rest import START, wait_job
+from tests.support.rest import START, sample_rows, wait_job
 
 
 def test_a_job_interrupted_by_a_crash_is_queued_again_and_finishes(db_url):

@@ -12,8 +12,9 @@ from service.io.params_json import params_to_dict
 from service.sim.rc_plant import EXAMPLE_HOUSE
 from service.store.db import make_engine
 from service.store.models import ParameterSet
-from tests.api.conftest import TOKEN
-from tests.api.test_security import READ_TOKEN, SPEC, bearer, concrete, snapshot
+from tests.support.auth import READ_TOKEN, TOKEN, bearer
+from tests.support.openapi import SPEC, concrete
+from tests.support.rest import snapshot
 
 PARAMS = params_to_dict(EXAMPLE_HOUSE)
 NON_FINITE = ["NaN", "Infinity", "-Infinity", "1e400", "-1e400"]

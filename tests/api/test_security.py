@@ -2,34 +2,12 @@
 
 import json
 import logging
-from pathlib import Path
 
 import pytest
 
-from tests.api.conftest import TOKEN
-
-READ_TOKEN = "r3ad-only"
-SPEC = json.loads((Path(__file__).parents[2] / "openapi" / "openapi.json").read_text())
-WRITES = [
-    (method.upper(), path)
-    for path, operations in SPEC["paths"].items()
-    for method in operations
-    if method in ("post", "put", "patch", "delete")
-]
-
-
-def concrete(path: str) -> str:
-    return path.replace("{house_id}", "h1").replace("{version}", "1").replace("{job_id}", "1")
-
-
-def snapshot(client) -> dict:
-    """Everything a write could have changed, as read through the API."""
-    house = "/api/v1/houses/h1"
-    reads = ["", "/samples", "/forecasts", "/steps", "/comfort", "/overrides", "/parameter-sets"]
-    state = {path: client.get(house + path).json() for path in reads}
-    state["houses"] = client.get("/api/v1/houses").json()
-    state["jobs"] = client.get(f"{house}/jobs").json()
-    return state
+from tests.support.auth import READ_TOKEN, TOKEN, bearer
+from tests.support.openapi import WRITES, concrete
+from tests.support.rest import snapshot
 
 
 def test_the_spec_has_the_writes_this_test_covers():
@@ -63,10 +41,6 @@ def test_a_token_differing_only_at_its_end_or_in_length_is_refused(client, house
 @pytest.fixture
 def guarded(serve):
     return serve(api_token=TOKEN, read_token=READ_TOKEN, max_body_bytes=64 * 1024)
-
-
-def bearer(token: str) -> dict[str, str]:
-    return {"Authorization": f"Bearer {token}"}
 
 
 def test_with_a_read_token_reads_need_it_and_it_cannot_write(guarded):

@@ -2,7 +2,6 @@
 
 import json
 import queue
-import time
 
 import numpy as np
 
@@ -11,7 +10,8 @@ from service.core.local_control import OnOffThermostat
 from service.schemas import from_s
 from service.sim.rc_plant import EXAMPLE_HOUSE, Change, RCPlant
 from service.sim.weather import synthetic_weather
-from tests.bus.test_zenoh import service  # noqa: F401 - the fixture
+from tests.support.waiting import wait_for
+from tests.support.zenoh_sessions import wait_for_subscribers
 
 START = 1761955200  # 2025-11-01T00:00Z
 HISTORY_DAYS, LIVE_DAYS = 7, 2
@@ -29,8 +29,8 @@ def row(m, q_heat_w):
     }
 
 
-def test_a_drifting_house_gets_a_new_version_without_a_missed_slot(service):  # noqa: F811
-    client, session, _ = service
+def test_a_drifting_house_gets_a_new_version_without_a_missed_slot(service):
+    client, session, app = service
     client.patch("/api/v1/houses/h1", json={"strategy": "full", "error_mode": "open_loop"})
     times = START + 900 * np.arange((HISTORY_DAYS + LIVE_DAYS + 4) * 96, dtype=np.int64)
     rng = np.random.default_rng(5)
@@ -60,7 +60,7 @@ def test_a_drifting_house_gets_a_new_version_without_a_missed_slot(service):  # 
     session.declare_subscriber(
         "heatmpc/h1/command", lambda s: commands.put(json.loads(s.payload.to_bytes()))
     )
-    time.sleep(0.3)
+    wait_for_subscribers(app.state.bus.session, "heatmpc/h1/command")
     live_slots = []
 
     def live_slot():
@@ -74,12 +74,12 @@ def test_a_drifting_house_gets_a_new_version_without_a_missed_slot(service):  # 
         plant.apply(command["q_heat_w"])
 
     def accepted_after_jobs():
-        jobs = client.get("/api/v1/houses/h1/jobs").json()
-        deadline = time.monotonic() + 90
-        while time.monotonic() < deadline and any(j["status"] != "done" for j in jobs):
-            time.sleep(0.2)
+        def all_done():
             jobs = client.get("/api/v1/houses/h1/jobs").json()
-        assert jobs and all(j["trigger"] == "error_s" for j in jobs)
+            return jobs if jobs and all(j["status"] == "done" for j in jobs) else None
+
+        jobs = wait_for(all_done, 180, what="the house's jobs done", interval_s=0.2)
+        assert all(j["trigger"] == "error_s" for j in jobs)
         versions = client.get("/api/v1/houses/h1/parameter-sets").json()
         return [v for v in versions if v["status"] == "accepted" and v["trigger"] == "error_s"]
 

@@ -1,37 +1,13 @@
 """Prices over Zenoh (a real session on loopback): the validators of REST, counted drops."""
 
 import json
-import time
 
 import pytest
-import zenoh
-from fastapi.testclient import TestClient
 
-from service.api.app import create_app
-from service.bus.zenoh_bus import make_config
-from service.demo import free_port
 from service.schemas import from_s
-from service.settings import Settings
+from tests.support.waiting import wait_for
 
 START = 1763856000  # 2025-11-23T00:00Z
-
-
-@pytest.fixture
-def service(tmp_path):
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    settings = Settings(
-        db_url=f"sqlite:///{tmp_path / 'h.db'}",
-        clock="sim",
-        zenoh_listen=[endpoint],
-        command_secret="the secret of the service under test, 32+ characters",
-    )
-    app = create_app(settings)
-    with TestClient(app) as client:
-        assert client.post("/api/v1/houses", json={"id": "h1", "mode": "mpc"}).status_code == 201
-        session = zenoh.open(make_config("peer", connect=[endpoint]))
-        time.sleep(0.3)  # let the peers meet
-        yield client, session, app
-        session.close()
 
 
 def message(prices, house="h1", first_h=0):
@@ -46,19 +22,10 @@ def stored(client):
     return [r["price_per_kwh"] for r in client.get("/api/v1/houses/h1/prices").json()["prices"]]
 
 
-def wait_until(check, timeout=10.0):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if check():
-            return True
-        time.sleep(0.05)
-    return False
-
-
 def test_prices_on_zenoh_are_stored_as_rest_stores_them_and_bad_ones_dropped(service):
     client, session, app = service
     session.put("heatmpc/h1/prices", message([1.0, 2.0, 3.0]))
-    assert wait_until(lambda: len(stored(client)) == 12)
+    wait_for(lambda: len(stored(client)) == 12, 10, what="12 slots priced")
     assert stored(client) == [1.0] * 4 + [2.0] * 4 + [3.0] * 4
 
     bad = [
@@ -83,7 +50,7 @@ def test_prices_on_zenoh_are_stored_as_rest_stores_them_and_bad_ones_dropped(ser
     # A good one after them: its hours replace their range only (a row alone: one slot).
     session.put("heatmpc/h1/prices", message([7.0], first_h=1))
     session.put("heatmpc/h1/prices", message([6.0, 6.0], first_h=2))
-    assert wait_until(lambda: len(stored(client)) == 16)
+    wait_for(lambda: len(stored(client)) == 16, 10, what="16 slots priced")
     assert stored(client) == [1.0] * 4 + [7.0, 2.0, 2.0, 2.0] + [6.0] * 8
     dropped = app.state.bus.dropped
     assert dropped["malformed prices"] == 4
@@ -97,7 +64,7 @@ def test_prices_from_zenoh_reach_the_next_plan(service):
     client, session, _ = service
     client.patch("/api/v1/houses/h1", json={"backoff_quantile": None})
     session.put("heatmpc/h1/prices", message([1.0] * 24))
-    assert wait_until(lambda: len(stored(client)) == 96)
+    wait_for(lambda: len(stored(client)) == 96, 10, what="96 slots priced")
     sample = {"time": from_s(START).isoformat(), "t_in_c": 20.5, "t_out_c": 1.0}
     client.post("/api/v1/houses/h1/samples", json={"samples": [sample]}).raise_for_status()
     plan = client.get("/api/v1/houses/h1/plan").json()

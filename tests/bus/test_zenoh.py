@@ -1,42 +1,18 @@
 import json
 import queue
-import time
 
 import pytest
-import zenoh
-from fastapi.testclient import TestClient
 
-from service.api.app import create_app
 from service.bus.signing import house_key, verify
 from service.bus.zenoh_bus import LOOPBACK, make_config, zenoh_config
-from service.demo import free_port
 from service.schemas import MAX_BATCH, from_s
 from service.settings import Settings
+from tests.support.services import COMMAND_SECRET
+from tests.support.waiting import wait_for
+from tests.support.zenoh_sessions import wait_for_subscribers
 
 START = 1763856000
-SECRET = "the secret of the service under test, 32+ characters"
-
-
-def peer(connect: str) -> zenoh.Session:
-    return zenoh.open(make_config("peer", connect=[connect]))
-
-
-@pytest.fixture
-def service(tmp_path):
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    settings = Settings(
-        db_url=f"sqlite:///{tmp_path / 'h.db'}",
-        clock="sim",
-        zenoh_listen=[endpoint],
-        command_secret=SECRET,
-    )
-    app = create_app(settings)
-    with TestClient(app) as client:
-        assert client.post("/api/v1/houses", json={"id": "h1", "mode": "mpc"}).status_code == 201
-        session = peer(endpoint)
-        time.sleep(0.3)  # let the peers meet
-        yield client, session, app
-        session.close()
+SECRET = COMMAND_SECRET
 
 
 def measurement(k, house="h1", **changes):
@@ -45,25 +21,25 @@ def measurement(k, house="h1", **changes):
     return json.dumps({"schema_version": 1, "house": house, "samples": [row]})
 
 
-def wait_for(q, timeout=10.0):
+def heard(q, timeout=10.0):
     return q.get(timeout=timeout)
 
 
 def test_a_measurement_on_zenoh_gets_a_command_on_zenoh(service):
-    client, session, _ = service
+    client, session, app = service
     commands, plans = queue.Queue(), queue.Queue()
     session.declare_subscriber("heatmpc/h1/command", lambda s: commands.put(s.payload.to_bytes()))
     session.declare_subscriber("heatmpc/h1/plan", lambda s: plans.put(s.payload.to_bytes()))
-    time.sleep(0.2)
+    wait_for_subscribers(app.state.bus.session, "heatmpc/h1/command", "heatmpc/h1/plan")
     session.put("heatmpc/h1/measurements", measurement(0))
-    command = json.loads(wait_for(commands))
+    command = json.loads(heard(commands))
     assert command["house"] == "h1"
     assert command["slot"].startswith("2025-11-23T00:00:00")
     assert command["valid_until"].startswith("2025-11-23T00:15:00")
     assert command["mode"] == "mpc" and command["status"] == "optimal"
     assert 0 <= command["q_heat_w"] <= 3220
     verify(command, house_key(SECRET.encode(), "h1"))  # signed with the house's key
-    plan = json.loads(wait_for(plans))
+    plan = json.loads(heard(plans))
     assert len(plan["q_heat_w"]) == 96 and plan["house"] == "h1"
     # The step was persisted before the command went out.
     assert len(client.get("/api/v1/houses/h1/steps").json()) == 1
@@ -79,10 +55,8 @@ def test_bad_payloads_are_counted_and_dropped(service):
     session.put("heatmpc/h1/measurements", measurement(1, t_in_c=float("nan")))
     session.put("heatmpc/ghost/measurements", measurement(0, house="ghost"))
     session.put("heatmpc/h1/measurements", measurement(2))
-    deadline = time.monotonic() + 10
-    while time.monotonic() < deadline and not client.get("/api/v1/houses/h1/samples").json():
-        time.sleep(0.05)
-    time.sleep(0.3)
+    wait_for(lambda: client.get("/api/v1/houses/h1/samples").json(), 10, what="the good sample")
+    wait_for(lambda: sum(app.state.bus.dropped.values()) >= 4, 10, what="four payloads dropped")
     stored = client.get("/api/v1/houses/h1/samples").json()
     assert [s["time"][:19] for s in stored] == ["2025-11-23T00:30:00"]
     dropped = app.state.bus.dropped
@@ -92,19 +66,19 @@ def test_bad_payloads_are_counted_and_dropped(service):
 
 
 def test_shadow_plans_without_commanding_and_manual_commands_a_setpoint(service):
-    client, session, _ = service
+    client, session, app = service
     commands, plans = queue.Queue(), queue.Queue()
     session.declare_subscriber("heatmpc/h1/command", lambda s: commands.put(s.payload.to_bytes()))
     session.declare_subscriber("heatmpc/h1/plan", lambda s: plans.put(s.payload.to_bytes()))
-    time.sleep(0.2)
+    wait_for_subscribers(app.state.bus.session, "heatmpc/h1/command", "heatmpc/h1/plan")
     client.patch("/api/v1/houses/h1", json={"mode": "shadow"})
     session.put("heatmpc/h1/measurements", measurement(0))
-    assert len(json.loads(wait_for(plans))["q_heat_w"]) == 96
-    with pytest.raises(queue.Empty):
-        commands.get(timeout=1.0)
+    assert len(json.loads(heard(plans))["q_heat_w"]) == 96
+    # A step publishes its command before its plan, in order on the one link: none came.
+    assert commands.empty()
     client.patch("/api/v1/houses/h1", json={"mode": "manual", "manual_setpoint_c": 19.5})
     session.put("heatmpc/h1/measurements", measurement(1))
-    command = json.loads(wait_for(commands))
+    command = json.loads(heard(commands))
     assert command["mode"] == "manual"
     assert command["setpoint_c"] == 19.5 and command["q_heat_w"] is None
     steps = client.get("/api/v1/houses/h1/steps").json()
@@ -137,10 +111,8 @@ def test_the_bus_holds_payloads_to_the_rules_of_rest_and_counts_what_it_drops(se
         )
         session.put("heatmpc/h1/forecast", forecast(times))
     session.put("heatmpc/h1/forecast", forecast([START, START + 900]))  # as REST takes it
-    deadline = time.monotonic() + 10
-    while time.monotonic() < deadline and not client.get("/api/v1/houses/h1/forecasts").json():
-        time.sleep(0.05)
-    time.sleep(0.3)
+    wait_for(lambda: client.get("/api/v1/houses/h1/forecasts").json(), 10, what="the good forecast")
+    wait_for(lambda: sum(app.state.bus.dropped.values()) >= 3, 10, what="three payloads dropped")
     assert client.get("/api/v1/houses/h1/samples").json() == []
     assert len(client.get("/api/v1/houses/h1/forecasts").json()) == 2
     expected = {"measurements with too many samples": 1, "malformed forecast": 2}
@@ -179,13 +151,13 @@ def test_the_zenoh_login_is_one_setting_away(tmp_path, monkeypatch):
 
 
 def test_a_house_of_setpoints_is_sent_the_plans_target_and_no_power(service):
-    client, session, _ = service
+    client, session, app = service
     commands = queue.Queue()
     session.declare_subscriber("heatmpc/h1/command", lambda s: commands.put(s.payload.to_bytes()))
-    time.sleep(0.2)
+    wait_for_subscribers(app.state.bus.session, "heatmpc/h1/command")
     client.patch("/api/v1/houses/h1", json={"command": "setpoint"}).raise_for_status()
     session.put("heatmpc/h1/measurements", measurement(0))
-    command = json.loads(wait_for(commands))
+    command = json.loads(heard(commands))
     verify(command, house_key(SECRET.encode(), "h1"))
     assert command["mode"] == "mpc" and command["q_heat_w"] is None
     plan = client.get("/api/v1/houses/h1/plan").json()

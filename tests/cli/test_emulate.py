@@ -11,7 +11,8 @@ import pytest
 
 from service.emulator.epw import read_epw
 from service.io.timeseries import read_series_csv
-from tests.conftest import OSLO_EPW, heatmpc_executable
+from tests.support.cli import heatmpc_executable
+from tests.support.paths import OSLO_EPW
 
 
 def test_emulate_writes_training_data_in_the_csv_of_design_md(heatmpc, tmp_path):

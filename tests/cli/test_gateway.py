@@ -9,7 +9,7 @@ import httpx
 
 from service.bus.signing import house_key
 from service.demo import free_port
-from tests.conftest import heatmpc_executable
+from tests.support.cli import heatmpc_executable
 
 SECRET = "an operator's command secret of 32 characters or more"
 

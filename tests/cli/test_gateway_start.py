@@ -5,7 +5,7 @@ import subprocess
 import time
 
 from service.demo import free_port
-from tests.conftest import heatmpc_executable
+from tests.support.cli import heatmpc_executable
 
 KEY = {"HEATMPC_GATEWAY_KEY": "ab" * 32}  # any well-formed key: no command comes here
 

@@ -10,7 +10,7 @@ from service.io.params_json import read_params
 def example_csv(tmp_path_factory):
     import subprocess
 
-    from tests.conftest import heatmpc_executable
+    from tests.support.cli import heatmpc_executable
 
     folder = tmp_path_factory.mktemp("example")
     subprocess.run(

@@ -23,7 +23,7 @@ def test_operations_have_stable_ids_and_documented_errors():
 def test_a_reader_that_stops_early_ends_no_command_in_a_traceback(tmp_path):
     import subprocess
 
-    from tests.conftest import heatmpc_executable
+    from tests.support.cli import heatmpc_executable
 
     done = subprocess.run(
         f"'{heatmpc_executable()}' openapi | head -n 1",

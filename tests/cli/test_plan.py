@@ -10,7 +10,7 @@ from service.io.timeseries import format_time, read_series_csv
 def files(tmp_path_factory):
     import subprocess
 
-    from tests.conftest import heatmpc_executable
+    from tests.support.cli import heatmpc_executable
 
     folder = tmp_path_factory.mktemp("plan")
     subprocess.run(

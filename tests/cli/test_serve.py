@@ -1,75 +1,12 @@
 """``heatmpc serve`` as a user starts it: a real process, killed without warning."""
 
-import os
-import signal
-import subprocess
-import time
-
 import httpx
 import pytest
 
-from service.demo import free_port
 from service.schemas import from_s
-from tests.conftest import heatmpc_executable
+from tests.support.services import Service
 
 START = 1763856000
-TOKEN = "t0ken"
-
-
-class Service:
-    """``heatmpc serve --clock sim --no-zenoh`` on ``db``; ``env`` adds ``HEATMPC_…`` settings."""
-
-    def __init__(self, tmp_path, db, name="serve", env=None):
-        self.db = db
-        self.port = free_port()
-        self.log_path = tmp_path / f"{name}.log"
-        self.log = open(self.log_path, "ab")  # noqa: SIM115 - kept across restarts
-        self.process: subprocess.Popen[bytes] | None = None
-        self.url = f"http://127.0.0.1:{self.port}"
-        self.env = env or {}
-
-    def start(self) -> httpx.Client:
-        env = {**os.environ, "HEATMPC_API_TOKEN": TOKEN, **self.env}
-        self.process = subprocess.Popen(
-            [
-                heatmpc_executable(),
-                "serve",
-                "--clock",
-                "sim",
-                "--no-zenoh",
-                "--db",
-                self.db,
-                "--port",
-                str(self.port),
-            ],
-            stdout=self.log,
-            stderr=self.log,
-            env=env,
-        )
-        # A sample's POST waits for its step; a fresh process's first builds its MPC.
-        client = httpx.Client(
-            base_url=self.url, headers={"Authorization": f"Bearer {TOKEN}"}, timeout=30.0
-        )
-        deadline = time.monotonic() + 30
-        while time.monotonic() < deadline:
-            assert self.process.poll() is None, self.log_path.read_text()
-            try:
-                if client.get("/health").status_code == 200:
-                    return client
-            except httpx.TransportError:
-                time.sleep(0.1)
-        raise AssertionError("the service did not come up")
-
-    def kill(self) -> None:
-        assert self.process is not None
-        self.process.send_signal(signal.SIGKILL)
-        self.process.wait(10)
-
-    def stop(self) -> None:
-        if self.process and self.process.poll() is None:
-            self.process.terminate()
-            self.process.wait(10)
-        self.log.close()
 
 
 @pytest.fixture

@@ -11,7 +11,7 @@ from service.core.backoff import BackoffSettings, prior_backoff, relearn_due
 from service.schemas import from_s
 from service.settings import Settings
 from service.sim.rc_plant import DRIFTED_HOUSE, example_series
-from tests.api.conftest import sample_rows
+from tests.support.rest import sample_rows
 
 START = 1763856000  # 2025-11-23T00:00Z
 TOKEN = "backoff-token"

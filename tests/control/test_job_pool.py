@@ -6,7 +6,7 @@ import pytest
 
 from service.schemas import sample_rows
 from service.sim.rc_plant import example_series
-from tests.cli.test_serve import Service
+from tests.support.services import Service
 
 
 @pytest.mark.slow  # a service as a process, a full job in its pool, its shutdown

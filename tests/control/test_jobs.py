@@ -10,9 +10,8 @@ from service.control.jobs import JOB_LEASE_S
 from service.sim.rc_plant import example_series
 from service.store.db import make_engine, make_sessions
 from service.store.models import Job, ParameterSet
-from tests.api.conftest import sample_rows
-from tests.api.test_rest import START, wait_job
-from tests.cli.test_serve import Service
+from tests.support.rest import START, sample_rows, wait_job
+from tests.support.services import Service
 
 HOUSES = 6
 WORKERS = 2

@@ -12,7 +12,7 @@ from service.core.prices import synthetic_day_ahead
 from service.demo import put_prices
 from service.io.timeseries import format_time, read_series_csv
 from service.settings import Settings
-from tests.conftest import heatmpc_executable
+from tests.support.cli import heatmpc_executable
 
 
 @pytest.fixture(scope="module")

@@ -23,7 +23,7 @@ from service.core.model import (
 )
 from service.emulator.plant import EnergyPlusPlant, emulate, thermostat_controller
 from service.sim.rc_plant import EXAMPLE_HOUSE, example_series
-from tests.conftest import OSLO_EPW
+from tests.support.paths import OSLO_EPW
 
 
 def assert_gain_inside_and_stable(result):

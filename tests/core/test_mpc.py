@@ -7,8 +7,6 @@ import pytest
 
 from service.bench.clarabel_direct import DirectClarabelMPC
 from service.bench.mpc import OTHER_HOUSE, stress_cases
-from service.core.comfort import ComfortSchedule
-from service.core.horizon import Forecast, build_inputs
 from service.core.mpc import (
     FAILED,
     MPC,
@@ -21,21 +19,7 @@ from service.core.mpc import (
     fallback_power_w,
 )
 from service.sim.rc_plant import EXAMPLE_HOUSE
-
-START = 1763856000  # 2025-11-23T00:00Z, 01:00 in Oslo
-
-
-def horizon(t_out_c=0.0, start=START, seed=0):
-    rng = np.random.default_rng(seed)
-    times = start + 900 * np.arange(120, dtype=np.int64)
-    forecast = Forecast(
-        times,
-        t_out_c + rng.normal(0.0, 1.0, 120),
-        np.clip(rng.normal(80.0, 80.0, 120), 0.0, None),
-    )
-    return build_inputs(
-        start, 96, time_zone="Europe/Oslo", schedule=ComfortSchedule(), forecast=forecast
-    )
+from tests.support.horizons import START, cheap_nights, horizon
 
 
 @pytest.fixture(scope="module")
@@ -255,20 +239,6 @@ def test_the_fallback_heats_a_cold_house_and_stops_in_a_warm_one():
 
 def with_options(inputs, backoff_k=None, price_per_kwh=None):
     return replace(inputs, backoff_k=backoff_k, price_per_kwh=price_per_kwh)
-
-
-def cheap_nights(inputs):
-    """Prices 0.5 from 23:00 to 06:00 local time, 2.0 else, unknown after 20 h."""
-    from datetime import datetime
-    from zoneinfo import ZoneInfo
-
-    starts = inputs.start_s + 900 * np.arange(inputs.slots)
-    hour = np.array(
-        [datetime.fromtimestamp(int(t), tz=ZoneInfo("Europe/Oslo")).hour for t in starts]
-    )
-    price = np.where((hour >= 23) | (hour < 6), 0.5, 2.0)
-    price[80:] = np.nan
-    return price
 
 
 def test_without_prices_or_back_off_the_plan_is_the_papers_exactly(mpc):

@@ -8,7 +8,7 @@ import pytest
 from service.core.mpc import MPC, OPTIMAL, disagreement
 from service.core.prices import hour_rows
 from service.sim.rc_plant import EXAMPLE_HOUSE
-from tests.core.test_mpc import START, cheap_nights, horizon
+from tests.support.horizons import START, cheap_nights, horizon
 
 
 @pytest.fixture(scope="module")

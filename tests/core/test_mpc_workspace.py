@@ -4,7 +4,7 @@ import numpy as np
 
 from service.core.mpc import MPC, MPCSettings
 from service.sim.rc_plant import EXAMPLE_HOUSE
-from tests.core.test_mpc import horizon
+from tests.support.horizons import horizon
 
 
 def test_a_workspace_set_up_from_the_working_set_plans_what_a_resident_one_does():

@@ -6,16 +6,13 @@ import numpy as np
 import pytest
 
 from service.core.adaptation import AdaptationSettings, Monitor, StepRecord
-from service.core.comfort import ComfortSchedule
-from service.core.horizon import Forecast, build_inputs
 from service.core.kalman import correct, predict
-from service.core.mpc import MPC, SAFE_COMMAND, fallback_power_w
+from service.core.mpc import SAFE_COMMAND, fallback_power_w
 from service.core.readings import MISSING, OK, SENSOR_LIMIT, SPIKE
 from service.core.series import SLOT_S
 from service.core.step import (
     NO_MEASUREMENT,
     HouseState,
-    ModelVersion,
     StepRules,
     applied,
     at_rest,
@@ -24,37 +21,10 @@ from service.core.step import (
     restart_window,
 )
 from service.sim.rc_plant import EXAMPLE_HOUSE, example_series
+from tests.support.horizons import START, inputs_at
+from tests.support.steps import run
 
-START = 1763856000  # 2025-11-23T00:00Z, a Sunday
 WEEK = 7 * 96
-
-
-@pytest.fixture(scope="module")
-def version():
-    return ModelVersion.of(3, EXAMPLE_HOUSE, MPC(EXAMPLE_HOUSE, version=3))
-
-
-def inputs_at(slot_s, t_out_c=0.0):
-    n = 96
-    forecast = Forecast(
-        time_s=slot_s + SLOT_S * np.arange(n + 1, dtype=np.int64),
-        t_out_c=np.full(n + 1, t_out_c),
-        ghi_wm2=np.zeros(n + 1),
-    )
-    return build_inputs(
-        slot_s, n, time_zone="Europe/Oslo", schedule=ComfortSchedule(), forecast=forecast
-    )
-
-
-def run(version, rules, readings, *, state=None, start=START):
-    """Step ``readings`` one slot after another, applying each command as planned."""
-    state = state or HouseState(x_pred=(20.5, 15.0))
-    decisions = []
-    for k, y in enumerate(readings):
-        inputs = inputs_at(start + k * SLOT_S)
-        state, decision = control_step(state, y, inputs, version, rules)
-        decisions.append(decision)
-    return state, decisions
 
 
 def test_a_believed_reading_corrects_the_state_and_a_missing_one_runs_open_loop(version):

@@ -15,8 +15,8 @@ from service.core.step import (
     plan_setpoint_c,
     safe_setpoint_c,
 )
-from tests.core.test_step import START, inputs_at, run
-from tests.core.test_step import version as version
+from tests.support.horizons import START, inputs_at
+from tests.support.steps import run
 
 
 def test_in_setpoint_mode_the_decision_is_the_plans_indoor_target_and_no_power(version):

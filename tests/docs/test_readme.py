@@ -6,8 +6,8 @@ import re
 import subprocess
 
 from service.bench import registry
-from tests.cli.test_serve import TOKEN, Service
-from tests.conftest import REPO
+from tests.support.paths import REPO
+from tests.support.services import SERVE_TOKEN, Service
 
 
 def section(title):
@@ -40,7 +40,7 @@ def test_the_rest_api_in_five_curl_calls_runs_as_written(tmp_path):
             text=True,
             timeout=60,
             check=False,
-            env={**os.environ, "HEATMPC_URL": service.url, "HEATMPC_API_TOKEN": TOKEN},
+            env={**os.environ, "HEATMPC_URL": service.url, "HEATMPC_API_TOKEN": SERVE_TOKEN},
         )
     finally:
         service.stop()

@@ -26,8 +26,8 @@ from service.demo import HOUSE, START, Chain, prepare_house
 from service.io.timeseries import parse_time
 from service.schemas import from_s
 from service.sim.rc_plant import example_series
-from tests.api.conftest import sample_rows
-from tests.conftest import OSLO_EPW
+from tests.support.paths import OSLO_EPW
+from tests.support.rest import sample_rows
 
 pytestmark = pytest.mark.slow
 

@@ -10,7 +10,7 @@ from service.emulator.plant import EnergyPlusPlant, emulate, prbs_controller
 from service.experiment.paper import run_controller
 from service.experiment.via_service import agreement, run_via_service
 from service.io.params_json import params_to_dict
-from tests.conftest import OSLO_EPW
+from tests.support.paths import OSLO_EPW
 
 BEGIN = date(2025, 12, 10)  # the heating season proper: the MPC has work to do
 DAYS = 2

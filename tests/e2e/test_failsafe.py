@@ -16,7 +16,7 @@ import zenoh
 from service.bus.zenoh_bus import make_config
 from service.demo import HOUSE, START, Chain, prepare_house, wait_healthy
 from service.io.timeseries import parse_time
-from tests.conftest import OSLO_EPW
+from tests.support.paths import OSLO_EPW
 
 pytestmark = pytest.mark.slow
 

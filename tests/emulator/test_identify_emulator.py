@@ -4,7 +4,7 @@ from datetime import date
 
 from service.core.identify import evaluate, identify
 from service.emulator.plant import EnergyPlusPlant, emulate, prbs_controller
-from tests.conftest import OSLO_EPW
+from tests.support.paths import OSLO_EPW
 
 
 def test_a_prbs_week_gives_a_model_that_predicts_the_next_week(tmp_path):

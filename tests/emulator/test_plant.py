@@ -9,7 +9,7 @@ from service.core.comfort import ComfortSchedule
 from service.emulator.eplus import LockStep
 from service.emulator.house import FLOOR_AREA_M2, HouseSpec, house_idf
 from service.emulator.plant import EnergyPlusPlant, emulate, thermostat_controller
-from tests.conftest import OSLO_EPW
+from tests.support.paths import OSLO_EPW
 
 
 def constant(power_w):

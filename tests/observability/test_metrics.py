@@ -15,7 +15,7 @@ from service.demo import free_port
 from service.observability.metrics import REGISTRY, record_step
 from service.schemas import sample_rows
 from service.sim.rc_plant import example_series
-from tests.conftest import heatmpc_executable
+from tests.support.cli import heatmpc_executable
 
 TOKEN = "metrics-t0ken"
 

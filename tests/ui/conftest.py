@@ -6,11 +6,8 @@ import pytest
 
 from service.schemas import from_s, sample_rows
 from service.sim.rc_plant import example_series
-from tests.cli.test_serve import Service
-
-READ_TOKEN = "reader-t0ken"
-HOUSE = "h1"
-STEPPED = 8  # samples sent one by one at the end: one control step each
+from tests.support.dashboard import HOUSE, READ_TOKEN, STEPPED
+from tests.support.services import Service
 
 
 def forecast_from(start_s, hours=30):

@@ -9,8 +9,8 @@ import shutil
 
 import pytest
 
-from tests.cli.test_serve import Service
-from tests.ui.conftest import HOUSE, READ_TOKEN, STEPPED
+from tests.support.dashboard import HOUSE, READ_TOKEN, STEPPED
+from tests.support.services import Service
 
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 pytestmark = pytest.mark.slow

@@ -5,7 +5,8 @@ import re
 import pytest
 
 from service.schemas import from_s
-from tests.conftest import copy_sqlite, in_process
+from tests.support.databases import copy_sqlite
+from tests.support.services import in_process
 
 START = 1768460400  # 2026-01-15T07:00Z, 08:00 in Oslo
 WRITE, READ = "writer-t0ken", "reader-t0ken"
