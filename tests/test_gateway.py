@@ -2,7 +2,6 @@
 
 import json
 import queue
-import time
 
 import pytest
 import zenoh
@@ -11,7 +10,8 @@ from service.bus.signing import house_key
 from service.bus.zenoh_bus import make_config
 from service.demo import free_port
 from service.gateway import Gateway, RefusedCommandError, check_command
-from tests.support.commands import KEY, START, Recorder, command
+from tests.support.commands import KEY, START, Recorder, command, wait_queued, wait_refused
+from tests.support.zenoh_sessions import wait_for_subscribers
 
 
 def test_stale_commands_are_never_applied_and_silence_brings_the_local_thermostat():
@@ -26,22 +26,23 @@ def test_stale_commands_are_never_applied_and_silence_brings_the_local_thermosta
         service.declare_subscriber(
             "heatmpc/h1/gateway", lambda s: beats.put(json.loads(s.payload.to_bytes()))
         )
-        time.sleep(0.3)
+        wait_for_subscribers(service, "heatmpc/h1/command")
+        wait_for_subscribers(device, "heatmpc/h1/gateway")
         slot = START
         # A command for this slot: applied.
         service.put("heatmpc/h1/command", command(slot, 1500.0))
-        time.sleep(0.2)
+        wait_queued(gateway)
         gateway.serve_slot(slot, 19.0)
         # A late command for the slot before: stale, never applied; one silent slot holds.
         service.put("heatmpc/h1/command", command(slot, 3000.0))
-        time.sleep(0.2)
+        wait_queued(gateway)
         gateway.serve_slot(slot + 900, 19.0)
         # A second silent slot: the local thermostat at the lower limit (16 °C at night).
         gateway.serve_slot(slot + 1800, 15.0)
         gateway.serve_slot(slot + 2700, 18.0)
         # Commands come back: the gateway follows them again.
         service.put("heatmpc/h1/command", command(slot + 3600, 700.0))
-        time.sleep(0.2)
+        wait_queued(gateway)
         gateway.serve_slot(slot + 3600, 18.0)
     assert driver.applied == [
         (slot, 1500.0, "command"),
@@ -126,15 +127,18 @@ def test_forged_unsigned_out_of_range_and_non_finite_commands_over_zenoh_change_
         service.declare_subscriber(
             "heatmpc/h1/gateway", lambda s: beats.put(json.loads(s.payload.to_bytes()))
         )
-        time.sleep(0.5)
+        for session in (service, attacker):
+            wait_for_subscribers(session, "heatmpc/h1/command")
+        wait_for_subscribers(device, "heatmpc/h1/gateway")
         service.put("heatmpc/h1/command", command(START, 700.0))  # the service's own
-        time.sleep(0.2)
+        wait_queued(gateway)
         gateway.serve_slot(START, 19.0)
-        for slot in (START + 900, START + 1800, START + 2700):  # nothing but forgeries
-            for payloads in forged(slot).values():
+        per_slot = sum(len(payloads) for payloads in forged(START).values())
+        for k, slot in enumerate((START + 900, START + 1800, START + 2700), 1):
+            for payloads in forged(slot).values():  # nothing but forgeries
                 for payload in payloads:
                     attacker.put("heatmpc/h1/command", payload)
-            time.sleep(0.3)
+            wait_refused(gateway, k * per_slot)
             gateway.serve_slot(slot, 15.0)
     assert driver.applied == [
         (START, 700.0, "command"),

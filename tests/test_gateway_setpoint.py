@@ -2,7 +2,6 @@
 
 import json
 import queue
-import time
 
 import zenoh
 
@@ -10,7 +9,8 @@ from service.bus.zenoh_bus import make_config
 from service.core.local_control import setpoint_follower
 from service.demo import free_port
 from service.gateway import Gateway
-from tests.support.commands import KEY, START, Recorder, command
+from tests.support.commands import KEY, START, Recorder, command, wait_queued, wait_refused
+from tests.support.zenoh_sessions import wait_for_subscribers
 
 
 def test_the_gateway_follows_setpoint_commands_with_its_thermostat():
@@ -25,18 +25,18 @@ def test_the_gateway_follows_setpoint_commands_with_its_thermostat():
         service.declare_subscriber(
             "heatmpc/h1/gateway", lambda s: beats.put(json.loads(s.payload.to_bytes()))
         )
-        time.sleep(0.3)
+        wait_for_subscribers(service, "heatmpc/h1/command")
+        wait_for_subscribers(device, "heatmpc/h1/gateway")
         readings = [19.0, 19.6, 20.3, 20.9]
         setpoints = [20.0, 20.5, 20.5, 20.2]
         for k, (t_in, target) in enumerate(zip(readings, setpoints, strict=True)):
             service.put("heatmpc/h1/command", command(START + 900 * k, None, setpoint_c=target))
-            time.sleep(0.2)
+            wait_queued(gateway)
             gateway.serve_slot(START + 900 * k, t_in)
         # Out of the 5-28 °C limits: refused, never clamped; the slot holds the last power.
         service.put("heatmpc/h1/command", command(START + 3600, None, setpoint_c=29.0))
-        time.sleep(0.2)
+        wait_refused(gateway, 1)
         gateway.serve_slot(START + 3600, 20.0)
-        time.sleep(0.3)
 
     follower, integral, expected = setpoint_follower(3220.0), 0.0, []
     for t_in, target in zip(readings, setpoints, strict=True):
@@ -63,13 +63,13 @@ def test_a_power_command_after_setpoints_restarts_the_thermostats_integral():
     ):
         driver = Recorder()
         gateway = Gateway(device, "h1", driver, key=KEY, wait_s=0.5)
-        time.sleep(0.3)
+        wait_for_subscribers(service, "heatmpc/h1/command")
         service.put("heatmpc/h1/command", command(START, None, setpoint_c=21.0))
-        time.sleep(0.2)
+        wait_queued(gateway)
         gateway.serve_slot(START, 19.0)
         assert gateway.state.integral_kh > 0.0
         service.put("heatmpc/h1/command", command(START + 900, 800.0))
-        time.sleep(0.2)
+        wait_queued(gateway)
         gateway.serve_slot(START + 900, 19.0)
     assert [s for _, _, s in driver.applied] == ["setpoint", "command"]
     assert driver.applied[1][1] == 800.0

@@ -7,8 +7,6 @@ forecast that stops. The service's answers are read back from its steps,
 plans, ``status`` and ``/health``.
 """
 
-import time
-
 import numpy as np
 import pytest
 from fastapi.testclient import TestClient
@@ -22,7 +20,7 @@ from service.store import repo
 from service.store.db import make_engine, make_sessions
 from service.store.models import House
 from tests.support.auth import TOKEN
-from tests.support.rest import sample_rows
+from tests.support.rest import sample_rows, wait_job
 
 START = 1763856000  # 2025-11-23T00:00Z
 HOUSE = "h1"
@@ -249,10 +247,7 @@ def test_a_refit_on_readings_that_ignore_the_heating_is_rejected_as_unphysical(c
         r["t_in_c"] = round(20.0 + 0.05 * float(rng.standard_normal()), 3)
     client.post(f"/api/v1/houses/{house}/samples", json={"samples": rows}).raise_for_status()
     job = client.post(f"/api/v1/houses/{house}/jobs", json={"strategy": "full"}).json()
-    deadline = time.monotonic() + 60
-    while client.get(f"/api/v1/jobs/{job['id']}").json()["status"] not in ("done", "failed"):
-        assert time.monotonic() < deadline
-        time.sleep(0.2)
+    wait_job(client, job["id"])
     version = client.get(f"/api/v1/houses/{house}/parameter-sets/2").json()
     assert version["status"] == "rejected"
     assert version["reason"].startswith("rejected: unphysical")

@@ -175,12 +175,7 @@ def test_a_requested_job_runs_in_the_pool_and_leaves_a_version(client, house):
     assert r.status_code == 202
     job_id = r.json()["id"]
     assert client.post(f"/api/v1/houses/{house}/jobs", json={}).status_code == 409
-    deadline = time.monotonic() + 60
-    while time.monotonic() < deadline:
-        job = client.get(f"/api/v1/jobs/{job_id}").json()
-        if job["status"] in ("done", "failed"):
-            break
-        time.sleep(0.2)
+    job = wait_job(client, job_id)
     assert job["status"] == "done", job
     assert job["result_version"] == 2
     version = client.get(f"/api/v1/houses/{house}/parameter-sets/2").json()
@@ -245,11 +240,14 @@ def test_plan_now_steps_a_house_just_registered_without_waiting_for_the_slot(tmp
         client.headers["Authorization"] = f"Bearer {TOKEN}"
         assert client.post("/api/v1/houses", json={"id": "new"}).status_code == 201
         assert client.get("/api/v1/houses/new/plan").status_code == 404
-        before = time.time()
+        before_s = int(time.time()) // 900 * 900
         planned = client.post("/api/v1/houses/new/plan")
+        after_s = int(time.time()) // 900 * 900
         assert planned.status_code == 200, planned.text
         plan = planned.json()
-        assert parse_time(plan["start"]) == int(before) // 900 * 900  # the slot now
+        # The slot now: the wall clock's when the request was made, or the next if it began
+        # meanwhile (the service reads the clock itself).
+        assert parse_time(plan["start"]) in (before_s, after_s)
         assert plan["status"] == "optimal" and len(plan["q_heat_w"]) == 96
         assert "no_measurement" in plan["fallbacks"]  # no reading yet: from the default state
         again = client.post("/api/v1/houses/new/plan").json()

@@ -12,7 +12,6 @@ own login (a gateway takes it from ``HEATMPC_ZENOH_USER`` and
 import json
 import queue
 import secrets
-import time
 from pathlib import Path
 
 import pytest
@@ -22,6 +21,7 @@ from service.bus.zenoh_bus import make_config
 from service.demo import Chain
 from service.io.timeseries import parse_time
 from service.schemas import from_s
+from tests.support.zenoh_sessions import wait_for_subscribers
 
 pytestmark = pytest.mark.slow  # a router and its clients as processes
 
@@ -109,7 +109,12 @@ def test_a_house_writes_and_hears_only_its_own_keys(deployment):
         own_commands = listen(house, "heatmpc/demo/command")
         others_commands = listen(house, "heatmpc/other/command")
         on_the_bus = listen(watcher, "heatmpc/*/command")
-        time.sleep(1.0)
+        # The router passes the subscribers on to the service's login: as the watcher (and a
+        # probe with the same login) see them, so does the service.
+        wait_for_subscribers(watcher, "heatmpc/demo/command")  # the house's
+        with login(chain, "service.json5", "heatmpc-service") as probe:
+            wait_for_subscribers(probe, "heatmpc/other/command")  # the watcher's
+        wait_for_subscribers(house, "heatmpc/demo/measurements")  # the service's
 
         house.put("heatmpc/demo/measurements", measurement("demo"))
         command = own_commands.get(timeout=15)
@@ -123,8 +128,13 @@ def test_a_house_writes_and_hears_only_its_own_keys(deployment):
         body = {"samples": [json.loads(measurement("other"))["samples"][0]]}
         assert client.post("/api/v1/houses/other/samples", json=body).status_code == 200
         assert on_the_bus.get(timeout=15)["house"] == "other"  # the service did command it
-        time.sleep(1.0)
-        assert others_commands.empty()  # ...but house demo did not hear it
+        # A command of house demo after it, through the router on the same links: what the
+        # router let through before it has arrived when it does.
+        body = {"samples": [json.loads(measurement("demo", k=2))["samples"][0]]}
+        assert client.post("/api/v1/houses/demo/samples", json=body).status_code == 200
+        assert parse_time(own_commands.get(timeout=15)["slot"]) == START + 1800
+        assert on_the_bus.get(timeout=15)["house"] == "demo"
+        assert others_commands.empty()  # ...but house demo did not hear house other's
         assert on_the_bus.empty()  # and its spoofed command went nowhere
         # Only the sample that came by REST: none at the slot house demo wrote to.
         assert [parse_time(s["time"]) for s in stored(client, "other")] == [START]

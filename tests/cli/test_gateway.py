@@ -3,13 +3,13 @@
 import json
 import os
 import subprocess
-import time
 
 import httpx
 
 from service.bus.signing import house_key
 from service.demo import free_port
 from tests.support.cli import heatmpc_executable
+from tests.support.waiting import wait_for
 
 SECRET = "an operator's command secret of 32 characters or more"
 
@@ -67,14 +67,13 @@ def test_serve_with_no_zenoh_settings_listens_on_loopback_and_says_so(tmp_path):
             stderr=out,
         )
         try:
-            deadline = time.monotonic() + 60
-            while time.monotonic() < deadline:
-                try:
-                    if httpx.get(f"http://127.0.0.1:{port}/health").json()["zenoh"]:
-                        break
-                except httpx.TransportError:
-                    pass
-                time.sleep(0.2)
+            wait_for(
+                lambda: httpx.get(f"http://127.0.0.1:{port}/health").json()["zenoh"],
+                60,
+                what="the service's Zenoh session open",
+                interval_s=0.2,
+                ignoring=(httpx.TransportError,),
+            )
         finally:
             process.terminate()
             process.wait(15)

@@ -2,10 +2,10 @@
 
 import os
 import subprocess
-import time
 
 from service.demo import free_port
 from tests.support.cli import heatmpc_executable
+from tests.support.waiting import wait_for
 
 KEY = {"HEATMPC_GATEWAY_KEY": "ab" * 32}  # any well-formed key: no command comes here
 
@@ -25,11 +25,12 @@ def test_a_gateway_started_before_its_router_waits_for_it_and_then_runs(tmp_path
         )
     router = None
     try:
-        deadline = time.monotonic() + 30
-        while "Zenoh not reachable" not in log.read_text():
+
+        def waiting_for_its_router():
             assert gateway.poll() is None, log.read_text()  # no traceback, no exit: it waits
-            assert time.monotonic() < deadline, log.read_text()
-            time.sleep(0.2)
+            return "Zenoh not reachable" in log.read_text()
+
+        wait_for(waiting_for_its_router, 30, what="the gateway to say Zenoh is not reachable")
         router = subprocess.Popen(
             [heatmpc_executable(), "router", "--listen", endpoint],
             stdout=subprocess.DEVNULL,

@@ -27,7 +27,8 @@ from service.io.timeseries import parse_time
 from service.schemas import from_s
 from service.sim.rc_plant import example_series
 from tests.support.paths import OSLO_EPW
-from tests.support.rest import sample_rows
+from tests.support.rest import sample_rows, wait_job
+from tests.support.waiting import wait_for
 
 pytestmark = pytest.mark.slow
 
@@ -103,6 +104,8 @@ def test_repeated_sigkills_lose_nothing_acknowledged_and_command_no_slot_twice(t
         writer = Writer(f"http://127.0.0.1:{chain.port}", chain.token)
         writer.start()
         for _ in range(KILLS):
+            # Kills at random moments of the run (seeded), and a down time of random length:
+            # the moments are what is under test, not a wait for something.
             time.sleep(rng.uniform(1.0, 4.0))
             chain.kill("service")
             time.sleep(rng.uniform(0.0, 1.0))
@@ -110,7 +113,16 @@ def test_repeated_sigkills_lose_nothing_acknowledged_and_command_no_slot_twice(t
         chain.wait_for(["house"], timeout_s=400)
         writer.stop.set()
         writer.join(10)
-        time.sleep(1.0)
+        newest = [
+            s["slot"]
+            for s in client.get(f"/api/v1/houses/{HOUSE}/steps", params={"limit": 10000}).json()
+            if s["command_w"] is not None
+        ][-1]
+        wait_for(  # the house has ended: its last command reached the watcher as well
+            lambda: parse_time(newest) in {parse_time(c) for c in commands},
+            30,
+            what=f"the command of {newest} heard",
+        )
 
         # Every acknowledged sample is there.
         stored = client.get(f"/api/v1/houses/{PROBE}/samples", params={"limit": 100000}).json()
@@ -118,13 +130,8 @@ def test_repeated_sigkills_lose_nothing_acknowledged_and_command_no_slot_twice(t
         assert writer.acknowledged and set(writer.acknowledged) <= times
         # Every acknowledged job ran to its end, interrupted or not (on PostgreSQL, a killed
         # service's job waits for its lease to end: another replica could be running it).
-        deadline = time.monotonic() + 60 + JOB_LEASE_S
-        while any(
-            client.get(f"/api/v1/jobs/{j}").json()["status"] in ("queued", "running")
-            for j in writer.jobs
-        ):
-            assert time.monotonic() < deadline, "a job was left behind"
-            time.sleep(0.5)
+        for job in writer.jobs:
+            wait_job(client, job, timeout=60 + JOB_LEASE_S)
         assert writer.jobs
         assert {client.get(f"/api/v1/jobs/{j}").json()["status"] for j in writer.jobs} == {"done"}
         # No slot commanded twice, and, once the service was back, every slot commanded.

@@ -17,21 +17,35 @@ from service.bus.zenoh_bus import make_config
 from service.demo import HOUSE, START, Chain, prepare_house, wait_healthy
 from service.io.timeseries import parse_time
 from tests.support.paths import OSLO_EPW
+from tests.support.waiting import wait_for
+from tests.support.zenoh_sessions import wait_for_subscribers
 
 pytestmark = pytest.mark.slow
 
 SLOTS = 96
 
 
-def wait_for_steps(client, count: int, timeout_s: float = 120.0) -> None:
-    """Until the service has stepped ``count`` slots of the house."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        steps = client.get(f"/api/v1/houses/{HOUSE}/steps", params={"limit": 10000}).json()
-        if len(steps) >= count:
-            return
-        time.sleep(0.2)
-    raise AssertionError(f"fewer than {count} steps after {timeout_s} s")
+def steps_of(client) -> int:
+    return len(client.get(f"/api/v1/houses/{HOUSE}/steps", params={"limit": 10000}).json())
+
+
+def wait_for_steps(client, count: int, timeout_s: float = 120.0) -> int:
+    """Until the service has stepped ``count`` slots of the house; how many it has."""
+    return wait_for(
+        lambda: n if (n := steps_of(client)) >= count else 0,
+        timeout_s,
+        what=f"{count} steps of {HOUSE}",
+        interval_s=0.2,
+    )
+
+
+def wait_logged(chain: Chain, name: str, text: str, timeout_s: float = 120.0) -> None:
+    wait_for(
+        lambda: text in chain.log(name).read_text(),
+        timeout_s,
+        what=f"{text!r} in the log of the {name}",
+        interval_s=0.2,
+    )
 
 
 @pytest.fixture
@@ -82,7 +96,7 @@ def test_a_killed_gateway_leaves_the_radiators_thermostat_and_a_new_one_takes_ov
     client = run_house(chain, gateway_wait_s=1.0, slot_timeout_s=2.0)
     wait_for_steps(client, 20)
     chain.kill("gateway")
-    time.sleep(6.0)  # a few slots without a gateway, 2 s each
+    wait_for_steps(client, steps_of(client) + 3)  # a few slots without a gateway
     chain.start_gateway(HOUSE, "--wait-s", "1", "--idle-exit-s", "60")
     chain.wait_for(["house"], timeout_s=240)
 
@@ -104,7 +118,7 @@ def test_a_killed_service_sends_the_gateway_to_its_fail_safe_and_back(chain):
     client = run_house(chain, gateway_wait_s=1.0, slot_timeout_s=10.0)
     wait_for_steps(client, 20)
     chain.kill("service")
-    time.sleep(3.0)
+    wait_logged(chain, "gateway", "local thermostat takes over")
     client = chain.start_service()  # the same database: it goes on from its stored steps
     chain.wait_for(["house"], timeout_s=240)
 
@@ -132,6 +146,8 @@ def test_after_a_router_restart_every_side_reconnects_and_the_loop_goes_on(chain
     client = run_house(chain, gateway_wait_s=1.0, slot_timeout_s=2.0)
     wait_for_steps(client, 20)
     chain.kill("router")
+    # The outage itself: with the router down, nothing the test could watch is reachable
+    # (the house's timeline is written at its end), so it lasts a fixed time, a slot or two.
     time.sleep(3.0)
     chain.start_router()  # the same endpoint, as a restarted container
     chain.wait_for(["house"], timeout_s=240)
@@ -164,7 +180,11 @@ def test_a_service_started_before_its_router_serves_rest_and_connects_when_it_li
             house.declare_subscriber(
                 f"heatmpc/{HOUSE}/command", lambda s: commands.put(json.loads(s.payload.to_bytes()))
             )
-            time.sleep(1.0)
+            # The router knows the house's subscriber (as another client of it sees), and the
+            # house the service's.
+            with zenoh.open(make_config("client", connect=[chain.endpoint])) as watcher:
+                wait_for_subscribers(watcher, f"heatmpc/{HOUSE}/command")
+            wait_for_subscribers(house, f"heatmpc/{HOUSE}/measurements")
             row = {"time": "2025-11-01T00:00:00Z", "t_in_c": 20.5, "t_out_c": 1.0}
             house.put(
                 f"heatmpc/{HOUSE}/measurements",

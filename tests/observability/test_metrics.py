@@ -3,7 +3,6 @@
 import json
 import os
 import subprocess
-import time
 
 import httpx
 import pytest
@@ -16,6 +15,9 @@ from service.observability.metrics import REGISTRY, record_step
 from service.schemas import sample_rows
 from service.sim.rc_plant import example_series
 from tests.support.cli import heatmpc_executable
+from tests.support.rest import wait_job
+from tests.support.waiting import wait_for
+from tests.support.zenoh_sessions import wait_for_subscribers
 
 TOKEN = "metrics-t0ken"
 
@@ -53,14 +55,12 @@ def serve_json(tmp_path):
             timeout=30.0,
         )
     )
-    deadline = time.monotonic() + 30
-    while True:
-        try:
-            if client.get("/health").status_code == 200:
-                break
-        except httpx.TransportError:
-            assert time.monotonic() < deadline, log.read_text()
-            time.sleep(0.2)
+
+    def up():
+        assert process.poll() is None, log.read_text()
+        return client.get("/health").status_code == 200
+
+    wait_for(up, 30, what="the service to answer /health", ignoring=(httpx.TransportError,))
     yield client, endpoint, log
     client.close()
     process.terminate()
@@ -75,21 +75,20 @@ def test_the_metrics_count_what_came_in_and_what_the_jobs_did(serve_json):
     rest, by_zenoh = rows[:-3], rows[-3:]
     assert client.post("/api/v1/houses/h1/samples", json={"samples": rest}).status_code == 200
     with zenoh.open(make_config("peer", connect=[endpoint])) as session:
-        time.sleep(0.5)  # let the peers meet
+        wait_for_subscribers(session, "heatmpc/h1/measurements")
         for row in by_zenoh:
             message = {"schema_version": 1, "house": "h1", "samples": [row]}
             session.put("heatmpc/h1/measurements", json.dumps(message))
         session.put("heatmpc/h1/measurements", b"{not json")
         session.put("heatmpc/h9/measurements", json.dumps({**message, "house": "h9"}))
-        deadline = time.monotonic() + 20
-        while len(client.get("/api/v1/houses/h1/steps").json()) < 2:
-            assert time.monotonic() < deadline, "the Zenoh samples were not stepped"
-            time.sleep(0.2)
+        wait_for(
+            lambda: len(client.get("/api/v1/houses/h1/steps").json()) >= 2,
+            20,
+            what="the Zenoh samples stepped",
+            interval_s=0.2,
+        )
         job = client.post("/api/v1/houses/h1/jobs", json={"strategy": "partial"}).json()
-        deadline = time.monotonic() + 120
-        while client.get(f"/api/v1/jobs/{job['id']}").json()["status"] not in ("done", "failed"):
-            assert time.monotonic() < deadline, "the job did not finish"
-            time.sleep(0.5)
+        wait_job(client, job["id"])
         got = scrape(client)
     assert got[("heatmpc_samples_ingested_total", (("path", "rest"),))] == len(rest)
     assert got[("heatmpc_samples_ingested_total", (("path", "zenoh"),))] == len(by_zenoh)

@@ -1,12 +1,11 @@
 """A real ``heatmpc serve`` with a house that has stepped, re-identified and planned."""
 
-import time
-
 import pytest
 
 from service.schemas import from_s, sample_rows
 from service.sim.rc_plant import example_series
 from tests.support.dashboard import HOUSE, READ_TOKEN, STEPPED
+from tests.support.rest import create_house, wait_job
 from tests.support.services import Service
 
 
@@ -28,7 +27,7 @@ def served(tmp_path_factory):
     try:
         series = example_series(days=8)
         rows = sample_rows(series)
-        assert client.post("/api/v1/houses", json={"id": HOUSE, "mode": "mpc"}).status_code == 201
+        create_house(client, HOUSE)
         batch = {"samples": rows[:-STEPPED]}
         assert client.post(f"/api/v1/houses/{HOUSE}/samples", json=batch).status_code == 200
         forecast = {"forecast": forecast_from(int(series.time_s[-STEPPED]))}
@@ -37,10 +36,7 @@ def served(tmp_path_factory):
             r = client.post(f"/api/v1/houses/{HOUSE}/samples", json={"samples": [row]})
             assert r.status_code == 200
         job = client.post(f"/api/v1/houses/{HOUSE}/jobs", json={"strategy": "partial"}).json()
-        deadline = time.monotonic() + 120
-        while client.get(f"/api/v1/jobs/{job['id']}").json()["status"] not in ("done", "failed"):
-            assert time.monotonic() < deadline, "the job did not finish"
-            time.sleep(0.5)
+        wait_job(client, job["id"])
         yield service, client, rows
     finally:
         client.close()
