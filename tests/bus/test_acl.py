@@ -114,7 +114,8 @@ def test_a_house_writes_and_hears_only_its_own_keys(deployment):
         wait_for_subscribers(watcher, "heatmpc/demo/command")  # the house's
         with login(chain, "service.json5", "heatmpc-service") as probe:
             wait_for_subscribers(probe, "heatmpc/other/command")  # the watcher's
-        wait_for_subscribers(house, "heatmpc/demo/measurements")  # the service's
+        # (The house is told of no subscriber outside its keys, the service's wildcard among
+        # them; a client's puts go to its router all the same.)
 
         house.put("heatmpc/demo/measurements", measurement("demo"))
         command = own_commands.get(timeout=15)
@@ -132,6 +133,8 @@ def test_a_house_writes_and_hears_only_its_own_keys(deployment):
         # router let through before it has arrived when it does.
         body = {"samples": [json.loads(measurement("demo", k=2))["samples"][0]]}
         assert client.post("/api/v1/houses/demo/samples", json=body).status_code == 200
+        # House demo heard its own put (a session delivers to its own subscribers), then this.
+        assert own_commands.get(timeout=15) == {"house": "demo", "spoofed": True}
         assert parse_time(own_commands.get(timeout=15)["slot"]) == START + 1800
         assert on_the_bus.get(timeout=15)["house"] == "demo"
         assert others_commands.empty()  # ...but house demo did not hear house other's

@@ -61,7 +61,7 @@ class Writer(threading.Thread):
             try:
                 r = self.client.post(f"/api/v1/houses/{PROBE}/samples", json={"samples": [row]})
                 if r.status_code != 200:
-                    time.sleep(0.05)
+                    time.sleep(0.05)  # the client's pace of retries, not a wait for a state
                     continue
                 self.acknowledged.append(time_s)
                 k += 1
