@@ -6,7 +6,7 @@ from prometheus_client.parser import text_string_to_metric_families
 
 from service.api.errors import RETRY_AFTER_S
 from service.schemas import from_s
-from tests.api.conftest import TOKEN
+from tests.support.auth import TOKEN
 
 START = 1763856000
 

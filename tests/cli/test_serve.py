@@ -1,9 +1,14 @@
 """``heatmpc serve`` as a user starts it: a real process, killed without warning."""
 
+import subprocess
+import time
+
 import httpx
 import pytest
 
+from service.demo import free_port
 from service.schemas import from_s
+from tests.support.cli import heatmpc_executable
 from tests.support.services import Service
 
 START = 1763856000

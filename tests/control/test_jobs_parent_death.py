@@ -12,7 +12,7 @@ import pytest
 from service.demo import free_port
 from service.schemas import sample_rows
 from service.sim.rc_plant import example_series
-from tests.conftest import heatmpc_executable
+from tests.support.cli import heatmpc_executable
 
 TOKEN = "t0ken"
 PROC = Path("/proc")

@@ -44,14 +44,14 @@ def test_in_setpoint_mode_the_thermostat_follows_the_plans_targets(loops):
     mpc = slice(WARMUP, -1)
     assert np.all(setpoint[mpc] >= result.t_low_c[WARMUP + 1 :] - 1e-9)
     assert np.all(setpoint[mpc] <= result.t_up_c[WARMUP + 1 :] + 1e-9)
-    # The power applied is the device's PI on each slot's reading, its integral carried
-    # on from the warm-up's PI (bumpless).
-    warmup, pi, integral = PIController(), setpoint_follower(3220.0), 0.0
+    # The power applied is the device's PI on each slot's reading; its run of setpoints
+    # starts from no integral, as the gateway's does, whatever the warm-up's PI held.
+    warmup, pi, integral, following = PIController(), setpoint_follower(3220.0), 0.0, 0.0
     for k in range(DAYS * 96):
         if k < WARMUP:
             power, integral = warmup.step(integral, result.t_in_c[k], result.t_low_c[k], 0.25)
         else:
-            power, integral = pi.step(integral, result.t_in_c[k], setpoint[k], 0.25)
+            power, following = pi.step(following, result.t_in_c[k], setpoint[k], 0.25)
         assert result.q_heat_w[k] == pytest.approx(power)
     colder = result.t_in_c[WARMUP:] < setpoint[WARMUP:] - 0.5
     assert np.all(result.q_heat_w[WARMUP:][colder] > 0.0)  # below its target, it heats
