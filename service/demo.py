@@ -37,19 +37,13 @@ from service.emulator.plant import EnergyPlusPlant, emulate, prbs_controller
 from service.gateway import KEY_ENV
 from service.io.params_json import params_to_dict
 from service.io.timeseries import parse_time
+from service.ports import free_port as free_port  # the demo's processes and its callers'
 from service.schemas import from_s, price_bodies, sample_rows
 
 HOUSE = "demo"
 # Mid-January: the heart of the heating season on the weather file (a typical year), so a
 # first run shows the house heating; the week before it is the history of the first model.
 START = date(2025, 1, 15)
-
-
-def free_port() -> int:
-    """A TCP port free on loopback now, for processes started on it."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def _heatmpc() -> str:

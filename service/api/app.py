@@ -13,16 +13,15 @@ from fastapi import APIRouter, FastAPI, Request
 from service.api import errors
 from service.api.deps import Credentials, Reader, may_read, optional_for_reads
 from service.api.limits import BodyLimit
-from service.api.routes import data, houses, models, prices
+from service.api.routes import data, houses, metrics, models, prices
+from service.api.ui import routes as ui
 from service.control.jobs import JobRunner
 from service.control.service import ControlService, StepResult
 from service.control.status import alarms as house_alarms
-from service.observability import routes as observability
 from service.schemas import HealthOut
 from service.settings import Settings
 from service.store import repo
 from service.store.db import make_engine, make_sessions, upgrade
-from service.ui import routes as ui
 
 log = logging.getLogger(__name__)
 API_PREFIX = "/api/v1"
@@ -95,7 +94,7 @@ def create_app(settings: Settings, *, start_services: bool = True) -> FastAPI:
         version="0.1.0",
         description="Supervisory MPC of home heating with adaptive 3R2C grey-box models.",
         lifespan=lifespan,
-        docs_url=None,  # served by service.ui from the package's files, not a CDN
+        docs_url=None,  # served by service.api.ui from the package's files, not a CDN
         redoc_url=None,
     )
     app.state.settings = settings
@@ -107,7 +106,7 @@ def create_app(settings: Settings, *, start_services: bool = True) -> FastAPI:
     api.include_router(prices.router)
     api.include_router(models.router)
     app.include_router(api)
-    app.include_router(observability.router)
+    app.include_router(metrics.router)
     app.include_router(ui.router)
     document = app.openapi
 

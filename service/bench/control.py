@@ -8,7 +8,8 @@ from typing import Any
 from service.bench import Record, record
 from service.core.adaptation import AdaptationSettings
 from service.core.closed_loop import LoopSettings, run_closed_loop
-from service.sim.rc_plant import EXAMPLE_HOUSE, drifting_example_plant
+from service.core.model import EXAMPLE_HOUSE
+from service.sim.rc_plant import drifting_example_plant
 
 START = 1761955200  # 2025-11-01T00:00Z
 

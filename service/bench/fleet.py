@@ -53,7 +53,8 @@ from sqlalchemy.orm import Session
 
 from service.bench import Record
 from service.control.membership import owned
-from service.demo import free_port, wait_healthy
+from service.demo import wait_healthy
+from service.ports import free_port
 from service.schemas import from_s
 from service.store import repo
 from service.store.db import dialect_of, make_engine

@@ -10,7 +10,8 @@ from service.bench import Record, record, timings
 from service.core.adaptation import AdaptationSettings, Reidentification, reidentify
 from service.core.identify import PredictionError, identify
 from service.core.kalman import kalman_step
-from service.sim.rc_plant import EXAMPLE_HOUSE, example_series
+from service.core.model import EXAMPLE_HOUSE
+from service.sim.rc_plant import example_series
 
 
 def bench_objective(runs: int) -> Iterator[Record]:

@@ -46,7 +46,7 @@ from service.bench import Record, record
 from service.bench.clarabel_direct import DirectClarabelMPC
 from service.core.comfort import ComfortSchedule
 from service.core.horizon import Forecast, HorizonInputs, build_inputs
-from service.core.model import Params3R2C
+from service.core.model import EXAMPLE_HOUSE, Params3R2C
 from service.core.mpc import (
     FAILED,
     MPC,
@@ -57,7 +57,6 @@ from service.core.mpc import (
     Solution,
     discomfort_kh,
 )
-from service.sim.rc_plant import EXAMPLE_HOUSE
 from service.sim.weather import synthetic_weather
 
 FloatArray = NDArray[np.float64]

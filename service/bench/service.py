@@ -23,7 +23,8 @@ import httpx
 import numpy as np
 
 from service.bench import Record, record
-from service.demo import free_port, wait_healthy
+from service.demo import wait_healthy
+from service.ports import free_port
 from service.schemas import from_s
 
 START = 1761955200

@@ -28,7 +28,8 @@ def register(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from service.sim.rc_plant import EXAMPLE_HOUSE, example_series
+    from service.core.model import EXAMPLE_HOUSE
+    from service.sim.rc_plant import example_series
 
     if not 2 <= args.days <= 366:
         raise CommandError(f"--days: choose between 2 and 366, got {args.days:g}")

@@ -26,8 +26,8 @@ from typing import Any
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
+from service.core.model import EXAMPLE_HOUSE
 from service.io.params_json import ParamsFileError, params_from_dict, params_to_dict
-from service.sim.rc_plant import EXAMPLE_HOUSE
 from service.store import repo
 from service.store.models import House, Job, ParameterSet
 

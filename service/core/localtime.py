@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from datetime import datetime
+from datetime import UTC, datetime
 from zoneinfo import ZoneInfo
 
 import numpy as np
@@ -42,3 +42,8 @@ def local_clock(time_s: IntArray, time_zone: str) -> tuple[IntArray, IntArray]:
     days = local // 86400
     # 1970-01-01 was a Thursday (weekday 3).
     return (days + 3) % 7, (local % 86400) // 60
+
+
+def format_time(seconds: int) -> str:
+    """An instant (UTC seconds since the epoch) as RFC 3339 in UTC, ``+00:00``."""
+    return datetime.fromtimestamp(int(seconds), tz=UTC).isoformat()

@@ -405,3 +405,8 @@ def output_powers_batch(theta: FloatArray, dt_h: float, horizon: int) -> FloatAr
     out[:, :, 0] = (alpha_m1 + 1.0 + beta * A[:, 0, 0]).T
     out[:, :, 1] = (beta * A[:, 0, 1]).T
     return out
+
+
+EXAMPLE_HOUSE: Final = Params3R2C(Ci=1.5, Ce=12.0, UAie=0.5, UAea=0.05, UAinf=0.02, Ai=3.0, Ae=1.0)
+"""A passive timber house of about 160 m²: 0.065 kW/K of heat loss in all. A new house's
+model until it is identified, and the house that the simulator and the benches run."""

@@ -129,6 +129,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from service.core.horizon import HorizonInputs
+from service.core.localtime import format_time
 from service.core.lsim import lsim2
 from service.core.model import DiscreteModel, Params3R2C
 from service.core.prices import energy_weights, hour_offsets, hour_rows, slot_cost
@@ -216,8 +217,6 @@ class Plan:
         return float(self.q_heat_w[0])
 
     def as_dict(self) -> dict[str, Any]:
-        from service.io.timeseries import format_time
-
         return {
             "start": format_time(self.start_s),
             "x0": list(self.x0),

@@ -41,6 +41,7 @@ from datetime import date
 
 from service.core.gains import GainsProfile
 
+TIME_ZONE = "Europe/Oslo"  # the houses' clock: their gains, comfort band and reports
 X, Y, H = 10.0, 8.0, 2.7
 YMID = 4.0
 ZONES: dict[str, tuple[float, float, float, float]] = {

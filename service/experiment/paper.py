@@ -37,6 +37,7 @@ from service.core.mpc import MPCSettings, discomfort_kh
 from service.core.prices import PUBLISH_HOUR, PriceSeries
 from service.core.series import SLOT_S, Series
 from service.emulator.house import HOUSES, HouseSpec
+from service.emulator.house import TIME_ZONE as TIME_ZONE  # the zone of the runs' clocks
 from service.emulator.plant import (
     EnergyPlusPlant,
     ForecastError,
@@ -54,7 +55,6 @@ PAPER_TABLE_2 = {
     "FullyAdaptive": {"energy_kwh": 893.62, "discomfort_kh": 72.04},
 }
 YEAR = 2025  # the run periods' calendar: Nov 2025 – Mar 2026
-TIME_ZONE = "Europe/Oslo"
 
 
 @dataclass(frozen=True, slots=True)

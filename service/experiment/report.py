@@ -9,7 +9,7 @@ from zoneinfo import ZoneInfo
 
 import numpy as np
 
-from service.experiment.paper import TIME_ZONE
+from service.emulator.house import TIME_ZONE
 
 ORDER = ("FullWinter", "PRBSNOV", "PartiallyAdaptive", "FullyAdaptive")
 COLOURS = {

@@ -22,12 +22,13 @@ import csv
 import math
 import re
 from collections.abc import Iterable, Iterator, Sequence
-from datetime import UTC, datetime
+from datetime import datetime
 from pathlib import Path
 
 import numpy as np
 
 from service.core.horizon import Forecast
+from service.core.localtime import format_time as format_time  # the CSV's time column
 from service.core.series import COLUMNS, SLOT_S, Series
 
 REQUIRED = ("time", "t_in_c", "t_out_c", "q_heat_w")
@@ -69,10 +70,6 @@ def parse_time(text: str) -> int:
     except ValueError as err:
         raise ValueError(f"{text!r} is not a valid time ({err})") from err
     return int(moment.timestamp())
-
-
-def format_time(seconds: int) -> str:
-    return datetime.fromtimestamp(int(seconds), tz=UTC).isoformat()
 
 
 def _number(text: str, line: int, column: str) -> float:

@@ -1,11 +1,11 @@
-"""Prometheus metrics of the service, all named ``heatmpc_…``, and ``GET /metrics``.
+"""Prometheus metrics of the service, all named ``heatmpc_…``, served at ``GET /metrics``.
 
 The metrics live in a registry of their own (not prometheus-client's global
 one), so that a scrape shows only what the service defines, plus the
 process' own CPU, memory and file descriptors. The ``record_…`` functions
 are the only writers: the control step, the jobs and the ingestion paths
 call them once per event; ``GET /metrics``
-(:mod:`service.observability.routes`) renders the registry.
+(:mod:`service.api.routes.metrics`) renders the registry.
 
 Label values are bounded: houses, step statuses, fallback flags, job
 outcomes, ingestion paths (``rest``, ``zenoh``) and drop reasons are small

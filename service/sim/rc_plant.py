@@ -25,13 +25,13 @@ from service.core.model import (
     Params3R2C,
     process_noise_cov,
 )
+from service.core.model import (
+    EXAMPLE_HOUSE as EXAMPLE_HOUSE,  # the simulator's house, as its callers know it
+)
 from service.core.plant import Measurement
 from service.core.series import SLOT_S, Series
 from service.sim.prbs import prbs
 from service.sim.weather import Weather, synthetic_weather
-
-EXAMPLE_HOUSE = Params3R2C(Ci=1.5, Ce=12.0, UAie=0.5, UAea=0.05, UAinf=0.02, Ai=3.0, Ae=1.0)
-"""A passive timber house of about 160 m²: 0.065 kW/K of heat loss in all."""
 
 EXAMPLE_START_S = 1763856000  # 2025-11-23T00:00Z, the paper's PRBS week
 PRBS_HIGH_W = 1600.0

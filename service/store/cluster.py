@@ -20,7 +20,7 @@ import subprocess
 import tempfile
 from pathlib import Path
 
-from service.demo import free_port
+from service.ports import free_port
 
 INSTALL = "apt-get install -y postgresql"
 

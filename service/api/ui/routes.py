@@ -28,13 +28,13 @@ from sqlalchemy.orm import Session
 
 from service.api.deps import StoreDep, require_reader
 from service.api.routes.houses import house_or_404
-from service.ui import views
+from service.api.ui import views
 
 T = TypeVar("T")
 
 COOKIE = "heatmpc_token"
 REFRESH_S = 60
-STATIC = resources.files("service.ui") / "static"
+STATIC = resources.files("service.api.ui") / "static"
 OFFLINE_DOCS = resources.files("fastapi_offline") / "static"
 STATIC_FILES = {
     "uPlot.iife.min.js": STATIC,
@@ -47,7 +47,7 @@ STATIC_FILES = {
     "favicon.png": OFFLINE_DOCS,
 }
 REDOC_LOGO = b"https://cdn.redoc.ly/redoc/logo-mini.svg"
-templates = Jinja2Templates(directory=str(resources.files("service.ui") / "templates"))
+templates = Jinja2Templates(directory=str(resources.files("service.api.ui") / "templates"))
 router = APIRouter(include_in_schema=False)
 
 
