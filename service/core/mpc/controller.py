@@ -1,0 +1,135 @@
+"""The MPC of one parameter version: the fast path, checked against the reference."""
+
+from __future__ import annotations
+
+import logging
+import time
+
+import numpy as np
+from numpy.typing import NDArray
+
+from service.core.horizon import HorizonInputs
+from service.core.lsim import lsim2
+from service.core.model import Params3R2C
+from service.core.mpc.check import disagreement, representative_inputs
+from service.core.mpc.condensed import CondensedQP
+from service.core.mpc.fallback import fallback_power_w
+from service.core.mpc.fast import FastSolver
+from service.core.mpc.plan import Plan, discomfort_kh, peak_kw
+from service.core.mpc.settings import FAILED, INACCURATE, OPTIMAL, SAFE_COMMAND, MPCSettings
+from service.core.mpc.shape import SHAPES, QPShape, ShapeKey
+from service.core.prices import slot_cost
+
+log = logging.getLogger("service.core.mpc")
+
+FloatArray = NDArray[np.float64]
+
+
+class MPC:
+    """The paper's MPC for one parameter version: the fast path, checked against the reference.
+
+    The house's solver state is this object's: its condensed QP and its DAQP
+    workspace (:class:`FastSolver`). Of its ``shape`` (by default the
+    process's, :data:`~service.core.mpc.shape.SHAPES`) it uses the Hessian,
+    the first working set and the compiled reference.
+    """
+
+    def __init__(
+        self,
+        params: Params3R2C,
+        settings: MPCSettings | None = None,
+        version: int | None = None,
+        *,
+        shape: QPShape | None = None,
+    ):
+        self.params = params
+        self.settings = settings or MPCSettings()
+        self.version = version
+        self.shape = SHAPES.of(self.settings) if shape is None else shape
+        """What this MPC shares with the others of its shape (:mod:`service.core.mpc.shape`)."""
+        if self.shape.key != ShapeKey.of(self.settings):
+            raise ValueError(f"a shape of {self.shape.key} for settings of another shape")
+        self.model = params.discretise(self.settings.dt_h)
+        self.F = self.model.F
+        self.G_heat = self.model.G[:, 1]
+        self.G_dist = self.model.G[:, [0, 2, 3]]
+        self.reference = self.shape.reference()
+        self.fast = FastSolver(CondensedQP.of(self.model, self.settings), self.settings, self.shape)
+        self.via_reference = False
+        self.check_failed: str | None = None
+        """The check that failed when this version was built, if one did."""
+        x0, inputs = representative_inputs(self.settings)
+        reference = self.solve(x0, inputs, via_reference=True)
+        if reference.status != OPTIMAL:  # nothing to judge by: the fast path stays
+            self.check_failed = f"the reference solved {reference.status}"
+        else:
+            self.check_failed = disagreement(self.solve(x0, inputs), reference)
+            self.via_reference = self.check_failed is not None
+        if self.check_failed is not None:
+            log.warning(
+                "MPC %s: the check against the reference failed (%s)%s",
+                version,
+                self.check_failed,
+                "; this version solves through the reference" if self.via_reference else "",
+            )
+
+    def solve(self, x0: FloatArray, inputs: HorizonInputs, *, via_reference: bool = False) -> Plan:
+        """Plan from the filtered state ``x0`` over ``inputs``; never raises on solver trouble.
+
+        The fast path, unless the version's check failed or ``via_reference``
+        asks for the cvxpy reference.
+        """
+        s = self.settings
+        if inputs.slots != s.horizon:
+            raise ValueError(f"inputs: {inputs.slots} slots, the MPC plans {s.horizon}")
+        x0 = np.asarray(x0, dtype=float)
+        started = time.perf_counter()
+        disturbances = inputs.disturbances()
+        q_kw: FloatArray | None = None
+        detail = ""
+        try:
+            if via_reference or self.via_reference:
+                reference = self.reference
+                if inputs.peak_weight_per_kw is not None:  # the reference with the peak term
+                    reference = self.shape.reference(peak=True)
+                q_kw, status = reference.solve(self.model, s, x0, disturbances, inputs)
+            else:
+                q_kw, status = self.fast.solve(x0, disturbances, inputs)
+        except Exception as err:  # any solver trouble is a status, never an escape
+            log.debug("MPC %s: the solver raised", self.version, exc_info=True)
+            status, detail = FAILED, f"{type(err).__name__}: {err}"
+        solve_time = time.perf_counter() - started
+        fallbacks = list(inputs.fallbacks)
+        if status in (OPTIMAL, INACCURATE) and q_kw is not None and np.isfinite(q_kw).all():
+            q_w = np.clip(q_kw * 1000.0, 0.0, s.q_max_w)
+        else:
+            if status in (OPTIMAL, INACCURATE):
+                status = FAILED
+            fallbacks.append(SAFE_COMMAND)
+            q_w = np.full(s.horizon, fallback_power_w(self.params, float(x0[0]), inputs, s.q_max_w))
+        t_in = self.predict(x0, q_w, inputs)
+        return Plan(
+            start_s=inputs.start_s,
+            x0=(float(x0[0]), float(x0[1])),
+            q_heat_w=q_w,
+            t_in_c=t_in,
+            t_low_c=inputs.t_low_c,
+            t_up_c=inputs.t_up_c,
+            status=status,
+            solve_time_s=solve_time,
+            energy_kwh=float(q_w.sum() * s.dt_h / 1000.0),
+            discomfort_kh=discomfort_kh(t_in, inputs.t_low_c, inputs.t_up_c, s.dt_h),
+            parameter_version=self.version,
+            fallbacks=tuple(fallbacks),
+            detail=detail,
+            t_low_effective_c=None if inputs.backoff_k is None else inputs.t_low_effective_c,
+            t_up_effective_c=None if inputs.backoff_up_k is None else inputs.t_up_effective_c,
+            cost=slot_cost(inputs.price_per_kwh, q_w, s.dt_h),
+            peak_kw=None if inputs.peak_weight_per_kw is None else peak_kw(inputs, q_w, s.dt_h),
+        )
+
+    def predict(self, x0: FloatArray, q_heat_w: FloatArray, inputs: HorizonInputs) -> FloatArray:
+        """``Ti`` at the end of each slot from ``x0`` under the heating ``q_heat_w``, open loop."""
+        u = np.column_stack([q_heat_w / 1000.0, inputs.disturbances()])
+        B = np.column_stack([self.G_heat, self.G_dist])
+        return lsim2(self.F, B, np.asarray(x0, dtype=float), u)[1:, 0]

@@ -1,0 +1,162 @@
+"""The fast path: one house's DAQP workspace over its condensed QP, warm from step to step."""
+
+from __future__ import annotations
+
+from typing import Any, Final
+
+import numpy as np
+from numpy.typing import NDArray
+
+from service.core.horizon import HorizonInputs
+from service.core.mpc.condensed import CondensedQP, Solution
+from service.core.mpc.settings import FAILED, OPTIMAL, TIME_LIMIT, MPCSettings
+from service.core.mpc.shape import QPShape
+from service.core.prices import energy_weights, hour_offsets, hour_rows
+
+FloatArray = NDArray[np.float64]
+
+_NO_BOUND: Final = 1e30
+"""DAQP's infinity: a bound at or beyond it is no bound."""
+
+_DAQP_STATUS: Final = {1: OPTIMAL, 2: OPTIMAL, -7: TIME_LIMIT}
+"""DAQP's exit flags: 2 is optimal with soft rows violated; the rest are failures."""
+
+
+_ACTIVE: Final = 1
+_LOWER: Final = 2
+"""DAQP's flags of a constraint in ``sense``: in the working set, at its lower bound."""
+
+
+class FastSolver:
+    """One house's DAQP workspace over its :class:`CondensedQP`, warm from step to step.
+
+    The first solve (and the first after a failure) sets the problem up from
+    cold; later ones update only the bounds, and DAQP starts from the working
+    set of the solve before. The workspace and the working set are this
+    object's alone; of its :class:`QPShape` it reads the Hessian and, once,
+    the working set to start from.
+
+    Not ``resident``: the workspace (some 190 kB at N = 96, most of a
+    house's memory) is dropped after each solve and only the working set is
+    kept, as DAQP's ``sense`` flags (768 bytes); the next solve sets the
+    workspace up from it, which DAQP then confirms in an iteration or two
+    (about 1.5 ms, against 0.05 ms for a resident update and some 3 ms from
+    cold).
+    """
+
+    def __init__(self, qp: CondensedQP, settings: MPCSettings, shape: QPShape):
+        self.qp = qp
+        n = qp.gamma.shape[0]
+        self._resident = settings.resident
+        self._shape = shape
+        self._hessian = shape.hessian
+        self._cost = np.full(n, qp.cost_per_kw)
+        """The linear cost the workspace holds: ``s dt w`` (the package's docstring)."""
+        self._sense = np.r_[np.zeros(n), np.full(n, 8)].astype(np.intc)  # 8: soft
+        typical = shape.first_working_set()  # where the last house's first solve ended
+        if typical is not None:
+            self._sense = typical
+        self._first = True
+        self._rho = np.r_[np.zeros(n), np.full(n, qp.soft_rho)]
+        self._time_limit_s = settings.time_limit_s
+        self._scale, self._dt_h = settings.objective_scale, settings.dt_h
+        # The bounds: heating first (simple bounds), then the comfort rows.
+        self._upper = np.r_[np.full(n, qp.q_max_kw), np.zeros(n)]
+        self._lower = np.zeros(2 * n)
+        self._model: Any = None
+
+    def solve(self, x0: FloatArray, disturbances: FloatArray, inputs: HorizonInputs) -> Solution:
+        import daqp
+
+        qp = self.qp
+        free = qp.free_response(x0, disturbances)
+        if not np.isfinite(free).all():
+            return None, FAILED  # a state or forecast that is not a number
+        n = free.shape[0]
+        if inputs.peak_weight_per_kw is not None:
+            return self._solve_with_peak(free, inputs, inputs.peak_weight_per_kw)
+        upper, lower = self._upper, self._lower
+        np.subtract(inputs.t_up_effective_c, free, out=upper[n:])
+        np.subtract(inputs.t_low_effective_c, free, out=lower[n:])
+        cost = qp.cost_per_kw * energy_weights(inputs.price_per_kwh, n)
+        fresh = self._model is None
+        while True:
+            if self._model is None:
+                model = daqp.Model()
+                model.settings = {"time_limit": self._time_limit_s}
+                # DAQP reads the working set to start from in ``sense`` (and writes to it).
+                sense = self._sense.copy()
+                if model.setup(self._hessian, cost, qp.gamma, upper, lower, sense)[0] >= 0:
+                    model.soft_weights(rho_l=self._rho, rho_u=self._rho)
+                    self._model = model
+            elif np.array_equal(cost, self._cost):
+                self._model.update(bupper=upper, blower=lower)
+            else:
+                self._model.update(f=cost, bupper=upper, blower=lower)
+            status, q_kw, info = FAILED, None, None
+            if self._model is not None:
+                self._cost = cost
+                q_kw, _, flag, info = self._model.solve()
+                status = _DAQP_STATUS.get(int(flag), FAILED)
+            if status == OPTIMAL:
+                break
+            self._model = None  # the next step starts afresh, not from this working set
+            warm = bool((self._sense & _ACTIVE).any())
+            self._sense[:] &= ~(_ACTIVE | _LOWER)
+            if not (fresh and warm):
+                return None, status
+            # A working set borrowed (another house's, or the last step's) that does not
+            # suit this problem: once more from cold.
+        if self._first or not self._resident:
+            assert info is not None
+            working = _working_set(self._sense, np.asarray(info["lam"]))
+            if self._first:  # the next house's first solve starts from this one's
+                self._shape.remember_first_working_set(working)
+                self._first = False
+            if not self._resident:  # keep the working set alone
+                self._sense = working
+                self._model = None
+        return np.asarray(q_kw, dtype=float), status
+
+    def _solve_with_peak(self, free: FloatArray, inputs: HorizonInputs, weight: float) -> Solution:
+        """The QP with the peak ``P`` as an (n+1)-th unknown, ``M Qh − P ≤ −c`` hard, from cold.
+
+        Its own problem, not the workspace's: that stays the paper's QP.
+        """
+        import daqp
+
+        qp = self.qp
+        n = free.shape[0]
+        hours = hour_rows(inputs.start_s, n, self._dt_h)
+        m = hours.shape[0]
+        held = hour_offsets(m, inputs.peak_hour_used_kwh)
+        a = np.zeros((n + m, n + 1))
+        a[:n, :n] = qp.gamma
+        a[n:, :n] = hours
+        a[n:, n] = -1.0
+        # P unbounded above (DAQP reads ±1e30 as no bound), as in the reference: the first
+        # hour's earlier energy can put its mean power above q_max whatever the plan does.
+        upper = np.r_[np.full(n, qp.q_max_kw), _NO_BOUND, inputs.t_up_effective_c - free, -held]
+        lower = np.r_[np.zeros(n + 1), inputs.t_low_effective_c - free, np.full(m, -_NO_BOUND)]
+        cost = np.r_[qp.cost_per_kw * energy_weights(inputs.price_per_kwh, n), self._scale * weight]
+        sense = np.r_[np.zeros(n + 1), np.full(n, 8), np.zeros(m)].astype(np.intc)
+        rho = np.r_[np.zeros(n + 1), np.full(n, qp.soft_rho), np.zeros(m)]
+        model = daqp.Model()
+        model.settings = {"time_limit": self._time_limit_s}
+        hessian = self._hessian[0, 0] * np.eye(n + 1)
+        if model.setup(hessian, cost, a, upper, lower, sense)[0] < 0:
+            return None, FAILED
+        model.soft_weights(rho_l=rho, rho_u=rho)
+        z, _, flag, _ = model.solve()
+        status = _DAQP_STATUS.get(int(flag), FAILED)
+        if status != OPTIMAL:
+            return None, status
+        return np.asarray(z, dtype=float)[:n], status
+
+
+def _working_set(sense: NDArray[np.intc], lam: FloatArray) -> NDArray[np.intc]:
+    """``sense`` with DAQP's working set of a solve: ``λ ≠ 0`` active, ``λ < 0`` at its lower."""
+    out = sense & ~(_ACTIVE | _LOWER)
+    out[lam != 0] |= _ACTIVE
+    out[lam < 0] |= _LOWER
+    return out.astype(np.intc)
