@@ -11,6 +11,7 @@ demo prints what happened, from the service's own REST API.
 from __future__ import annotations
 
 import json
+import math
 import os
 import secrets
 import signal
@@ -38,12 +39,47 @@ from service.gateway import KEY_ENV
 from service.io.params_json import params_to_dict
 from service.io.timeseries import parse_time
 from service.ports import free_port as free_port  # the demo's processes and its callers'
-from service.schemas import from_s, price_bodies, sample_rows
+from service.schemas.common import from_s
 
 HOUSE = "demo"
 # Mid-January: the heart of the heating season on the weather file (a typical year), so a
 # first run shows the house heating; the week before it is the history of the first model.
 START = date(2025, 1, 15)
+
+
+def sample_rows(series: Any) -> list[dict[str, Any]]:
+    """A :class:`~service.core.series.Series` as the samples of a REST batch or Zenoh message."""
+    rows = []
+    for k in range(len(series)):
+        t_in = float(series.t_in_c[k])
+        rows.append(
+            {
+                "time": from_s(int(series.time_s[k])).isoformat(),
+                "t_in_c": t_in if math.isfinite(t_in) else None,
+                "t_out_c": float(series.t_out_c[k]),
+                "ghi_wm2": max(float(series.ghi_wm2[k]), 0.0),
+                "q_heat_w": float(series.q_heat_w[k]),
+                "q_int_w": float(series.q_int_w[k]),
+            }
+        )
+    return rows
+
+
+def price_bodies(time_s: Any, price_per_kwh: Any) -> list[dict[str, Any]]:
+    """A price series (a :class:`~service.core.prices.PriceSeries`'s arrays) as the bodies of
+    ``PUT …/prices``, each within a batch's month: what the demo and the experiment send."""
+    bodies: list[dict[str, Any]] = []
+    rows: list[dict[str, Any]] = []
+    first = None
+    for t, p in zip(time_s, price_per_kwh, strict=True):
+        if first is not None and int(t) - first >= 30 * 86400:
+            bodies.append({"prices": rows})
+            rows, first = [], None
+        first = int(t) if first is None else first
+        rows.append({"time": from_s(int(t)).isoformat(), "price_per_kwh": float(p)})
+    if rows:
+        bodies.append({"prices": rows})
+    return bodies
 
 
 def _heatmpc() -> str:

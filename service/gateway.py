@@ -54,14 +54,9 @@ from service.bus.signing import SignatureError, canonical, parse_key, verify
 from service.core.comfort import ComfortSchedule
 from service.core.local_control import OnOffThermostat, setpoint_follower
 from service.core.series import SLOT_S
-from service.schemas import (
-    SETPOINT_MAX_C,
-    SETPOINT_MIN_C,
-    CommandMessage,
-    MeasurementMessage,
-    from_s,
-    to_s,
-)
+from service.schemas.bus import CommandMessage, MeasurementMessage
+from service.schemas.common import from_s, to_s
+from service.schemas.house import SETPOINT_MAX_C, SETPOINT_MIN_C
 
 log = logging.getLogger(__name__)
 

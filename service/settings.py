@@ -15,7 +15,7 @@ from typing import Any, Literal
 from pydantic import Field, SecretStr, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
-from service.schemas import MAX_BATCH
+from service.schemas.common import MAX_BATCH
 
 
 class Settings(BaseSettings):

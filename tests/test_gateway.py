@@ -12,7 +12,7 @@ from service.bus.signing import house_key, signature
 from service.bus.zenoh_bus import make_config
 from service.demo import free_port
 from service.gateway import Gateway, RefusedCommandError, check_command
-from service.schemas import from_s
+from service.schemas.common import from_s
 
 START = 1764540000  # 2025-11-30T22:00Z, 23:00 in Oslo: the night band
 KEY = house_key(b"the service's secret of this test, 32+ bytes", "h1")

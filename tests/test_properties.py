@@ -16,7 +16,8 @@ from hypothesis import strategies as st
 from service.api.app import create_app
 from service.bus.zenoh_bus import decode_payload
 from service.io.timeseries import SeriesFormatError, parse_time, read_series_csv
-from service.schemas import MAX_BATCH, ForecastMessage, MeasurementMessage, from_s
+from service.schemas.bus import ForecastMessage, MeasurementMessage
+from service.schemas.common import MAX_BATCH, from_s
 from service.settings import Settings
 
 START = 1763856000

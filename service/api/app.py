@@ -18,7 +18,7 @@ from service.api.ui import routes as ui
 from service.control.jobs import JobRunner
 from service.control.service import ControlService, StepResult
 from service.control.status import alarms as house_alarms
-from service.schemas import HealthOut
+from service.schemas.rest import HealthOut
 from service.settings import Settings
 from service.store import repo
 from service.store.db import make_engine, make_sessions, upgrade

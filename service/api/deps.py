@@ -5,12 +5,13 @@ from __future__ import annotations
 import hmac
 from typing import Annotated, Any
 
-from fastapi import Depends, HTTPException, Path, Request
+from fastapi import Depends, HTTPException, Path, Query, Request
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from pydantic import SecretStr
 from sqlalchemy.orm import Session, sessionmaker
 
 from service.control.service import ControlService
+from service.schemas.common import Time
 from service.settings import Settings
 
 
@@ -97,3 +98,4 @@ SettingsDep = Annotated[Settings, Depends(get_settings)]
 Writer = Depends(require_writer)
 RowId = Annotated[int, Path(ge=1, le=2**62, description="a row's number")]
 Reader = Depends(require_reader)
+QueryTime = Annotated[Time | None, Query(description="RFC 3339, with its offset")]

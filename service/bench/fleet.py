@@ -55,7 +55,7 @@ from service.bench import Record
 from service.control.membership import owned
 from service.demo import wait_healthy
 from service.ports import free_port
-from service.schemas import from_s
+from service.schemas.common import from_s
 from service.store import repo
 from service.store.db import dialect_of, make_engine
 from service.store.models import ControlStep, ForecastPoint, Sample, StepClaim

@@ -25,7 +25,7 @@ import numpy as np
 from service.bench import Record, record
 from service.demo import wait_healthy
 from service.ports import free_port
-from service.schemas import from_s
+from service.schemas.common import from_s
 
 START = 1761955200
 

@@ -18,6 +18,7 @@ from pathlib import Path
 from sqlalchemy import insert
 
 from service.bench import Record, record
+from service.schemas.house import HouseSettings
 from service.store import repo
 from service.store.db import dialect_of, make_engine, make_sessions, upgrade
 from service.store.models import House
@@ -31,17 +32,7 @@ def _claims(url: str, runs: int) -> Record:
     engine = make_engine(url)
     sessions = make_sessions(engine)
     house = {
-        "time_zone": "UTC",
-        "latitude_deg": 59.9,
-        "longitude_deg": 10.7,
-        "floor_area_m2": 160.0,
-        "q_max_w": 3220.0,
-        "mode": "mpc",
-        "manual_setpoint_c": 21.0,
-        "strategy": "lti",
-        "error_mode": "one_step",
-        "error_window": 12,
-        "error_threshold_k": 5.0,
+        **HouseSettings(time_zone="UTC", mode="mpc", error_mode="one_step").model_dump(),
         "comfort": {},
         "active_version": 1,
         "window_start_s": 0,

@@ -22,7 +22,7 @@ import hmac
 import json
 from typing import Any
 
-from service.schemas import CommandMessage
+from service.schemas.bus import CommandMessage
 
 KEY_LABEL = b"heatmpc command key\x00"
 KEY_BYTES = 32

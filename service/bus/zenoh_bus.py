@@ -3,7 +3,7 @@
 Keys under the prefix (default ``heatmpc``), per house:
 ``{prefix}/{house}/measurements``, ``…/forecast`` and ``…/prices`` (subscribed),
 ``…/command`` and ``…/plan`` (published each step), ``…/status`` (a
-queryable). Payloads are JSON of the models in :mod:`service.schemas`.
+queryable). Payloads are JSON of the models in :mod:`service.schemas.bus`.
 
 Zenoh calls the callbacks on its own threads, where blocking work is
 forbidden: they only hand the sample (or the query) to the service's queue.
@@ -40,13 +40,8 @@ from service.control.service import ControlService, StepResult
 from service.control.status import house_status
 from service.io.timeseries import format_time
 from service.observability.metrics import record_drop, record_samples
-from service.schemas import (
-    ForecastMessage,
-    MeasurementMessage,
-    PriceMessage,
-    batch_too_long,
-    prices_refused,
-)
+from service.schemas.bus import ForecastMessage, MeasurementMessage, PriceMessage
+from service.schemas.rest import batch_too_long, prices_refused
 from service.settings import Settings
 from service.store.models import House
 

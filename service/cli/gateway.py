@@ -77,7 +77,7 @@ def run_key(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
 
     from service.bus.signing import house_key
-    from service.schemas import HouseCreate
+    from service.schemas.house import HouseCreate
     from service.settings import load_settings
 
     try:

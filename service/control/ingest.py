@@ -10,14 +10,9 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from service.control.prices_backoff import store_prices
-from service.schemas import (
-    BusMessage,
-    ForecastPointIn,
-    MeasurementMessage,
-    PriceMessage,
-    SampleIn,
-    to_s,
-)
+from service.schemas.bus import BusMessage, MeasurementMessage, PriceMessage
+from service.schemas.common import to_s
+from service.schemas.rest import ForecastPointIn, SampleIn
 from service.store import repo
 from service.store.models import ForecastPoint, House, Sample
 

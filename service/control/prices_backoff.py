@@ -47,8 +47,9 @@ from service.core.backoff import (
 )
 from service.core.horizon import HorizonInputs, slot_starts
 from service.core.model import Params3R2C
+from service.core.prices import price_slots
 from service.core.series import SLOT_S
-from service.schemas import PriceIn, price_slots
+from service.schemas.rest import PriceIn
 from service.store import repo
 from service.store.models import BackoffRow, House, Price
 

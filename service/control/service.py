@@ -81,7 +81,8 @@ from service.core.step import MANUAL, Decision, ModelVersion, control_step
 from service.io.params_json import params_from_dict
 from service.observability.logs import log_step
 from service.observability.metrics import record_step
-from service.schemas import BusMessage, CommandMessage, MeasurementMessage, PriceMessage, from_s
+from service.schemas.bus import BusMessage, CommandMessage, MeasurementMessage, PriceMessage
+from service.schemas.common import from_s
 from service.settings import Settings
 from service.store import repo
 from service.store.db import dialect_of

@@ -18,7 +18,7 @@ from service.control.houses import mode_reason
 from service.core.horizon import HELD_LAST_VALUE, PERSISTENCE
 from service.core.readings import MISSING, OK, SENSOR_LIMIT
 from service.core.series import SLOT_S
-from service.schemas import from_s
+from service.schemas.common import from_s
 from service.store import repo
 from service.store.models import ControlStep, House
 

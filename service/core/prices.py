@@ -24,13 +24,16 @@ evening peaks around a daily level that wanders from day to day.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from datetime import datetime, timedelta
-from typing import Final
+from typing import Final, Protocol
 from zoneinfo import ZoneInfo
 
 import numpy as np
 from numpy.typing import NDArray
+
+from service.core.series import SLOT_S
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -62,7 +65,7 @@ class PriceSeries:
     def end_s(self) -> int:
         """Where the last price stops holding: one spacing (or 15 min) after its time."""
         last = int(self.time_s[-1])
-        spacing = int(self.time_s[-1] - self.time_s[-2]) if self.time_s.shape[0] > 1 else 900
+        spacing = int(self.time_s[-1] - self.time_s[-2]) if self.time_s.shape[0] > 1 else SLOT_S
         return last + spacing
 
     def at(self, times_s: IntArray) -> FloatArray:
@@ -192,3 +195,25 @@ def hour_offsets(rows: int, used_kwh: float) -> FloatArray:
     out = np.zeros(rows)
     out[0] = used_kwh
     return out
+
+
+class PriceRow(Protocol):
+    """A price of a kWh from ``time`` (an aware datetime) until the next row's time."""
+
+    @property
+    def time(self) -> datetime: ...
+    @property
+    def price_per_kwh(self) -> float: ...
+
+
+def price_slots(rows: Sequence[PriceRow]) -> list[tuple[int, float]]:
+    """Each 15-min slot the rows cover with its price: a row holds until the next row's time,
+    the last for the spacing before it (one slot when it is alone). Slots in UTC seconds."""
+    times = [int(r.time.timestamp()) for r in rows]
+    spacing = times[-1] - times[-2] if len(times) > 1 else SLOT_S
+    ends = [*times[1:], times[-1] + spacing]
+    return [
+        (slot, row.price_per_kwh)
+        for row, start, end in zip(rows, times, ends, strict=True)
+        for slot in range(start, end, SLOT_S)
+    ]

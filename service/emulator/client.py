@@ -38,7 +38,7 @@ from service.core.local_control import OnOffThermostat, PIController
 from service.core.plant import Measurement
 from service.emulator.plant import EnergyPlusPlant
 from service.io.timeseries import parse_time
-from service.schemas import from_s
+from service.schemas.common import from_s
 
 log = logging.getLogger(__name__)
 

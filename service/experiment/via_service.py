@@ -26,9 +26,9 @@ import numpy as np
 from service.core.comfort import ComfortSchedule
 from service.core.mpc import discomfort_kh
 from service.core.series import SLOT_S
-from service.demo import Chain, wait_stored
+from service.demo import Chain, price_bodies, wait_stored
 from service.io.timeseries import parse_time
-from service.schemas import from_s, price_bodies
+from service.schemas.common import from_s
 
 WARMUP_H = 12.0
 ENERGY_TOLERANCE = 0.01  # relative

@@ -25,10 +25,16 @@ from sqlalchemy import (
 )
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 
+from service.schemas.house import HouseSettings
+
 # Seconds since the epoch: BIGINT on PostgreSQL, SQLite's (64-bit) INTEGER there.
 Seconds = BigInteger().with_variant(Integer(), "sqlite")
 
 OPEN_JOB = "status IN ('queued', 'running')"
+# A house's settings are defined in service.schemas.house: one column each below (a test
+# holds them together); the ORM's defaults are theirs, the migrations' server defaults
+# what a row stored before the setting existed gets.
+_DEFAULTS: dict[str, Any] = HouseSettings().model_dump()
 
 
 class Base(DeclarativeBase):
@@ -50,8 +56,8 @@ class House(Base):
     error_mode: Mapped[str] = mapped_column(String(16))
     error_window: Mapped[int] = mapped_column(Integer)
     error_threshold_k: Mapped[float] = mapped_column(Float)
-    horizon_slots: Mapped[int] = mapped_column(Integer, default=96)
-    training_days: Mapped[float] = mapped_column(Float, default=7.0)
+    horizon_slots: Mapped[int] = mapped_column(Integer, default=_DEFAULTS["horizon_slots"])
+    training_days: Mapped[float] = mapped_column(Float, default=_DEFAULTS["training_days"])
     comfort: Mapped[dict[str, Any]] = mapped_column(JSON)
     active_version: Mapped[int | None] = mapped_column(Integer, nullable=True)
     # ErrorS counts control steps after this slot only (set when a job ends).
@@ -65,7 +71,9 @@ class House(Base):
     # peak term's weight (None: off) and what a command carries (power or setpoint).
     backoff_quantile: Mapped[float | None] = mapped_column(Float, nullable=True)
     peak_weight_per_kw: Mapped[float | None] = mapped_column(Float, nullable=True)
-    command: Mapped[str] = mapped_column(String(16), default="power", server_default="power")
+    command: Mapped[str] = mapped_column(
+        String(16), default=_DEFAULTS["command"], server_default="power"
+    )
 
 
 class Sample(Base):

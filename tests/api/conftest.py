@@ -23,7 +23,7 @@ def house(client):
 
 def sample_rows(series, *, with_gains=True):
     """A series as the REST body's sample rows (without the gains column if asked)."""
-    from service.schemas import sample_rows as rows_of
+    from service.demo import sample_rows as rows_of
 
     rows = rows_of(series)
     if not with_gains:

@@ -15,7 +15,7 @@ from fastapi.testclient import TestClient
 
 from service.api.app import create_app
 from service.control.data import series_from_rows
-from service.schemas import from_s
+from service.schemas.common import from_s
 from service.settings import Settings
 from service.sim.rc_plant import drifting_example_plant, example_series
 from service.store import repo

@@ -3,7 +3,8 @@
 import threading
 from concurrent.futures import ThreadPoolExecutor
 
-from service.schemas import MAX_PRICE_SLOTS, from_s
+from service.schemas.common import from_s
+from service.schemas.rest import MAX_PRICE_SLOTS
 
 START = 1763856000  # 2025-11-23T00:00Z
 

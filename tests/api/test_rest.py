@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from service.io.timeseries import parse_time
-from service.schemas import from_s
+from service.schemas.common import from_s
 from service.sim.rc_plant import example_series
 from tests.api.conftest import sample_rows
 

@@ -21,7 +21,7 @@ import zenoh
 from service.bus.zenoh_bus import make_config
 from service.demo import Chain
 from service.io.timeseries import parse_time
-from service.schemas import from_s
+from service.schemas.common import from_s
 
 pytestmark = pytest.mark.slow  # a router and its clients as processes
 

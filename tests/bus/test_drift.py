@@ -8,7 +8,7 @@ import numpy as np
 
 from service.core.gains import GainsProfile
 from service.core.local_control import OnOffThermostat
-from service.schemas import from_s
+from service.schemas.common import from_s
 from service.sim.rc_plant import EXAMPLE_HOUSE, Change, RCPlant
 from service.sim.weather import synthetic_weather
 from tests.bus.test_zenoh import service  # noqa: F401 - the fixture

@@ -10,7 +10,7 @@ from fastapi.testclient import TestClient
 from service.api.app import create_app
 from service.bus.zenoh_bus import make_config
 from service.demo import free_port
-from service.schemas import from_s
+from service.schemas.common import from_s
 from service.settings import Settings
 
 START = 1763856000  # 2025-11-23T00:00Z

@@ -10,7 +10,7 @@ from service.api.app import create_app
 from service.bus.signing import house_key, verify
 from service.bus.zenoh_bus import LOOPBACK, make_config, zenoh_config
 from service.demo import free_port
-from service.schemas import MAX_BATCH, from_s
+from service.schemas.common import MAX_BATCH, from_s
 from service.settings import Settings
 
 START = 1763856000

@@ -9,7 +9,7 @@ import httpx
 import pytest
 
 from service.demo import free_port
-from service.schemas import from_s
+from service.schemas.common import from_s
 from tests.conftest import heatmpc_executable
 
 START = 1763856000

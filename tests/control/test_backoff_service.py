@@ -8,7 +8,7 @@ from fastapi.testclient import TestClient
 from service.api.app import create_app
 from service.control.prices_backoff import phase_s
 from service.core.backoff import BackoffSettings, prior_backoff, relearn_due
-from service.schemas import from_s
+from service.schemas.common import from_s
 from service.settings import Settings
 from service.sim.rc_plant import DRIFTED_HOUSE, example_series
 from tests.api.conftest import sample_rows

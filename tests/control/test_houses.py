@@ -6,7 +6,8 @@ from sqlalchemy import select
 from service.control import houses
 from service.control.jobs import JobRunner
 from service.io.params_json import params_to_dict
-from service.schemas import ComfortIn, HouseSettings
+from service.schemas.house import HouseSettings
+from service.schemas.rest import ComfortIn
 from service.sim.rc_plant import EXAMPLE_HOUSE
 from service.store import repo
 from service.store.db import make_engine, make_sessions, upgrade

@@ -4,7 +4,7 @@ import time
 
 import pytest
 
-from service.schemas import sample_rows
+from service.demo import sample_rows
 from service.sim.rc_plant import example_series
 from tests.cli.test_serve import Service
 

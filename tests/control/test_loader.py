@@ -6,7 +6,7 @@ from fastapi.testclient import TestClient
 from service.api.app import create_app
 from service.control.loader import house_inputs, load_slot
 from service.core.readings import SensorRules
-from service.schemas import from_s
+from service.schemas.common import from_s
 from service.settings import Settings
 from service.store.db import make_engine, make_sessions
 

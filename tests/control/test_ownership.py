@@ -14,13 +14,9 @@ from service.control.ingest import store_forecast, store_samples
 from service.control.jobs import replica_id
 from service.control.membership import Held, gone_from_this_host, namespace_key, owned, owner_of
 from service.control.service import ControlService
-from service.schemas import (
-    ForecastMessage,
-    ForecastPointIn,
-    MeasurementMessage,
-    PriceMessage,
-    from_s,
-)
+from service.schemas.bus import ForecastMessage, MeasurementMessage, PriceMessage
+from service.schemas.common import from_s
+from service.schemas.rest import ForecastPointIn
 from service.settings import Settings
 from service.store import repo
 from service.store.db import make_engine, make_sessions

@@ -5,7 +5,7 @@ import pytest
 from fastapi.testclient import TestClient
 
 from service.api.app import create_app
-from service.schemas import from_s
+from service.schemas.common import from_s
 from service.settings import Settings
 from service.store import repo
 from service.store.db import make_engine, make_sessions

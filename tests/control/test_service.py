@@ -9,7 +9,7 @@ from sqlalchemy import select
 
 from service.api.app import create_app
 from service.control.service import ControlService
-from service.schemas import from_s
+from service.schemas.common import from_s
 from service.settings import Settings
 from service.store import repo
 from service.store.db import make_engine, make_sessions

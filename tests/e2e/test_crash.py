@@ -24,7 +24,7 @@ from service.bus.zenoh_bus import make_config
 from service.control.jobs import JOB_LEASE_S
 from service.demo import HOUSE, START, Chain, prepare_house
 from service.io.timeseries import parse_time
-from service.schemas import from_s
+from service.schemas.common import from_s
 from service.sim.rc_plant import example_series
 from tests.api.conftest import sample_rows
 from tests.conftest import OSLO_EPW

@@ -11,9 +11,8 @@ import zenoh
 from prometheus_client.parser import text_string_to_metric_families
 
 from service.bus.zenoh_bus import make_config
-from service.demo import free_port
+from service.demo import free_port, sample_rows
 from service.observability.metrics import REGISTRY, record_step
-from service.schemas import sample_rows
 from service.sim.rc_plant import example_series
 from tests.conftest import heatmpc_executable
 

@@ -4,7 +4,8 @@ import time
 
 import pytest
 
-from service.schemas import from_s, sample_rows
+from service.demo import sample_rows
+from service.schemas.common import from_s
 from service.sim.rc_plant import example_series
 from tests.cli.test_serve import Service
 

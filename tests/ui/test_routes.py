@@ -4,7 +4,7 @@ import re
 
 import pytest
 
-from service.schemas import from_s
+from service.schemas.common import from_s
 from tests.conftest import copy_sqlite, in_process
 
 START = 1768460400  # 2026-01-15T07:00Z, 08:00 in Oslo

@@ -4,21 +4,19 @@ from __future__ import annotations
 
 from fastapi import APIRouter, Query
 
-from service.api.deps import ControlDep, SettingsDep, StoreDep, Writer
+from service.api.deps import ControlDep, QueryTime, SettingsDep, StoreDep, Writer
 from service.api.errors import InvalidError
 from service.api.routes.houses import ERRORS, house_or_404
 from service.control.ingest import store_forecast, store_samples
 from service.observability.metrics import record_samples
-from service.schemas import (
+from service.schemas.common import from_s, to_s
+from service.schemas.rest import (
     ForecastIn,
     ForecastPointIn,
     IngestResult,
-    QueryTime,
     SampleBatch,
     SampleOut,
     batch_too_long,
-    from_s,
-    to_s,
 )
 from service.store import repo
 

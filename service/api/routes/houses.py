@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import asyncio
-from typing import Any, cast
+from typing import Any
 
 import numpy as np
 from fastapi import APIRouter, Query, Request
 from sqlalchemy.orm import Session
 
-from service.api.deps import ControlDep, RowId, StoreDep, Writer
+from service.api.deps import ControlDep, QueryTime, RowId, StoreDep, Writer
 from service.api.errors import ConflictError, InvalidError, NotFoundError
 from service.control import houses
 from service.control.data import comfort_schedule
@@ -18,25 +18,9 @@ from service.core.comfort import ComfortError
 from service.core.comfort import Override as CoreOverride
 from service.core.prices import peak_hour_kw
 from service.core.series import SLOT_S
-from service.schemas import (
-    NULLABLE_SETTINGS,
-    ComfortIn,
-    Command,
-    ErrorMode,
-    HouseCreate,
-    HouseOut,
-    HouseUpdate,
-    Mode,
-    OverrideIn,
-    OverrideOut,
-    PlanOut,
-    QueryTime,
-    StatusOut,
-    StepOut,
-    Strategy,
-    from_s,
-    to_s,
-)
+from service.schemas.common import from_s, to_s
+from service.schemas.house import NULLABLE_SETTINGS, HouseCreate, HouseOut, HouseUpdate, settings_of
+from service.schemas.rest import ComfortIn, OverrideIn, OverrideOut, PlanOut, StatusOut, StepOut
 from service.store import repo
 from service.store.models import House, Override
 
@@ -53,22 +37,7 @@ def house_out(house: House) -> HouseOut:
     # release's bounds must still be readable (and patchable to today's).
     return HouseOut.model_construct(
         id=house.id,
-        time_zone=house.time_zone,
-        latitude_deg=house.latitude_deg,
-        longitude_deg=house.longitude_deg,
-        floor_area_m2=house.floor_area_m2,
-        q_max_w=house.q_max_w,
-        mode=cast(Mode, house.mode),
-        manual_setpoint_c=house.manual_setpoint_c,
-        strategy=cast(Strategy, house.strategy),
-        error_mode=cast(ErrorMode, house.error_mode),
-        error_window=house.error_window,
-        error_threshold_k=house.error_threshold_k,
-        horizon_slots=house.horizon_slots,
-        training_days=house.training_days,
-        backoff_quantile=house.backoff_quantile,
-        peak_weight_per_kw=house.peak_weight_per_kw,
-        command=cast(Command, house.command),
+        **settings_of(house),
         active_version=house.active_version,
         shadow_until_identified=house.shadow_until_identified,
     )

@@ -8,7 +8,8 @@ from service.api.deps import RowId, StoreDep, Writer
 from service.api.errors import NotFoundError
 from service.api.routes.houses import ERRORS, house_or_404
 from service.control import houses
-from service.schemas import JobOut, JobRequest, ParameterSetIn, ParameterSetOut, from_s
+from service.schemas.common import from_s
+from service.schemas.rest import JobOut, JobRequest, ParameterSetIn, ParameterSetOut
 from service.store import repo
 from service.store.models import House, Job, ParameterSet
 

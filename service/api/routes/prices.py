@@ -5,21 +5,13 @@ from __future__ import annotations
 
 from fastapi import APIRouter
 
-from service.api.deps import StoreDep, Writer
+from service.api.deps import QueryTime, StoreDep, Writer
 from service.api.errors import InvalidError
 from service.api.routes.houses import ERRORS, house_or_404
 from service.control.prices_backoff import prices_between, settings_of, store_prices
 from service.core.backoff import prior_backoff
-from service.schemas import (
-    BackoffOut,
-    PriceIn,
-    PricesIn,
-    PricesOut,
-    QueryTime,
-    from_s,
-    prices_refused,
-    to_s,
-)
+from service.schemas.common import from_s, to_s
+from service.schemas.rest import BackoffOut, PriceIn, PricesIn, PricesOut, prices_refused
 from service.store.models import BackoffRow
 
 router = APIRouter(prefix="/houses/{house_id}", tags=["data"])

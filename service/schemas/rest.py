@@ -1,106 +1,20 @@
-"""The messages of the service: REST bodies and Zenoh payloads share these models.
-
-Physically possible readings (anything else is refused with the field):
-indoor −30…60 °C, outdoor −60…60 °C, global horizontal irradiance 0…1500
-W/m², heating 0…100 kW, internal gains 0…50 kW. Times are RFC 3339 with
-their offset (converted to UTC), on the 15-min grid for samples.
-"""
+"""The REST API's bodies: what clients send (``…In``, strict) and what the service answers."""
 
 from __future__ import annotations
 
-import functools
-import math
-from datetime import UTC, datetime
+from datetime import datetime
 from typing import Annotated, Any, Literal
-from zoneinfo import available_timezones
 
-from fastapi import Query
-from pydantic import (
-    AfterValidator,
-    AwareDatetime,
-    BaseModel,
-    BeforeValidator,
-    ConfigDict,
-    Field,
-    field_validator,
-)
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from service.io.timeseries import RFC3339
+from service.core.series import SLOT_S
+from service.schemas.common import Finite, SlotTime, Strict, Time, to_s
+from service.schemas.house import Strategy
 
-SCHEMA_VERSION = 1
-SLOT_S = 900
-MAX_BATCH = 20_000
-"""Samples in one REST batch or Zenoh message at most (``max_batch``), by default."""
-SETPOINT_MIN_C, SETPOINT_MAX_C = 5.0, 28.0
-"""A manual setpoint the gateway applies: frost protection to a warm room, nothing hotter."""
-
-HouseId = Annotated[str, Field(pattern=r"^[a-z0-9][a-z0-9_-]{0,63}$", examples=["house-1"])]
-Strategy = Literal["lti", "partial", "full"]
-ErrorMode = Literal["one_step", "open_loop"]
-Mode = Literal["mpc", "shadow", "manual"]
-Command = Literal["power", "setpoint"]
 PRICE_MIN, PRICE_MAX = -100.0, 1000.0
 """A price of a kWh (in the house's currency) within which a market or tariff stays."""
 MAX_PRICE_SLOTS = 31 * 96
 """The 15-min slots one price batch may cover at most: a month."""
-
-
-def _finite(value: float | None) -> float | None:
-    if value is not None and not math.isfinite(value):
-        raise ValueError("must be a finite number")
-    return value
-
-
-def _on_grid(moment: datetime) -> datetime:
-    utc = moment.astimezone(UTC)
-    if utc.second or utc.microsecond or utc.minute % 15:
-        raise ValueError("must be on the 15-min grid (:00, :15, :30, :45)")
-    return utc
-
-
-def to_s(moment: datetime) -> int:
-    return int(moment.astimezone(UTC).timestamp())
-
-
-def from_s(seconds: int) -> datetime:
-    return datetime.fromtimestamp(int(seconds), tz=UTC)
-
-
-def _rfc3339_text(value: object) -> object:
-    """Times come as RFC 3339 text: not as numbers, which pydantic would read as Unix time.
-
-    A time without its offset passes here for ``AwareDatetime`` to name.
-    """
-    if isinstance(value, datetime):
-        return value
-    if not isinstance(value, str) or not RFC3339.match(value):
-        raise ValueError("must be an RFC 3339 date-time such as 2025-11-01T00:00:00Z")
-    return value
-
-
-def _in_era(moment: datetime) -> datetime:
-    """Between 1970 and 2200 in UTC: a heating record, not year 1 at +08:28."""
-    try:
-        utc = moment.astimezone(UTC)
-    except OverflowError:
-        raise ValueError("must be between 1970 and 2200") from None
-    if not 1970 <= utc.year <= 2200:
-        raise ValueError("must be between 1970 and 2200")
-    return utc
-
-
-Finite = Annotated[float, AfterValidator(_finite)]
-Time = Annotated[
-    AwareDatetime, Field(strict=False), BeforeValidator(_rfc3339_text), AfterValidator(_in_era)
-]
-SlotTime = Annotated[Time, AfterValidator(_on_grid)]
-QueryTime = Annotated[Time | None, Query(description="RFC 3339, with its offset")]
-
-
-class Strict(BaseModel):
-    """What clients send: no unknown fields, no infinities, no coercion (``false`` is no number)."""
-
-    model_config = ConfigDict(extra="forbid", allow_inf_nan=False, strict=True)
 
 
 class SampleIn(Strict):
@@ -181,20 +95,6 @@ class ForecastIn(Strict):
         return points
 
 
-class MeasurementMessage(SampleBatch):
-    """Zenoh ``{prefix}/{house}/measurements``: a batch of one house, by the rules of REST."""
-
-    schema_version: Literal[1] = 1
-    house: HouseId
-
-
-class ForecastMessage(ForecastIn):
-    """Zenoh ``{prefix}/{house}/forecast``: a forecast by the rules of REST."""
-
-    schema_version: Literal[1] = 1
-    house: HouseId
-
-
 class PriceIn(Strict):
     """A price of a kWh from ``time`` until the next row's time (the last: the spacing before
     it, or one slot alone); negative prices are prices."""
@@ -229,19 +129,6 @@ def prices_refused(rows: list[PriceIn]) -> tuple[tuple[str | int, ...], str] | N
     return None
 
 
-def price_slots(rows: list[PriceIn]) -> list[tuple[int, float]]:
-    """Each 15-min slot the rows cover with its price: a row holds until the next row's time,
-    the last for the spacing before it (one slot when it is alone)."""
-    times = [to_s(r.time) for r in rows]
-    spacing = times[-1] - times[-2] if len(times) > 1 else SLOT_S
-    ends = [*times[1:], times[-1] + spacing]
-    return [
-        (slot, row.price_per_kwh)
-        for row, start, end in zip(rows, times, ends, strict=True)
-        for slot in range(start, end, SLOT_S)
-    ]
-
-
 class PricesOut(BaseModel):
     """The house's prices, one row per 15-min slot, as the MPC sees them."""
 
@@ -266,122 +153,6 @@ class BackoffOut(BaseModel):
     by_lead_k: list[float] = Field(description="the margin by lead time, 1..N slots ahead (K)")
     by_clock_k: list[float] | None = Field(
         None, description="the margin by the target's 15-min slot of the day, UTC (K)"
-    )
-
-
-class PriceMessage(PricesIn):
-    """Zenoh ``{prefix}/{house}/prices``: prices by the rules of REST."""
-
-    schema_version: Literal[1] = 1
-    house: HouseId
-
-
-BusMessage = MeasurementMessage | ForecastMessage | PriceMessage
-"""A decoded Zenoh message of one house."""
-
-
-@functools.cache
-def _zones() -> frozenset[str]:
-    return frozenset(available_timezones())
-
-
-def _time_zone(value: str) -> str:
-    """A zone of the tz database by name: not a folder of it (``Europe``), nor a path."""
-    if value not in _zones():
-        raise ValueError("not an IANA time zone such as Europe/Oslo")
-    return value
-
-
-TimeZone = Annotated[str, Field(max_length=64), AfterValidator(_time_zone)]
-
-
-class HouseSettings(Strict):
-    """Everything a house can set; the defaults are the paper's house in Oslo."""
-
-    time_zone: TimeZone = "Europe/Oslo"
-    latitude_deg: Annotated[float, Field(ge=-90, le=90)] = 59.94
-    longitude_deg: Annotated[float, Field(ge=-180, le=180)] = 10.72
-    floor_area_m2: Annotated[float, Field(ge=1, le=10_000)] = 160.0
-    q_max_w: Annotated[float, Field(ge=1, le=100_000)] = 3220.0
-    mode: Mode = Field(
-        "shadow",
-        description="not given: shadow until the house's first own accepted identification",
-    )
-    manual_setpoint_c: Annotated[float, Field(ge=SETPOINT_MIN_C, le=SETPOINT_MAX_C)] = 21.0
-    strategy: Strategy = "lti"
-    # Kalman-corrected one-step errors almost never sum past the threshold:
-    # an adaptive house adapts on the open-loop error (docs/design.md, ErrorS).
-    error_mode: ErrorMode = "open_loop"
-    error_window: Annotated[int, Field(ge=1, le=96)] = 12
-    error_threshold_k: Annotated[float, Field(ge=0.01, le=100)] = 5.0
-    horizon_slots: Annotated[int, Field(ge=4, le=192, description="MPC horizon (15-min slots)")] = (
-        96
-    )
-    training_days: Annotated[
-        float, Field(ge=2, le=28, description="days a re-identification trains on")
-    ] = 7.0
-    backoff_quantile: Annotated[
-        float | None,
-        Field(
-            ge=0.5,
-            lt=1.0,
-            description="the chance the plan keeps the lower limit: the back-off's quantile of "
-            "the model's own errors; null: no back-off (the paper's MPC)",
-        ),
-    ] = 0.95
-    peak_weight_per_kw: Annotated[
-        float | None,
-        Field(
-            ge=0.0,
-            le=1000.0,
-            description="cost per kW of the horizon's highest hourly mean power; null: no peak "
-            "term",
-        ),
-    ] = None
-    command: Command = Field(
-        "power",
-        description="what a command carries: the plan's power (power), or its indoor target "
-        "for the radiators' own thermostat (setpoint)",
-    )
-
-
-class HouseCreate(HouseSettings):
-    id: HouseId
-
-
-class HouseUpdate(Strict):
-    time_zone: TimeZone | None = None
-    latitude_deg: Annotated[float | None, Field(ge=-90, le=90)] = None
-    longitude_deg: Annotated[float | None, Field(ge=-180, le=180)] = None
-    floor_area_m2: Annotated[float | None, Field(ge=1, le=10_000)] = None
-    q_max_w: Annotated[float | None, Field(ge=1, le=100_000)] = None
-    mode: Mode | None = None
-    manual_setpoint_c: Annotated[float | None, Field(ge=SETPOINT_MIN_C, le=SETPOINT_MAX_C)] = None
-    strategy: Strategy | None = None
-    error_mode: ErrorMode | None = None
-    error_window: Annotated[int | None, Field(ge=1, le=96)] = None
-    error_threshold_k: Annotated[float | None, Field(ge=0.01, le=100)] = None
-    horizon_slots: Annotated[int | None, Field(ge=4, le=192)] = None
-    training_days: Annotated[float | None, Field(ge=2, le=28)] = None
-    backoff_quantile: Annotated[
-        float | None, Field(ge=0.5, lt=1.0, description="null: no back-off")
-    ] = None
-    peak_weight_per_kw: Annotated[
-        float | None, Field(ge=0.0, le=1000.0, description="null: no peak term")
-    ] = None
-    command: Command | None = None
-
-
-NULLABLE_SETTINGS = frozenset({"backoff_quantile", "peak_weight_per_kw"})
-"""Settings whose ``null`` in a PATCH means off, not "unchanged"."""
-
-
-class HouseOut(HouseCreate):
-    model_config = ConfigDict(strict=False)  # built by the service from its own rows
-
-    active_version: int | None
-    shadow_until_identified: bool = Field(
-        False, description="in shadow until its first own accepted identification"
     )
 
 
@@ -530,23 +301,6 @@ class PlanOut(BaseModel):
     )
 
 
-class CommandMessage(BaseModel):
-    """Zenoh ``{prefix}/{house}/command``: what the radiators do over one slot."""
-
-    schema_version: int = SCHEMA_VERSION
-    house: str
-    slot: datetime
-    valid_until: datetime
-    mode: Mode
-    q_heat_w: float | None
-    setpoint_c: float | None
-    status: str
-    parameter_version: int
-    signature: str | None = Field(
-        None, description="HMAC-SHA256 of the rest of the message with the house's command key"
-    )
-
-
 class StatusOut(BaseModel):
     schema_version: int
     house: str
@@ -581,38 +335,3 @@ class HealthOut(BaseModel):
 
 class ErrorOut(BaseModel):
     detail: Any
-
-
-def sample_rows(series: Any) -> list[dict[str, Any]]:
-    """A :class:`~service.core.series.Series` as the samples of a REST batch or Zenoh message."""
-    rows = []
-    for k in range(len(series)):
-        t_in = float(series.t_in_c[k])
-        rows.append(
-            {
-                "time": from_s(int(series.time_s[k])).isoformat(),
-                "t_in_c": t_in if math.isfinite(t_in) else None,
-                "t_out_c": float(series.t_out_c[k]),
-                "ghi_wm2": max(float(series.ghi_wm2[k]), 0.0),
-                "q_heat_w": float(series.q_heat_w[k]),
-                "q_int_w": float(series.q_int_w[k]),
-            }
-        )
-    return rows
-
-
-def price_bodies(time_s: Any, price_per_kwh: Any) -> list[dict[str, Any]]:
-    """A price series (a :class:`~service.core.prices.PriceSeries`'s arrays) as the bodies of
-    ``PUT …/prices``, each within a batch's month: what the demo and the experiment send."""
-    bodies: list[dict[str, Any]] = []
-    rows: list[dict[str, Any]] = []
-    first = None
-    for t, p in zip(time_s, price_per_kwh, strict=True):
-        if first is not None and int(t) - first >= 30 * 86400:
-            bodies.append({"prices": rows})
-            rows, first = [], None
-        first = int(t) if first is None else first
-        rows.append({"time": from_s(int(t)).isoformat(), "price_per_kwh": float(p)})
-    if rows:
-        bodies.append({"prices": rows})
-    return bodies
