@@ -80,6 +80,11 @@ class HouseSettings(Strict):
             "the model's own errors; null: no back-off (the paper's MPC)",
         ),
     ] = 0.95
+    backoff_upper: bool = Field(
+        False,
+        description="keep a back-off below the upper limit too, from the model's warm errors "
+        "(for a plan that stores heat ahead of dear hours)",
+    )
     peak_weight_per_kw: Annotated[
         float | None,
         Field(
