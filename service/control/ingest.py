@@ -31,7 +31,7 @@ def store_samples(db: Session, house_id: str, samples: Sequence[SampleIn]) -> tu
 
 def store_prices(db: Session, house_id: str, rows: Sequence[PriceIn]) -> tuple[int, int]:
     """Replace the house's prices over the range of ``rows``, expanded to 15-min slots
-    (:func:`~service.schemas.price_slots`): the first slot and the end."""
+    (:func:`~service.core.prices.price_slots`): the first slot and the end."""
     return prices.replace(db, house_id, price_slots(list(rows)))
 
 
