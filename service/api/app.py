@@ -6,6 +6,7 @@ import asyncio
 import contextlib
 import logging
 from collections.abc import AsyncIterator
+from importlib.metadata import version
 from typing import Any, Literal
 
 from fastapi import APIRouter, FastAPI, Request
@@ -21,7 +22,7 @@ from service.control.status import alarms as house_alarms
 from service.schemas.rest import HealthOut
 from service.settings import Settings
 from service.store import repo
-from service.store.db import make_engine, make_sessions, upgrade
+from service.store.db import make_engine, make_sessions, unavailable_cause, upgrade
 
 log = logging.getLogger(__name__)
 API_PREFIX = "/api/v1"
@@ -30,6 +31,12 @@ COMMON_RESPONSES: dict[int | str, dict[str, Any]] = {
     401: {"description": "a bearer token is required (writes; reads too with a read token)"},
     403: {"description": "the bearer token is not valid here"},
     413: {"description": "the request body is larger than the limit (max_body_bytes)"},
+    503: {
+        "description": "the database is unavailable: try again after Retry-After",
+        "headers": {
+            "Retry-After": {"description": "seconds", "schema": {"type": "integer"}},
+        },
+    },
 }
 
 
@@ -91,7 +98,7 @@ def create_app(settings: Settings, *, start_services: bool = True) -> FastAPI:
 
     app = FastAPI(
         title="heatmpc",
-        version="0.1.0",
+        version=version("heatmpc"),
         description="Supervisory MPC of home heating with adaptive 3R2C grey-box models.",
         lifespan=lifespan,
         docs_url=None,  # served by service.api.ui from the package's files, not a CDN
@@ -134,9 +141,13 @@ def create_app(settings: Settings, *, start_services: bool = True) -> FastAPI:
                     found = house_alarms(db, house, last.get(house.id))
                     alarms += [f"house {house.id}: {a}" for a in found]
             database = True
-        except Exception:  # the database itself is what failed: say so, don't raise
+            request.app.state.database_outage.up()
+        except Exception as err:  # the database itself is what failed: say so, don't raise
             database, count, queued = False, 0, 0
-            alarms.append("database unavailable")
+            cause = unavailable_cause(err)
+            if cause is not None:
+                request.app.state.database_outage.down(cause, refused=False)
+            alarms.append(f"database unavailable: {cause or type(err).__name__}")
         for task in getattr(request.app.state, "tasks", []):
             if task.done() and not task.cancelled():
                 alarms.append(f"the {task.get_name()} task has stopped")
