@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from service.schemas import from_s
+from service.schemas.common import from_s
 from tests.support.waiting import wait_for
 
 START = 1763856000  # 2025-11-23T00:00Z

@@ -5,7 +5,7 @@ import pytest
 
 from service.bus.signing import house_key, verify
 from service.bus.zenoh_bus import LOOPBACK, make_config, zenoh_config
-from service.schemas import MAX_BATCH, from_s
+from service.schemas.common import MAX_BATCH, from_s
 from service.settings import Settings
 from tests.support.services import COMMAND_SECRET
 from tests.support.waiting import wait_for

@@ -7,7 +7,7 @@ import httpx
 import pytest
 
 from service.demo import free_port
-from service.schemas import from_s
+from service.schemas.common import from_s
 from tests.support.cli import heatmpc_executable
 from tests.support.services import Service
 

@@ -9,8 +9,7 @@ from pathlib import Path
 import httpx
 import pytest
 
-from service.demo import free_port
-from service.schemas import sample_rows
+from service.demo import free_port, sample_rows
 from service.sim.rc_plant import example_series
 from tests.support.cli import heatmpc_executable
 

@@ -6,7 +6,7 @@ import math
 from typing import Any
 
 from service.bus.signing import house_key, signature
-from service.schemas import from_s
+from service.schemas.common import from_s
 from tests.support.waiting import wait_for
 
 START = 1764540000  # 2025-11-30T22:00Z, 23:00 in Oslo: the night band

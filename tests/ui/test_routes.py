@@ -4,7 +4,7 @@ import re
 
 import pytest
 
-from service.schemas import from_s
+from service.schemas.common import from_s
 from tests.support.databases import copy_sqlite
 from tests.support.services import in_process
 
