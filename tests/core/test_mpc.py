@@ -9,6 +9,7 @@ from service.bench.clarabel_direct import DirectClarabelMPC
 from service.bench.mpc import OTHER_HOUSE, stress_cases
 from service.core.mpc import (
     FAILED,
+    FAST_PATH_FAILED,
     MPC,
     OPTIMAL,
     SAFE_COMMAND,
@@ -208,12 +209,13 @@ def test_the_night_setback_follows_local_time_across_daylight_saving(mpc):
 @pytest.mark.parametrize("via_reference", [False, True], ids=["fast", "reference"])
 def test_a_solver_time_out_gives_the_safe_command_in_the_same_step(via_reference):
     impatient = MPC(EXAMPLE_HOUSE, MPCSettings(time_limit_s=1e-7))
-    assert impatient.check_failed == "the reference solved time_limit"
+    assert impatient.check_failed == "the representative case: the reference solved time_limit"
     assert not impatient.via_reference  # nothing to judge the fast path by
     inputs = horizon(0.0)
     plan = impatient.solve(np.array([20.5, 15.0]), inputs, via_reference=via_reference)
-    assert plan.status == TIME_LIMIT
+    assert plan.status == TIME_LIMIT  # the fast path's, then the reference's in the same call
     assert SAFE_COMMAND in plan.fallbacks
+    assert (FAST_PATH_FAILED in plan.fallbacks) is not via_reference
     expected = fallback_power_w(EXAMPLE_HOUSE, 20.5, inputs, 3220.0)
     assert plan.command_w == expected
     assert 0 < expected < 3220.0

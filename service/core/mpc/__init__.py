@@ -47,7 +47,14 @@ is the paper's penalty exactly, with no slack variables. DAQP needs a
 positive definite Hessian; ``δ = 1e-6`` (per kW², against an energy cost of
 ``s dt`` ≈ 3e-3 per kW) keeps it so without moving the optimum: over a
 two-day closed loop the energy moved by 6e-9 (relative), with ``δ = 1e-4``
-by 0.06 %. A house's MPC keeps its DAQP workspace, so a step updates
+by 0.06 %. A fast model (a light house losing little heat) gets more: its
+soft rows' pivots ``ρ δ / ‖Γᵢ‖²`` are held four times above DAQP's
+singularity tolerance (:func:`~service.core.mpc.fast.regularisation`), or DAQP
+cycles on a house far above its band. Each version's fast path is checked
+against the reference on two problems (:func:`~service.core.mpc.check.check_cases`:
+the representative one, and a house far above its band), and a fast solve
+that still fails is solved by the reference in the same slot, flagged
+``fast_path_failed``. A house's MPC keeps its DAQP workspace, so a step updates
 only the bounds and starts from the last step's working set (7 iterations
 a step in the median, against some 300 from cold). ``Γ``, ``Φ``, ``Ψ`` are
 built once per model version; the Hessian ``δ I`` is one array for every
@@ -139,6 +146,7 @@ from service.core.mpc.fast import FastSolver
 from service.core.mpc.plan import Plan, discomfort_kh, peak_kw
 from service.core.mpc.settings import (
     FAILED,
+    FAST_PATH_FAILED,
     HEATING_REGULARISATION,
     INACCURATE,
     OPTIMAL,
@@ -154,6 +162,7 @@ __all__ = [
     "DISCOMFORT_AGREEMENT_KH",
     "ENERGY_AGREEMENT_REL",
     "FAILED",
+    "FAST_PATH_FAILED",
     "HEATING_REGULARISATION",
     "INACCURATE",
     "MPC",

@@ -1,4 +1,4 @@
-"""The check of each version's fast path against the reference, on one representative problem."""
+"""The check of each version's fast path against the reference, on the problems that matter."""
 
 from __future__ import annotations
 
@@ -35,6 +35,32 @@ def representative_inputs(settings: MPCSettings) -> tuple[FloatArray, HorizonInp
         t_up_c=np.full(n, 24.0),
     )
     return np.array([15.0, 12.0]), inputs
+
+
+def hot_inputs(settings: MPCSettings) -> tuple[FloatArray, HorizonInputs]:
+    """The check's other problem: a house far above its band the whole horizon (34 °C, its
+    envelope 30 °C, 15 °C outside, strong sun): every heating bound active and every
+    upper comfort row violated, the case whose soft rows' pivots break a badly
+    conditioned fast path (:func:`~service.core.mpc.fast.regularisation`)."""
+    n = settings.horizon
+    hours = settings.dt_h * np.arange(n)
+    inputs = HorizonInputs(
+        start_s=0,
+        t_out_c=np.full(n, 15.0),
+        ghi_wm2=np.maximum(0.0, 800.0 * np.sin(np.pi * (hours - 6.0) / 12.0)),
+        q_int_w=np.full(n, 500.0),
+        t_low_c=np.full(n, 20.0),
+        t_up_c=np.full(n, 24.0),
+    )
+    return np.array([34.0, 30.0]), inputs
+
+
+def check_cases(settings: MPCSettings) -> dict[str, tuple[FloatArray, HorizonInputs]]:
+    """The problems a version's fast path is checked on against the reference, by name."""
+    return {
+        "the representative case": representative_inputs(settings),
+        "the hot case": hot_inputs(settings),
+    }
 
 
 def disagreement(fast: Plan, reference: Plan) -> str | None:

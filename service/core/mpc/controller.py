@@ -11,12 +11,19 @@ from numpy.typing import NDArray
 from service.core.horizon import HorizonInputs
 from service.core.lsim import lsim2
 from service.core.model import Params3R2C
-from service.core.mpc.check import disagreement, representative_inputs
+from service.core.mpc.check import check_cases, disagreement
 from service.core.mpc.condensed import CondensedQP
 from service.core.mpc.fallback import fallback_power_w
 from service.core.mpc.fast import FastSolver
 from service.core.mpc.plan import Plan, discomfort_kh, peak_kw
-from service.core.mpc.settings import FAILED, INACCURATE, OPTIMAL, SAFE_COMMAND, MPCSettings
+from service.core.mpc.settings import (
+    FAILED,
+    FAST_PATH_FAILED,
+    INACCURATE,
+    OPTIMAL,
+    SAFE_COMMAND,
+    MPCSettings,
+)
 from service.core.mpc.shape import SHAPES, QPShape, ShapeKey
 from service.core.prices import slot_cost
 
@@ -58,13 +65,18 @@ class MPC:
         self.via_reference = False
         self.check_failed: str | None = None
         """The check that failed when this version was built, if one did."""
-        x0, inputs = representative_inputs(self.settings)
-        reference = self.solve(x0, inputs, via_reference=True)
-        if reference.status != OPTIMAL:  # nothing to judge by: the fast path stays
-            self.check_failed = f"the reference solved {reference.status}"
-        else:
-            self.check_failed = disagreement(self.solve(x0, inputs), reference)
-            self.via_reference = self.check_failed is not None
+        for case, (x0, inputs) in check_cases(self.settings).items():
+            reference = self.solve(x0, inputs, via_reference=True)
+            if reference.status not in (OPTIMAL, INACCURATE):  # nothing to judge by
+                self.check_failed = self.check_failed or f"{case}: the reference solved " + (
+                    reference.status
+                )
+                continue
+            failed = disagreement(self.solve(x0, inputs, fallback=False), reference)
+            if failed is not None:
+                self.check_failed = f"{case}: {failed}"
+                self.via_reference = True
+                break
         if self.check_failed is not None:
             log.warning(
                 "MPC %s: the check against the reference failed (%s)%s",
@@ -73,11 +85,21 @@ class MPC:
                 "; this version solves through the reference" if self.via_reference else "",
             )
 
-    def solve(self, x0: FloatArray, inputs: HorizonInputs, *, via_reference: bool = False) -> Plan:
+    def solve(
+        self,
+        x0: FloatArray,
+        inputs: HorizonInputs,
+        *,
+        via_reference: bool = False,
+        fallback: bool = True,
+    ) -> Plan:
         """Plan from the filtered state ``x0`` over ``inputs``; never raises on solver trouble.
 
         The fast path, unless the version's check failed or ``via_reference``
-        asks for the cvxpy reference.
+        asks for the cvxpy reference. A fast solve that fails is solved again
+        through the reference within the same call (unless ``fallback`` is off),
+        the plan flagged :data:`FAST_PATH_FAILED` with the fast path's status in
+        its ``detail``.
         """
         s = self.settings
         if inputs.slots != s.horizon:
@@ -98,8 +120,24 @@ class MPC:
         except Exception as err:  # any solver trouble is a status, never an escape
             log.debug("MPC %s: the solver raised", self.version, exc_info=True)
             status, detail = FAILED, f"{type(err).__name__}: {err}"
-        solve_time = time.perf_counter() - started
         fallbacks = list(inputs.fallbacks)
+        fast_failed = not (via_reference or self.via_reference) and status not in (
+            OPTIMAL,
+            INACCURATE,
+        )
+        if fast_failed and fallback:
+            detail = f"fast path: {status}{f' ({detail})' if detail else ''}"
+            fallbacks.append(FAST_PATH_FAILED)
+            try:
+                reference = self.reference
+                if inputs.peak_weight_per_kw is not None:
+                    reference = self.shape.reference(peak=True)
+                q_kw, status = reference.solve(self.model, s, x0, disturbances, inputs)
+            except Exception as err:
+                log.debug("MPC %s: the reference raised", self.version, exc_info=True)
+                status = FAILED
+                detail += f"; reference: {type(err).__name__}: {err}"
+        solve_time = time.perf_counter() - started
         if status in (OPTIMAL, INACCURATE) and q_kw is not None and np.isfinite(q_kw).all():
             q_w = np.clip(q_kw * 1000.0, 0.0, s.q_max_w)
         else:

@@ -26,6 +26,28 @@ _ACTIVE: Final = 1
 _LOWER: Final = 2
 """DAQP's flags of a constraint in ``sense``: in the working set, at its lower bound."""
 
+DAQP_SING_TOL: Final = 3.7e-11
+"""DAQP's singularity tolerance (its ``sing_tol`` setting, daqp 0.11): a smaller pivot of its
+factorisation is a singular row."""
+PIVOT_MARGIN: Final = 4.0
+"""How far above :data:`DAQP_SING_TOL` a soft row's pivot is held (:func:`regularisation`)."""
+
+
+def regularisation(qp: CondensedQP, delta: float) -> float:
+    """``δ`` for this model's QP: at least ``delta``, and enough that every soft comfort row
+    keeps its pivot ``ρ δ / ‖Γᵢ‖²`` :data:`PIVOT_MARGIN` times above DAQP's tolerance.
+
+    With every heating bound active and every soft row violated (a house far above
+    its band), DAQP's pivot of soft row i is ``ρ δ / ‖Γᵢ‖²``; on a fast model whose
+    rows grow long (a light house losing little heat) it fell below ``sing_tol``
+    from row 57 on, and DAQP cycled (exit −2) at every step of that version. The
+    pivot does not change with a row's scaling, only with ``δ``; raised this way,
+    ``δ`` stays within a few times its default on the houses seen (an energy
+    moved by some 1e-8 relative per 1e-6 of ``δ``, the package's docstring).
+    """
+    longest = float((qp.gamma**2).sum(axis=1).max())
+    return max(delta, PIVOT_MARGIN * DAQP_SING_TOL * longest / qp.soft_rho)
+
 
 class FastSolver:
     """One house's DAQP workspace over its :class:`CondensedQP`, warm from step to step.
@@ -49,7 +71,12 @@ class FastSolver:
         n = qp.gamma.shape[0]
         self._resident = settings.resident
         self._shape = shape
+        delta = float(shape.hessian[0, 0])
+        self.regularisation = regularisation(qp, delta)
+        """``δ`` of this QP (:func:`regularisation`): the shape's, or more for a fast model."""
         self._hessian = shape.hessian
+        if self.regularisation > delta:
+            self._hessian = self.regularisation * np.eye(n)
         self._cost = np.full(n, qp.cost_per_kw)
         """The linear cost the workspace holds: ``s dt w`` (the package's docstring)."""
         self._sense = np.r_[np.zeros(n), np.full(n, 8)].astype(np.intc)  # 8: soft

@@ -18,6 +18,8 @@ TIME_LIMIT = "time_limit"
 FAILED = "solver_failed"
 SAFE_COMMAND = "safe_command"
 """Fallback flag: the command is :func:`fallback_power_w`, not an optimum."""
+FAST_PATH_FAILED = "fast_path_failed"
+"""Fallback flag: the fast path failed; the plan is the reference's, solved in the same slot."""
 
 
 @dataclass(frozen=True, slots=True)
