@@ -15,8 +15,9 @@ from service.api.deps import Credentials, Reader, may_read, optional_for_reads
 from service.api.limits import BodyLimit
 from service.api.routes import data, houses, models, prices
 from service.control.jobs import JobRunner
-from service.control.service import ControlService, StepResult
+from service.control.service import ControlService
 from service.control.status import alarms as house_alarms
+from service.control.steps import StepResult
 from service.observability import routes as observability
 from service.schemas import HealthOut
 from service.settings import Settings

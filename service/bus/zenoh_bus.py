@@ -36,8 +36,9 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from service.bus.signing import house_key, sign
 from service.control.ingest import store_messages
-from service.control.service import ControlService, StepResult
+from service.control.service import ControlService
 from service.control.status import house_status
+from service.control.steps import StepResult
 from service.io.timeseries import format_time
 from service.observability.metrics import record_drop, record_samples
 from service.schemas import (

@@ -58,3 +58,8 @@ class Incidents:
 
     def __len__(self) -> int:
         return len(self._open)
+
+
+def cause(err: BaseException) -> str:
+    """An exception as an incident's cause: its type and message."""
+    return f"{type(err).__name__}: {err}"

@@ -20,24 +20,46 @@ replica removes the rows of replicas of its own host whose process is
 gone (:func:`gone_from_this_host`), so that their houses pass at once
 rather than a lease later. Only the same pid namespace is judged (a
 restarted container has a new one, and waits for the lease).
+
+:class:`Membership` is one replica's side of all this: its lease, the live
+set as it last read it, ownership, the held messages, and what a renewal
+changed (:class:`Handover`: the houses gained, the held messages to
+store). It steps nothing: the service takes over the houses it is handed.
+The renewal also prunes the step claims whose lease ended long ago
+(:data:`CLAIMS_KEPT_LEASES`).
 """
 
 from __future__ import annotations
 
+import asyncio
 import functools
 import hashlib
+import logging
 import os
 import threading
-import time
 from collections import deque
 from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Generic, TypeVar
+from typing import Generic, Literal, TypeVar
+
+from sqlalchemy.orm import Session, sessionmaker
+
+from service.control.clock import Clock
+from service.control.ingest import store_messages
+from service.schemas import BusMessage, MeasurementMessage, PriceMessage
+from service.store import repo
 
 T = TypeVar("T")
+log = logging.getLogger(__name__)
 
 HELD_PER_HOUSE = 16
 """Messages of a house kept for its owner's takeover (the newest)."""
+REPLICAS_KEPT_LEASES = 10
+"""A replica's row is pruned this many leases after its lease ended."""
+CLAIMS_KEPT_LEASES = 10
+"""A step claim is pruned this many leases after its lease ended: by then the sweep (every
+third of a lease) has taken it over, or its slot is long stepped or past."""
 
 
 def weight(replica: str, house_id: str) -> int:
@@ -143,13 +165,12 @@ class Held(Generic[T]):
         with self._guard:
             return sum(len(q) for q in self._held.values())
 
-    def hold(self, house_id: str, message: T, now: float | None = None) -> None:
-        at = time.monotonic() if now is None else now
+    def hold(self, house_id: str, message: T, now: float) -> None:
         with self._guard:
             queue = self._held.get(house_id)
             if queue is None:
                 queue = self._held[house_id] = deque(maxlen=HELD_PER_HOUSE)
-            queue.append((at, message))
+            queue.append((now, message))
 
     def houses(self) -> list[str]:
         """The houses with messages held."""
@@ -166,9 +187,9 @@ class Held(Generic[T]):
                     taken[house_id] = [m for _, m in queue]
         return taken
 
-    def prune(self, now: float | None = None) -> None:
+    def prune(self, now: float) -> None:
         """Forget what is older than ``keep_s``: its owner has stored it or died long ago."""
-        limit = (time.monotonic() if now is None else now) - self.keep_s
+        limit = now - self.keep_s
         with self._guard:
             for house_id in list(self._held):
                 queue = self._held[house_id]
@@ -176,3 +197,138 @@ class Held(Generic[T]):
                     queue.popleft()
                 if not queue:
                     del self._held[house_id]
+
+
+@dataclass(frozen=True, slots=True)
+class Handover:
+    """What a renewal that changed the live set hands this replica."""
+
+    gained: list[str]
+    """Houses that are this replica's now and were another's."""
+    orphaned: list[str]
+    """Houses of a departed replica that passed to another: their held messages are stored."""
+
+
+class Membership:
+    """One replica's lease, the live replicas as it last read them, and what it owns.
+
+    Shared (PostgreSQL) only; otherwise (SQLite, one replica) it owns every
+    house and holds nothing. Until it has joined it owns every house too:
+    the step claims keep a step single meanwhile.
+    """
+
+    def __init__(
+        self,
+        sessions: sessionmaker[Session],
+        replica: str,
+        lease_s: int,
+        clock: Clock,
+        *,
+        shared: bool,
+    ):
+        self.sessions = sessions
+        self.replica = replica
+        self.lease_s = lease_s
+        self.clock = clock
+        self.shared = shared
+        self.live: tuple[str, ...] = ()
+        self.held: Held[tuple[int, BusMessage]] = Held(3 * lease_s)
+        self._known: set[str] | None = None  # the houses' ids as of the last renewal
+
+    def owns(self, house_id: str) -> bool:
+        """Whether ``house_id`` is this replica's to ingest (Zenoh), cache and step."""
+        if not self.shared or not self.live:
+            return True
+        return owner_of(house_id, self.live) == self.replica
+
+    def mine(self, house_ids: Sequence[str]) -> list[str]:
+        if not self.shared or not self.live:
+            return list(house_ids)
+        return owned(house_ids, self.replica, self.live)
+
+    def hold(self, message: BusMessage) -> None:
+        """A Zenoh message of another replica's house: kept, for a takeover, not stored.
+
+        Only of a house known at the last renewal: ids that name no house
+        are the owner's to count as dropped, not everyone's to keep. Its
+        stamp is the store's (``repo.now_s``), as are those it is compared
+        with on a takeover (:meth:`store_held`).
+        """
+        if self._known is None or message.house in self._known:
+            self.held.hold(message.house, (repo.now_s(), message), now=self.clock.now())
+
+    async def join(self) -> None:
+        """Write this replica's lease and read the live replicas (once, at start-up)."""
+        if self.shared and not self.live:
+            await self.renew()
+
+    async def renew(self) -> Handover | None:
+        """Renew the lease, read the live replicas: what passed to this replica if the live set
+        changed (``None`` if it did not, or on joining, when its houses' samples are stored
+        already, or held by the others)."""
+        if not self.shared:
+            return None
+        live = tuple(await asyncio.to_thread(self._renew))
+        before = self.live
+        self.held.prune(self.clock.now())
+        if live == before:
+            return None
+        self.live = live
+        log.info("replicas live: %d (%s)", len(live), ", ".join(live))
+        if not before:
+            return None
+        ids = sorted(self._known or ())
+        gained = [h for h in self.mine(ids) if owner_of(h, before) != self.replica]
+        # What it held of a departed replica's houses, whoever owns them now (a replica
+        # joining in its place holds nothing of them): stored here, with the takeover.
+        departed = set(before) - set(live)
+        orphaned = [
+            h for h in self.held.houses() if owner_of(h, before) in departed and not self.owns(h)
+        ]
+        return Handover(gained, orphaned)
+
+    def leave(self) -> None:
+        """Delete this replica's row (in a worker thread): the others take its houses at once."""
+        with self.sessions.begin() as db:
+            repo.remove_replica(db, self.replica)
+
+    async def store_held(self, house_ids: Sequence[str]) -> None:
+        """Store what it held of ``house_ids``: the samples all (their upsert makes a repeat
+        harmless), a forecast or prices only if nothing of that house was stored since it
+        came (a correction over REST, say, is not overwritten)."""
+        held = self.held.take(house_ids)
+        if held:
+            await asyncio.to_thread(self._store, [m for entries in held.values() for m in entries])
+
+    def _renew(self) -> list[str]:
+        now = int(self.clock.now())
+        with self.sessions.begin() as db:
+            repo.prune_replicas(db, now - REPLICAS_KEPT_LEASES * self.lease_s)
+            repo.prune_ended_step_claims(db, now - CLAIMS_KEPT_LEASES * self.lease_s)
+            live = repo.renew_replica(db, self.replica, now, self.lease_s)
+            self._known = set(repo.house_ids(db))
+            if not self.live:  # joining: a predecessor killed on this host passes on now
+                gone = gone_from_this_host(live, self.replica)
+                for name in gone:
+                    log.info("replica %s of this host is gone: its houses pass on", name)
+                    repo.remove_replica(db, name)
+                live = [name for name in live if name not in gone]
+        return live
+
+    def _store(self, held: list[tuple[int, BusMessage]]) -> None:
+        with self.sessions.begin() as db:
+            messages = [
+                message
+                for received_s, message in held
+                if isinstance(message, MeasurementMessage)
+                or not repo.stored_since(db, message.house, _kind_of(message), received_s)
+            ]
+            stored = store_messages(db, messages)
+        for i in stored.unknown:  # its house deleted meanwhile, say
+            log.warning("a held message of %s not stored: no such house", messages[i].house)
+        for i, why in stored.unstorable:
+            log.warning("a held message of %s not stored: %s", messages[i].house, why)
+
+
+def _kind_of(message: BusMessage) -> Literal["forecast", "prices"]:
+    return "prices" if isinstance(message, PriceMessage) else "forecast"

@@ -17,6 +17,8 @@ FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
 SLOT_S = 900
+FOREVER_S = 2**62
+"""A time after every other (s): the open end of a range read from the store."""
 COLUMNS = ("t_in_c", "t_out_c", "ghi_wm2", "q_heat_w", "q_int_w")
 
 

@@ -356,6 +356,13 @@ def prune_step_claims(session: Session, before_slot_s: int) -> int:
     return int(result.rowcount)
 
 
+def prune_ended_step_claims(session: Session, before_s: int) -> int:
+    """Forget the claims whose lease ended before ``before_s`` (a dead or failed step's, long
+    since: the sim clock's slots are not the wall's, so the age is the lease's, not the slot's)."""
+    result: Any = session.execute(delete(StepClaim).where(StepClaim.lease_expires_s < before_s))
+    return int(result.rowcount)
+
+
 def jobs_of(session: Session, house_id: str) -> list[Job]:
     return list(session.scalars(select(Job).where(Job.house_id == house_id).order_by(Job.id)))
 
