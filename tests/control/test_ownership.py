@@ -3,13 +3,10 @@
 import asyncio
 import os
 import socket
-import time
 
 import pytest
-from fastapi.testclient import TestClient
-from sqlalchemy import func, select, update
+from sqlalchemy import func, select
 
-from service.api.app import create_app
 from service.control.ingest import store_forecast, store_samples
 from service.control.jobs import replica_id
 from service.control.membership import Held, gone_from_this_host, namespace_key, owned, owner_of
@@ -23,7 +20,6 @@ from service.schemas import (
 )
 from service.settings import Settings
 from service.store import repo
-from service.store.db import make_engine, make_sessions
 from service.store.models import ControlStep, ForecastPoint, Price, Replica, Sample
 
 SLOT = 1764547200  # 2025-12-01T00:00Z
@@ -52,43 +48,26 @@ def test_held_messages_are_bounded_and_pruned():
     assert held.take(["h"]) == {} and len(held) == 0
 
 
+LEASE_S = 60
+
+
 @pytest.fixture
-def fleet(db_url):
-    """Twelve houses with two hours of samples, the last of SLOT − 900 (sim clock)."""
-    settings = Settings(db_url=db_url, zenoh_enabled=False, clock="wall")
-    with TestClient(create_app(settings)) as client:
-        for house in HOUSES:
-            assert client.post("/api/v1/houses", json={"id": house}).status_code == 201
-            rows = [
-                {"time": from_s(t).isoformat(), "t_in_c": 20.5, "t_out_c": -2.0, "ghi_wm2": 0.0}
-                for t in range(SLOT - 8 * 900, SLOT, 900)
-            ]
-            response = client.post(f"/api/v1/houses/{house}/samples", json={"samples": rows})
-            assert response.status_code == 200, response.text
-    engine = make_engine(db_url)
-    sessions = make_sessions(engine)
-    with sessions() as db:  # the app's replica left its row when it stopped
-        assert repo.live_replicas(db, repo.now_s()) == []
-    yield sessions, db_url
-    engine.dispose()
+def fleet(make_fleet, any_url):
+    """Twelve houses with two hours of samples, the last of SLOT − 900."""
+    return make_fleet(any_url, dict.fromkeys(HOUSES, SLOT - 900)), any_url
 
 
-def replica(sessions, db_url, name, clock="sim", lease_s=3):
+@pytest.fixture
+def shared(make_fleet, shared_url):
+    """The fleet on PostgreSQL, where replicas share it."""
+    return make_fleet(shared_url, dict.fromkeys(HOUSES, SLOT - 900)), shared_url
+
+
+def replica(sessions, db_url, name, clock, kind="sim"):
     settings = Settings(
-        db_url=db_url, zenoh_enabled=False, clock=clock, grace_s=0, step_lease_s=lease_s
+        db_url=db_url, zenoh_enabled=False, clock=kind, grace_s=0, step_lease_s=LEASE_S
     )
-    return ControlService(sessions, settings, replica=name)
-
-
-def shared_only(db_url):
-    if db_url.startswith("sqlite"):
-        pytest.skip("SQLite runs one replica, which owns every house")
-
-
-def dies(sessions, name):
-    """``name``'s lease ends (it stopped renewing it)."""
-    with sessions.begin() as db:
-        db.execute(update(Replica).where(Replica.name == name).values(lease_expires_s=0))
+    return ControlService(sessions, settings, replica=name, clock=clock)
 
 
 def steps_per_house(sessions, slot_s):
@@ -106,57 +85,65 @@ def measurement(house, slot_s):
     return MeasurementMessage.model_validate({"house": house, "samples": [row]})
 
 
-def test_replicas_agree_on_disjoint_owners_of_every_house(fleet):
+def lease_of(sessions, name):
+    with sessions() as db:
+        return db.scalar(select(Replica.lease_expires_s).where(Replica.name == name))
+
+
+def test_replicas_agree_on_disjoint_owners_of_every_house(fleet, clock):
     sessions, db_url = fleet
-    a, b = replica(sessions, db_url, "a"), replica(sessions, db_url, "b")
-    asyncio.run(a.join())
-    asyncio.run(b.join())
-    asyncio.run(a._membership())  # a now sees b too
+    a, b = replica(sessions, db_url, "a", clock), replica(sessions, db_url, "b", clock)
+
+    async def join():
+        await a.members.join()
+        await b.members.join()
+        await a.renew()  # a now sees b too
+
+    asyncio.run(join())
     if db_url.startswith("sqlite"):  # one replica: nothing is shared, each owns all
-        assert a.live == () and a.mine(HOUSES) == HOUSES
+        assert a.live == () and a.members.mine(HOUSES) == HOUSES
         return
     assert a.live == b.live == ("a", "b")
-    mine_a, mine_b = a.mine(HOUSES), b.mine(HOUSES)
+    mine_a, mine_b = a.members.mine(HOUSES), b.members.mine(HOUSES)
     assert not set(mine_a) & set(mine_b) and sorted(mine_a + mine_b) == sorted(HOUSES)
     assert mine_a and mine_b
 
 
-def test_a_dead_replicas_houses_and_held_samples_pass_on_within_the_slot(fleet):
-    sessions, db_url = fleet
-    shared_only(db_url)
-    # The renewals are called here, not timed; held samples are kept three leases.
-    a, b = replica(sessions, db_url, "a", lease_s=60), replica(sessions, db_url, "b", lease_s=60)
-    asyncio.run(b.join())
-    asyncio.run(a.join())
-    assert a.live == ("a", "b")
-    theirs = [h for h in HOUSES if not a.owns(h)]
-    assert theirs and all(b.owns(h) for h in theirs)
-    # Slot SLOT's readings reach both on Zenoh: a stores its own and holds b's; b dies
-    # before storing or stepping any of its houses.
-    for house in HOUSES:
-        if a.owns(house):
-            with sessions.begin() as db:
-                store_samples(db, house, measurement(house, SLOT).samples)
-        else:
-            a.hold(measurement(house, SLOT))
-    day_ahead = [
-        {"time": from_s(SLOT + 900 * i).isoformat(), "price_per_kwh": 1.5} for i in range(4)
-    ]
-    a.hold(PriceMessage.model_validate({"house": theirs[0], "prices": day_ahead}))
-    asyncio.run(a.step_newest(a.mine(HOUSES)))
-    assert set(steps_per_house(sessions, SLOT)) == set(HOUSES) - set(theirs)
-    dies(sessions, "b")
-    started = time.monotonic()
+def test_a_dead_replicas_houses_and_held_samples_pass_on_at_the_first_renewal(shared, clock):
+    sessions, db_url = shared
+    a, b = replica(sessions, db_url, "a", clock), replica(sessions, db_url, "b", clock)
 
-    async def renewal():
-        takeover = await a._membership()  # the next renewal: b's houses are a's now
-        assert takeover is not None
-        return await takeover
+    async def run():
+        await b.members.join()
+        await a.members.join()
+        assert a.live == ("a", "b")
+        theirs = [h for h in HOUSES if not a.owns(h)]
+        assert theirs and all(b.owns(h) for h in theirs)
+        # Slot SLOT's readings reach both on Zenoh: a stores its own and holds b's; b dies
+        # before storing or stepping any of its houses.
+        for house in HOUSES:
+            if a.owns(house):
+                with sessions.begin() as db:
+                    store_samples(db, house, measurement(house, SLOT).samples)
+            else:
+                a.hold(measurement(house, SLOT))
+        day_ahead = [
+            {"time": from_s(SLOT + 900 * i).isoformat(), "price_per_kwh": 1.5} for i in range(4)
+        ]
+        a.hold(PriceMessage.model_validate({"house": theirs[0], "prices": day_ahead}))
+        await a.step_newest(a.members.mine(HOUSES))
+        assert set(steps_per_house(sessions, SLOT)) == set(HOUSES) - set(theirs)
+        # b renews no more: at the end of its lease, a's next renewal takes its houses.
+        clock.advance(LEASE_S / 3)
+        assert await a.renew() is None and a.live == ("a", "b")  # b's lease still runs
+        clock.advance(2 * LEASE_S / 3)
+        takeover = await a.renew()
+        assert takeover is not None and a.live == ("a",)
+        return theirs, await takeover
 
-    asyncio.run(renewal())
-    assert a.live == ("a",)
+    theirs, taken = asyncio.run(run())
+    assert sorted(r.house_id for r in taken) == sorted(theirs)
     assert steps_per_house(sessions, SLOT) == {h: 1 for h in HOUSES}
-    assert time.monotonic() - started < 60
     with sessions() as db:  # the samples a held of b's houses are stored
         stored = db.scalars(select(Sample.house_id).where(Sample.time_s == SLOT)).all()
     assert sorted(stored) == sorted(HOUSES)
@@ -165,66 +152,63 @@ def test_a_dead_replicas_houses_and_held_samples_pass_on_within_the_slot(fleet):
     assert sorted(prices) == [SLOT + 900 * i for i in range(4)]
 
 
-def test_a_house_is_stepped_once_while_two_replicas_disagree_on_its_owner(fleet):
-    sessions, db_url = fleet
-    shared_only(db_url)
-    a, b = replica(sessions, db_url, "a"), replica(sessions, db_url, "b")
-    asyncio.run(a.join())
-    asyncio.run(b.join())  # b sees both, and owns some of them
-    a.live = ("a",)  # a has not renewed since b joined: it believes it owns every house
-    assert b.live == ("a", "b") and b.mine(HOUSES)
+def test_a_house_is_stepped_once_while_two_replicas_disagree_on_its_owner(shared, clock):
+    sessions, db_url = shared
+    a, b = replica(sessions, db_url, "a", clock), replica(sessions, db_url, "b", clock)
     with sessions.begin() as db:
         for house in HOUSES:
             store_samples(db, house, measurement(house, SLOT).samples)
 
     async def both():
-        return await asyncio.gather(a.step_newest(HOUSES), b.step_newest(b.mine(HOUSES)))
+        await a.members.join()
+        await b.members.join()  # b sees both, and owns some of them
+        a.members.live = ("a",)  # a has not renewed since b joined: it believes it owns all
+        assert b.live == ("a", "b") and b.members.mine(HOUSES)
+        return await asyncio.gather(a.step_newest(HOUSES), b.step_newest(b.members.mine(HOUSES)))
 
     by_a, by_b = asyncio.run(both())
     assert len(by_a) + len(by_b) == len(HOUSES)
     assert steps_per_house(sessions, SLOT) == {h: 1 for h in HOUSES}
 
 
-def test_a_stopping_replica_leaves_its_row(fleet):
-    sessions, db_url = fleet
-    shared_only(db_url)
-    a = replica(sessions, db_url, "a")
+def test_a_replica_renews_its_lease_every_third_of_it_and_leaves_its_row_when_it_stops(
+    shared, clock
+):
+    sessions, db_url = shared
+    a = replica(sessions, db_url, "a", clock)
+    started = clock.now()
 
-    async def run_briefly():
-        task = asyncio.create_task(a.membership())
-        await asyncio.sleep(0.5)
-        task.cancel()
-        await asyncio.gather(task, return_exceptions=True)
+    async def for_a_while():
+        await clock.sleep(LEASE_S)  # the renewals of 0, 1/3 and 2/3 of the lease; then it stops
+        return lease_of(sessions, "a")
 
-    asyncio.run(run_briefly())
+    lease = asyncio.run(clock.drive(for_a_while(), a.membership()))
+    assert lease == started + 2 * LEASE_S / 3 + LEASE_S
     with sessions() as db:
-        assert repo.live_replicas(db, repo.now_s()) == []
+        assert repo.live_replicas(db, int(clock.now())) == []
 
 
-def test_wall_clock_a_dead_replicas_houses_are_stepped_by_the_survivor_within_the_slot(fleet):
-    sessions, db_url = fleet
-    shared_only(db_url)
-    a = replica(sessions, db_url, "a", clock="wall")
-    b = replica(sessions, db_url, "b", clock="wall")
-    asyncio.run(b.join())
-    asyncio.run(a.join())
+def test_wall_clock_a_dead_replicas_houses_are_stepped_by_the_survivor_a_look_after_its_lease(
+    shared, clock
+):
+    sessions, db_url = shared
+    a = replica(sessions, db_url, "a", clock, kind="wall")
+    b = replica(sessions, db_url, "b", clock, kind="wall")
     with sessions.begin() as db:
         for house in HOUSES:
             store_samples(db, house, measurement(house, SLOT).samples)
-    dies(sessions, "b")  # before stepping any of its houses
+    deadline = SLOT + 900 - 30
 
     async def slot():
-        renewing = asyncio.create_task(a.membership())
-        try:
-            await a.wall_slot(SLOT, time.time() + 60)
-        finally:
-            renewing.cancel()
-            await asyncio.gather(renewing, return_exceptions=True)
+        await b.members.join()  # then b dies, before stepping any of its houses
+        await a.members.join()
+        await clock.drive(a.wall.slot(SLOT, deadline), a.membership())
 
-    started = time.monotonic()
+    b_lease_ends = clock.now() + LEASE_S
     asyncio.run(slot())
     assert steps_per_house(sessions, SLOT) == {h: 1 for h in HOUSES}
-    assert time.monotonic() - started < 30  # a lease and a look, not the deadline
+    # A lease and a look (a third of it), not the deadline.
+    assert b_lease_ends <= clock.now() <= b_lease_ends + LEASE_S / 3 < deadline
 
 
 def test_a_replica_knows_its_hosts_predecessors_by_their_dead_process():
@@ -242,49 +226,49 @@ def test_a_replica_knows_its_hosts_predecessors_by_their_dead_process():
     assert gone == [f"box:{os.getpid()}:54a6bbbb", "box:111:54a6cccc"]
 
 
-def test_a_restarted_replica_takes_its_predecessors_houses_at_once(fleet):
-    sessions, db_url = fleet
-    shared_only(db_url)
+def test_a_restarted_replica_takes_its_predecessors_houses_at_once(shared, clock):
+    sessions, db_url = shared
+    now = int(clock.now())
     dead = f"{socket.gethostname()[:40]}:{2**22 + 17}:{namespace_key()}beef"  # past pid_max
     with sessions.begin() as db:  # killed a moment ago: its lease has a minute to run
-        repo.renew_replica(db, dead, repo.now_s(), 60)
+        repo.renew_replica(db, dead, now, 60)
     other = "elsewhere:1:cafecafe"  # a live replica of another host stays
     with sessions.begin() as db:
-        repo.renew_replica(db, other, repo.now_s(), 60)
-    a = replica(sessions, db_url, "a")
-    a.replica = replica_id()
-    asyncio.run(a.join())
-    assert a.live == tuple(sorted([a.replica, other]))
+        repo.renew_replica(db, other, now, 60)
+    a = replica(sessions, db_url, replica_id(), clock)
+    asyncio.run(a.members.join())
+    assert a.live == tuple(sorted([a.members.replica, other]))
     with sessions() as db:
-        assert dead not in repo.live_replicas(db, repo.now_s())
+        assert dead not in repo.live_replicas(db, now)
 
 
-def test_a_departed_replicas_held_messages_are_stored_whoever_owns_its_houses_now(fleet):
-    sessions, db_url = fleet
-    shared_only(db_url)
-    a, b = replica(sessions, db_url, "a", lease_s=60), replica(sessions, db_url, "b", lease_s=60)
-    asyncio.run(b.join())
-    asyncio.run(a.join())
-    theirs = [h for h in HOUSES if not a.owns(h)]
-    for house in theirs:
-        a.hold(measurement(house, SLOT))
-    # A forecast a held, then corrected over REST after it: the correction stays.
-    late = {"time": from_s(SLOT + 900).isoformat(), "t_out_c": -9.0}
-    a.hold(ForecastMessage.model_validate({"house": theirs[0], "forecast": [late]}))
-    time.sleep(1.1)  # the correction comes a second later
-    with sessions.begin() as db:
-        store_forecast(db, theirs[0], [ForecastPointIn(time=from_s(SLOT + 900), t_out_c=-3.0)])
-    # b dies and c starts in its place: some of b's houses pass to c, which holds nothing.
-    with sessions.begin() as db:
-        repo.remove_replica(db, "b")
-        repo.renew_replica(db, "c", repo.now_s(), 60)
+def test_a_departed_replicas_held_messages_are_stored_whoever_owns_its_houses_now(shared, clock):
+    sessions, db_url = shared
+    a, b = replica(sessions, db_url, "a", clock), replica(sessions, db_url, "b", clock)
 
-    async def renewal():
-        takeover = await a._membership()
+    async def run():
+        await b.members.join()
+        await a.members.join()
+        theirs = [h for h in HOUSES if not a.owns(h)]
+        for house in theirs:
+            a.hold(measurement(house, SLOT))
+        # A forecast a held, then corrected over REST after it (in the same second or a
+        # later one: "since" includes its second): the correction stays.
+        late = {"time": from_s(SLOT + 900).isoformat(), "t_out_c": -9.0}
+        a.hold(ForecastMessage.model_validate({"house": theirs[0], "forecast": [late]}))
+        with sessions.begin() as db:
+            point = ForecastPointIn(time=from_s(SLOT + 900), t_out_c=-3.0)
+            store_forecast(db, theirs[0], [point])
+        # b dies and c starts in its place: some of b's houses pass to c, which holds nothing.
+        with sessions.begin() as db:
+            repo.remove_replica(db, "b")
+            repo.renew_replica(db, "c", int(clock.now()), LEASE_S)
+        takeover = await a.renew()
         assert takeover is not None
-        return await takeover
+        await takeover
+        return theirs
 
-    asyncio.run(renewal())
+    theirs = asyncio.run(run())
     assert a.live == ("a", "c")
     assert any(not a.owns(h) for h in theirs)  # c's now
     with sessions() as db:

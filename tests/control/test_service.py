@@ -1,46 +1,34 @@
 """The control steps of a slot shared by replicas of one database (wall clock, in process)."""
 
 import asyncio
-import time
 
 import pytest
-from fastapi.testclient import TestClient
 from sqlalchemy import select
 
-from service.api.app import create_app
 from service.control.service import ControlService
-from service.schemas import from_s
+from service.core.series import FOREVER_S
 from service.settings import Settings
 from service.store import repo
-from service.store.db import make_engine, make_sessions
 from service.store.models import ControlStep
 
 SLOT = 1764547200  # 2025-12-01T00:00Z
 HOUSES = [f"h{i}" for i in range(6)]
+LEASE_S = 3
+DEADLINE = SLOT + 900 - 30
 
 
 @pytest.fixture
-def fleet(db_url):
+def fleet(make_fleet, any_url):
     """Six houses with two hours of samples; h0–h2 have their reading of SLOT, the rest not."""
-    settings = Settings(db_url=db_url, zenoh_enabled=False, clock="wall")
-    with TestClient(create_app(settings)) as client:
-        for i, house in enumerate(HOUSES):
-            assert client.post("/api/v1/houses", json={"id": house}).status_code == 201
-            last = SLOT if i < 3 else SLOT - 900
-            rows = [
-                {"time": from_s(t).isoformat(), "t_in_c": 20.5, "t_out_c": -2.0, "ghi_wm2": 0.0}
-                for t in range(SLOT - 8 * 900, last + 1, 900)
-            ]
-            response = client.post(f"/api/v1/houses/{house}/samples", json={"samples": rows})
-            assert response.status_code == 200, response.text
-    engine = make_engine(db_url)
-    yield make_sessions(engine), db_url
-    engine.dispose()
+    last = {house: SLOT if i < 3 else SLOT - 900 for i, house in enumerate(HOUSES)}
+    return make_fleet(any_url, last), any_url
 
 
-def replica(sessions, db_url, name):
-    settings = Settings(db_url=db_url, zenoh_enabled=False, clock="wall", grace_s=0, step_lease_s=3)
-    return ControlService(sessions, settings, replica=name)
+def replica(sessions, db_url, name, clock, kind="wall"):
+    settings = Settings(
+        db_url=db_url, zenoh_enabled=False, clock=kind, grace_s=0, step_lease_s=LEASE_S
+    )
+    return ControlService(sessions, settings, replica=name, clock=clock)
 
 
 def steps_of_slot(sessions):
@@ -48,47 +36,51 @@ def steps_of_slot(sessions):
         return list(db.scalars(select(ControlStep.house_id).where(ControlStep.slot_s == SLOT)))
 
 
-def test_two_replicas_step_every_house_of_a_slot_once(fleet):
+def test_two_replicas_step_every_house_of_a_slot_once(fleet, clock):
     sessions, db_url = fleet
-    a, b = replica(sessions, db_url, "a"), replica(sessions, db_url, "b")
+    a, b = replica(sessions, db_url, "a", clock), replica(sessions, db_url, "b", clock)
 
     async def both():
-        deadline = time.time() + 60
-        await asyncio.gather(a.wall_slot(SLOT, deadline), b.wall_slot(SLOT, deadline))
+        await asyncio.gather(a.wall.slot(SLOT, DEADLINE), b.wall.slot(SLOT, DEADLINE))
 
     asyncio.run(both())
     assert sorted(steps_of_slot(sessions)) == HOUSES
     with sessions() as db:  # every claim given back with its step
-        assert repo.abandoned_claims(db, 2**62) == []
-        assert repo.houses_to_step(db, SLOT, 2**62, 10) == []
+        assert repo.abandoned_claims(db, FOREVER_S) == []
+        assert repo.houses_to_step(db, SLOT, FOREVER_S, 10) == []
 
 
-def test_a_dead_replicas_claim_passes_on_within_the_slot(fleet):
+def test_a_dead_replicas_claim_passes_on_when_its_lease_ends(fleet, clock):
     sessions, db_url = fleet
+    now = int(clock.now())
     with sessions.begin() as db:  # a replica claimed h1 and h4, then died
-        assert repo.claim_steps(db, SLOT, ["h1", "h4"], "dead", repo.now_s(), 2) == ["h1", "h4"]
-    a = replica(sessions, db_url, "a")
-    asyncio.run(a.wall_slot(SLOT, time.time() + 60))
+        assert repo.claim_steps(db, SLOT, ["h1", "h4"], "dead", now, 2) == ["h1", "h4"]
+    a = replica(sessions, db_url, "a", clock)
+    asyncio.run(clock.drive(a.wall.slot(SLOT, DEADLINE)))
     assert sorted(steps_of_slot(sessions)) == HOUSES
     with sessions() as db:
-        assert repo.abandoned_claims(db, 2**62) == []
+        assert repo.abandoned_claims(db, FOREVER_S) == []
+    # Looks a third of a lease apart; the one at the claim's lease's end took them.
+    assert clock.woken == 2 and clock.now() == now + 2
 
 
-def test_a_claim_still_held_is_left_to_its_holder_until_the_deadline(fleet):
+def test_a_claim_still_held_is_left_to_its_holder_until_the_deadline(fleet, clock):
     sessions, db_url = fleet
     if db_url.startswith("sqlite"):
         pytest.skip("SQLite runs one replica, which claims nothing")
     with sessions.begin() as db:  # alive: its lease outlasts this replica's slot
-        repo.claim_steps(db, SLOT, ["h2"], "other", repo.now_s(), 600)
-    a = replica(sessions, db_url, "a")
-    asyncio.run(a.wall_slot(SLOT, time.time() + 2))
+        repo.claim_steps(db, SLOT, ["h2"], "other", int(clock.now()), 3600)
+    a = replica(sessions, db_url, "a", clock)
+    deadline = clock.now() + 10
+    asyncio.run(clock.drive(a.wall.slot(SLOT, deadline)))
     assert sorted(steps_of_slot(sessions)) == [h for h in HOUSES if h != "h2"]
+    # It looked every third of a lease until the deadline, then stopped.
+    assert clock.woken == 10 and clock.now() == deadline
 
 
-def test_plan_now_steps_the_newest_sampled_slot_once(fleet):
+def test_plan_now_steps_the_newest_sampled_slot_once(fleet, clock):
     sessions, db_url = fleet
-    settings = Settings(db_url=db_url, zenoh_enabled=False, clock="sim")
-    control = ControlService(sessions, settings, replica="a")
+    control = replica(sessions, db_url, "a", clock, kind="sim")
 
     async def twice():
         return await control.plan_now("h0"), await control.plan_now("h3")
@@ -96,5 +88,14 @@ def test_plan_now_steps_the_newest_sampled_slot_once(fleet):
     assert asyncio.run(twice()) == (SLOT, SLOT - 900)
     assert asyncio.run(twice()) == (SLOT, SLOT - 900)  # nothing stepped twice
     with sessions() as db:
-        assert [s.slot_s for s in repo.steps_between(db, "h0", 0, 2**62)] == [SLOT]
-        assert [s.slot_s for s in repo.steps_between(db, "h3", 0, 2**62)] == [SLOT - 900]
+        assert [s.slot_s for s in repo.steps_between(db, "h0", 0, FOREVER_S)] == [SLOT]
+        assert [s.slot_s for s in repo.steps_between(db, "h3", 0, FOREVER_S)] == [SLOT - 900]
+
+
+def test_plan_now_on_the_wall_clock_steps_the_clocks_slot(fleet, clock):
+    sessions, db_url = fleet
+    control = replica(sessions, db_url, "a", clock)
+    clock.advance(900)  # the next slot: h0's sample of SLOT is its newest
+    assert asyncio.run(control.plan_now("h0")) == SLOT + 900
+    with sessions() as db:
+        assert [s.slot_s for s in repo.steps_between(db, "h0", 0, FOREVER_S)] == [SLOT + 900]
