@@ -119,7 +119,8 @@ class WallSlots:
     async def _step(self, slot_s: int, house_ids: Sequence[str]) -> None:
         for house_id in house_ids:  # offered: its sample no longer starts its step
             self._waiting.pop(house_id, None)
-        await self.step_houses(slot_s, house_ids)
+        if house_ids:
+            await self.step_houses(slot_s, house_ids)
 
     # --- in worker threads ---------------------------------------------------
 
