@@ -234,6 +234,10 @@ class Membership:
         self.live: tuple[str, ...] = ()
         self.held: Held[tuple[int, BusMessage]] = Held(3 * lease_s)
         self._known: set[str] | None = None  # the houses' ids as of the last renewal
+        # A renewal still running in its thread when the replica stops must not write its
+        # row back after it has left: the two take turns, and a renewal after leaving is none.
+        self._turns = threading.Lock()
+        self._left = False
 
     def owns(self, house_id: str) -> bool:
         """Whether ``house_id`` is this replica's to ingest (Zenoh), cache and step."""
@@ -289,8 +293,10 @@ class Membership:
 
     def leave(self) -> None:
         """Delete this replica's row (in a worker thread): the others take its houses at once."""
-        with self.sessions.begin() as db:
-            repo.remove_replica(db, self.replica)
+        with self._turns:
+            with self.sessions.begin() as db:
+                repo.remove_replica(db, self.replica)
+            self._left = True
 
     async def store_held(self, house_ids: Sequence[str]) -> None:
         """Store what it held of ``house_ids``: the samples all (their upsert makes a repeat
@@ -301,6 +307,10 @@ class Membership:
             await asyncio.to_thread(self._store, [m for entries in held.values() for m in entries])
 
     def _renew(self) -> list[str]:
+        with self._turns:
+            return list(self.live) if self._left else self._renew_lease()
+
+    def _renew_lease(self) -> list[str]:
         now = int(self.clock.now())
         with self.sessions.begin() as db:
             repo.prune_replicas(db, now - REPLICAS_KEPT_LEASES * self.lease_s)

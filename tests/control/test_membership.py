@@ -107,3 +107,15 @@ def test_on_one_replica_membership_owns_every_house_and_writes_no_lease(
     assert alone.live == () and alone.mine(HOUSES) == HOUSES and alone.owns("h3")
     with sessions() as db:
         assert repo.live_replicas(db, 0) == []
+
+
+def test_a_renewal_that_ends_after_the_replica_left_does_not_write_its_row_back(
+    make_fleet, shared_url, clock
+):
+    sessions = make_fleet(shared_url, dict.fromkeys(HOUSES, SLOT - 900))
+    a = member(sessions, "a", clock)
+    asyncio.run(a.join())
+    a.leave()  # stopping, while a renewal was still on its way in a worker thread
+    asyncio.run(a.renew())
+    with sessions() as db:
+        assert repo.live_replicas(db, int(clock.now())) == []

@@ -40,10 +40,9 @@ def test_two_replicas_step_every_house_of_a_slot_once(fleet, clock):
     sessions, db_url = fleet
     a, b = replica(sessions, db_url, "a", clock), replica(sessions, db_url, "b", clock)
 
-    async def both():
-        await asyncio.gather(a.wall.slot(SLOT, DEADLINE), b.wall.slot(SLOT, DEADLINE))
-
-    asyncio.run(both())
+    # Side by side: a looks again a third of a lease on while b holds the rest (PostgreSQL),
+    # and ends once every house has its step.
+    asyncio.run(clock.drive(a.wall.slot(SLOT, DEADLINE), b.wall.slot(SLOT, DEADLINE)))
     assert sorted(steps_of_slot(sessions)) == HOUSES
     with sessions() as db:  # every claim given back with its step
         assert repo.abandoned_claims(db, FOREVER_S) == []
