@@ -14,6 +14,7 @@ from service.api import errors
 from service.api.deps import Credentials, Reader, may_read, optional_for_reads
 from service.api.limits import BodyLimit
 from service.api.routes import data, houses, models, prices
+from service.control.clock import WallClock
 from service.control.jobs import JobRunner
 from service.control.service import ControlService
 from service.control.status import alarms as house_alarms
@@ -46,7 +47,8 @@ def create_app(settings: Settings, *, start_services: bool = True) -> FastAPI:
         await asyncio.to_thread(upgrade, settings.db_url)
         engine = make_engine(settings.db_url)
         sessions = make_sessions(engine)
-        jobs = JobRunner(sessions, settings.job_workers, lease_s=settings.job_lease_s)
+        clock = WallClock()  # the one clock of the control wing: its slots, leases and waits
+        jobs = JobRunner(sessions, settings.job_workers, lease_s=settings.job_lease_s, clock=clock)
         tasks: list[asyncio.Task[None]] = []
         requeued = await asyncio.to_thread(jobs.requeue_interrupted)
         if requeued:
@@ -58,7 +60,12 @@ def create_app(settings: Settings, *, start_services: bool = True) -> FastAPI:
                 await asyncio.to_thread(bus.publish_step, result)
 
         control = ControlService(
-            sessions, settings, publish=publish, job_queued=jobs.wake, replica=jobs.replica
+            sessions,
+            settings,
+            publish=publish,
+            job_queued=jobs.wake,
+            replica=jobs.replica,
+            clock=clock,
         )
         jobs.house_lock = control.lock
         app.state.settings, app.state.sessions = settings, sessions

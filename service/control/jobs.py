@@ -35,6 +35,7 @@ import numpy as np
 from sqlalchemy.orm import Session, sessionmaker
 
 from service.control import houses
+from service.control.clock import Clock, WallClock
 from service.control.data import series_from_rows
 from service.control.membership import namespace_key
 from service.core.adaptation import AdaptationSettings, Strategy, reidentify
@@ -98,8 +99,10 @@ class JobRunner:
         workers: int = 1,
         house_lock: Callable[[str], asyncio.Lock] | None = None,
         lease_s: int = JOB_LEASE_S,
+        clock: Clock | None = None,
     ):
         self.sessions = sessions
+        self.clock: Clock = WallClock() if clock is None else clock
         self.workers = workers
         self.lease_s = lease_s
         self.pool = self._new_pool()
@@ -127,7 +130,7 @@ class JobRunner:
         """
         with self.sessions.begin() as db:
             alone = db.get_bind().dialect.name == "sqlite"
-            return repo.requeue_jobs(db, None if alone else repo.now_s())
+            return repo.requeue_jobs(db, None if alone else self._now_s())
 
     async def run(self) -> None:
         """Forever, ``workers`` at once: claim, run, record."""
@@ -142,8 +145,7 @@ class JobRunner:
                 claim = await asyncio.to_thread(self._claim)
                 if claim is None:
                     self._wake.clear()
-                    with contextlib.suppress(TimeoutError):
-                        await asyncio.wait_for(self._wake.wait(), timeout=IDLE_POLL_S)
+                    await self._idle()
                     continue
                 await self._run_one(claim)
             except asyncio.CancelledError:
@@ -154,7 +156,17 @@ class JobRunner:
                 if claim is not None:
                     with contextlib.suppress(Exception):
                         await asyncio.to_thread(self._fail, claim, f"{type(err).__name__}: {err}")
-                await asyncio.sleep(1.0)
+                await self.clock.sleep(1.0)
+
+    async def _idle(self) -> None:
+        """Until woken (a step queued a job) or :data:`IDLE_POLL_S` on (another replica's)."""
+        woken = asyncio.create_task(self._wake.wait())
+        polled = asyncio.create_task(self.clock.sleep(IDLE_POLL_S))
+        try:
+            await asyncio.wait({woken, polled}, return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            woken.cancel()
+            polled.cancel()
 
     async def _run_one(self, claim: Claim) -> None:
         payload = await asyncio.to_thread(self._payload, claim.job_id)
@@ -187,28 +199,31 @@ class JobRunner:
     async def _keep_lease(self, claim: Claim) -> None:
         """While the job runs: renew its lease every third of it (a lost lease is logged once)."""
         while True:
-            await asyncio.sleep(self.lease_s / 3)
+            await self.clock.sleep(self.lease_s / 3)
             if not await asyncio.to_thread(self._renew, claim):
                 log.warning("job %s: its lease ran out and passed on", claim.job_id)
                 return
 
     def _renew(self, claim: Claim) -> bool:
         with self.sessions.begin() as db:
-            until_s = repo.now_s() + self.lease_s
+            until_s = self._now_s() + self.lease_s
             return repo.renew_job_lease(db, claim.job_id, self.replica, claim.attempt, until_s)
 
     def _claim(self) -> Claim | None:
         """Queue again the jobs of replicas that died, then claim the oldest queued job."""
         with self.sessions.begin() as db:
-            requeued = repo.requeue_jobs(db, repo.now_s())
+            requeued = repo.requeue_jobs(db, self._now_s())
             if requeued:
                 log.info("re-queued %d job(s) whose lease ran out", requeued)
         with self.sessions.begin() as db:
             job = repo.next_queued_job(db)
             if job is None:
                 return None
-            repo.claim_job(db, job, self.replica, repo.now_s(), self.lease_s)
+            repo.claim_job(db, job, self.replica, self._now_s(), self.lease_s)
             return Claim(job.id, job.attempts)
+
+    def _now_s(self) -> int:
+        return int(self.clock.now())
 
     def _payload(self, job_id: int) -> dict[str, Any]:
         with self.sessions() as db:
