@@ -13,7 +13,9 @@ receives plain data (the parameter set and the training series) and
 returns plain data; the result becomes a new parameter-set
 version, ``accepted`` (and active from the next control step) or
 ``rejected`` with its reason. Either way the house's ErrorS window
-restarts (see :mod:`service.core.adaptation`).
+restarts (see :mod:`service.core.adaptation`). A worker exits as soon as
+the service that started it is gone, SIGKILLed or not
+(:func:`exit_with_parent`).
 """
 
 from __future__ import annotations
@@ -22,8 +24,10 @@ import asyncio
 import contextlib
 import logging
 import multiprocessing
+import multiprocessing.connection
 import os
 import socket
+import threading
 import uuid
 from collections.abc import Callable
 from concurrent.futures import Future, ProcessPoolExecutor
@@ -44,6 +48,7 @@ from service.io.params_json import params_from_dict, params_to_dict
 from service.observability.logs import log_job
 from service.observability.metrics import JobOutcome, record_job, record_version
 from service.store import repo
+from service.store.db import unavailable_cause
 from service.store.models import House, Job
 
 log = logging.getLogger(__name__)
@@ -53,6 +58,8 @@ log = logging.getLogger(__name__)
 JOB_LEASE_S = 30
 # How long an idle worker sleeps before it looks at the queue again (unless woken).
 IDLE_POLL_S = 5.0
+# A worker's exit status when it finds its service gone.
+ORPHAN_EXIT = 70
 
 
 def replica_id() -> str:
@@ -67,6 +74,28 @@ class Claim:
 
     job_id: int
     attempt: int
+
+
+def exit_with_parent() -> None:
+    """In a worker process, its initializer: a thread that ends the process once the parent
+    is gone.
+
+    The thread waits on the parent's sentinel that multiprocessing's spawn already
+    keeps: the read end of a pipe whose only write end the parent holds, so it reads
+    end-of-file when the parent exits, however it dies (SIGKILL, OOM), and at once if
+    it died before this ran. Nothing polls; unlike ``PR_SET_PDEATHSIG`` it is not tied to
+    the parent's thread that spawned the worker, nor to Linux.
+    """
+    parent = multiprocessing.parent_process()
+    if parent is None:  # not started by multiprocessing: nothing to watch
+        return
+    sentinel = parent.sentinel
+
+    def watch() -> None:
+        multiprocessing.connection.wait([sentinel])
+        os._exit(ORPHAN_EXIT)  # a fit in progress is lost with its service: its job is requeued
+
+    threading.Thread(target=watch, name="parent-watch", daemon=True).start()
 
 
 def run_reidentification(payload: dict[str, Any]) -> dict[str, Any]:
@@ -112,10 +141,15 @@ class JobRunner:
         self.replica = replica_id()
         self.finished = 0
         self.failures = 0
+        self._database_down: str | None = None  # why the queue cannot be read, while it cannot
         self._fits: set[Future[dict[str, Any]]] = set()  # the fits running in the pool
 
     def _new_pool(self) -> ProcessPoolExecutor:
-        return ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"))
+        return ProcessPoolExecutor(
+            self.workers,
+            mp_context=multiprocessing.get_context("spawn"),
+            initializer=exit_with_parent,
+        )
 
     def wake(self) -> None:
         """Safe from any thread: the runner looks at the queue now."""
@@ -143,6 +177,9 @@ class JobRunner:
             claim = None
             try:
                 claim = await asyncio.to_thread(self._claim)
+                if self._database_down is not None:
+                    log.warning("jobs: the database answers again; the queue runs")
+                    self._database_down = None
                 if claim is None:
                     self._wake.clear()
                     await self._idle()
@@ -151,6 +188,13 @@ class JobRunner:
             except asyncio.CancelledError:
                 raise
             except Exception as err:
+                cause = unavailable_cause(err)
+                if claim is None and cause is not None:  # the queue could not be read
+                    if self._database_down is None:  # once an outage, not every second
+                        log.error("jobs: the database is unavailable: %s; the queue waits", cause)
+                    self._database_down = cause
+                    await asyncio.sleep(1.0)
+                    continue
                 self.failures += 1
                 log.exception("job %s could not be run or recorded", claim and claim.job_id)
                 if claim is not None:

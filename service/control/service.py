@@ -12,11 +12,12 @@ The composition of the control wing's parts, each with one job:
 - :mod:`service.control.publication`: after the commit, incidents, command
   and plan published, back-offs learned.
 
-A sample reaches :func:`service.core.step.control_step` in one direction::
+A sample reaches the house's controller (:func:`service.core.controller.step`) in one
+direction::
 
     samples_arrived → slots (wall: WallSlots.arrived; sim: SimArrivals.arrived)
     → step_houses / step_newest (the houses' locks) → _step
-    → StepBatch.run (claim) → StepBatch._try_batch → _decide → control_step
+    → StepBatch.run (claim) → StepBatch._try_batch → _decide → controller.step
     → Publication.deliver
 
 One step at a time per house (an asyncio lock), never two for a slot (the
@@ -40,13 +41,14 @@ from collections.abc import Callable, Sequence
 
 from sqlalchemy.orm import Session, sessionmaker
 
+from service.control.backoffs import learn_after_steps
 from service.control.clock import Clock, WallClock
 from service.control.incidents import Incidents, cause
 from service.control.membership import Membership
 from service.control.publication import Publication, Publisher
 from service.control.slots import SimArrivals, WallSlots
 from service.control.steps import HouseLocks, StepBatch, StepResult, batches
-from service.core.series import FOREVER_S
+from service.core.series import FOREVER_S, SLOT_S
 from service.schemas import BusMessage, from_s
 from service.settings import Settings
 from service.store import repo
@@ -77,13 +79,7 @@ class ControlService:
         self.members = Membership(sessions, replica, lease_s, self.clock, shared=self.shared)
         self.locks = HouseLocks()
         self.batch = StepBatch(sessions, settings, self.clock, replica=replica, shared=self.shared)
-        self.publication = Publication(
-            sessions,
-            self.incidents,
-            lambda db, house: self.batch.version_of(db, house).params,
-            publish,
-            job_queued,
-        )
+        self.publication = Publication(sessions, self.incidents, self._relearn, publish, job_queued)
         self.wall = WallSlots(
             sessions,
             self.clock,
@@ -270,6 +266,13 @@ class ControlService:
         return results
 
     # --- in worker threads ----------------------------------------------------
+
+    def _relearn(self, slot_s: int, house_ids: list[str]) -> dict[str, Exception]:
+        """The margins due after the steps of ``slot_s``, for the slot after it."""
+        batch = self.batch
+        return learn_after_steps(
+            self.sessions, batch.version_of, batch.sensor, slot_s + SLOT_S, house_ids
+        )
 
     def _house_ids(self) -> list[str]:
         with self.sessions() as db:

@@ -1,75 +1,12 @@
 """``heatmpc serve`` as a user starts it: a real process, killed without warning."""
 
-import os
-import signal
-import subprocess
-import time
-
 import httpx
 import pytest
 
-from service.demo import free_port
 from service.schemas import from_s
-from tests.conftest import heatmpc_executable
+from tests.support.services import Service
 
 START = 1763856000
-TOKEN = "t0ken"
-
-
-class Service:
-    """``heatmpc serve --clock sim --no-zenoh`` on ``db``; ``env`` adds ``HEATMPC_…`` settings."""
-
-    def __init__(self, tmp_path, db, name="serve", env=None):
-        self.db = db
-        self.port = free_port()
-        self.log_path = tmp_path / f"{name}.log"
-        self.log = open(self.log_path, "ab")  # noqa: SIM115 - kept across restarts
-        self.process: subprocess.Popen[bytes] | None = None
-        self.url = f"http://127.0.0.1:{self.port}"
-        self.env = env or {}
-
-    def start(self) -> httpx.Client:
-        env = {**os.environ, "HEATMPC_API_TOKEN": TOKEN, **self.env}
-        self.process = subprocess.Popen(
-            [
-                heatmpc_executable(),
-                "serve",
-                "--clock",
-                "sim",
-                "--no-zenoh",
-                "--db",
-                self.db,
-                "--port",
-                str(self.port),
-            ],
-            stdout=self.log,
-            stderr=self.log,
-            env=env,
-        )
-        # A sample's POST waits for its step; a fresh process's first builds its MPC.
-        client = httpx.Client(
-            base_url=self.url, headers={"Authorization": f"Bearer {TOKEN}"}, timeout=30.0
-        )
-        deadline = time.monotonic() + 30
-        while time.monotonic() < deadline:
-            assert self.process.poll() is None, self.log_path.read_text()
-            try:
-                if client.get("/health").status_code == 200:
-                    return client
-            except httpx.TransportError:
-                time.sleep(0.1)
-        raise AssertionError("the service did not come up")
-
-    def kill(self) -> None:
-        assert self.process is not None
-        self.process.send_signal(signal.SIGKILL)
-        self.process.wait(10)
-
-    def stop(self) -> None:
-        if self.process and self.process.poll() is None:
-            self.process.terminate()
-            self.process.wait(10)
-        self.log.close()
 
 
 @pytest.fixture
@@ -153,3 +90,51 @@ def test_db_upgrade_migrates_a_postgresql_database_from_a_plain_url(heatmpc_here
     again = heatmpc_here("db", "upgrade", "--db", pg_url)
     assert again.returncode == 0, again.stderr
     assert "at the latest schema" in again.stdout
+
+
+def test_a_database_that_is_not_there_stops_the_service_with_one_line(heatmpc, tmp_path):
+    config = tmp_path / "heatmpc.json"
+    config.write_text('{"db_connect_timeout_s": 1}')
+    port = free_port()  # nothing listens there
+    url = f"postgresql://nobody:s3cret@127.0.0.1:{port}/x"
+    done = heatmpc("serve", "--no-zenoh", "--config", str(config), "--db", url)
+    assert done.returncode == 1
+    assert done.stdout == ""
+    assert done.stderr.splitlines() == [
+        f"heatmpc serve: error: the database postgresql://nobody:***@127.0.0.1:{port}/x "
+        'did not answer in 1 s: connection failed: connection to server at "127.0.0.1", '
+        f"port {port} failed: Connection refused; "
+        "Is the server running on that host and accepting TCP/IP connections?"
+    ]
+
+
+@pytest.mark.slow  # a PostgreSQL cluster of its own, stopped and started
+def test_the_service_waits_for_a_database_that_comes_up_late(own_pg_cluster, tmp_path):
+    url = own_pg_cluster.create_database()
+    own_pg_cluster.halt()
+    port = free_port()
+    log = tmp_path / "serve.log"
+    with log.open("ab") as out:
+        process = subprocess.Popen(
+            [heatmpc_executable(), "-v", "serve", "--no-zenoh", "--db", url, "--port", str(port)],
+            stdout=out,
+            stderr=out,
+        )
+    try:
+        deadline = time.monotonic() + 30
+        while "again in" not in log.read_text():  # it tried, and waits
+            assert process.poll() is None, log.read_text()
+            assert time.monotonic() < deadline, log.read_text()
+            time.sleep(0.1)
+        own_pg_cluster.start()
+        while True:
+            assert process.poll() is None, log.read_text()
+            assert time.monotonic() < deadline + 30, log.read_text()
+            try:
+                if httpx.get(f"http://127.0.0.1:{port}/health").json()["database"] is True:
+                    break
+            except httpx.TransportError:
+                time.sleep(0.1)
+    finally:
+        process.terminate()
+        process.wait(10)
