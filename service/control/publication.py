@@ -17,18 +17,17 @@ from collections.abc import Awaitable, Callable
 from sqlalchemy.orm import Session, sessionmaker
 
 from service.control.incidents import Incidents, cause
-from service.control.prices_backoff import learn_backoffs
 from service.control.steps import Outcome, StepResult
-from service.core.model import Params3R2C
 from service.core.mpc import INACCURATE, OPTIMAL
 from service.core.step import MANUAL
 from service.observability.logs import log_step
 from service.observability.metrics import record_step
 from service.schemas import from_s
-from service.store.models import House
 
 Publisher = Callable[[StepResult], Awaitable[None]]
-ParamsOf = Callable[[Session, House], Params3R2C]
+Relearn = Callable[[int, list[str]], dict[str, Exception]]
+"""Learn the due margins of these houses after their steps of this slot (in a worker
+thread); what failed, by house (:func:`service.control.backoffs.learn_after_steps`)."""
 
 
 class Publication:
@@ -38,13 +37,13 @@ class Publication:
         self,
         sessions: sessionmaker[Session],
         incidents: Incidents,
-        params_of: ParamsOf,
+        relearn: Relearn,
         publish: Publisher | None = None,
         job_queued: Callable[[], None] | None = None,
     ):
         self.sessions = sessions
         self.incidents = incidents
-        self.params_of = params_of
+        self.relearn = relearn
         self.publish = publish
         self.job_queued = job_queued
 
@@ -90,9 +89,7 @@ class Publication:
 
     async def _learn(self, slot_s: int, learning: list[str], at: str) -> None:
         try:
-            failed = await asyncio.to_thread(
-                learn_backoffs, self.sessions, self.params_of, slot_s, learning
-            )
+            failed = await asyncio.to_thread(self.relearn, slot_s, learning)
         except Exception as err:  # the steps go on with the back-off they had
             failed = dict.fromkeys(learning, err)
         for house_id in learning:

@@ -5,12 +5,12 @@ The control steps of slot k for a batch of houses::
     claim the batch's steps (shared: a transaction of its own, committed at once)
     → one transaction: load what the batch needs in a few queries
       (:mod:`service.control.loader`) → for each house :meth:`StepBatch._decide`
-      (:func:`service.core.step.control_step`) → the steps in one INSERT, and the
+      (the house's controller, :mod:`service.core.controller`) → the steps in one INSERT, and the
       jobs they ask for → release the claims
     → the outcomes, by house (published by :mod:`service.control.publication`)
 
-The decision itself is :func:`service.core.step.control_step`, the same
-function the in-process closed loop runs; this module only claims, loads
+The decision itself is the house's controller's (:func:`service.core.controller.step`),
+the same the in-process closed loop runs; this module only claims, loads
 and stores. The houses' MPCs are cached here, one per active version
 (:meth:`StepBatch.version_of`). The numerical work runs in a worker thread,
 off the event loop; while it runs, the claims are renewed every third of
@@ -29,33 +29,28 @@ import contextlib
 import threading
 from collections import defaultdict
 from collections.abc import AsyncIterator, Callable, Iterator, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 from sqlalchemy import insert
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session, sessionmaker
 
+from service.control.backoffs import learn, row_of
 from service.control.clock import Clock
 from service.control.data import step_row
 from service.control.houses import queue_job
-from service.control.loader import (
-    SlotData,
-    house_inputs,
-    house_state,
-    load_extras,
-    load_slot,
-)
-from service.control.prices_backoff import backoff_due, prior_row, store_prior, with_extras
+from service.control.loader import SlotData, house_inputs, house_state, load_slot, needs_prior
+from service.core import controller
 from service.core.mpc import MPC, MPCSettings
 from service.core.readings import SensorRules
 from service.core.series import SLOT_S
-from service.core.step import Decision, ModelVersion, control_step
+from service.core.step import Decision, ModelVersion
 from service.io.params_json import params_from_dict
 from service.schemas import CommandMessage, from_s
 from service.settings import Settings
-from service.store import repo
-from service.store.models import BackoffRow, ControlStep, House
+from service.store import backoffs, repo
+from service.store.models import ControlStep, House
 
 STEP_BATCH = 200
 """Houses stepped in one transaction: one commit (one fsync) for all of them."""
@@ -70,11 +65,10 @@ class StepResult:
     job_id: int | None
     decision: Decision
     learn_backoff: bool = False
-    """Its back-off is due (:mod:`service.control.prices_backoff`): learned after publishing."""
+    """Its margins are due for the next slot (:func:`~service.core.controller.relearn_due`):
+    learned after publishing (:mod:`service.control.backoffs`)."""
 
 
-Extras = tuple[dict[str, dict[int, float]], dict[str, dict[int, BackoffRow]]]
-"""A batch's prices by house and slot, and its back-offs (:func:`load_extras`)."""
 Outcome = StepResult | Exception
 """A house's step in a batch: its result, or why it could not be decided."""
 
@@ -231,10 +225,9 @@ class StepBatch:
         rows: list[dict[str, Any]] = []
         with self.sessions.begin() as db:
             data = load_slot(db, house_ids, slot_s, self.sensor, lock=self.shared)
-            extras = load_extras(db, data)
-            for house_id in data.rules:
+            for house_id in data.configs:
                 try:
-                    outcomes[house_id] = self._decide(db, data, data.houses[house_id], extras, rows)
+                    outcomes[house_id] = self._decide(db, data, data.houses[house_id], rows)
                 except Exception as err:  # this house's data or model: the others go on
                     outcomes[house_id] = err
             if rows:  # the batch's steps in one statement (plain rows, not ORM objects)
@@ -244,23 +237,23 @@ class StepBatch:
         return outcomes
 
     def _decide(
-        self,
-        db: Session,
-        data: SlotData,
-        house: House,
-        extras: Extras,
-        rows: list[dict[str, Any]],
+        self, db: Session, data: SlotData, house: House, rows: list[dict[str, Any]]
     ) -> StepResult:
-        """One house's step; its row is appended to ``rows``, stored with the batch's."""
-        slot_s = data.slot_s
+        """One house's step by its controller (:mod:`service.core.controller`); its row is
+        appended to ``rows``, stored with the batch's."""
+        slot_s, config = data.slot_s, data.configs[house.id]
         version = self.version_of(db, house)
         state, reading = house_state(data, house, version)
-        backoffs = extras[1].get(house.id, {})
-        backoff = backoffs.get(house.active_version or 0)
-        inputs = with_extras(house_inputs(data, house), house, extras[0].get(house.id, {}), backoff)
-        if not backoffs and (prior := prior_row(house, slot_s)) is not None:
-            store_prior(db, prior)  # learned at the house's phase of the day, not all at once
-        _, decision = control_step(state, reading, inputs, version, data.rules[house.id])
+        if needs_prior(data, house) and state.margins is not None:
+            # Learned at the house's phase of the day, not all at once.
+            backoffs.store_missing(db, [row_of(house, config, state.margins, 0)])
+        elif controller.relearn_due(config, state, version.version, slot_s):
+            # A version adopted since the last step: its own margins before its first step.
+            margins, readings = learn(db, house, config, version, slot_s)
+            backoffs.store(db, [row_of(house, config, margins, readings)])
+            state = replace(state, margins=margins)
+        inputs = house_inputs(data, house, state)
+        state, decision = controller.step(config, state, reading, inputs, version)
         plan = None if decision.plan is None else decision.plan.as_dict()  # stored, published
         rows.append(step_row(house, decision, plan))
         job_id = None
@@ -285,5 +278,5 @@ class StepBatch:
         plan_doc = None
         if plan is not None:
             plan_doc = {"schema_version": 1, "house": house.id, **plan}
-        due = backoff_due(house, backoffs, slot_s)
+        due = controller.relearn_due(config, state, version.version, slot_s + SLOT_S)
         return StepResult(house.id, slot_s, command, plan_doc, job_id, decision, due)

@@ -3,6 +3,7 @@
 import asyncio
 import logging
 
+from service.control.backoffs import learn_after_steps
 from service.control.incidents import Incidents
 from service.control.publication import Publication
 from service.control.steps import StepBatch
@@ -28,9 +29,11 @@ def test_outcomes_are_published_in_order_and_failures_open_and_clear_once(
         published.append(result.house_id)
 
     incidents = Incidents(logging.getLogger("test.publication"))
-    publication = Publication(
-        sessions, incidents, lambda db, house: batch.version_of(db, house).params, publish
-    )
+
+    def relearn(slot_s, house_ids):
+        return learn_after_steps(sessions, batch.version_of, batch.sensor, slot_s + 900, house_ids)
+
+    publication = Publication(sessions, incidents, relearn, publish)
     broken = {**outcomes, "h9": ValueError("no model")}
     results = asyncio.run(publication.deliver(SLOT, broken))
     assert [r.house_id for r in results] == HOUSES  # stored steps, published or not
