@@ -9,16 +9,10 @@ from typing import Any
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from service.schemas import (
-    BusMessage,
-    ForecastPointIn,
-    MeasurementMessage,
-    PriceIn,
-    PriceMessage,
-    SampleIn,
-    price_slots,
-    to_s,
-)
+from service.core.prices import price_slots
+from service.schemas.bus import BusMessage, MeasurementMessage, PriceMessage
+from service.schemas.common import to_s
+from service.schemas.rest import ForecastPointIn, PriceIn, SampleIn
 from service.store import prices, repo
 from service.store.models import ForecastPoint, House, Sample
 
@@ -37,7 +31,7 @@ def store_samples(db: Session, house_id: str, samples: Sequence[SampleIn]) -> tu
 
 def store_prices(db: Session, house_id: str, rows: Sequence[PriceIn]) -> tuple[int, int]:
     """Replace the house's prices over the range of ``rows``, expanded to 15-min slots
-    (:func:`~service.schemas.price_slots`): the first slot and the end."""
+    (:func:`~service.core.prices.price_slots`): the first slot and the end."""
     return prices.replace(db, house_id, price_slots(list(rows)))
 
 

@@ -47,7 +47,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from service.control.clock import Clock
 from service.control.ingest import store_messages
-from service.schemas import BusMessage, MeasurementMessage, PriceMessage
+from service.schemas.bus import BusMessage, MeasurementMessage, PriceMessage
 from service.store import repo
 
 T = TypeVar("T")

@@ -22,7 +22,7 @@ from service.core.mpc import INACCURATE, OPTIMAL
 from service.core.step import MANUAL
 from service.observability.logs import log_step
 from service.observability.metrics import record_step
-from service.schemas import from_s
+from service.schemas.common import from_s
 
 Publisher = Callable[[StepResult], Awaitable[None]]
 Relearn = Callable[[int, list[str]], dict[str, Exception]]

@@ -49,7 +49,8 @@ from service.control.publication import Publication, Publisher
 from service.control.slots import SimArrivals, WallSlots
 from service.control.steps import HouseLocks, StepBatch, StepResult, batches
 from service.core.series import FOREVER_S, SLOT_S
-from service.schemas import BusMessage, from_s
+from service.schemas.bus import BusMessage
+from service.schemas.common import from_s
 from service.settings import Settings
 from service.store import repo
 from service.store.db import dialect_of

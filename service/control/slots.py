@@ -29,7 +29,7 @@ from service.control.clock import Clock
 from service.control.incidents import Incidents, cause
 from service.control.steps import STEP_BATCH, StepResult
 from service.core.series import FOREVER_S, SLOT_S
-from service.schemas import from_s
+from service.schemas.common import from_s
 from service.store import repo
 
 log = logging.getLogger(__name__)

@@ -47,7 +47,8 @@ from service.core.readings import SensorRules
 from service.core.series import SLOT_S
 from service.core.step import Decision, ModelVersion
 from service.io.params_json import params_from_dict
-from service.schemas import CommandMessage, from_s
+from service.schemas.bus import CommandMessage
+from service.schemas.common import from_s
 from service.settings import Settings
 from service.store import backoffs, repo
 from service.store.models import ControlStep, House

@@ -46,7 +46,7 @@ from service.core.prices import PUBLISH_HOUR, PriceSeries, known_until_s
 from service.emulator.house import HouseSpec
 from service.emulator.plant import EnergyPlusPlant
 from service.io.timeseries import parse_time
-from service.schemas import from_s
+from service.schemas.common import from_s
 
 log = logging.getLogger(__name__)
 

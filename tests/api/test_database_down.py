@@ -5,8 +5,8 @@ import time
 from prometheus_client.parser import text_string_to_metric_families
 
 from service.api.errors import RETRY_AFTER_S
-from service.schemas import from_s
-from tests.api.conftest import TOKEN
+from service.schemas.common import from_s
+from tests.support.auth import TOKEN
 
 START = 1763856000
 

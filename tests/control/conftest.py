@@ -14,7 +14,10 @@ import pytest
 from service.control.clock import ManualClock
 from service.control.houses import create_house
 from service.control.ingest import store_samples
-from service.schemas import ComfortIn, HouseCreate, MeasurementMessage, from_s
+from service.schemas.bus import MeasurementMessage
+from service.schemas.common import from_s
+from service.schemas.house import HouseCreate
+from service.schemas.rest import ComfortIn
 from service.store.db import make_engine, make_sessions
 
 COPIES = itertools.count(1)

@@ -5,7 +5,8 @@ import asyncio
 from sqlalchemy import select
 
 from service.control.membership import CLAIMS_KEPT_LEASES, Membership, owner_of
-from service.schemas import MeasurementMessage, from_s
+from service.schemas.bus import MeasurementMessage
+from service.schemas.common import from_s
 from service.store import repo
 from service.store.models import StepClaim
 

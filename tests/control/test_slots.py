@@ -11,7 +11,8 @@ from service.control.ingest import store_samples
 from service.control.service import ControlService
 from service.control.slots import SimArrivals, WallSlots
 from service.control.steps import StepBatch, StepResult
-from service.schemas import MeasurementMessage, from_s
+from service.schemas.bus import MeasurementMessage
+from service.schemas.common import from_s
 from service.settings import Settings
 from service.store import repo
 

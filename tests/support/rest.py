@@ -17,7 +17,7 @@ def create_house(client: Any, house_id: str = "h1", **settings: Any) -> str:
 
 def sample_rows(series: Any, *, with_gains: bool = True) -> list[dict[str, Any]]:
     """A series as the REST body's sample rows (without the gains column if asked)."""
-    from service.schemas import sample_rows as rows_of
+    from service.demo import sample_rows as rows_of
 
     rows = rows_of(series)
     if not with_gains:

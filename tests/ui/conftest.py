@@ -2,7 +2,8 @@
 
 import pytest
 
-from service.schemas import from_s, sample_rows
+from service.demo import sample_rows
+from service.schemas.common import from_s
 from service.sim.rc_plant import example_series
 from tests.support.dashboard import HOUSE, READ_TOKEN, STEPPED
 from tests.support.rest import create_house, wait_job
