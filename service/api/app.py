@@ -16,9 +16,11 @@ from service.api.deps import Credentials, Reader, may_read, optional_for_reads
 from service.api.limits import BodyLimit
 from service.api.routes import data, houses, metrics, models, prices
 from service.api.ui import routes as ui
+from service.control.clock import WallClock
 from service.control.jobs import JobRunner
-from service.control.service import ControlService, StepResult
+from service.control.service import ControlService
 from service.control.status import alarms as house_alarms
+from service.control.steps import StepResult
 from service.schemas.rest import HealthOut
 from service.settings import Settings
 from service.store import repo
@@ -51,7 +53,8 @@ def create_app(settings: Settings, *, start_services: bool = True) -> FastAPI:
         await asyncio.to_thread(upgrade, settings.db_url)
         engine = make_engine(settings.db_url)
         sessions = make_sessions(engine)
-        jobs = JobRunner(sessions, settings.job_workers, lease_s=settings.job_lease_s)
+        clock = WallClock()  # the one clock of the control wing: its slots, leases and waits
+        jobs = JobRunner(sessions, settings.job_workers, lease_s=settings.job_lease_s, clock=clock)
         tasks: list[asyncio.Task[None]] = []
         requeued = await asyncio.to_thread(jobs.requeue_interrupted)
         if requeued:
@@ -63,7 +66,12 @@ def create_app(settings: Settings, *, start_services: bool = True) -> FastAPI:
                 await asyncio.to_thread(bus.publish_step, result)
 
         control = ControlService(
-            sessions, settings, publish=publish, job_queued=jobs.wake, replica=jobs.replica
+            sessions,
+            settings,
+            publish=publish,
+            job_queued=jobs.wake,
+            replica=jobs.replica,
+            clock=clock,
         )
         jobs.house_lock = control.lock
         app.state.settings, app.state.sessions = settings, sessions
