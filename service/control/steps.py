@@ -40,8 +40,16 @@ from service.control.backoffs import learn, row_of
 from service.control.clock import Clock
 from service.control.data import step_row
 from service.control.houses import queue_job
-from service.control.loader import SlotData, house_inputs, house_state, load_slot, needs_prior
+from service.control.loader import (
+    Resident,
+    SlotData,
+    house_inputs,
+    house_state,
+    load_slot,
+    needs_prior,
+)
 from service.core import controller
+from service.core.controller import ControllerState
 from service.core.mpc import MPC, MPCSettings
 from service.core.readings import SensorRules
 from service.core.series import SLOT_S
@@ -120,6 +128,8 @@ class StepBatch:
         )
         self._versions: dict[tuple[str, int], ModelVersion] = {}
         self._versions_guard = threading.Lock()  # batches run in worker threads
+        self.resident = Resident()
+        """Each stepped house's controller state, kept between its slots."""
 
     async def run(self, slot_s: int, house_ids: Sequence[str]) -> dict[str, Outcome]:
         """Claim the steps of ``slot_s`` (shared), step those claimed; their outcomes.
@@ -139,10 +149,12 @@ class StepBatch:
                 renewing.cancel()
 
     def forget(self, keep: Callable[[str], bool]) -> None:
-        """Drop the cached MPCs of the houses not to ``keep`` (those another replica owns now)."""
+        """Drop the cached MPCs and controller states of the houses not to ``keep`` (those
+        another replica owns now)."""
         with self._versions_guard:
             for key in [k for k in self._versions if not keep(k[0])]:
                 del self._versions[key]
+        self.resident.retain(keep)
 
     def cached(self) -> list[tuple[str, int]]:
         """The (house, version) pairs whose MPC is cached."""
@@ -224,24 +236,34 @@ class StepBatch:
     def _try_batch(self, slot_s: int, house_ids: Sequence[str]) -> dict[str, Outcome]:
         outcomes: dict[str, Outcome] = {}
         rows: list[dict[str, Any]] = []
+        kept: list[tuple[str, int, ControllerState]] = []
         with self.sessions.begin() as db:
-            data = load_slot(db, house_ids, slot_s, self.sensor, lock=self.shared)
+            data = load_slot(
+                db, house_ids, slot_s, self.sensor, lock=self.shared, resident=self.resident
+            )
             for house_id in data.configs:
                 try:
-                    outcomes[house_id] = self._decide(db, data, data.houses[house_id], rows)
+                    outcomes[house_id] = self._decide(db, data, data.houses[house_id], rows, kept)
                 except Exception as err:  # this house's data or model: the others go on
                     outcomes[house_id] = err
             if rows:  # the batch's steps in one statement (plain rows, not ORM objects)
                 db.execute(insert(ControlStep), rows)
             if self.shared:  # the steps are the proof now; what is left is a dead replica's
                 repo.release_steps(db, slot_s, house_ids, self.replica)
+        for house_id, version, state in kept:  # committed: what the next slot resumes from
+            self.resident.keep(house_id, slot_s, version, state)
         return outcomes
 
     def _decide(
-        self, db: Session, data: SlotData, house: House, rows: list[dict[str, Any]]
+        self,
+        db: Session,
+        data: SlotData,
+        house: House,
+        rows: list[dict[str, Any]],
+        kept: list[tuple[str, int, ControllerState]],
     ) -> StepResult:
         """One house's step by its controller (:mod:`service.core.controller`); its row is
-        appended to ``rows``, stored with the batch's."""
+        appended to ``rows``, stored with the batch's, and its state to ``kept``."""
         slot_s, config = data.slot_s, data.configs[house.id]
         version = self.version_of(db, house)
         state, reading = house_state(data, house, version)
@@ -257,6 +279,7 @@ class StepBatch:
         state, decision = controller.step(config, state, reading, inputs, version)
         plan = None if decision.plan is None else decision.plan.as_dict()  # stored, published
         rows.append(step_row(house, decision, plan))
+        kept.append((house.id, version.version, state))
         job_id = None
         if decision.reidentify:
             job = queue_job(db, house, slot_s + SLOT_S, trigger="error_s", strategy=house.strategy)

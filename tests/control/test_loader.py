@@ -4,12 +4,13 @@ import pytest
 from fastapi.testclient import TestClient
 
 from service.api.app import create_app
-from service.control.loader import house_inputs, load_slot
+from service.control.loader import house_inputs, house_state, load_slot
 from service.core.controller import ControllerState
 from service.core.readings import SensorRules
 from service.schemas.common import from_s
 from service.settings import Settings
 from service.store.db import make_engine, make_sessions
+from service.store.models import House
 
 HOUR = 1763856000  # 2025-11-23T00:00Z
 
@@ -69,3 +70,44 @@ def test_a_setpoint_steps_expected_power_stands_until_the_device_reports_its_own
     reported = SampleRow("sp", HOUR + 900, 20.4, -5.0, 0.0, 900.0, None)  # the device's own
     series = series_from_rows(house, [reported], steps, HOUR, HOUR + 2700)
     assert series.q_heat_w.tolist() == [1500.0, 900.0, 0.0]
+
+
+def test_a_resident_state_is_the_state_the_rows_rebuild(db_url):
+    """A house stepped slot after slot: its kept state, resumed, equals the one rebuilt from
+    the stored rows, a late reading and the power the gateway reported included."""
+    settings = Settings(db_url=db_url, zenoh_enabled=False, clock="sim")
+    with TestClient(create_app(settings)) as client:
+        new = {"id": "kept", "mode": "mpc", "strategy": "full", "backoff_quantile": 0.95}
+        client.post("/api/v1/houses", json=new).raise_for_status()
+        for k in range(20):
+            reading = None if k in (7, 12) else 20.0 + 0.05 * (k % 5)
+            row = {"time": from_s(HOUR + 900 * k).isoformat(), "t_out_c": -3.0 + 0.1 * k}
+            if reading is not None:
+                row["t_in_c"] = reading
+            if k:  # the slot before completed with the power applied, as a house reports it
+                before = {"time": from_s(HOUR + 900 * (k - 1)).isoformat(), "t_out_c": -3.0}
+                before["q_heat_w"] = 1000.0 + 37.0 * k
+                if k - 1 == 12:
+                    before["t_in_c"] = 20.1  # a reading that came after its slot's step
+                client.post("/api/v1/houses/kept/samples", json={"samples": [before]})
+            client.post("/api/v1/houses/kept/samples", json={"samples": [row]}).raise_for_status()
+        batch = client.app.state.control.batch
+        assert batch.resident.get("kept") is not None
+        late = {"time": from_s(HOUR + 900 * 19).isoformat(), "t_out_c": -3.0, "q_heat_w": 800.0}
+        client.post("/api/v1/houses/kept/samples", json={"samples": [late]}).raise_for_status()
+        engine = make_engine(db_url)
+        try:
+            with make_sessions(engine)() as db:
+                version = batch.version_of(db, db.get(House, "kept"))
+                states = []
+                for resident in (batch.resident, None):
+                    data = load_slot(
+                        db, ["kept"], HOUR + 900 * 20, SensorRules(), lock=False, resident=resident
+                    )
+                    assert ("kept" in data.kept) is (resident is not None)
+                    states.append(house_state(data, data.houses["kept"], version)[0])
+        finally:
+            engine.dispose()
+    kept, rebuilt = states
+    assert kept.step == rebuilt.step
+    assert kept.step.recent[-1].u[1] == 0.8  # the power reported since the step, in kW
