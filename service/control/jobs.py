@@ -43,6 +43,7 @@ from service.control.clock import Clock, WallClock
 from service.control.data import series_from_rows
 from service.control.membership import namespace_key
 from service.core.adaptation import AdaptationSettings, Strategy, reidentify
+from service.core.controller import refit_seed
 from service.core.series import Series
 from service.io.params_json import params_from_dict, params_to_dict
 from service.observability.logs import log_job
@@ -287,7 +288,7 @@ class JobRunner:
                 "parent": house.active_version,
                 "strategy": job.strategy,
                 "window": house.error_window,  # what a candidate is judged on
-                "seed": job.id,
+                "seed": refit_seed(repo.jobs_before(db, house.id, job.id, trigger=job.trigger)),
                 "series": {
                     "time_s": series.time_s.tolist(),
                     "t_in_c": series.t_in_c.tolist(),

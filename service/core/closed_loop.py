@@ -60,6 +60,7 @@ from service.core.controller import (
     hour_used_kwh,
     phase_of,
     prior,
+    refit_seed,
     relearn,
     relearn_due,
     step,
@@ -271,7 +272,7 @@ def run_closed_loop(plant: Plant, params: Params3R2C, settings: LoopSettings) ->
         version_at[k] = version.version
         if decision.reidentify:
             training = _records_as_series(times, rec, k + 1, adapt.training_days)
-            seed = settings.seed + len(updates)
+            seed = refit_seed(len(updates), settings.seed)
             job = reidentify(adapt, version.params, training, seed=seed)
             state = replace(state, step=restart_window(state.step, now_s))
             accepted = job.verdict.accepted and job.candidate is not None

@@ -8,8 +8,8 @@ controller carries (:class:`ControllerState`)::
     step(k):          service.core.step.control_step → (state, decision)
     adopt(version):   a re-identification's accepted set becomes the active version
 
-:func:`horizon_inputs`, :func:`relearn_due`, :func:`relearn`, :func:`adopt`
-and :func:`step` are the rules (the power a command is expected to draw is
+:func:`horizon_inputs`, :func:`relearn_due`, :func:`relearn`, :func:`adopt`,
+:func:`refit_seed` and :func:`step` are the rules (the power a command is expected to draw is
 the decision's own, :attr:`~service.core.step.Decision.expected_w`); two adapters feed them
 and have none of their own: the in-process closed loop
 (:mod:`service.core.closed_loop`), which keeps the state in memory, and the
@@ -260,6 +260,13 @@ def hour_used_kwh(slot_s: int, time_s: IntArray, q_heat_w: FloatArray) -> float:
     hour_s = slot_s // 3600 * 3600
     before = (time_s >= hour_s) & (time_s < slot_s)
     return float(np.asarray(q_heat_w)[before].sum()) * SLOT_S / 3600 / 1000
+
+
+def refit_seed(previous: int, base: int = 0) -> int:
+    """The seed of a house's re-identification: ``base`` plus the number of re-identifications
+    the house ran before it, so that the same house on the same record fits the same set
+    whichever adapter runs it."""
+    return base + previous
 
 
 def step(

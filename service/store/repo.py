@@ -200,6 +200,18 @@ def _insert(session: Session, model: Any) -> Any:
     return sqlite_insert(model)
 
 
+def jobs_before(session: Session, house_id: str, job_id: int, *, trigger: str) -> int:
+    """How many jobs of ``trigger`` the house had before job ``job_id``."""
+    return int(
+        session.scalar(
+            select(func.count())
+            .select_from(Job)
+            .where(Job.house_id == house_id, Job.id < job_id, Job.trigger == trigger)
+        )
+        or 0
+    )
+
+
 def next_queued_job(session: Session) -> Job | None:
     """The oldest queued job, its row locked until the transaction ends.
 

@@ -3,6 +3,7 @@
 import threading
 
 import pytest
+from sqlalchemy import select
 
 from service.store import repo
 from service.store.db import make_engine, make_sessions, upgrade
@@ -185,3 +186,15 @@ def test_the_houses_left_to_step_are_those_neither_stepped_nor_held(sessions):
         assert repo.houses_to_step(db, 900, 1030, 10) == ["h2", "h3"]  # a's lease ended
         assert repo.houses_to_step(db, 900, 1030, 1) == ["h2"]
         assert repo.houses_to_step(db, 1800, 1000, 10) == ["h1", "h2", "h3"]
+
+
+def test_a_houses_earlier_jobs_of_a_trigger_are_counted_for_its_fits_seed(sessions):
+    for house, trigger in [("h1", "error_s"), ("h2", "error_s"), ("h1", "request")] * 2:
+        queue(sessions, house)
+        with sessions.begin() as db:
+            job = db.scalars(select(Job).order_by(Job.id.desc()).limit(1)).one()
+            job.trigger, job.status = trigger, "done"
+    with sessions() as db:
+        ids = [j.id for j in db.scalars(select(Job).where(Job.house_id == "h1").order_by(Job.id))]
+        counts = [repo.jobs_before(db, "h1", i, trigger="error_s") for i in ids]
+    assert counts == [0, 1, 1, 2]  # h1's own ErrorS jobs only: h2's and requests do not count
