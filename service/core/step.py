@@ -6,10 +6,13 @@ For slot k, from what the house carries between steps (:class:`HouseState`)::
              → command and its fallbacks → re-identification due?
 
 :func:`control_step` ``(state, reading, inputs, version, rules) → (state, decision)``
-is the only place where a slot is decided. The in-process closed loop
+is the only place where a slot is decided. It is called by the house's
+controller (:mod:`service.core.controller`, which assembles its inputs),
+whose two adapters add no rule: the in-process closed loop
 (:mod:`service.core.closed_loop`) keeps the state in memory; the service
-(:mod:`service.control.service`) loads it from the stored steps and samples,
-persists the decision, then publishes its command. Neither adds a rule.
+(:mod:`service.control.steps`) keeps it resident, rebuilds it from the stored
+steps and samples where it must, persists the decision, then publishes its
+command.
 
 The state returned assumes the command is applied as planned over slot k,
 with the horizon's first-slot disturbances; :func:`applied` replaces that
