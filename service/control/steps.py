@@ -26,6 +26,8 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
+import importlib.metadata
 import threading
 from collections import defaultdict
 from collections.abc import AsyncIterator, Callable, Iterator, Sequence
@@ -50,7 +52,7 @@ from service.control.loader import (
 )
 from service.core import controller
 from service.core.controller import ControllerState
-from service.core.mpc import MPC, MPCSettings
+from service.core.mpc import MPC, CheckVerdict, MPCSettings, check_key
 from service.core.readings import SensorRules
 from service.core.series import SLOT_S
 from service.core.step import Decision, ModelVersion
@@ -80,6 +82,16 @@ class StepResult:
 
 Outcome = StepResult | Exception
 """A house's step in a batch: its result, or why it could not be decided."""
+
+
+def verdict_key(settings: MPCSettings) -> str:
+    """What a stored check verdict holds for: this code's version and the MPC's settings."""
+    return f"{heatmpc_version()}/{check_key(settings)}"
+
+
+@functools.cache
+def heatmpc_version() -> str:
+    return importlib.metadata.version("heatmpc")
 
 
 def batches(items: Sequence[str], size: int = STEP_BATCH) -> Iterator[list[str]]:
@@ -209,9 +221,18 @@ class StepBatch:
                 time_limit_s=self.settings.mpc_time_limit_s,
                 resident=resident,
             )
-            version = ModelVersion.of(
-                house.active_version, params, MPC(params, settings, version=house.active_version)
+            held_for = verdict_key(settings)
+            stored_verdict = (stored.mpc_checks or {}).get(held_for)
+            built = MPC(
+                params,
+                settings,
+                version=house.active_version,
+                verdict=None if stored_verdict is None else CheckVerdict.from_dict(stored_verdict),
             )
+            if built.checked_now:  # stored with the version: the next build needs no reference
+                checks = {**(stored.mpc_checks or {}), held_for: built.verdict.as_dict()}
+                stored.mpc_checks = checks
+            version = ModelVersion.of(house.active_version, params, built)
             with self._versions_guard:
                 for stale in [k for k in self._versions if k[0] == house.id]:
                     del self._versions[stale]

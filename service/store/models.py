@@ -135,6 +135,9 @@ class ParameterSet(Base):
     training_end_s: Mapped[int | None] = mapped_column(Seconds, nullable=True)
     fit: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
     created_s: Mapped[int] = mapped_column(Seconds)
+    # 0009: the verdicts of the version's MPC check, by what they hold for (the code's
+    # version and the MPC's settings): a takeover builds the MPC without the reference.
+    mpc_checks: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
 
 
 class ControlStep(Base):

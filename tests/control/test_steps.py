@@ -1,6 +1,7 @@
 """The step batch alone: claim → load → decide → persist in one transaction → release."""
 
 import asyncio
+import importlib.metadata
 
 from sqlalchemy import select
 
@@ -91,3 +92,25 @@ def test_batches_cut_a_fleet_in_order_and_a_batch_holds_every_one_of_its_locks()
 
     asyncio.run(run())
     assert taken == ["h0", "h1", "h2"]
+
+
+def test_a_versions_check_is_stored_with_it_and_a_restart_builds_its_mpc_without_one(
+    make_fleet, any_url, clock
+):
+    from service.control.steps import verdict_key
+    from service.store.models import House, ParameterSet
+
+    sessions = make_fleet(any_url, dict.fromkeys(HOUSES, SLOT))
+    first = step_batch(sessions, any_url, clock)
+    asyncio.run(first.run(SLOT, HOUSES))
+    with sessions() as db:
+        version = first.version_of(db, db.get(House, "h0"))
+        key = verdict_key(version.mpc.settings)
+        row = db.scalars(select(ParameterSet).filter_by(house_id="h0", version=1)).one()
+        assert row.mpc_checks == {key: {"check_failed": None, "via_reference": False}}
+    assert key.startswith(f"{importlib.metadata.version('heatmpc')}/r")  # the code's version
+    restarted = step_batch(sessions, any_url, clock)  # a new process: nothing cached
+    with sessions() as db:
+        again = restarted.version_of(db, db.get(House, "h0"))
+    assert not again.mpc.checked_now and again.mpc.verdict == version.mpc.verdict
+    assert version.mpc.checked_now

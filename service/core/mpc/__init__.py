@@ -136,6 +136,8 @@ Hessian, a first working set, the compiled reference) is its
 from service.core.mpc.check import (
     DISCOMFORT_AGREEMENT_KH,
     ENERGY_AGREEMENT_REL,
+    CheckVerdict,
+    check_key,
     disagreement,
     representative_inputs,
 )
@@ -172,6 +174,7 @@ __all__ = [
     "SHAPES",
     "SLACK_UNIT_K",
     "TIME_LIMIT",
+    "CheckVerdict",
     "CondensedQP",
     "FastSolver",
     "MPCSettings",
@@ -180,6 +183,7 @@ __all__ = [
     "ShapeKey",
     "Shapes",
     "Solution",
+    "check_key",
     "disagreement",
     "discomfort_kh",
     "fallback_power_w",

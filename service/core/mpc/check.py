@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Final
 
 import numpy as np
@@ -13,10 +14,44 @@ from service.core.mpc.settings import OPTIMAL, MPCSettings
 
 FloatArray = NDArray[np.float64]
 
+CHECK_REVISION: Final = 2
+"""The check's own revision: raised whenever the fast path, the reference or the check's
+problems change, so that a verdict stored under an older one is made again."""
+
 ENERGY_AGREEMENT_REL: Final = 1e-3
 """The check: the fast path's energy within 0.1 % of the reference's (or 1 Wh)."""
 DISCOMFORT_AGREEMENT_KH: Final = 1e-3
 """The check: the fast path's discomfort at most this above the reference's."""
+
+
+@dataclass(frozen=True, slots=True)
+class CheckVerdict:
+    """What a version's check found: the check that failed (None: none) and whether the
+    version solves through the reference from then on."""
+
+    check_failed: str | None = None
+    via_reference: bool = False
+
+    def as_dict(self) -> dict[str, object]:
+        return {"check_failed": self.check_failed, "via_reference": self.via_reference}
+
+    @staticmethod
+    def from_dict(doc: dict[str, object]) -> CheckVerdict:
+        failed = doc.get("check_failed")
+        return CheckVerdict(
+            check_failed=None if failed is None else str(failed),
+            via_reference=bool(doc.get("via_reference", False)),
+        )
+
+
+def check_key(settings: MPCSettings) -> str:
+    """What a version's verdict holds for: the check's revision and the MPC's settings that
+    the problems depend on (a stored verdict under another key is made again)."""
+    s = settings
+    return (
+        f"r{CHECK_REVISION}/n{s.horizon}/dt{s.dt_h:g}/q{s.q_max_w:g}/L{s.penalty_l_w:g}"
+        f"/d{s.regularisation:g}/tol{s.tolerance:g}/t{s.time_limit_s:g}"
+    )
 
 
 def representative_inputs(settings: MPCSettings) -> tuple[FloatArray, HorizonInputs]:

@@ -11,7 +11,7 @@ from numpy.typing import NDArray
 from service.core.horizon import HorizonInputs
 from service.core.lsim import lsim2
 from service.core.model import Params3R2C
-from service.core.mpc.check import check_cases, disagreement
+from service.core.mpc.check import CheckVerdict, check_cases, disagreement
 from service.core.mpc.condensed import CondensedQP
 from service.core.mpc.fallback import fallback_power_w
 from service.core.mpc.fast import FastSolver
@@ -35,6 +35,10 @@ FloatArray = NDArray[np.float64]
 class MPC:
     """The paper's MPC for one parameter version: the fast path, checked against the reference.
 
+    The check solves the reference: a ``verdict`` found before for the same
+    settings (:func:`~service.core.mpc.check.check_key`) builds the version
+    without it, as a takeover or a restart does from the version's stored one.
+
     The house's solver state is this object's: its condensed QP and its DAQP
     workspace (:class:`FastSolver`). Of its ``shape`` (by default the
     process's, :data:`~service.core.mpc.shape.SHAPES`) it uses the Hessian,
@@ -48,6 +52,7 @@ class MPC:
         version: int | None = None,
         *,
         shape: QPShape | None = None,
+        verdict: CheckVerdict | None = None,
     ):
         self.params = params
         self.settings = settings or MPCSettings()
@@ -65,6 +70,11 @@ class MPC:
         self.via_reference = False
         self.check_failed: str | None = None
         """The check that failed when this version was built, if one did."""
+        self.checked_now = verdict is None
+        """Whether this build ran the check (no ``verdict`` stored for its settings)."""
+        if verdict is not None:  # checked before, under the same settings and revision
+            self.check_failed, self.via_reference = verdict.check_failed, verdict.via_reference
+            return
         for case, (x0, inputs) in check_cases(self.settings).items():
             reference = self.solve(x0, inputs, via_reference=True)
             if reference.status not in (OPTIMAL, INACCURATE):  # nothing to judge by
@@ -84,6 +94,12 @@ class MPC:
                 self.check_failed,
                 "; this version solves through the reference" if self.via_reference else "",
             )
+
+    @property
+    def verdict(self) -> CheckVerdict:
+        """What this version's check found (:func:`~service.core.mpc.check.check_key` says for
+        which settings), to be stored with the version and given to its next build."""
+        return CheckVerdict(self.check_failed, self.via_reference)
 
     def solve(
         self,
