@@ -57,6 +57,13 @@ class Settings(BaseSettings):
         "(heatmpc gateway-key). Unset: a key of this run only, which no gateway holds",
     )
     job_workers: int = Field(1, ge=1, le=32)
+    sim_job_wait_s: float = Field(
+        0.0,
+        ge=0.0,
+        le=3600.0,
+        description="sim clock: how long a house's step waits for its open re-identification "
+        "to end, as a wall-clock slot would hold it (0: it does not wait)",
+    )
     job_lease_s: int = Field(
         30, ge=3, le=600, description="replicas: a claimed job passes on this long after"
     )

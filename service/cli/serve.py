@@ -48,6 +48,12 @@ def register(sub: Any) -> None:
     serve.add_argument("--zenoh-listen", action="append", help="endpoint, e.g. tcp/127.0.0.1:7447")
     serve.add_argument("--zenoh-connect", action="append", help="endpoint to connect to")
     serve.add_argument("--zenoh-config", dest="zenoh_config_file", type=Path, help=ZENOH_CONFIG)
+    serve.add_argument(
+        "--sim-job-wait-s",
+        type=float,
+        help="sim clock: a house's step waits this long for its open re-identification to end, "
+        "as a wall-clock slot holds it (default: 0, no wait)",
+    )
     add_log_format(serve)
     serve.set_defaults(run=run_serve)
 
@@ -75,6 +81,7 @@ def _settings(args: argparse.Namespace) -> Any:
         "zenoh_listen",
         "zenoh_connect",
         "zenoh_config_file",
+        "sim_job_wait_s",
     )
     overrides = {k: getattr(args, k, None) for k in keys}
     try:

@@ -169,6 +169,8 @@ class ControlService:
     async def step_newest(self, house_ids: Sequence[str]) -> list[StepResult]:
         """Step each house's newest sampled slot that has no step yet, by batches."""
         results: list[StepResult] = []
+        if self.settings.clock == "sim" and self.settings.sim_job_wait_s > 0:
+            await self._jobs_ended(house_ids)
         for batch in batches(house_ids):
             async with self.locks.locked(batch):
                 newest = await asyncio.to_thread(self._newest_pending, batch)
@@ -178,6 +180,22 @@ class ControlService:
                 for slot_s, ids in by_slot.items():
                     results += await self._step(slot_s, ids)
         return results
+
+    async def _jobs_ended(self, house_ids: Sequence[str]) -> None:
+        """Sim clock: wait (at most ``sim_job_wait_s``) until none of ``house_ids`` has a
+        re-identification open. On the wall clock a fit ends within the slot it was asked
+        in; simulated slots pass faster than a fit runs, and without this wait a house
+        would plan on the version it replaces for hours of its time. Before the houses'
+        locks are taken: the job's result is recorded under them."""
+        deadline = self.clock.now() + self.settings.sim_job_wait_s
+        while await asyncio.to_thread(self._with_open_job, house_ids):
+            if self.clock.now() >= deadline:
+                return
+            await self.clock.sleep(0.05)
+
+    def _with_open_job(self, house_ids: Sequence[str]) -> set[str]:
+        with self.sessions() as db:
+            return repo.houses_with_open_job(db, list(house_ids))
 
     async def _step(self, slot_s: int, house_ids: Sequence[str]) -> list[StepResult]:
         """The houses' locks are held: claim, step, commit (:class:`StepBatch`), then publish."""

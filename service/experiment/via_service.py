@@ -32,6 +32,8 @@ from service.io.timeseries import parse_time
 from service.schemas.common import from_s
 
 WARMUP_H = 12.0
+JOB_WAIT_S = 600.0
+"""How long a house's step waits for its re-identification (``serve --sim-job-wait-s``)."""
 ENERGY_TOLERANCE = 0.01  # relative
 COST_TOLERANCE = 0.01  # relative, where both runs have a cost
 DISCOMFORT_TOLERANCE = (0.05, 1.0)  # relative, or absolute Kh, whichever is larger
@@ -87,7 +89,9 @@ def run_via_service(
     chain = Chain(work, router=True)
     try:
         chain.start_router()
-        client = chain.start_service()
+        # A fit ends before the house's next step, as within a wall-clock slot (and at once
+        # in the in-process loop); the houses wait for their commands meanwhile.
+        client = chain.start_service("--sim-job-wait-s", str(JOB_WAIT_S))
         houses = {house_id(task["name"]): task for task in tasks}
         for house, task in houses.items():
             client.post("/api/v1/houses", json=house_settings(task, q_max_w)).raise_for_status()
@@ -98,7 +102,8 @@ def run_via_service(
                 for body in price_bodies(**task["prices"]):  # all known at once: over REST
                     client.put(f"/api/v1/houses/{house}/prices", json=body).raise_for_status()
         for house, task in houses.items():
-            gateway = ["--idle-exit-s", "300", "--q-max-w", f"{q_max_w:g}"]
+            gateway = ["--idle-exit-s", f"{JOB_WAIT_S + 300:g}", "--q-max-w", f"{q_max_w:g}"]
+            gateway += ["--wait-s", f"{JOB_WAIT_S + 30:g}"]  # a command may wait for a fit
             if "follower" in task:
                 follower = task["follower"]
                 gateway += [
@@ -109,6 +114,7 @@ def run_via_service(
                 ]
             chain.start_gateway(house, *gateway, name=f"gateway-{house}")
             options = ["--warmup-h", f"{warmup_h:g}", "--building", building]
+            options += ["--slot-timeout-s", f"{JOB_WAIT_S + 60:g}"]  # its command may wait
             hour = task.get("price_publish_hour", PUBLISH_HOUR)
             if task.get("prices") and hour is not None:  # day by day, on the bus
                 path = work / f"{house}.prices.csv"
