@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from service.core.identify import identify
+from service.core.prices import run_cost
 from service.emulator.plant import EnergyPlusPlant, emulate, prbs_controller
 from service.experiment.paper import run_controller
 from service.experiment.via_service import agreement, run_via_service
@@ -75,3 +76,60 @@ def test_agreement_flags_a_run_outside_the_tolerances():
     # 5 % of a large discomfort is more than 1 Kh.
     big = {"A": {"energy_kwh": 100.0, "discomfort_kh": 100.0}}
     assert agreement({"A": {"energy_kwh": 100.0, "discomfort_kh": 104.5}}, big)["A"]["agrees"]
+
+
+@pytest.mark.slow
+def test_the_beyond_rows_through_the_service_agree_with_the_in_process_loop(params, tmp_path):
+    """Robust (the learned back-off), PriceAware (its prices published day by day on the bus,
+    the upper back-off) and Setpoint (through a gateway that follows the plan's setpoints)."""
+    from service.core.prices import synthetic_day_ahead
+    from service.experiment.beyond import THERMOSTATS, HouseholdThermostat
+    from service.experiment.via_service import house_id
+
+    start_s = int(np.datetime64(BEGIN.isoformat(), "s").astype(int)) - 7200
+    prices = synthetic_day_ahead(start_s, DAYS + 3, "Europe/Oslo")
+    mpc = {
+        "kind": "mpc",
+        "epw": str(OSLO_EPW),
+        "days": DAYS,
+        "begin": BEGIN.isoformat(),
+        "params": params,
+        "strategy": "full",
+        "error_mode": "open_loop",
+        "backoff": 0.95,
+        "warmup_h": 6.0,
+    }
+    follower = HouseholdThermostat(q_max_w=3220.0, **THERMOSTATS["passive"]).follower
+    tasks = [
+        {**mpc, "name": "Robust"},
+        {
+            **mpc,
+            "name": "PriceAware",
+            "backoff_upper": True,
+            "prices": {
+                "time_s": prices.time_s.tolist(),
+                "price_per_kwh": prices.price_per_kwh.tolist(),
+            },
+        },
+        {**mpc, "name": "Setpoint", "command": "setpoint", "follower": follower},
+    ]
+    for task in tasks:
+        task["house_id"] = house_id(task["name"])
+    served = run_via_service(tasks, tmp_path, OSLO_EPW, BEGIN, DAYS, warmup_h=6.0)
+    local = {task["name"]: run_controller(task) for task in tasks}
+    for name, run in served.items():
+        sources = run["house"]["sources"]
+        assert sources.get("local", 0) == 0 and sources["warmup"] == 24  # every slot commanded
+        assert run["kpis"]["control_steps"] == DAYS * 96
+        # The same house under the same controller: the same power slot by slot.
+        assert np.allclose(run["q_heat_w"], local[name]["q_heat_w"], atol=1.0), name
+    assert served["Setpoint"]["house"]["sources"]["setpoint"] == DAYS * 96 - 24
+
+    def kpis(run):
+        cost = run_cost(prices, np.array(run["time_s"]), np.array(run["q_heat_w"]))
+        return {**run["kpis"], "cost": cost}
+
+    verdicts = agreement(
+        {n: kpis(run) for n, run in served.items()}, {n: kpis(run) for n, run in local.items()}
+    )
+    assert all(v["agrees"] for v in verdicts.values()), verdicts
