@@ -6,7 +6,10 @@ the one the service runs), then the plant::
     measure y[k] → horizon_inputs → step → apply Qh[k] → x[k+1|k] with what was applied
 
 with a local PI thermostat instead of the MPC for the first ``warmup_h``
-hours (the paper's initialisation: the step runs in ``manual`` mode). When
+hours (the paper's initialisation): the controller steps all the same, as
+the service does while a house's own thermostat heats, and its command is
+not applied (a device that takes setpoints follows them, unheard, as the
+gateway's thermostat does). When
 the step asks, a re-identification runs at once on the last
 ``training_days`` of the loop's own records (the service queues a job
 instead); an accepted set becomes the active version from the next slot,
@@ -139,7 +142,7 @@ class LoopResult:
     """The back-off of each step's first slot (K), when the loop learned one."""
     prices: PriceSeries | None = None
     setpoint_c: FloatArray | None = None
-    """Each MPC step's setpoint (°C, NaN in the warm-up), in setpoint mode."""
+    """Each step's setpoint (°C), in setpoint mode; the warm-up's were not applied."""
 
     @property
     def versions(self) -> list[Params3R2C]:
@@ -195,7 +198,6 @@ def run_closed_loop(plant: Plant, params: Params3R2C, settings: LoopSettings) ->
     warmup = round(settings.warmup_h * 3600 / SLOT_S)
     adapt = settings.adaptation
     config = house_config(settings)
-    warming = replace(config.rules, mode="manual")
     follower = settings.setpoint_follower or setpoint_follower(settings.mpc.q_max_w)
     setpoint_at = np.full(n, np.nan)
 
@@ -244,24 +246,24 @@ def run_closed_loop(plant: Plant, params: Params3R2C, settings: LoopSettings) ->
             backoff_at[k] = inputs.backoff_k[0]
         low_now, high_now = settings.schedule.band(np.array([now_s]), settings.time_zone)
         rec_low[k], rec_high[k] = low_now[0], high_now[0]
-        state, decision = step(
-            config, state, m.t_in_c, inputs, version, warming if k < warmup else None
-        )
+        state, decision = step(config, state, m.t_in_c, inputs, version)
         rec["innov"][k] = decision.innovation_c
-        if decision.plan is None:  # the warm-up: the local thermostat heats
+        following = None
+        if decision.setpoint_c is not None:  # the device's thermostat follows it
+            setpoint_at[k] = decision.setpoint_c
+            following, following_kh = follower.step(
+                following_kh, m.t_in_c, decision.setpoint_c - follower.offset_k, SLOT_S / 3600
+            )
+        if k < warmup:  # the warm-up: the local thermostat heats, the controller's is not applied
             command, integral_kh = settings.warmup.step(
                 integral_kh, m.t_in_c, float(rec_low[k]), SLOT_S / 3600
             )
             statuses.append("warmup")
         else:
-            if decision.setpoint_c is not None:  # the device's thermostat follows it
-                setpoint_at[k] = decision.setpoint_c
-                command, following_kh = follower.step(
-                    following_kh, m.t_in_c, decision.setpoint_c - follower.offset_k, SLOT_S / 3600
-                )
-            else:
-                assert decision.command_w is not None
-                command = decision.command_w
+            applied_w = following if following is not None else decision.command_w
+            assert applied_w is not None
+            assert decision.plan is not None
+            command = applied_w
             solve_time[k] = decision.plan.solve_time_s
             statuses.append(decision.status)
         q_heat = plant.apply(command)

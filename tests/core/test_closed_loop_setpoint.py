@@ -39,19 +39,20 @@ def test_in_setpoint_mode_the_thermostat_follows_the_plans_targets(loops):
     result = loops["setpoint"]
     assert loops["power"].setpoint_c is None
     setpoint = result.setpoint_c
-    assert np.isnan(setpoint[:WARMUP]).all() and np.isfinite(setpoint[WARMUP:]).all()
+    assert np.isfinite(setpoint).all()  # the warm-up's too: the device heard them
     # Within the band at the slot's end (the band the loop records is at slot starts).
     mpc = slice(WARMUP, -1)
     assert np.all(setpoint[mpc] >= result.t_low_c[WARMUP + 1 :] - 1e-9)
     assert np.all(setpoint[mpc] <= result.t_up_c[WARMUP + 1 :] + 1e-9)
-    # The power applied is the device's PI on each slot's reading; its run of setpoints
-    # starts from no integral, as the gateway's does, whatever the warm-up's PI held.
+    # The power applied is the device's PI on each slot's reading, following the plan's
+    # setpoints from the first (as the gateway's does, while the warm-up's PI heats).
     warmup, pi, integral, following = PIController(), setpoint_follower(3220.0), 0.0, 0.0
     for k in range(DAYS * 96):
+        followed, following = pi.step(following, result.t_in_c[k], setpoint[k], 0.25)
         if k < WARMUP:
             power, integral = warmup.step(integral, result.t_in_c[k], result.t_low_c[k], 0.25)
         else:
-            power, following = pi.step(following, result.t_in_c[k], setpoint[k], 0.25)
+            power = followed
         assert result.q_heat_w[k] == pytest.approx(power)
     colder = result.t_in_c[WARMUP:] < setpoint[WARMUP:] - 0.5
     assert np.all(result.q_heat_w[WARMUP:][colder] > 0.0)  # below its target, it heats
