@@ -39,11 +39,6 @@ class FilterResult:
     x_pred: FloatArray
     innovations: FloatArray
 
-    @property
-    def y_pred(self) -> FloatArray:
-        """One-step predictions of the measurement, shape (N,)."""
-        return self.x_pred[:-1, 0]
-
 
 def correct(x_pred: FloatArray, y: float, model: DiscreteModel) -> tuple[FloatArray, float]:
     """Take the measurement ``y`` of step k into ``x[k|k−1]``: ``(x[k|k], e[k])``.

@@ -362,12 +362,6 @@ def release_steps(session: Session, slot_s: int, house_ids: Sequence[str], owner
     )
 
 
-def prune_step_claims(session: Session, before_slot_s: int) -> int:
-    """Forget the claims of slots before ``before_slot_s`` (their steps are stored or lost)."""
-    result: Any = session.execute(delete(StepClaim).where(StepClaim.slot_s < before_slot_s))
-    return int(result.rowcount)
-
-
 def prune_ended_step_claims(session: Session, before_s: int) -> int:
     """Forget the claims whose lease ended before ``before_s`` (a dead or failed step's, long
     since: the sim clock's slots are not the wall's, so the age is the lease's, not the slot's)."""

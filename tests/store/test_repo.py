@@ -160,8 +160,10 @@ def test_released_and_pruned_claims_free_their_slots(sessions):
     assert _claim_and_commit(sessions, ["h1", "h2"], "b", 1001) == ["h1"]
     with sessions.begin() as db:
         assert repo.claim_steps(db, 1800, ["h1"], "a", 1001, 30) == ["h1"]
-        assert repo.prune_step_claims(db, 1800) == 2
-        assert repo.prune_step_claims(db, 1800) == 0
+        # The two claims of slot 900 ended at 1030 and 1031; slot 1800's holds until 1031.
+        assert repo.prune_ended_step_claims(db, 1031) == 1
+        assert repo.prune_ended_step_claims(db, 1032) == 2
+        assert repo.prune_ended_step_claims(db, 1032) == 0
 
 
 def test_the_houses_left_to_step_are_those_neither_stepped_nor_held(sessions):
