@@ -589,3 +589,25 @@ def estimate_te0(params: Params3R2C, series: Series) -> float:
     from scipy.optimize import minimize_scalar
 
     return float(minimize_scalar(one_step, bounds=(low, high), method="bounded").x)
+
+
+def evaluate(
+    params: Params3R2C, series: Series, *, te0_c: float | None = None, score_from: int = 0
+) -> dict[str, float]:
+    """One-step and 24 h-ahead RMSE of a parameter set on ``series``, scored from a row on.
+
+    The predictor starts at the first row with the envelope at ``te0_c`` and
+    runs through the series, as the service's would; errors count from row
+    ``score_from``, so that the rows before (the training data, say) only
+    bring the state estimate to where the service would have it. Without
+    ``te0_c`` it is estimated by :func:`estimate_te0` on the rows before
+    ``score_from`` (on all rows if 0).
+    """
+    errors = PredictionError(series, score_from=score_from)
+    if te0_c is None:
+        te0_c = estimate_te0(params, series.slice(0, score_from) if score_from else series)
+    theta = np.r_[params.vector(), params.gain, te0_c]
+    return {
+        "rmse_one_step_c": errors.rmse(theta, "one_step"),
+        "rmse_24h_c": errors.rmse(theta, "multi_step") if errors.has_horizon else float("nan"),
+    }
