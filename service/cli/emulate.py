@@ -254,12 +254,7 @@ def run_experiment(args: argparse.Namespace) -> int:
         raise CommandError(f"--jobs: at least 1, got {args.jobs}")
     if args.via == "service" and args.forecast_error:
         raise CommandError("--forecast-error: only in process (the house publishes its forecasts)")
-    reference = None
-    if args.compare is not None:
-        try:
-            reference = json.loads(args.compare.read_text(encoding="utf-8"))["controllers"]
-        except (OSError, ValueError, KeyError, TypeError) as err:
-            raise CommandError(f"--compare: not a results.json ({err})") from err
+    reference = reference_of(args)
     prices = None if args.prices is None else read_prices_option(args.prices)
     args.out.mkdir(parents=True, exist_ok=True)
     epw = weather(args.epw, args.out)
@@ -282,25 +277,7 @@ def run_experiment(args: argparse.Namespace) -> int:
         f"wrote {args.out / 'results.json'} and {args.out / 'report.md'} "
         f"({results['wall_time_s']:.0f} s)"
     )
-    if reference is None:
-        return EXIT_OK
-    from service.experiment.via_service import agreement
-
-    verdicts = agreement(results["controllers"], reference)
-    print(f"against {args.compare}:")
-    for name, v in verdicts.items():
-        print(
-            f"{name:<20}{v['energy_diff_pct']:>+11.2f}%{v['discomfort_diff_kh']:>+13.2f} Kh"
-            f"  {'agrees' if v['agrees'] else 'DIFFERS'}"
-        )
-    from service.experiment.report import agreement_lines
-
-    results["agreement"] = {"reference": str(args.compare), "controllers": verdicts}
-    path = args.out / "results.json"
-    path.write_text(json.dumps(results, indent=2) + "\n", encoding="utf-8")
-    with (args.out / "report.md").open("a", encoding="utf-8") as report:
-        report.write("\n".join(agreement_lines(results["agreement"])) + "\n")
-    return EXIT_OK if all(v["agrees"] for v in verdicts.values()) else EXIT_FAILED
+    return EXIT_OK if reference is None else compared(args, results, reference)
 
 
 def run_beyond(args: argparse.Namespace) -> int:
@@ -319,12 +296,7 @@ def run_beyond(args: argparse.Namespace) -> int:
         raise CommandError(f"--quantile: in [0.5, 1), got {args.quantile}")
     if not 0.0 <= args.peak_weight <= 1000.0:
         raise CommandError(f"--peak-weight: in [0, 1000] kWh per kW, got {args.peak_weight}")
-    reference = None
-    if args.compare is not None:
-        try:
-            reference = json.loads(args.compare.read_text(encoding="utf-8"))["controllers"]
-        except (OSError, ValueError, KeyError, TypeError) as err:
-            raise CommandError(f"--compare: not a results.json ({err})") from err
+    reference = reference_of(args)
     prices, source = None, ""
     if args.prices is not None:
         try:
@@ -359,8 +331,26 @@ def run_beyond(args: argparse.Namespace) -> int:
         f"wrote {args.out / 'results.json'} and {args.out / 'report.md'} "
         f"({results['wall_time_s']['total']:.0f} s)"
     )
-    if reference is None:
-        return EXIT_OK
+    return EXIT_OK if reference is None else compared(args, results, reference)
+
+
+def reference_of(args: argparse.Namespace) -> dict[str, Any] | None:
+    """The controllers of ``--compare RESULTS``, or None without it; a bad file exits 2."""
+    if args.compare is None:
+        return None
+    try:
+        controllers: dict[str, Any] = json.loads(args.compare.read_text(encoding="utf-8"))[
+            "controllers"
+        ]
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise CommandError(f"--compare: not a results.json ({err})") from err
+    return controllers
+
+
+def compared(args: argparse.Namespace, results: dict[str, Any], reference: dict[str, Any]) -> int:
+    """Print and record (results.json, report.md) the agreement with ``--compare``'s run;
+    the exit code: 1 when any controller differs."""
+    from service.experiment.report import agreement_lines
     from service.experiment.via_service import agreement
 
     verdicts = agreement(results["controllers"], reference)
@@ -368,11 +358,9 @@ def run_beyond(args: argparse.Namespace) -> int:
     for name, v in verdicts.items():
         cost = "" if v.get("cost_diff_pct") is None else f"{v['cost_diff_pct']:>+9.2f}% cost"
         print(
-            f"{name:<16}{v['energy_diff_pct']:>+9.2f}% energy{cost}"
+            f"{name:<20}{v['energy_diff_pct']:>+9.2f}% energy{cost}"
             f"{v['discomfort_diff_kh']:>+9.2f} Kh  {'agrees' if v['agrees'] else 'DIFFERS'}"
         )
-    from service.experiment.report import agreement_lines
-
     results["agreement"] = {"reference": str(args.compare), "controllers": verdicts}
     path = args.out / "results.json"
     path.write_text(json.dumps(results, indent=2) + "\n", encoding="utf-8")

@@ -394,15 +394,19 @@ def agreement_lines(agreement: dict[str, Any]) -> list[str]:
         "",
         f"## Agreement with `{agreement['reference']}`",
         "",
-        "Energy within 1 %, discomfort within 5 % or 1 Kh, whichever is larger.",
+        "Energy (and cost, where both runs have one) within 1 %, discomfort within 5 % or "
+        "1 Kh, whichever is larger.",
         "",
-        "| controller | energy (kWh) | there | difference | discomfort (Kh) | there | difference | |",
-        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | --- |",
+        "| controller | energy (kWh) | there | difference | cost | discomfort (Kh) | there | "
+        "difference | |",
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- |",
     ]
     for name, v in agreement["controllers"].items():
+        cost = v.get("cost_diff_pct")
         lines.append(
             f"| {name} | {v['energy_kwh'][1]:.1f} | {v['energy_kwh'][0]:.1f} | "
-            f"{v['energy_diff_pct']:+.2f} % | {v['discomfort_kh'][1]:.2f} | "
+            f"{v['energy_diff_pct']:+.2f} % | {'–' if cost is None else f'{cost:+.2f} %'} | "
+            f"{v['discomfort_kh'][1]:.2f} | "
             f"{v['discomfort_kh'][0]:.2f} | {v['discomfort_diff_kh']:+.2f} Kh | "
             f"{'agrees' if v['agrees'] else 'differs'} |"
         )
