@@ -6,7 +6,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from service.core.prices import price_slots
@@ -14,7 +13,7 @@ from service.schemas.bus import BusMessage, MeasurementMessage, PriceMessage
 from service.schemas.common import to_s
 from service.schemas.rest import ForecastPointIn, PriceIn, SampleIn
 from service.store import prices, repo
-from service.store.models import ForecastPoint, House, Sample
+from service.store.models import ForecastPoint, Sample
 
 KEEP_IF_NULL = ("t_in_c", "q_heat_w", "q_int_w")
 """A sample's columns that keep their stored value when a later one leaves them out."""
@@ -88,7 +87,7 @@ def store_messages(db: Session, messages: Sequence[BusMessage]) -> Stored:
     """
     out = Stored()
     ids = {m.house for m in messages}
-    known = set(db.scalars(select(House.id).where(House.id.in_(ids)))) if ids else set()
+    known = repo.existing_house_ids(db, ids)
     received = repo.now_s()
     merged: dict[tuple[str, int], dict[str, Any]] = {}
     measured: list[int] = []

@@ -34,7 +34,6 @@ from collections.abc import AsyncIterator, Callable, Iterator, Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
-from sqlalchemy import insert
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session, sessionmaker
 
@@ -61,7 +60,7 @@ from service.schemas.bus import CommandMessage
 from service.schemas.common import from_s
 from service.settings import Settings
 from service.store import backoffs, repo
-from service.store.models import ControlStep, House
+from service.store.models import House
 
 STEP_BATCH = 200
 """Houses stepped in one transaction: one commit (one fsync) for all of them."""
@@ -267,8 +266,7 @@ class StepBatch:
                     outcomes[house_id] = self._decide(db, data, data.houses[house_id], rows, kept)
                 except Exception as err:  # this house's data or model: the others go on
                     outcomes[house_id] = err
-            if rows:  # the batch's steps in one statement (plain rows, not ORM objects)
-                db.execute(insert(ControlStep), rows)
+            repo.insert_steps(db, rows)  # the batch's steps in one statement
             if self.shared:  # the steps are the proof now; what is left is a dead replica's
                 repo.release_steps(db, slot_s, house_ids, self.replica)
         for house_id, version, state in kept:  # committed: what the next slot resumes from

@@ -10,10 +10,10 @@ their clocks in sync (NTP), well within a lease.
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from typing import Any, Literal, NamedTuple
 
-from sqlalchemy import and_, delete, func, or_, select, update
+from sqlalchemy import and_, delete, func, insert, or_, select, update
 from sqlalchemy.dialects.sqlite import insert as sqlite_insert
 from sqlalchemy.orm import Session
 
@@ -385,6 +385,18 @@ def houses(session: Session) -> list[House]:
 
 def house_ids(session: Session) -> list[str]:
     return list(session.scalars(select(House.id)))
+
+
+def existing_house_ids(session: Session, house_ids: Iterable[str]) -> set[str]:
+    """Those of ``house_ids`` that name a house."""
+    ids = set(house_ids)
+    return set(session.scalars(select(House.id).where(House.id.in_(ids)))) if ids else set()
+
+
+def insert_steps(session: Session, rows: Sequence[dict[str, Any]]) -> None:
+    """A batch's control steps in one ``INSERT`` of plain rows (not ORM objects)."""
+    if rows:
+        session.execute(insert(ControlStep), rows)
 
 
 def stored_since(
