@@ -190,8 +190,8 @@ def load_slot(
     by_start: dict[int, list[str]] = {}
     for h in ids:
         start = slot_s - configs[h].rules.memory_slots * SLOT_S
-        if h in data.kept:
-            start = data.previous[h].slot_s
+        if h in data.kept:  # from its last step, and the slot's clock hour (the peak term's)
+            start = min(data.previous[h].slot_s, slot_s // 3600 * 3600)
         elif data.carries(houses[h]):
             start = min(start, data.previous[h].slot_s)
         else:

@@ -228,7 +228,7 @@ class StepBatch:
                 version=house.active_version,
                 verdict=None if stored_verdict is None else CheckVerdict.from_dict(stored_verdict),
             )
-            if built.checked_now:  # stored with the version: the next build needs no reference
+            if built.checked_now and built.judged:  # the next build needs no reference
                 checks = {**(stored.mpc_checks or {}), held_for: built.verdict.as_dict()}
                 stored.mpc_checks = checks
             version = ModelVersion.of(house.active_version, params, built)
@@ -297,8 +297,6 @@ class StepBatch:
         inputs = house_inputs(data, house, state)
         state, decision = controller.step(config, state, reading, inputs, version)
         plan = None if decision.plan is None else decision.plan.as_dict()  # stored, published
-        rows.append(step_row(house, decision, plan))
-        kept.append((house.id, version.version, state))
         job_id = None
         if decision.reidentify:
             job = queue_job(db, house, slot_s + SLOT_S, trigger="error_s", strategy=house.strategy)
@@ -322,4 +320,7 @@ class StepBatch:
         if plan is not None:
             plan_doc = {"schema_version": 1, "house": house.id, **plan}
         due = controller.relearn_due(config, state, version.version, slot_s + SLOT_S)
+        # Last: a house whose step raised before here leaves nothing in the batch.
+        rows.append(step_row(house, decision, plan))
+        kept.append((house.id, version.version, state))
         return StepResult(house.id, slot_s, command, plan_doc, job_id, decision, due)

@@ -145,7 +145,12 @@ def run_external_house(
                 if prices is not None:
                     until = known_until_s(m.time_s, plant.time_zone, price_publish_hour)
                     if published_until is None or until > published_until:
-                        rows = _price_rows(prices, published_until, until)
+                        # First, from the price in force at the start on: a day at a time.
+                        since = published_until
+                        if since is None:
+                            first = int(np.searchsorted(prices.time_s, plant.start_s, "right"))
+                            since = int(prices.time_s[max(0, first - 1)])
+                        rows = _price_rows(prices, since, until)
                         if rows:
                             price_feed.put(json.dumps({"house": house, "prices": rows}))
                         published_until = until

@@ -77,9 +77,15 @@ def test_a_resident_state_is_the_state_the_rows_rebuild(db_url):
     the stored rows, a late reading and the power the gateway reported included."""
     settings = Settings(db_url=db_url, zenoh_enabled=False, clock="sim")
     with TestClient(create_app(settings)) as client:
-        new = {"id": "kept", "mode": "mpc", "strategy": "full", "backoff_quantile": 0.95}
+        new = {
+            "id": "kept",
+            "mode": "mpc",
+            "strategy": "full",
+            "backoff_quantile": 0.95,
+            "peak_weight_per_kw": 2.0,
+        }
         client.post("/api/v1/houses", json=new).raise_for_status()
-        for k in range(20):
+        for k in range(22):
             reading = None if k in (7, 12) else 20.0 + 0.05 * (k % 5)
             row = {"time": from_s(HOUR + 900 * k).isoformat(), "t_out_c": -3.0 + 0.1 * k}
             if reading is not None:
@@ -93,21 +99,27 @@ def test_a_resident_state_is_the_state_the_rows_rebuild(db_url):
             client.post("/api/v1/houses/kept/samples", json={"samples": [row]}).raise_for_status()
         batch = client.app.state.control.batch
         assert batch.resident.get("kept") is not None
-        late = {"time": from_s(HOUR + 900 * 19).isoformat(), "t_out_c": -3.0, "q_heat_w": 800.0}
+        late = {"time": from_s(HOUR + 900 * 21).isoformat(), "t_out_c": -3.0, "q_heat_w": 800.0}
         client.post("/api/v1/houses/kept/samples", json={"samples": [late]}).raise_for_status()
         engine = make_engine(db_url)
         try:
             with make_sessions(engine)() as db:
                 version = batch.version_of(db, db.get(House, "kept"))
-                states = []
+                states, inputs = [], []
                 for resident in (batch.resident, None):
+                    # 05:30: the clock hour's first slot lies before the last step.
                     data = load_slot(
-                        db, ["kept"], HOUR + 900 * 20, SensorRules(), lock=False, resident=resident
+                        db, ["kept"], HOUR + 900 * 22, SensorRules(), lock=False, resident=resident
                     )
                     assert ("kept" in data.kept) is (resident is not None)
-                    states.append(house_state(data, data.houses["kept"], version)[0])
+                    state = house_state(data, data.houses["kept"], version)[0]
+                    states.append(state)
+                    inputs.append(house_inputs(data, data.houses["kept"], state))
         finally:
             engine.dispose()
     kept, rebuilt = states
     assert kept.step == rebuilt.step
+    # The peak term's hour so far: slots 20 and 21, as reported (21's power came late).
+    assert inputs[0].peak_hour_used_kwh == inputs[1].peak_hour_used_kwh
+    assert inputs[0].peak_hour_used_kwh == pytest.approx((1000.0 + 37.0 * 21 + 800.0) / 4000)
     assert kept.step.recent[-1].u[1] == 0.8  # the power reported since the step, in kW

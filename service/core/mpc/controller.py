@@ -72,6 +72,9 @@ class MPC:
         """The check that failed when this version was built, if one did."""
         self.checked_now = verdict is None
         """Whether this build ran the check (no ``verdict`` stored for its settings)."""
+        self.judged = True
+        """Whether the check came to a verdict: the reference solved every case, or one
+        disagreed (a reference that failed judges nothing: the next build checks again)."""
         if verdict is not None:  # checked before, under the same settings and revision
             self.check_failed, self.via_reference = verdict.check_failed, verdict.via_reference
             return
@@ -81,11 +84,12 @@ class MPC:
                 self.check_failed = self.check_failed or f"{case}: the reference solved " + (
                     reference.status
                 )
+                self.judged = False
                 continue
             failed = disagreement(self.solve(x0, inputs, fallback=False), reference)
             if failed is not None:
                 self.check_failed = f"{case}: {failed}"
-                self.via_reference = True
+                self.via_reference = self.judged = True
                 break
         if self.check_failed is not None:
             log.warning(
