@@ -255,7 +255,7 @@ def house_state(
         x_filt = np.array([previous.ti_filt_c, previous.te_filt_c])
         x_pred = carried(x_filt, since, version.model, take_first=previous.t_in_c is None)
     else:
-        x_pred = initial_state(version.params, record)
+        x_pred = _taking_over(version, record)
     first_sample_s = data.first_sample_s.get(house.id)
     kept = data.kept.get(house.id)
     if kept is None:
@@ -275,6 +275,25 @@ def house_state(
     if needs_prior(data, house):
         margins = prior_margins(config, version.version, slot_s)
     return ControllerState(step=step, margins=margins), reading
+
+
+def _taking_over(version: ModelVersion, record: Series) -> np.ndarray | None:
+    """``x[k|k−1]`` of a version taking over at the end of ``record``: a version fitted to
+    the house's record runs its predictor over the days it was fitted to from its own
+    ``Te0`` (as the in-process loop adopts it), then on through the slots since; any other
+    estimates its state from the whole record
+    (:func:`~service.core.step.initial_state`)."""
+    if version.fitted is not None:
+        start_s, end_s, te0_c = version.fitted
+        first = (start_s - int(record.time_s[0])) // SLOT_S if len(record) else -1
+        stop = (end_s - int(record.time_s[0])) // SLOT_S if len(record) else -1
+        if 0 <= first < stop <= len(record) and start_s % SLOT_S == 0:
+            x = initial_state(version.params, record.slice(first, stop), te0_c)
+            if x is not None and stop < len(record):
+                # x[k|k−1] at the fit's end: on through the slots since, readings included.
+                x = carried(x, record.slice(stop, len(record)), version.model, take_first=True)
+            return x
+    return initial_state(version.params, record)
 
 
 def needs_prior(data: SlotData, house: House) -> bool:

@@ -231,7 +231,12 @@ class StepBatch:
             if built.checked_now and built.judged:  # the next build needs no reference
                 checks = {**(stored.mpc_checks or {}), held_for: built.verdict.as_dict()}
                 stored.mpc_checks = checks
-            version = ModelVersion.of(house.active_version, params, built)
+            fitted = None
+            te0_c = (stored.fit or {}).get("te0_c")
+            start_s, end_s = stored.training_start_s, stored.training_end_s
+            if start_s is not None and end_s is not None and isinstance(te0_c, int | float):
+                fitted = (start_s, end_s, float(te0_c))
+            version = ModelVersion.of(house.active_version, params, built, fitted)
             with self._versions_guard:
                 for stale in [k for k in self._versions if k[0] == house.id]:
                     del self._versions[stale]

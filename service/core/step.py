@@ -158,16 +158,28 @@ class HouseState:
 
 @dataclass(frozen=True, slots=True)
 class ModelVersion:
-    """A parameter-set version as the step uses it: its model and its MPC, built once."""
+    """A parameter-set version as the step uses it: its model and its MPC, built once.
+
+    ``fitted`` is the record it was fitted to, ``(start_s, end_s, Te0)`` (the
+    envelope's temperature at the start, as the fit found it), for a version
+    fitted to the house's own record; None for a default or an upload.
+    """
 
     version: int
     params: Params3R2C
     model: DiscreteModel
     mpc: MPC
+    fitted: tuple[int, int, float] | None = None
 
     @classmethod
-    def of(cls, version: int, params: Params3R2C, mpc: MPC) -> ModelVersion:
-        return cls(version, params, params.discretise(), mpc)
+    def of(
+        cls,
+        version: int,
+        params: Params3R2C,
+        mpc: MPC,
+        fitted: tuple[int, int, float] | None = None,
+    ) -> ModelVersion:
+        return cls(version, params, params.discretise(), mpc, fitted)
 
 
 @dataclass(frozen=True, slots=True)

@@ -1,5 +1,6 @@
 """The slot's rows as the core's inputs: the peak term's hour so far."""
 
+import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
@@ -123,3 +124,32 @@ def test_a_resident_state_is_the_state_the_rows_rebuild(db_url):
     assert inputs[0].peak_hour_used_kwh == inputs[1].peak_hour_used_kwh
     assert inputs[0].peak_hour_used_kwh == pytest.approx((1000.0 + 37.0 * 21 + 800.0) / 4000)
     assert kept.step.recent[-1].u[1] == 0.8  # the power reported since the step, in kW
+
+
+def test_a_fitted_version_takes_over_from_its_own_fit_as_the_in_process_loop_adopts_it():
+    from service.control.loader import _taking_over
+    from service.core.mpc import MPC, MPCSettings
+    from service.core.step import ModelVersion, carried, initial_state
+    from service.sim.rc_plant import EXAMPLE_HOUSE, example_series
+
+    record = example_series(8.0, seed=3, start_s=HOUR)
+    week = 7 * 96
+    end_s = HOUR + week * 900
+    mpc = MPC(EXAMPLE_HOUSE, MPCSettings(horizon=8))
+    fitted = ModelVersion.of(2, EXAMPLE_HOUSE, mpc, (HOUR, end_s, 11.0))
+    # Fitted on the record's first week: its own Te0 there, then on through the last day.
+    expected = carried(
+        initial_state(EXAMPLE_HOUSE, record.slice(0, week), 11.0),
+        record.slice(week, len(record)),
+        fitted.model,
+        take_first=True,
+    )
+    assert np.allclose(_taking_over(fitted, record), expected)
+    # Ending at the record's end, it is the in-process loop's adoption exactly.
+    whole = ModelVersion.of(2, EXAMPLE_HOUSE, mpc, (HOUR, HOUR + len(record) * 900, 11.0))
+    assert np.array_equal(_taking_over(whole, record), initial_state(EXAMPLE_HOUSE, record, 11.0))
+    # An upload (no fit), or a fit beyond the rows read: estimated from the whole record.
+    upload = ModelVersion.of(2, EXAMPLE_HOUSE, mpc)
+    early = ModelVersion.of(2, EXAMPLE_HOUSE, mpc, (HOUR - 86400, end_s, 11.0))
+    for version in (upload, early):
+        assert np.array_equal(_taking_over(version, record), initial_state(EXAMPLE_HOUSE, record))
