@@ -19,7 +19,7 @@ one house's rows into its controller's values
 from __future__ import annotations
 
 import threading
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -97,10 +97,18 @@ class SlotData:
 class Kept:
     """A house's controller state as its last step left it, kept resident between slots."""
 
-    slot_s: int
     version: int
-    x_filt: tuple[float, float]
     state: ControllerState
+
+    @property
+    def slot_s(self) -> int:
+        """The slot of the step that left it (its last record's)."""
+        return self.state.step.recent[-1].slot_s
+
+    @property
+    def x_filt(self) -> tuple[float, float] | None:
+        """``x[k|k]`` of that step."""
+        return self.state.step.recent[-1].x_filt
 
 
 class Resident:
@@ -125,21 +133,13 @@ class Resident:
         if last is None or last.slot_s != slot_s or last.x_filt is None:
             return
         with self._guard:
-            self._kept[house_id] = Kept(slot_s, version, last.x_filt, state)
-
-    def forget(self, house_ids: Iterable[str]) -> None:
-        with self._guard:
-            for house_id in house_ids:
-                self._kept.pop(house_id, None)
+            self._kept[house_id] = Kept(version, state)
 
     def retain(self, keep: Callable[[str], bool]) -> None:
         """Forget the houses for which ``keep`` is false (those that passed to another)."""
         with self._guard:
             for house_id in [h for h in self._kept if not keep(h)]:
                 del self._kept[house_id]
-
-    def __len__(self) -> int:
-        return len(self._kept)
 
 
 def load_slot(

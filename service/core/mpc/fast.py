@@ -42,8 +42,8 @@ def regularisation(qp: CondensedQP, delta: float) -> float:
     rows grow long (a light house losing little heat) it fell below ``sing_tol``
     from row 57 on, and DAQP cycled (exit −2) at every step of that version. The
     pivot does not change with a row's scaling, only with ``δ``; raised this way,
-    ``δ`` stays within a few times its default on the houses seen (an energy
-    moved by some 1e-8 relative per 1e-6 of ``δ``, the package's docstring).
+    ``δ`` came out at 3.5–4.1e-6 on the re-fits of the failing run, against the
+    default 1e-6 (the package's docstring: 1e-4 moves a loop's energy by 0.06 %).
     """
     longest = float((qp.gamma**2).sum(axis=1).max())
     return max(delta, PIVOT_MARGIN * DAQP_SING_TOL * longest / qp.soft_rho)
