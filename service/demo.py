@@ -28,6 +28,7 @@ from zoneinfo import ZoneInfo
 import httpx
 import numpy as np
 
+from service.bus.commands import KEY_ENV
 from service.bus.signing import house_key
 from service.core.comfort import ComfortSchedule
 from service.core.identify import identify
@@ -35,7 +36,6 @@ from service.core.mpc import discomfort_kh
 from service.core.prices import PriceSeries
 from service.emulator.epw import read_epw
 from service.emulator.plant import EnergyPlusPlant, emulate, prbs_controller
-from service.gateway import KEY_ENV
 from service.io.params_json import params_to_dict
 from service.io.timeseries import parse_time
 from service.ports import free_port as free_port  # the demo's processes and its callers'

@@ -36,27 +36,28 @@ from __future__ import annotations
 
 import json
 import logging
-import math
-import os
 import queue
 import threading
 import time
 from collections import Counter
 from dataclasses import dataclass, field, replace
-from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
 import zenoh
-from pydantic import ValidationError
 
-from service.bus.signing import SignatureError, canonical, parse_key, verify
+from service.bus.commands import (
+    FailSafe,
+    RefusedCommandError,
+    check_command,
+    is_mpc_setpoint,
+    load_key,
+)
 from service.core.comfort import ComfortSchedule
 from service.core.local_control import OnOffThermostat, PIController, setpoint_follower
 from service.core.series import SLOT_S
 from service.schemas.bus import CommandMessage, MeasurementMessage
 from service.schemas.common import from_s, to_s
-from service.schemas.house import SETPOINT_MAX_C, SETPOINT_MIN_C
 
 log = logging.getLogger(__name__)
 
@@ -81,7 +82,7 @@ class ZenohActuator:
 @dataclass
 class GatewayState:
     last_valid_w: float = 0.0
-    missed: int = 0
+    slots: FailSafe = field(default_factory=FailSafe)
     heating: bool = False
     applied: int = 0
     fallback_slots: int = 0
@@ -89,82 +90,6 @@ class GatewayState:
     """The setpoint PI's integral (K·h), while it follows the MPC's setpoints."""
     refused: Counter[str] = field(default_factory=Counter)
     last_refusal: str | None = None
-
-
-KEY_ENV = "HEATMPC_GATEWAY_KEY"
-
-
-class RefusedCommandError(ValueError):
-    """A command the gateway does not apply; the message says why."""
-
-    def __init__(self, reason: str, detail: str = ""):
-        super().__init__(f"{reason}: {detail}" if detail else reason)
-        self.reason = reason
-
-
-def check_command(payload: bytes, house: str, key: bytes, q_max_w: float) -> CommandMessage:
-    """The command in ``payload`` if the gateway of ``house`` may apply it; else refused.
-
-    Signed with ``key``, of ``house``, an ``mpc`` power finite within
-    ``[0, q_max_w]`` W (or, for a device that takes setpoints, an ``mpc``
-    setpoint and no power) or a ``manual`` setpoint, finite within 5–28 °C.
-    """
-    try:
-        document = json.loads(payload)
-    except (ValueError, RecursionError) as err:
-        raise RefusedCommandError("malformed", str(err)) from None
-    if not isinstance(document, dict):
-        raise RefusedCommandError("malformed", "not a JSON object")
-    try:
-        canonical(document)
-    except SignatureError as err:  # NaN or ±∞ somewhere: never signed by the service
-        raise RefusedCommandError("non-finite number", str(err)) from None
-    try:
-        verify(document, key)
-    except SignatureError as err:  # "unsigned" or "wrong signature": the reason itself
-        raise RefusedCommandError(str(err)) from None
-    try:
-        command = CommandMessage.model_validate(document)
-    except ValidationError as err:
-        raise RefusedCommandError("malformed", str(err.errors()[0]["msg"])) from None
-    if command.house != house:
-        raise RefusedCommandError("another house", repr(command.house))
-    if is_mpc_setpoint(command):
-        _check_setpoint(command.setpoint_c)
-    elif command.mode == "mpc":
-        power = command.q_heat_w
-        if power is None or not math.isfinite(power) or not 0.0 <= power <= q_max_w:
-            raise RefusedCommandError("power out of range", f"{power} W, not within 0…{q_max_w} W")
-    elif command.mode == "manual":
-        _check_setpoint(command.setpoint_c)
-    else:
-        raise RefusedCommandError("not a command", f"mode {command.mode}")
-    return command
-
-
-def is_mpc_setpoint(command: CommandMessage) -> bool:
-    """An MPC command for a device that takes setpoints: a setpoint and no power."""
-    return command.mode == "mpc" and command.q_heat_w is None and command.setpoint_c is not None
-
-
-def _check_setpoint(setpoint: float | None) -> None:
-    if setpoint is None or not SETPOINT_MIN_C <= setpoint <= SETPOINT_MAX_C:
-        raise RefusedCommandError(
-            "setpoint out of range",
-            f"{setpoint} °C, not within {SETPOINT_MIN_C}…{SETPOINT_MAX_C} °C",
-        )
-
-
-def load_key(key_file: Path | None) -> bytes:
-    """The house's command key: from ``key_file``, else ``HEATMPC_GATEWAY_KEY`` (hex)."""
-    if key_file is not None:
-        return parse_key(key_file.read_text(encoding="utf-8"))
-    if KEY_ENV in os.environ:
-        return parse_key(os.environ[KEY_ENV])
-    raise ValueError(
-        f"the gateway needs its house's command key: --key-file FILE or {KEY_ENV}, "
-        "as printed by `heatmpc gateway-key --house ID` where the service's secret is set"
-    )
 
 
 class Gateway:
@@ -265,9 +190,9 @@ class Gateway:
         now_s = int(time.time()) // 900 * 900
         low = float(self.schedule.band(np.array([now_s]), self.time_zone)[0][0])
         state = self.state
-        if state.missed < 2:
+        if not state.slots.failed_safe:
             log.warning("no reading from the house: local thermostat on the last reading")
-        state.missed = max(state.missed, 2)
+        state.slots.missed = max(state.slots.missed, state.slots.hold_slots + 1)
         state.heating = self.thermostat.step(state.heating, self._last_t_in_c, low)
         power = self.q_max_w if state.heating else 0.0
         state.fallback_slots += 1
@@ -287,10 +212,11 @@ class Gateway:
         self._last_t_in_c = t_in_c
         command = self._command_for(slot_s)
         state = self.state
+        failed_safe = state.slots.failed_safe
+        served = state.slots.served(command is not None)
         if command is not None:
-            if state.missed >= 2:
+            if failed_safe:
                 log.info("commands are back at %s: MPC control resumes", from_s(slot_s))
-            state.missed = 0
             power, source = float(command.q_heat_w or 0.0), "command"
             if is_mpc_setpoint(command) and command.setpoint_c is not None:
                 power, state.integral_kh = self.follower.step(
@@ -302,17 +228,15 @@ class Gateway:
                 state.heating = self.thermostat.step(state.heating, t_in_c, low)
                 power, source = (self.q_max_w if state.heating else 0.0), "manual"
             state.last_valid_w = power
+        elif served == "hold":
+            power, source = state.last_valid_w, "hold"
         else:
-            state.missed += 1
-            if state.missed < 2:
-                power, source = state.last_valid_w, "hold"
-            else:
-                if state.missed == 2:
-                    log.warning("no valid command for two slots: local thermostat takes over")
-                low = float(self.schedule.band(np.array([slot_s]), self.time_zone)[0][0])
-                state.heating = self.thermostat.step(state.heating, t_in_c, low)
-                power, source = (self.q_max_w if state.heating else 0.0), "fallback"
-                state.fallback_slots += 1
+            if not failed_safe:
+                log.warning("no valid command for two slots: local thermostat takes over")
+            low = float(self.schedule.band(np.array([slot_s]), self.time_zone)[0][0])
+            state.heating = self.thermostat.step(state.heating, t_in_c, low)
+            power, source = (self.q_max_w if state.heating else 0.0), "fallback"
+            state.fallback_slots += 1
         if source != "setpoint":
             state.integral_kh = 0.0  # a new run of setpoints starts from none
         self.driver.apply(slot_s, power, source)

@@ -6,10 +6,11 @@ import queue
 import pytest
 import zenoh
 
+from service.bus.commands import RefusedCommandError, check_command
 from service.bus.signing import house_key
 from service.bus.zenoh_bus import make_config
 from service.demo import free_port
-from service.gateway import Gateway, RefusedCommandError, check_command
+from service.gateway import Gateway
 from tests.support.commands import KEY, START, Recorder, command, wait_queued, wait_refused
 from tests.support.zenoh_sessions import wait_for_subscribers
 

@@ -25,7 +25,13 @@ def register(sub: Any) -> None:
         help="run the EnergyPlus house under a local controller and write its CSV",
         description="Training data from the emulated house: the local thermostat or a PRBS.",
     )
-    emulate.add_argument("--mode", choices=("thermostat", "prbs", "external"), required=True)
+    emulate.add_argument(
+        "--mode",
+        choices=("thermostat", "prbs", "external", "ha"),
+        required=True,
+        help="a local controller (thermostat, prbs), or a house of the service: over Zenoh "
+        "(external) or through Home Assistant's entities (ha)",
+    )
     emulate.add_argument(
         "--start", type=date.fromisoformat, required=True, help="first day, YYYY-MM-DD"
     )
@@ -74,6 +80,16 @@ def register(sub: Any) -> None:
         type=int,
         default=13,
         help="external mode: the local hour from which the next day's prices are known",
+    )
+    emulate.add_argument("--ha-url", help="ha mode: Home Assistant's URL (its token from HA_TOKEN)")
+    emulate.add_argument(
+        "--device",
+        choices=("climate", "number"),
+        default="climate",
+        help="ha mode: the heater's entity: generic_thermostat's switch, or a power in W",
+    )
+    emulate.add_argument(
+        "--fahrenheit", action="store_true", help="ha mode: the sensors report in °F"
     )
     emulate.add_argument("--seed", type=int, default=1, help="PRBS seed")
     emulate.add_argument("--quiet", action="store_true", help="no progress bar on stderr")
@@ -173,6 +189,8 @@ def run_emulate(args: argparse.Namespace) -> int:
 
     if args.mode == "external":
         return _run_external(args)
+    if args.mode == "ha":
+        return _run_ha(args)
     if args.end is None or args.out is None:
         raise CommandError("--end and --out: needed for the thermostat and prbs modes")
     if args.end < args.start:
@@ -195,6 +213,40 @@ def run_emulate(args: argparse.Namespace) -> int:
         f"wrote {len(series)} slots to {args.out} "
         f"({series.q_heat_w.sum() / 4000:.1f} kWh of heating)"
     )
+    return EXIT_OK
+
+
+def _run_ha(args: argparse.Namespace) -> int:
+    import asyncio
+    import os
+
+    from service.emulator.ha_house import run_ha_house
+    from service.emulator.house import HOUSES
+
+    if args.building not in HOUSES:
+        raise CommandError(f"--building: one of {', '.join(HOUSES)}, got {args.building!r}")
+    if not args.house or not args.days or not args.ha_url:
+        raise CommandError("--house, --days and --ha-url: needed for the ha mode")
+    token = os.environ.get("HA_TOKEN")
+    if not token:
+        raise CommandError("HA_TOKEN: Home Assistant's long-lived access token is not set")
+    epw = weather(args.epw, args.stats.parent if args.stats else Path("."))
+    stats = asyncio.run(
+        run_ha_house(
+            args.house,
+            epw,
+            args.start,
+            args.days,
+            ha_url=args.ha_url,
+            ha_token=token,
+            device=args.device,
+            timeout_s=args.slot_timeout_s,
+            fahrenheit=args.fahrenheit,
+            stats_path=args.stats,
+            spec=HOUSES[args.building],
+        )
+    )
+    print(json.dumps(stats))
     return EXIT_OK
 
 

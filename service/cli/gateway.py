@@ -67,8 +67,9 @@ def register(sub: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     import zenoh
 
+    from service.bus.commands import load_key
     from service.bus.zenoh_bus import make_config
-    from service.gateway import load_key, run_gateway
+    from service.gateway import run_gateway
 
     if not args.q_max_w > 0:
         raise CommandError(f"--q-max-w: expected a positive power, got {args.q_max_w}")

@@ -8,11 +8,22 @@ import sys
 from collections.abc import Sequence
 from importlib.metadata import version
 
-from service.cli import bench, demo, emulate, example, gateway, identify, plan, router, serve
+from service.cli import (
+    bench,
+    demo,
+    emulate,
+    example,
+    gateway,
+    ha,
+    identify,
+    plan,
+    router,
+    serve,
+)
 from service.cli.common import CommandError
 from service.observability.logs import configure_logging
 
-COMMANDS = (serve, demo, gateway, router, identify, plan, emulate, example, bench)
+COMMANDS = (serve, demo, gateway, ha, router, identify, plan, emulate, example, bench)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -16,6 +16,8 @@ from service.core.gains import GainsProfile
 from service.core.readings import OK, SPIKE, STUCK, SensorRules
 from service.core.series import SLOT_S, Series
 from service.core.step import Decision, SlotRecord, StepRules
+from service.schemas.bus import CommandMessage
+from service.schemas.common import from_s
 from service.store import repo
 from service.store.models import House
 
@@ -224,3 +226,31 @@ def step_row(
         "reading": decision.verdict,
         "flags": ",".join(decision.flags) or None,
     }
+
+
+def command_of(
+    house: House,
+    slot_s: int,
+    mode: str,
+    command_w: float | None,
+    setpoint_c: float | None,
+    status: str,
+    version: int,
+) -> CommandMessage | None:
+    """The command of a step (unsigned): what the radiators do over its slot.
+
+    Only ``mpc`` and ``manual`` steps command; ``manual`` ones the house's setpoint, a setpoint
+    house's ``mpc`` ones the plan's target.
+    """
+    if mode not in ("mpc", "manual"):
+        return None
+    return CommandMessage(
+        house=house.id,
+        slot=from_s(slot_s),
+        valid_until=from_s(slot_s + SLOT_S),
+        mode=mode,
+        q_heat_w=command_w,
+        setpoint_c=house.manual_setpoint_c if mode == "manual" else setpoint_c,
+        status=status,
+        parameter_version=version,
+    )

@@ -39,7 +39,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from service.control.backoffs import learn, row_of
 from service.control.clock import Clock
-from service.control.data import step_row
+from service.control.data import command_of, step_row
 from service.control.houses import queue_job
 from service.control.loader import (
     Resident,
@@ -57,7 +57,6 @@ from service.core.series import SLOT_S
 from service.core.step import Decision, ModelVersion
 from service.io.params_json import params_from_dict
 from service.schemas.bus import CommandMessage
-from service.schemas.common import from_s
 from service.settings import Settings
 from service.store import backoffs, repo
 from service.store.models import House
@@ -306,21 +305,15 @@ class StepBatch:
         if decision.reidentify:
             job = queue_job(db, house, slot_s + SLOT_S, trigger="error_s", strategy=house.strategy)
             job_id = None if job is None else job.id  # None: REST opened one meanwhile
-        command = None
-        if house.mode in ("mpc", "manual"):
-            command = CommandMessage(
-                house=house.id,
-                slot=from_s(slot_s),
-                valid_until=from_s(slot_s + SLOT_S),
-                mode=house.mode,
-                q_heat_w=decision.command_w,
-                # Manual: the house's setpoint; setpoint mode: the decision's (the plan's target).
-                setpoint_c=(
-                    house.manual_setpoint_c if house.mode == "manual" else decision.setpoint_c
-                ),
-                status=decision.status,
-                parameter_version=version.version,
-            )
+        command = command_of(
+            house,
+            slot_s,
+            house.mode,
+            decision.command_w,
+            decision.setpoint_c,
+            decision.status,
+            version.version,
+        )
         plan_doc = None
         if plan is not None:
             plan_doc = {"schema_version": 1, "house": house.id, **plan}

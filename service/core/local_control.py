@@ -57,3 +57,43 @@ def setpoint_follower(q_max_w: float) -> PIController:
     while saturated); the setpoint goes in as ``t_low_c``.
     """
     return PIController(q_max_w=q_max_w, offset_k=0.0)
+
+
+@dataclass(frozen=True, slots=True)
+class DutyCycle:
+    """A slot's energy through an on/off relay: on from the slot's start, then off.
+
+    A power ``q`` of a heater of ``q_max`` is ``d = q / q_max`` of the slot on. The relay
+    never stays on for less than ``min_on_s`` nor off for less than ``min_off_s`` (a
+    contactor's or a heat pump's own limits): an on-time that would break them is rounded
+    to none or all of the slot, and what that rounding took or gave is carried into the next
+    slot (``carry_s``, within one slot), so that over slots the energy is the commands'.
+    """
+
+    slot_s: float = 900.0
+    min_on_s: float = 120.0
+    min_off_s: float = 120.0
+
+    def __post_init__(self) -> None:
+        if not (self.min_on_s >= 0 and self.min_off_s >= 0):
+            raise ValueError("min_on_s and min_off_s must be ≥ 0")
+        if self.min_on_s + self.min_off_s > self.slot_s:
+            raise ValueError(
+                f"min_on_s + min_off_s ({self.min_on_s + self.min_off_s:g} s) must fit in a "
+                f"slot of {self.slot_s:g} s"
+            )
+
+    def on_s(self, q_heat_w: float, q_max_w: float, carry_s: float) -> tuple[float, float]:
+        """``(seconds on from the slot's start, the carry into the next slot)``."""
+        wanted = min(max(q_heat_w / q_max_w, 0.0), 1.0) * self.slot_s + carry_s
+        on = min(max(wanted, 0.0), self.slot_s)
+        if 0.0 < on < self.min_on_s:
+            on = 0.0 if on < self.min_on_s / 2 else self.min_on_s
+        if 0.0 < self.slot_s - on < self.min_off_s:
+            on = (
+                self.slot_s
+                if self.slot_s - on < self.min_off_s / 2
+                else self.slot_s - self.min_off_s
+            )
+        carry = min(max(wanted - on, -self.slot_s), self.slot_s)
+        return on, carry

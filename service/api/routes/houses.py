@@ -9,15 +9,17 @@ import numpy as np
 from fastapi import APIRouter, Query, Request
 from sqlalchemy.orm import Session
 
-from service.api.deps import ControlDep, QueryTime, RowId, StoreDep, Writer
+from service.api.deps import ControlDep, QueryTime, RowId, SettingsDep, StoreDep, Writer
 from service.api.errors import ConflictError, InvalidError, NotFoundError
+from service.bus.signing import house_key, sign
 from service.control import houses
-from service.control.data import comfort_schedule
+from service.control.data import comfort_schedule, command_of
 from service.control.status import house_status
 from service.core.comfort import ComfortError
 from service.core.comfort import Override as CoreOverride
 from service.core.prices import peak_hour_kw
 from service.core.series import FOREVER_S, SLOT_S
+from service.schemas.bus import CommandMessage
 from service.schemas.common import from_s, to_s
 from service.schemas.house import NULLABLE_SETTINGS, HouseCreate, HouseOut, HouseUpdate, settings_of
 from service.schemas.rest import ComfortIn, OverrideIn, OverrideOut, PlanOut, StatusOut, StepOut
@@ -241,6 +243,44 @@ async def plan_now(house_id: str, store: StoreDep, control: ControlDep) -> PlanO
     if await control.plan_now(house_id) is None:
         raise ConflictError(f"house {house_id!r} has no sample yet to plan from (sim clock)")
     return await asyncio.to_thread(get_plan, house_id, store)
+
+
+@router.get(
+    "/{house_id}/command",
+    operation_id="get_command",
+    responses={
+        404: {"description": "no such house, or no command yet"},
+        409: {"description": "no command_secret set: no command can be signed"},
+    },
+)
+def get_command(house_id: str, store: StoreDep, settings: SettingsDep) -> CommandMessage:
+    """The last step's command, signed with the house's key: as published on the bus.
+
+    What a bridge that reaches the service over HTTP applies, after the checks a gateway
+    makes (``heatmpc ha``): its slot and ``valid_until`` say when it is stale.
+    """
+    with store() as db:
+        house = house_or_404(db, house_id)
+        if settings.command_secret is None:
+            raise ConflictError(
+                "no command_secret (HEATMPC_COMMAND_SECRET) set: no command can be signed"
+            )
+        step = repo.last_step(db, house_id)
+        command = None
+        if step is not None:
+            command = command_of(
+                house,
+                step.slot_s,
+                step.mode,
+                step.command_w,
+                step.setpoint_c,
+                step.status,
+                step.version,
+            )
+        if command is None:
+            raise NotFoundError(f"house {house_id!r} has no command yet")
+    key = house_key(settings.command_secret.get_secret_value().encode(), house_id)
+    return sign(command, key)
 
 
 @router.get("/{house_id}/status", operation_id="get_status", responses=ERRORS)
