@@ -48,7 +48,7 @@ class ServiceLink:
             )
         return response
 
-    async def house(self) -> dict[str, Any]:
+    async def house_settings(self) -> dict[str, Any]:
         """The house's settings, as the service holds them (its ``command`` among them)."""
         response = await self._request("GET", "")
         _raise_for(response)

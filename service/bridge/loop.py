@@ -113,7 +113,7 @@ class Bridge:
 
     async def take_over(self) -> None:
         """Check the service's house against the device; capture the user's own setting."""
-        house = await self.link.house()
+        house = await self.link.house_settings()
         kind, command = self.device.rules.kind, house.get("command", "power")
         wanted = "setpoint" if kind == "climate" else "power"
         if command != wanted:
