@@ -5,6 +5,7 @@ nothing is downloaded. Every request the pages make is recorded: none may
 leave the service, none may fail, and the console stays free of errors.
 """
 
+import re
 import shutil
 
 import pytest
@@ -112,6 +113,10 @@ def test_the_fleet_and_a_house_with_its_charts(page, served, tmp_path):
     assert counts["planned"] == counts["planned_power"] + 1 == 96  # from the last step's slot
     assert counts["band"] == counts["threshold"] == counts["grid"]
     assert counts["series"] == [7, 4, 3]
+    # The time axis as Oslo writes the time: 24 hours, never "12am" or "8pm".
+    ticks = page.evaluate("() => window.heatmpcCharts.temperature.axes[0]._values")
+    written = r"(\d\d:\d\d|\d{1,2}\.\d{1,2}\.)(\n.*)?"
+    assert ticks and all(re.fullmatch(written, t) for t in ticks), ticks
     versions = page.locator("#versions tbody tr").all_inner_texts()
     assert len(versions) == len(client.get(f"/api/v1/houses/{HOUSE}/parameter-sets").json())
     assert any("job 1" in v for v in versions)  # who made it, and the verdict's reason

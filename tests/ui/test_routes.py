@@ -128,3 +128,21 @@ def test_the_docs_load_their_assets_from_the_service(app_client):
         sources = re.findall(r'(?:src|href)="([^"]+)"', page)
         assert sources and all(s.startswith("/") for s in sources), sources
         assert "cdn" not in page and "googleapis" not in page
+
+
+@pytest.mark.parametrize(
+    ("time_zone", "cycle"),
+    [
+        ("Europe/Oslo", "h23"),
+        ("Europe/Berlin", "h23"),
+        ("Asia/Tokyo", "h23"),
+        ("UTC", "h23"),
+        ("America/New_York", "h12"),
+        ("Australia/Sydney", "h12"),
+        ("Asia/Kolkata", "h12"),
+    ],
+)
+def test_the_charts_write_the_time_as_the_houses_country_does(time_zone, cycle):
+    from service.api.ui.views import hour_cycle
+
+    assert hour_cycle(time_zone) == cycle

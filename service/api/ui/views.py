@@ -12,9 +12,12 @@ over the slots of the house's local day: ``Σ q_heat_w · 0.25 h / 1000``.
 
 from __future__ import annotations
 
+import functools
+import importlib.resources
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from datetime import datetime
+from pathlib import Path
 from typing import Any
 from zoneinfo import ZoneInfo
 
@@ -288,10 +291,72 @@ def house_page(db: Session, house: House, days: int) -> HousePage:
     )
 
 
+# Countries whose clocks read 12 hours with am/pm in everyday writing (CLDR's "h" hour format);
+# the rest of the world writes 24 hours.
+TWELVE_HOUR_COUNTRIES = frozenset(
+    [
+        "US",
+        "CA",
+        "AU",
+        "NZ",
+        "IN",
+        "PK",
+        "BD",
+        "PH",
+        "MY",
+        "EG",
+        "SA",
+        "JO",
+        "SY",
+        "IQ",
+        "SD",
+        "SO",
+        "OM",
+        "YE",
+        "KW",
+        "QA",
+        "BH",
+        "AE",
+        "LY",
+        "DZ",
+        "MA",
+        "TN",
+        "MX",
+        "CO",
+        "VE",
+    ]
+)
+
+
+@functools.cache
+def _countries() -> dict[str, str]:
+    """Each time zone's country (ISO 3166), from the time zone database's ``zone.tab``."""
+    try:
+        text = importlib.resources.files("tzdata.zoneinfo").joinpath("zone.tab").read_text()
+    except (ModuleNotFoundError, FileNotFoundError):
+        try:
+            text = Path("/usr/share/zoneinfo/zone.tab").read_text()
+        except OSError:
+            return {}
+    countries = {}
+    for line in text.splitlines():
+        if line and not line.startswith("#"):
+            fields = line.split("\t")
+            if len(fields) >= 3:
+                countries[fields[2]] = fields[0]
+    return countries
+
+
+def hour_cycle(time_zone: str) -> str:
+    """``h23`` (a 24-hour clock) or ``h12``, as the house's country writes the time."""
+    return "h12" if _countries().get(time_zone) in TWELVE_HOUR_COUNTRIES else "h23"
+
+
 def chart_data(page: HousePage) -> dict[str, Any]:
     """The page's charts as JSON for the browser (times in UTC seconds)."""
     return {
         "time_zone": page.time_zone,
+        "hour_cycle": hour_cycle(page.time_zone),
         "now_s": page.now_s,
         "time_s": page.time_s,
         "series": page.series,

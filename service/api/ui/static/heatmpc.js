@@ -43,6 +43,23 @@
     };
   }
 
+  // The time axis as the house's country writes the time: 24 hours ("06:00", "14.3."), or
+  // 12 with am/pm. uPlot's table: [tick spacing s, format, then the formats of the first tick
+  // of a new year, month, day, hour, minute, second, and whether to mark only those].
+  function timeAxis(cycle) {
+    if (cycle === "h12") {
+      return undefined; // uPlot's own default: "12am", "4pm"
+    }
+    return [
+      [3600 * 24 * 365, "{YYYY}", null, null, null, null, null, null, 1],
+      [3600 * 24 * 28, "{MMM}", "\n{YYYY}", null, null, null, null, null, 1],
+      [3600 * 24, "{D}.{M}.", "\n{YYYY}", null, null, null, null, null, 1],
+      [3600, "{HH}:{mm}", "\n{D}.{M}.{YYYY}", null, "\n{D}.{M}.", null, null, null, 1],
+      [60, "{HH}:{mm}", "\n{D}.{M}.{YYYY}", null, "\n{D}.{M}.", null, null, null, 1],
+      [1, "{HH}:{mm}:{ss}", "\n{D}.{M}.{YYYY}", null, "\n{D}.{M}.", null, null, null, 1],
+    ];
+  }
+
   function charts(doc) {
     const s = doc.series;
     const x = doc.time_s;
@@ -57,7 +74,7 @@
         tzDate: function (ts) { return uPlot.tzDate(new Date(ts * 1e3), doc.time_zone); },
         cursor: { sync: { key: "house" } },
         scales: { x: { time: true, range: [x[0], x[x.length - 1]] } },
-        axes: [{ label: "local time (" + doc.time_zone + ")" }, { label: unit }],
+        axes: [{ label: "local time (" + doc.time_zone + ")", values: timeAxis(doc.hour_cycle) }, { label: unit }],
         plugins: [nowLine(doc.now_s)],
       };
     };
