@@ -294,37 +294,7 @@ def house_page(db: Session, house: House, days: int) -> HousePage:
 # Countries whose clocks read 12 hours with am/pm in everyday writing (CLDR's "h" hour format);
 # the rest of the world writes 24 hours.
 TWELVE_HOUR_COUNTRIES = frozenset(
-    [
-        "US",
-        "CA",
-        "AU",
-        "NZ",
-        "IN",
-        "PK",
-        "BD",
-        "PH",
-        "MY",
-        "EG",
-        "SA",
-        "JO",
-        "SY",
-        "IQ",
-        "SD",
-        "SO",
-        "OM",
-        "YE",
-        "KW",
-        "QA",
-        "BH",
-        "AE",
-        "LY",
-        "DZ",
-        "MA",
-        "TN",
-        "MX",
-        "CO",
-        "VE",
-    ]
+    "US CA AU NZ IN PK BD PH MY EG SA JO SY IQ SD SO OM YE KW QA BH AE LY DZ MA TN MX CO VE".split()  # noqa: SIM905
 )
 
 
