@@ -31,6 +31,7 @@ The Home Assistant bridge's file::
 
 from __future__ import annotations
 
+import json
 import os
 import tomllib
 from pathlib import Path
@@ -53,7 +54,7 @@ class Strict(BaseModel):
 
 
 def _secret(value: SecretStr | None, env: str | None, what: str) -> SecretStr | None:
-    if value is not None:
+    if value is not None and value.get_secret_value():
         return value
     if env is None:
         return None
@@ -171,13 +172,19 @@ class HaBridgeConfig(Strict):
 
 
 def load_config(path: Path) -> HaBridgeConfig:
-    """The bridge's file at ``path``, validated; :class:`ConfigError` naming the field."""
+    """The bridge's file at ``path``, validated; :class:`ConfigError` naming the field.
+
+    TOML, or JSON for a ``.json`` file (a Home Assistant add-on's ``options.json``).
+    """
     try:
-        document = tomllib.loads(path.read_text(encoding="utf-8"))
+        text = path.read_text(encoding="utf-8")
     except OSError as err:
         raise ConfigError(f"{path}: {err.strerror or err}") from err
-    except tomllib.TOMLDecodeError as err:
-        raise ConfigError(f"{path}: not TOML: {err}") from err
+    try:
+        document = json.loads(text) if path.suffix == ".json" else tomllib.loads(text)
+    except (tomllib.TOMLDecodeError, ValueError) as err:
+        kind = "JSON" if path.suffix == ".json" else "TOML"
+        raise ConfigError(f"{path}: not {kind}: {err}") from err
     try:
         return HaBridgeConfig.model_validate(document)
     except ValidationError as err:
