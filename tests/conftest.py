@@ -11,6 +11,7 @@ import pytest
 
 from tests.support.cli import heatmpc_executable
 from tests.support.databases import copy_sqlite
+from tests.support.homeassistant import started_instance
 from tests.support.paths import OSLO_EPW
 from tests.support.services import in_process
 
@@ -201,3 +202,13 @@ def serve(tmp_path, migrated_sqlite):
             return stack.enter_context(in_process(db_url, **settings))
 
         yield start
+
+
+@pytest.fixture(scope="module")
+def homeassistant(tmp_path_factory):
+    """A running, onboarded Home Assistant with the house ``HOUSE``, shared by a module.
+
+    Skipped without Home Assistant installed (failed with ``CI=true``); a test may restart it.
+    """
+    with started_instance(tmp_path_factory.mktemp("homeassistant")) as instance:
+        yield instance
