@@ -12,5 +12,6 @@ for one slot, then the device's own setting restored until commands return.
   ``switch`` device (pure).
 - :mod:`.link`: the service's side, over HTTP; samples kept until acknowledged.
 - :mod:`.loop`: one slot after another, whatever the house side.
-- :mod:`.ha`: the Home Assistant side.
+- :mod:`.ha`: the Home Assistant side; :mod:`.ha_client` its WebSocket and REST client,
+  :mod:`.ha_instance` a Home Assistant of our own to run (the tests', the demo's).
 """
