@@ -28,6 +28,13 @@ from zoneinfo import ZoneInfo
 import httpx
 import numpy as np
 
+from service.bridge.ha_instance import (
+    MARKER,
+    HomeAssistantInstance,
+    HouseEntities,
+    default_venv,
+    venv_python,
+)
 from service.bus.commands import KEY_ENV
 from service.bus.signing import house_key
 from service.core.comfort import ComfortSchedule
@@ -35,6 +42,7 @@ from service.core.identify import identify
 from service.core.mpc import discomfort_kh
 from service.core.prices import PriceSeries
 from service.emulator.epw import read_epw
+from service.emulator.house import HouseSpec
 from service.emulator.plant import EnergyPlusPlant, emulate, prbs_controller
 from service.io.params_json import params_to_dict
 from service.io.timeseries import parse_time
@@ -179,12 +187,15 @@ class Chain(Processes):
         if self.children[name].poll() is not None:
             raise RuntimeError(f"{name} stopped: see {self.log(name)}")
 
-    def start_service(self, *options: str, bus: bool = True) -> httpx.Client:
+    def start_service(self, *options: str, bus: bool = True, zenoh_on: bool = True) -> httpx.Client:
         """``heatmpc serve`` in sim clock, once it answers (with ``bus``, connected); a client.
 
-        The client carries the write token.
+        The client carries the write token. Without ``zenoh_on``, the service has no bus (its
+        houses reach it over REST alone).
         """
-        if self.router:
+        if not zenoh_on:
+            zenoh, bus = ["--no-zenoh"], False
+        elif self.router:
             zenoh = ["--zenoh-mode", "client", "--zenoh-connect", self.endpoint]
         else:
             zenoh = ["--zenoh-listen", self.endpoint]
@@ -318,6 +329,114 @@ def run_demo(
     kpis["wall_s"] = time.perf_counter() - started
     kpis["errors"] = _errors(workdir)
     return kpis
+
+
+def run_ha_demo(
+    days: int,
+    workdir: Path,
+    epw: Path,
+    *,
+    start: date = START,
+    device: str = "climate",
+    ha_venv: Path | None = None,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """The demo through a real Home Assistant: the house's entities there, the bridge between.
+
+    Home Assistant (installed in ``ha_venv``: ``python -m service.bridge.ha_instance install``)
+    runs with a configuration written here: the house's sensors (set by the simulated house),
+    its heater (``generic_thermostat`` switching an ``input_boolean`` for ``device="climate"``,
+    an ``input_number`` in W for ``"number"``) and a weather entity. ``heatmpc serve`` (sim
+    clock, REST only), ``heatmpc ha`` and ``heatmpc emulate --mode ha`` run as processes; the
+    only way from the service to the radiators is Home Assistant.
+    """
+    venv = ha_venv or default_venv()
+    if not (venv / MARKER).exists():
+        raise RuntimeError(
+            f"Home Assistant is not installed in {venv}: "
+            f"python -m service.bridge.ha_instance install --venv {venv} (about 4 min)"
+        )
+    workdir.mkdir(parents=True, exist_ok=True)
+    for old in [*workdir.glob("heatmpc.db*"), *workdir.glob("*.log"), workdir / "own.json"]:
+        old.unlink(missing_ok=True)
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
+    chain = Chain(workdir)
+    entities = HouseEntities(HOUSE, q_max_w=HouseSpec().q_max_w)
+    ha = HomeAssistantInstance(venv_python(venv), workdir / "homeassistant", free_port())
+    started = time.perf_counter()
+    try:
+        ha.write_config([entities])
+        ha.start()
+        ha_token = ha.onboard()
+        client = chain.start_service(zenoh_on=False)
+        if progress and sys.stderr.isatty():
+            print("the house: a week of history and a first model ...", file=sys.stderr)
+        prepare_house(client, HOUSE, epw, start)
+        command = "setpoint" if device == "climate" else "power"
+        client.patch(f"/api/v1/houses/{HOUSE}", json={"command": command}).raise_for_status()
+        key_file = workdir / f"{HOUSE}.key"
+        key_file.write_text(house_key(chain.secret.encode(), HOUSE).hex(), encoding="utf-8")
+        config = workdir / "bridge.toml"
+        config.write_text(
+            bridge_toml(f"http://127.0.0.1:{chain.port}", ha.url, key_file, entities, device),
+            encoding="utf-8",
+        )
+        env = {"HA_TOKEN": ha_token, "HEATMPC_API_TOKEN": chain.token}
+        chain.start("bridge", ["ha", "--config", str(config), "--idle-exit-s", "120"], env)
+        stats_path = workdir / "house_stats.json"
+        chain.start(
+            "house",
+            [
+                *("emulate", "--mode", "ha", "--house", HOUSE, "--device", device),
+                *("--start", start.isoformat(), "--days", str(days), "--epw", str(epw)),
+                *("--ha-url", ha.url, "--stats", str(stats_path)),
+            ],
+            env,
+        )
+        first_s = run_start_s(epw, start)
+        with SlotProgress(client, HOUSE, first_s, days * 96, enabled=progress) as bar:
+            chain.wait_for(["house"], timeout_s=120 + days * 240, tick=bar.update)
+        wait_stored(client, HOUSE, json.loads(stats_path.read_text()))
+        kpis = _kpis(client, workdir, days)
+        kpis["via"] = "ha"
+        kpis["device"] = device
+        kpis["figure"] = str(write_figure(client, workdir, days))
+    finally:
+        chain.stop()
+        ha.stop()
+    kpis["wall_s"] = time.perf_counter() - started
+    kpis["errors"] = _errors(workdir)
+    return kpis
+
+
+def bridge_toml(service_url: str, ha_url: str, key_file: Path, entities: Any, device: str) -> str:
+    """The bridge's file for the demo's house: its entities in Home Assistant, its slots the
+    simulated house's clock entity."""
+    target = entities.climate if device == "climate" else entities.heater_power
+    return f"""[service]
+url = {json.dumps(service_url)}
+house = {json.dumps(HOUSE)}
+token_env = "HEATMPC_API_TOKEN"
+key_file = {json.dumps(str(key_file))}
+
+[home_assistant]
+url = {json.dumps(ha_url)}
+token_env = "HA_TOKEN"
+
+[sensors]
+indoor = [{json.dumps(entities.indoor)}]
+outdoor = {json.dumps(entities.outdoor)}
+weather = {json.dumps(entities.weather)}
+power = {json.dumps(entities.power)}
+
+[device]
+kind = {json.dumps(device)}
+entity = {json.dumps(target)}
+q_max_w = {entities.q_max_w}
+
+[simulation]
+clock_entity = {json.dumps(entities.clock)}
+"""
 
 
 def run_start_s(epw: Path, start: date) -> int:
@@ -510,7 +629,7 @@ def _cost(client: httpx.Client, workdir: Path, days: int) -> float:
 
 def _errors(workdir: Path) -> int:
     count = 0
-    for name in ("router", "service", "gateway", "house"):
+    for name in ("router", "service", "gateway", "bridge", "house"):
         log = workdir / f"{name}.log"
         if log.exists():
             count += sum(" ERROR " in line for line in log.read_text(errors="replace").splitlines())

@@ -29,10 +29,10 @@ from datetime import datetime
 from typing import Any
 
 from service.bridge.config import HaBridgeConfig
-from service.bridge.devices import SLOT_S, Action, Device
+from service.bridge.devices import Action, Device
 from service.bridge.ha_client import EntityState, HomeAssistant, HomeAssistantError
 from service.bridge.link import ServiceLink
-from service.bridge.loop import Bridge, HouseUnavailableError, Readings
+from service.bridge.loop import SLOT_S, Bridge, HouseUnavailableError, Readings
 from service.bus.commands import load_key
 from service.io.timeseries import parse_time
 from service.schemas.common import from_s

@@ -211,6 +211,21 @@ class HouseEntities:
     def weather(self) -> str:
         return f"weather.{self.house_id}"
 
+    @property
+    def power(self) -> str:
+        """A sensor of the heater's mean power over the slot before, W (set over REST)."""
+        return f"sensor.{self.house_id}_heater_power"
+
+    @property
+    def clock(self) -> str:
+        """A simulated house's clock: the start of its slot, RFC 3339 (set over REST)."""
+        return f"sensor.{self.house_id}_clock"
+
+    @property
+    def bridge(self) -> str:
+        """The bridge's own entity: what served the slot, the slot as an attribute."""
+        return f"sensor.heatmpc_{self.house_id}_bridge"
+
 
 def _q(value: object) -> str:
     """A YAML scalar: JSON's double-quoted strings and numbers are YAML's too."""

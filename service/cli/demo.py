@@ -43,6 +43,25 @@ def register(sub: Any) -> None:
     parser.add_argument(
         "--router", action="store_true", help="a Zenoh router in the middle, everyone its client"
     )
+    parser.add_argument(
+        "--via",
+        choices=("zenoh", "ha"),
+        default="zenoh",
+        help="how the house is reached: the Zenoh gateway, or a real Home Assistant and the "
+        "heatmpc ha bridge",
+    )
+    parser.add_argument(
+        "--device",
+        choices=("climate", "number"),
+        default="climate",
+        help="--via ha: the heater's entity: generic_thermostat (setpoints), or a power in W",
+    )
+    parser.add_argument(
+        "--ha-venv",
+        type=Path,
+        help="--via ha: Home Assistant's virtual environment (default: the one "
+        "python -m service.bridge.ha_instance install makes)",
+    )
     parser.set_defaults(run=run)
 
 
@@ -54,7 +73,7 @@ def _day(text: str) -> date:
 
 
 def run(args: argparse.Namespace) -> int:
-    from service.demo import START, run_demo
+    from service.demo import START, run_demo, run_ha_demo
 
     if not 1 <= args.days <= 61:
         raise CommandError(f"--days: between 1 and 61, got {args.days}")
@@ -65,22 +84,42 @@ def run(args: argparse.Namespace) -> int:
         prices = read_prices_option(args.prices)
     workdir = args.workdir or Path(tempfile.mkdtemp(prefix="heatmpc-demo-"))
     start = args.start or START
-    kpis = run_demo(
-        args.days,
-        workdir,
-        weather(args.epw, workdir),
-        start=start,
-        router=args.router,
-        progress=not args.json,
-        prices=prices,
-    )
+    if args.via == "ha":
+        if args.router or prices is not None:
+            raise CommandError("--via ha: no --router, no --prices (the bridge reaches REST)")
+        try:
+            kpis = run_ha_demo(
+                args.days,
+                workdir,
+                weather(args.epw, workdir),
+                start=start,
+                device=args.device,
+                ha_venv=args.ha_venv,
+                progress=not args.json,
+            )
+        except RuntimeError as err:
+            raise CommandError(str(err)) from err
+    else:
+        kpis = run_demo(
+            args.days,
+            workdir,
+            weather(args.epw, workdir),
+            start=start,
+            router=args.router,
+            progress=not args.json,
+            prices=prices,
+        )
     if args.json:
         print(json.dumps(kpis))
         return EXIT_OK
     rows = [
         ("control steps", f"{kpis['control_steps']} of {kpis['slots']} slots"),
         ("commands applied", str(kpis["commands_applied"])),
-        ("gateway fail-safe slots", str(kpis["gateway_fallback_slots"])),
+        *(
+            [("through Home Assistant", f"{kpis['device']} entity, by heatmpc ha")]
+            if kpis.get("via") == "ha"
+            else [("gateway fail-safe slots", str(kpis["gateway_fallback_slots"]))]
+        ),
         ("energy", f"{kpis['energy_kwh']:.1f} kWh"),
         ("discomfort", f"{kpis['discomfort_kh']:.2f} Kh"),
         *([("cost", f"{kpis['cost']:.2f}")] if "cost" in kpis else []),

@@ -22,56 +22,17 @@ import json
 import logging
 import time
 from collections import Counter
-from dataclasses import dataclass
 from datetime import date, timedelta
 from pathlib import Path
 from typing import Any
 
 from service.bridge.ha_client import HomeAssistant, HomeAssistantError
+from service.bridge.ha_instance import HouseEntities
 from service.emulator.house import HouseSpec
 from service.emulator.plant import EnergyPlusPlant
 from service.schemas.common import from_s
 
 log = logging.getLogger(__name__)
-
-
-@dataclass(frozen=True)
-class HouseEntities:
-    """The entities of a simulated house in Home Assistant, by one naming rule."""
-
-    house: str
-
-    @property
-    def indoor(self) -> str:
-        return f"sensor.{self.house}_indoor_temperature"
-
-    @property
-    def outdoor(self) -> str:
-        return f"sensor.{self.house}_outdoor_temperature"
-
-    @property
-    def power(self) -> str:
-        return f"sensor.{self.house}_heater_power"
-
-    @property
-    def clock(self) -> str:
-        return f"sensor.{self.house}_clock"
-
-    @property
-    def heater(self) -> str:
-        return f"input_boolean.{self.house}_heater"
-
-    @property
-    def climate(self) -> str:
-        return f"climate.{self.house}"
-
-    @property
-    def power_input(self) -> str:
-        return f"input_number.{self.house}_heater_power"
-
-    @property
-    def bridge(self) -> str:
-        return f"sensor.heatmpc_{self.house}_bridge"
 
 
 async def _write(client: HomeAssistant, entity: str, value: float, unit: str, name: str) -> None:
@@ -110,9 +71,9 @@ async def run_ha_house(
     spec: HouseSpec | None = None,
 ) -> dict[str, Any]:
     """Run the house ``days`` days through Home Assistant; its stats (also to ``stats_path``)."""
-    entities = HouseEntities(house)
     plant = EnergyPlusPlant(epw, start, start + timedelta(days=days - 1), spec=spec)
     q_max = plant.spec.q_max_w
+    entities = HouseEntities(house, q_max_w=q_max)
     sources: Counter[str] = Counter()
     timeouts, ha_gaps, applied_w = 0, 0, 0.0
     started = time.perf_counter()
@@ -125,11 +86,20 @@ async def run_ha_house(
                 try:
                     if client is None:
                         client = await _reconnect(ha_url, ha_token, ha_wait_s)
-                    t_in, t_out, unit = m.t_in_c, m.t_out_c, "°C"
-                    if fahrenheit:
-                        t_in, t_out, unit = t_in * 9 / 5 + 32, t_out * 9 / 5 + 32, "°F"
+                    t_in, unit = m.t_in_c, "°C"
+                    if fahrenheit:  # the indoor sensor's own unit; the weather's is °C
+                        t_in, unit = t_in * 9 / 5 + 32, "°F"
                     await _write(client, entities.indoor, t_in, unit, f"{house} indoor")
-                    await _write(client, entities.outdoor, t_out, unit, f"{house} outdoor")
+                    await client.set_state(
+                        entities.outdoor,
+                        f"{m.t_out_c:.3f}",
+                        {
+                            "unit_of_measurement": "°C",
+                            "device_class": "temperature",
+                            "friendly_name": f"{house} outdoor",
+                            "forecast": _forecast(plant, m.time_s),
+                        },
+                    )
                     await _write(client, entities.power, applied_w, "W", f"{house} heater")
                     await client.set_state(entities.clock, slot, {"friendly_name": "clock"})
                     source = await _served(client, entities.bridge, slot, timeout_s)
@@ -165,6 +135,15 @@ async def run_ha_house(
     return stats
 
 
+def _forecast(plant: EnergyPlusPlant, time_s: int) -> list[dict[str, Any]]:
+    """The next 48 hours' outdoor temperature (°C), hourly, as a weather entity's forecast."""
+    ahead = plant.forecast(time_s, 192)
+    return [
+        {"datetime": from_s(int(t)).isoformat(), "temperature": float(t_out), "condition": "cloudy"}
+        for t, t_out in zip(ahead.time_s[::4], ahead.t_out_c[::4], strict=True)
+    ]
+
+
 async def _device_power(
     client: HomeAssistant, entities: HouseEntities, device: str, q_max_w: float
 ) -> float:
@@ -172,7 +151,7 @@ async def _device_power(
     if device == "climate":
         heater = await client.state(entities.heater)
         return q_max_w if heater is not None and heater.state == "on" else 0.0
-    number = await client.state(entities.power_input)
+    number = await client.state(entities.heater_power)
     try:
         return min(max(float(number.state), 0.0), q_max_w) if number is not None else 0.0
     except ValueError:
