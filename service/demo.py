@@ -108,6 +108,11 @@ class Processes:
             [_heatmpc(), *args], stdout=log, stderr=log, env={**os.environ, **(env or {})}
         )
 
+    def terminate(self, name: str, timeout_s: float = 30.0) -> None:
+        """SIGTERM ``name`` and wait for it to end, as ``docker stop`` would."""
+        self.children[name].send_signal(signal.SIGTERM)
+        self.children[name].wait(timeout_s)
+
     def kill(self, name: str) -> None:
         """SIGKILL ``name``, as a power cut or the OOM killer would."""
         self.children[name].kill()
@@ -396,6 +401,7 @@ def run_ha_demo(
         first_s = run_start_s(epw, start)
         with SlotProgress(client, HOUSE, first_s, days * 96, enabled=progress) as bar:
             chain.wait_for(["house"], timeout_s=120 + days * 240, tick=bar.update)
+        chain.terminate("bridge")  # it sends the last slot's heat, and hands the device back
         wait_stored(client, HOUSE, json.loads(stats_path.read_text()))
         kpis = _kpis(client, workdir, days)
         kpis["via"] = "ha"

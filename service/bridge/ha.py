@@ -77,13 +77,23 @@ def watts_of(entity: EntityState | None) -> float | None:
 
 
 class HomeAssistantSide:
-    """The house as Home Assistant sees it, through one connection (replaced on loss)."""
+    """The house as Home Assistant sees it, through its connection (replaced on loss)."""
 
-    def __init__(self, config: HaBridgeConfig, client: HomeAssistant):
+    def __init__(self, config: HaBridgeConfig, client: HomeAssistant | None = None):
         self.config = config
-        self.client = client
+        self._client = client
         self.house = config.service.house
         self._switch_off: asyncio.Task[None] | None = None
+
+    @property
+    def client(self) -> HomeAssistant:
+        if self._client is None or not self._client.connected:
+            raise HouseUnavailableError("Home Assistant: not connected")
+        return self._client
+
+    @client.setter
+    def client(self, client: HomeAssistant | None) -> None:
+        self._client = client
 
     def _unavailable(self, err: Exception) -> HouseUnavailableError:
         return HouseUnavailableError(f"Home Assistant: {err}")
@@ -221,7 +231,12 @@ async def clock_slots(client: HomeAssistant, entity: str) -> AsyncIterator[int]:
 
 
 async def run_bridge(config: HaBridgeConfig, *, stop_after_idle_s: float | None = None) -> int:
-    """Serve slots until stopped (SIGTERM, SIGINT), then hand the device back."""
+    """Serve slots until stopped (SIGTERM, SIGINT, or idle), then hand the device back.
+
+    A Home Assistant that goes away is reconnected to (1 s … 30 s apart); the slots it
+    missed went without the bridge (the device kept its setting). A house whose service
+    settings do not suit the device (``ValueError``) stops the bridge before it drives it.
+    """
     key = load_key(config.service.key_file)
     token = config.service_token()
     link = ServiceLink(
@@ -230,57 +245,56 @@ async def run_bridge(config: HaBridgeConfig, *, stop_after_idle_s: float | None 
         token.get_secret_value() if token else None,
         timeout_s=config.service.timeout_s,
     )
-    device = Device(config.device)
     stopping = asyncio.Event()
     loop = asyncio.get_running_loop()
     for signum in (signal.SIGTERM, signal.SIGINT):
         loop.add_signal_handler(signum, stopping.set)
-    bridge: Bridge | None = None
+    side = HomeAssistantSide(config)
+    bridge = Bridge(
+        side,
+        link,
+        Device(config.device),
+        key=key,
+        wait_s=config.service.wait_s,
+        state_file=config.state_file,
+    )
+    client: HomeAssistant | None = None
     try:
         while not stopping.is_set():
             client = await _connect(config, stopping)
             if client is None:
                 break
-            side = HomeAssistantSide(config, client)
-            if bridge is None:
-                bridge = Bridge(
-                    side,
-                    link,
-                    device,
-                    key=key,
-                    wait_s=config.service.wait_s,
-                    state_file=config.state_file,
-                )
-                await bridge.take_over()
-            else:
-                bridge.side = side
+            side.client = client
             try:
+                if bridge.own is None:
+                    await bridge.take_over()
                 await _serve(bridge, client, config, stopping, stop_after_idle_s)
-            except HomeAssistantError as err:
-                log.warning("Home Assistant connection lost (%s): reconnecting", err)
-                continue
-            finally:
+            except (HomeAssistantError, HouseUnavailableError) as err:
+                log.warning("Home Assistant: %s: reconnecting", err)
                 await client.close()
+                client = None
+                continue
             break
-        if bridge is not None:
-            with contextlib.suppress(HomeAssistantError, HouseUnavailableError):
-                client = await _connect(config, stopping, attempts=3)
-                if client is not None:
-                    bridge.side = HomeAssistantSide(config, client)
+        if bridge.own is not None:
+            if client is None or not client.connected:
+                client = await _connect(config, asyncio.Event(), attempts=3)
+            if client is not None:
+                side.client = client
+                with contextlib.suppress(HomeAssistantError, HouseUnavailableError):
                     await bridge.hand_back()
-                    await client.close()
     finally:
+        if client is not None:
+            await client.close()
         await link.close()
-    if bridge is not None:
-        stats = bridge.stats
-        log.info(
-            "bridge of %s stops: %d slots, %d commands applied, sources %s, refused %s",
-            config.service.house,
-            stats.slots,
-            stats.applied,
-            dict(stats.sources),
-            dict(stats.refused),
-        )
+    stats = bridge.stats
+    log.info(
+        "bridge of %s stops: %d slots, %d commands applied, sources %s, refused %s",
+        config.service.house,
+        stats.slots,
+        stats.applied,
+        dict(stats.sources),
+        dict(stats.refused),
+    )
     return 0
 
 

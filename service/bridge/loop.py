@@ -133,9 +133,20 @@ class Bridge:
         log.info("took over the device; its own setting: %s", self.own)
 
     async def hand_back(self) -> None:
-        """The device's own setting restored; the bridge no longer holds it."""
+        """The last slot's sample completed and sent; the device's own setting restored."""
         if self.own is None:
             return
+        previous = self._previous
+        if previous is not None and "q_heat_w" not in previous:
+            with contextlib.suppress(HouseUnavailableError):
+                power_w = (await self.side.read()).power_w
+                if power_w is not None:
+                    previous["q_heat_w"] = power_w
+        if previous is not None or self.link.outbox:
+            try:
+                await self.link.send_samples([previous] if previous is not None else [])
+            except ServiceUnavailableError as err:
+                log.warning("the last samples could not be sent (%s): lost", err)
         await self.side.apply(Action("stopped", restore=True), self.own)
         if self.state_file is not None:
             self.state_file.unlink(missing_ok=True)
