@@ -111,6 +111,9 @@ class DeviceRules(Strict):
     q_max_w: Annotated[float, Field(gt=0, le=100_000)] = 3220.0
     setpoint_min_c: Annotated[float, Field(ge=SETPOINT_MIN_C, le=SETPOINT_MAX_C)] = SETPOINT_MIN_C
     setpoint_max_c: Annotated[float, Field(ge=SETPOINT_MIN_C, le=SETPOINT_MAX_C)] = SETPOINT_MAX_C
+    setpoint_step_c: Annotated[float, Field(gt=0, le=1)] = 0.5
+    """The device's setpoint step (a radiator valve's is often 0.5 K): the plan's target is
+    rounded up to it, never down below the comfort it plans for."""
     min_on_s: Annotated[float, Field(ge=0, le=900)] = 120.0
     min_off_s: Annotated[float, Field(ge=0, le=900)] = 120.0
     fail_safe: Literal["restore", "thermostat"] = "restore"

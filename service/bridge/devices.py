@@ -20,6 +20,7 @@ thermostat's for the others.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 
 from service.bridge.config import DeviceRules
@@ -106,16 +107,24 @@ class Device:
         if command.mode == "manual":
             assert command.setpoint_c is not None  # checked: a manual command has one
             if rules.kind == "climate":
-                return Action("manual", setpoint_c=command.setpoint_c)
+                return Action("manual", setpoint_c=self._on_step(command.setpoint_c))
             return self._thermostat("manual", command.setpoint_c, t_in_c)
         if rules.kind == "climate":
             assert command.setpoint_c is not None  # accepted: an MPC setpoint
-            return Action("setpoint", setpoint_c=command.setpoint_c)
+            return Action("setpoint", setpoint_c=self._on_step(command.setpoint_c))
         power = float(command.q_heat_w or 0.0)
         if rules.kind == "number":
             return Action("command", power_w=power, heat_w=power)
         on_s, self.state.carry_s = self.duty.on_s(power, rules.q_max_w, self.state.carry_s)
         return Action("command", on_s=on_s, heat_w=rules.q_max_w * on_s / SLOT_S)
+
+    def _on_step(self, setpoint_c: float) -> float:
+        """``setpoint_c`` rounded up to the device's step, within its range."""
+        step, rules = self.rules.setpoint_step_c, self.rules
+        stepped = math.ceil(round(setpoint_c / step, 9)) * step
+        if stepped > rules.setpoint_max_c:
+            stepped = math.floor(round(rules.setpoint_max_c / step, 9)) * step
+        return round(max(stepped, rules.setpoint_min_c), 6)
 
     def _hold(self, last: Action) -> Action:
         if last.on_s is not None:  # the same power again, through the duty cycle

@@ -72,11 +72,16 @@ def test_a_switch_on_its_thermostat_when_commands_are_gone():
 
 def test_a_climate_device_takes_setpoints_only():
     device = Device(DeviceRules(kind="climate"))
-    action = device.action(device.accept(checked(command(START, None, setpoint_c=21.5))), 20.0)
+    action = device.action(device.accept(checked(command(START, None, setpoint_c=21.2))), 20.0)
+    # Up to the valve's step, never down below the comfort planned for.
     assert (action.source, action.setpoint_c, action.heat_w) == ("setpoint", 21.5, None)
+    exact = device.action(device.accept(checked(command(START, None, setpoint_c=21.0))), 20.0)
+    assert exact.setpoint_c == 21.0
     with pytest.raises(RefusedCommandError, match="not for this device"):
         device.accept(checked(command(START, 800.0)))
     manual = device.action(checked(command(START + 900, None, mode="manual", setpoint_c=19.0)), 20)
+    fine = Device(DeviceRules(kind="climate", setpoint_step_c=0.1, setpoint_max_c=24.95))
+    assert fine.action(checked(command(START, None, setpoint_c=24.93)), 20.0).setpoint_c == 24.9
     assert (manual.source, manual.setpoint_c) == ("manual", 19.0)
 
 

@@ -36,10 +36,12 @@ def ha_python() -> Path:
     return venv_python(venv)
 
 
-def started_instance(config_dir: Path) -> HomeAssistantInstance:
-    """Home Assistant with the house ``HOUSE`` in ``config_dir``, started and onboarded."""
+def started_instance(
+    config_dir: Path, houses: tuple[HouseEntities, ...] = (HOUSE,)
+) -> HomeAssistantInstance:
+    """Home Assistant with ``houses`` (``HOUSE``) in ``config_dir``, started and onboarded."""
     instance = HomeAssistantInstance(ha_python(), config_dir, free_port())
-    instance.write_config([HOUSE])
+    instance.write_config(list(houses))
     instance.start()
     try:
         instance.onboard()
