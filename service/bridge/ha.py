@@ -196,11 +196,14 @@ class HomeAssistantSide:
             await self.client.call_service(domain, "turn_off", target=target)
 
     async def show(self, entities: dict[str, tuple[Any, dict[str, Any]]]) -> None:
+        client = self.client
         try:
-            for suffix, (state, attributes) in entities.items():
-                await self.client.set_state(
-                    f"sensor.heatmpc_{self.house}_{suffix}", str(state), attributes
+            await asyncio.gather(
+                *(
+                    client.set_state(f"sensor.heatmpc_{self.house}_{suffix}", str(state), values)
+                    for suffix, (state, values) in entities.items()
                 )
+            )
         except HomeAssistantError as err:
             raise self._unavailable(err) from err
 

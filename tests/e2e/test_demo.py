@@ -45,3 +45,29 @@ def test_the_compose_topology_as_processes_a_router_and_its_clients(router_demo)
     assert kpis["control_steps"] == kpis["commands_applied"] == 96
     assert kpis["errors"] == 0
     assert (workdir / "router.log").exists()
+
+
+def test_two_days_through_home_assistant_every_slot_applied_through_its_entity(heatmpc, tmp_path):
+    """Home Assistant's own generic_thermostat heats the house to the plan's setpoints (the
+    power input is tested in tests/bridge/test_ha.py)."""
+    from tests.support.homeassistant import ha_python
+
+    device = "climate"
+    ha_python()  # installed, or skipped (failed in CI)
+    done = heatmpc(
+        *("demo", "--via", "ha", "--device", device, "--days", "2", "--json"),
+        *("--workdir", str(tmp_path)),
+        timeout=600,
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    (line,) = done.stdout.strip().splitlines()
+    kpis = json.loads(line)
+    assert (kpis["via"], kpis["device"]) == ("ha", device)
+    assert kpis["slots"] == kpis["control_steps"] == 192
+    # Every slot's command went through Home Assistant's entity, none around it.
+    assert kpis["commands_applied"] == 192
+    assert kpis["energy_kwh"] > 5
+    assert kpis["errors"] == 0
+    stats = json.loads((tmp_path / "house_stats.json").read_text())
+    assert stats["sources"] == {"setpoint" if device == "climate" else "command": 192}
+    assert "handed the device back" in (tmp_path / "bridge.log").read_text()
