@@ -1,4 +1,7 @@
-"""The service's side of a bridge, over HTTP: samples in, the slot's signed command out.
+"""The service's side of a bridge: samples in, the slot's signed commands out.
+
+:class:`Link` is what the bridge's loop needs of it; :class:`ServiceLink` is the
+service's REST API (an MQTT broker is another, :mod:`service.bridge.mqtt`).
 
 Samples are kept until the service acknowledges them (its ``POST …/samples``
 returns once they are on disk) and sent again with the next slot's when it did
@@ -11,8 +14,8 @@ from __future__ import annotations
 
 import asyncio
 import logging
-from collections.abc import Sequence
-from typing import Any
+from collections.abc import AsyncIterator, Mapping, Sequence
+from typing import Any, Protocol
 
 import httpx
 
@@ -25,6 +28,31 @@ class ServiceUnavailableError(RuntimeError):
     """The service did not answer, or answered with a server error."""
 
 
+class Link(Protocol):
+    house: str
+
+    @property
+    def outbox(self) -> Mapping[int, dict[str, Any]]:
+        """The samples not yet acknowledged, by slot."""
+        ...
+
+    async def house_settings(self) -> dict[str, Any] | None:
+        """The house's settings as the service holds them, if this link can ask."""
+        ...
+
+    async def send_samples(self, samples: Sequence[dict[str, Any]]) -> None: ...
+
+    async def send_forecast(self, points: Sequence[dict[str, Any]]) -> None: ...
+
+    def commands(self, slot_s: int, wait_s: float) -> AsyncIterator[bytes]:
+        """The commands that come for ``slot_s`` within ``wait_s``, as sent (to be checked)."""
+        ...
+
+    async def status(self) -> dict[str, Any]: ...
+
+    async def close(self) -> None: ...
+
+
 class ServiceLink:
     def __init__(self, url: str, house: str, token: str | None = None, *, timeout_s: float = 10.0):
         headers = {"Authorization": f"Bearer {token}"} if token else {}
@@ -32,7 +60,11 @@ class ServiceLink:
         self.http = httpx.AsyncClient(
             base_url=url.rstrip("/") + "/api/v1", headers=headers, timeout=timeout_s
         )
-        self.outbox: dict[int, dict[str, Any]] = {}  # slot → its sample, until acknowledged
+        self._outbox: dict[int, dict[str, Any]] = {}  # slot → its sample, until acknowledged
+
+    @property
+    def outbox(self) -> dict[int, dict[str, Any]]:
+        return self._outbox
 
     async def close(self) -> None:
         await self.http.aclose()
@@ -59,16 +91,16 @@ class ServiceLink:
         """Queue ``samples`` (a slot's, completed later by its heat) and send all not yet
         acknowledged; :class:`ServiceUnavailableError` leaves them queued."""
         for sample in samples:
-            self.outbox[parse_time(sample["time"])] = sample
-        if not self.outbox:
+            self._outbox[parse_time(sample["time"])] = sample
+        if not self._outbox:
             return
-        batch = [self.outbox[slot] for slot in sorted(self.outbox)]
+        batch = [self._outbox[slot] for slot in sorted(self._outbox)]
         response = await self._request("POST", "/samples", json={"samples": batch})
         if response.status_code == 422:
             log.warning("the service refused samples: %s; dropped", response.text)
         else:
             _raise_for(response)
-        self.outbox.clear()
+        self._outbox.clear()
 
     async def send_forecast(self, points: Sequence[dict[str, Any]]) -> None:
         response = await self._request("POST", "/forecasts", json={"forecast": list(points)})
@@ -77,28 +109,28 @@ class ServiceLink:
             return
         _raise_for(response)
 
-    async def command(self, slot_s: int, wait_s: float) -> bytes | None:
-        """The signed command of ``slot_s`` as sent (bytes, to be checked), or ``None``.
-
-        Asks the service to step the slot if it has not (``POST …/plan``), then reads the
-        last step's command until it is this slot's, for up to ``wait_s``.
-        """
+    async def commands(self, slot_s: int, wait_s: float) -> AsyncIterator[bytes]:
+        """The last step's command each time it is new, until it is of ``slot_s`` or later,
+        for up to ``wait_s``; the service is asked first to step the slot if it has not
+        (``POST …/plan``)."""
         loop = asyncio.get_running_loop()
         deadline = loop.time() + wait_s
-        planned = False
+        response = await self._request("POST", "/plan")  # 409: manual, or nothing to plan on
+        if response.status_code not in (200, 409):
+            _raise_for(response)
+        seen = None
         while True:
-            if not planned:
-                response = await self._request("POST", "/plan")
-                planned = response.status_code in (200, 409)  # 409: manual, or not yet
             response = await self._request("GET", "/command")
             if response.status_code == 200:
-                document = response.json()
-                if parse_time(str(document.get("slot"))) >= slot_s:
-                    return response.content
-            elif response.status_code not in (404,):
+                if response.content != seen:
+                    seen = response.content
+                    yield response.content
+                if parse_time(str(response.json().get("slot"))) >= slot_s:
+                    return
+            elif response.status_code != 404:
                 _raise_for(response)
             if loop.time() >= deadline:
-                return None
+                return
             await asyncio.sleep(min(0.2, max(deadline - loop.time(), 0.0)))
 
     async def status(self) -> dict[str, Any]:

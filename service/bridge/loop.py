@@ -31,7 +31,7 @@ from typing import Any, Protocol
 from zoneinfo import ZoneInfo
 
 from service.bridge.devices import Action, Device
-from service.bridge.link import ServiceLink, ServiceUnavailableError
+from service.bridge.link import Link, ServiceUnavailableError
 from service.bus.commands import RefusedCommandError, check_command
 from service.schemas.bus import CommandMessage
 from service.schemas.common import from_s, to_s
@@ -86,7 +86,7 @@ class Bridge:
     def __init__(
         self,
         side: HouseSide,
-        link: ServiceLink,
+        link: Link,
         device: Device,
         *,
         key: bytes,
@@ -114,14 +114,15 @@ class Bridge:
     async def take_over(self) -> None:
         """Check the service's house against the device; capture the user's own setting."""
         house = await self.link.house_settings()
-        kind, command = self.device.rules.kind, house.get("command", "power")
-        wanted = "setpoint" if kind == "climate" else "power"
-        if command != wanted:
-            raise ValueError(
-                f"house {self.house!r} commands {command}s, and a {kind} device takes "
-                f"{wanted}s: PATCH /api/v1/houses/{self.house} with command={wanted!r}"
-            )
-        self.zone = ZoneInfo(str(house.get("time_zone", self.zone.key)))
+        if house is not None:  # a link that can ask (REST): else the device refuses the wrong
+            kind, command = self.device.rules.kind, house.get("command", "power")
+            wanted = "setpoint" if kind == "climate" else "power"
+            if command != wanted:
+                raise ValueError(
+                    f"house {self.house!r} commands {command}s, and a {kind} device takes "
+                    f"{wanted}s: PATCH /api/v1/houses/{self.house} with command={wanted!r}"
+                )
+            self.zone = ZoneInfo(str(house.get("time_zone", self.zone.key)))
         if self.state_file is not None and self.state_file.exists():
             self.own = json.loads(self.state_file.read_text(encoding="utf-8"))
             log.info("the device's own setting, as captured before: %s", self.own)
@@ -206,13 +207,23 @@ class Bridge:
         self._previous = current
 
     async def _command(self, slot_s: int) -> CommandMessage | None:
+        """The first valid command of ``slot_s`` among those that come within ``wait_s``.
+
+        Each is checked as a gateway checks it; one refused, or of another slot, is passed
+        over (a forged command cannot keep the real one out).
+        """
         try:
-            payload = await self.link.command(slot_s, self.wait_s)
+            async for payload in self.link.commands(slot_s, self.wait_s):
+                command = self._checked(payload)
+                if command is None:
+                    continue
+                if to_s(command.slot) == slot_s and to_s(command.valid_until) > slot_s:
+                    return command
         except ServiceUnavailableError as err:
             log.warning("slot %s: the service is unreachable: %s", from_s(slot_s), err)
-            return None
-        if payload is None:
-            return None
+        return None
+
+    def _checked(self, payload: bytes) -> CommandMessage | None:
         rules = self.device.rules
         try:
             command = check_command(
@@ -222,16 +233,13 @@ class Bridge:
                 rules.q_max_w,
                 (rules.setpoint_min_c, rules.setpoint_max_c),
             )
-            command = self.device.accept(command)
+            return self.device.accept(command)
         except RefusedCommandError as refused:
             self.stats.refused[refused.reason] += 1
             self.stats.last_refusal = str(refused)
             if self.stats.refused[refused.reason] == 1:
                 log.warning("refused a command (%s); counted from now on", refused)
             return None
-        if to_s(command.slot) != slot_s or to_s(command.valid_until) <= slot_s:
-            return None  # another slot's: never applied
-        return command
 
     def _count_energy(self, slot_s: int, action: Action, readings: Readings) -> None:
         heat_w = action.heat_w

@@ -124,6 +124,7 @@ def test_without_the_service_the_device_holds_a_slot_then_gets_its_own_setting_b
                 process.kill()
             if k == 5:
                 restarted.append(process.start())
+                bridge.wait_s = 30.0  # a fresh process builds its MPC first
             actions.append(await bridge.serve_slot(side.plant.time_s))
             side.heat()
         await bridge.link.close()
