@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, NamedTuple
+from urllib.parse import urlsplit
 
 from pydantic import Field, SecretStr, field_validator, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
@@ -50,6 +51,27 @@ class Settings(BaseSettings):
     )
     zenoh_user: str | None = Field(None, description="the service's Zenoh login at the router")
     zenoh_password: SecretStr | None = Field(None, description="its password")
+    mqtt_url: str | None = Field(
+        None,
+        description="the MQTT broker, mqtt://host:port or mqtts://host:port (TLS); unset: no MQTT",
+    )
+    mqtt_username: str | None = Field(None, description="the service's login at the broker")
+    mqtt_password: SecretStr | None = Field(None, description="its password")
+    mqtt_ca_file: Path | None = Field(
+        None,
+        description="mqtts: the CA (PEM) the broker's certificate is checked against "
+        "(unset: the system's)",
+    )
+    mqtt_prefix: str | None = Field(
+        None, description="the topics' prefix, {prefix}/{house}/…; unset: zenoh_prefix"
+    )
+    mqtt_discovery_prefix: str | None = Field(
+        "homeassistant",
+        description="Home Assistant MQTT discovery's prefix; null or empty: no discovery",
+    )
+    mqtt_client_id: str | None = Field(
+        None, max_length=64, description="the MQTT client id (unset: heatmpc-service-<random>)"
+    )
     command_secret: SecretStr | None = Field(
         None,
         min_length=32,
@@ -98,6 +120,39 @@ class Settings(BaseSettings):
             raise ValueError("a key prefix without wildcards or leading/trailing '/'")
         return value
 
+    @field_validator("mqtt_prefix", "mqtt_discovery_prefix")
+    @classmethod
+    def _topic_prefix(cls, value: str | None) -> str | None:
+        if value is None or value == "":
+            return None
+        if any(c in value for c in "+#\0") or value.startswith(("/", "$")) or value.endswith("/"):
+            raise ValueError(
+                "a topic prefix without wildcards (+, #), a leading '/' or '$', or a trailing '/'"
+            )
+        return value
+
+    @field_validator("mqtt_url")
+    @classmethod
+    def _mqtt_url(cls, value: str | None) -> str | None:
+        if value is not None:
+            mqtt_endpoint(value)  # raises with the reason
+        return value
+
+    @model_validator(mode="after")
+    def _mqtt(self) -> Settings:
+        if self.mqtt_url is None:
+            return self
+        if self.mqtt_prefix is None:
+            self.mqtt_prefix = self.zenoh_prefix
+        if self.mqtt_password is not None and not self.mqtt_username:
+            raise ValueError("mqtt_password needs an mqtt_username")
+        if self.mqtt_ca_file is not None:
+            if not mqtt_endpoint(self.mqtt_url).tls:
+                raise ValueError("mqtt_ca_file is for a TLS broker: an mqtts:// mqtt_url")
+            if not self.mqtt_ca_file.is_file():
+                raise ValueError(f"mqtt_ca_file {self.mqtt_ca_file}: no such file")
+        return self
+
     @model_validator(mode="after")
     def _tokens(self) -> Settings:
         if self.read_token is not None and self.api_token is None:
@@ -110,6 +165,35 @@ class Settings(BaseSettings):
         if "://" not in value:
             raise ValueError("a SQLAlchemy URL such as sqlite:///heatmpc.db")
         return value
+
+
+class MqttEndpoint(NamedTuple):
+    host: str
+    port: int
+    tls: bool
+
+
+MQTT_PORTS = {"mqtt": 1883, "mqtts": 8883}
+
+
+def mqtt_endpoint(url: str) -> MqttEndpoint:
+    """``mqtt://host[:1883]`` or ``mqtts://host[:8883]`` (TLS); anything else is refused."""
+    try:
+        parts = urlsplit(url)
+        port = parts.port
+    except ValueError as err:
+        raise ValueError(f"an MQTT URL such as mqtt://127.0.0.1:1883: {err}") from None
+    if parts.scheme not in MQTT_PORTS:
+        raise ValueError("an MQTT URL: mqtt://host:port, or mqtts://host:port for TLS")
+    if not parts.hostname:
+        raise ValueError("an MQTT URL names its host: mqtt://host:port")
+    if parts.path not in ("", "/") or parts.query or parts.fragment or parts.username:
+        raise ValueError(
+            "an MQTT URL is mqtt(s)://host:port alone: the login is mqtt_username/mqtt_password"
+        )
+    if port == 0:
+        raise ValueError("an MQTT URL's port is 1…65535")
+    return MqttEndpoint(parts.hostname, port or MQTT_PORTS[parts.scheme], parts.scheme == "mqtts")
 
 
 def load_settings(config_file: Path | None = None, **overrides: Any) -> Settings:

@@ -14,7 +14,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from service.api.app import create_app
-from service.bus.zenoh_bus import decode_payload
+from service.bus.ingress import decode_payload
 from service.io.timeseries import SeriesFormatError, parse_time, read_series_csv
 from service.schemas.bus import ForecastMessage, MeasurementMessage
 from service.schemas.common import MAX_BATCH, from_s

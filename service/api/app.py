@@ -60,10 +60,18 @@ def create_app(settings: Settings, *, start_services: bool = True) -> FastAPI:
         if requeued:
             log.info("re-queued %d interrupted job(s)", requeued)
         bus: Any = None
+        buses: list[Any] = []  # Zenoh's, MQTT's: each publishes every step
 
         async def publish(result: StepResult) -> None:
-            if bus is not None:  # a blocking put must not hold up the event loop
-                await asyncio.to_thread(bus.publish_step, result)
+            # A blocking put must not hold up the event loop; one bus failing does not keep
+            # the step from the others.
+            outcomes = await asyncio.gather(
+                *(asyncio.to_thread(b.publish_step, result) for b in buses),
+                return_exceptions=True,
+            )
+            for outcome in outcomes:
+                if isinstance(outcome, BaseException):
+                    raise outcome
 
         control = ControlService(
             sessions,
@@ -76,31 +84,50 @@ def create_app(settings: Settings, *, start_services: bool = True) -> FastAPI:
         jobs.house_lock = control.lock
         app.state.settings, app.state.sessions = settings, sessions
         app.state.control, app.state.jobs = control, jobs
+        ingress: Any = None
+        mqtt: Any = None
+        connecting: list[asyncio.Task[None]] = []  # done once connected: not watched by /health
+        if settings.zenoh_enabled or settings.mqtt_url is not None:
+            from service.bus.ingress import Ingress
+
+            ingress = Ingress(settings, sessions, control, asyncio.get_running_loop())
         if settings.zenoh_enabled:
             from service.bus.zenoh_bus import ZenohBus
 
-            bus = ZenohBus(settings, sessions, control, asyncio.get_running_loop())
+            bus = ZenohBus(settings, sessions, ingress)
             await asyncio.to_thread(bus.try_open)
-        app.state.bus = bus
+            buses.append(bus)
+        if settings.mqtt_url is not None:
+            from service.bus.mqtt_bus import MqttBus
+
+            # Under the simulated clock a slot's valid_until says nothing of the wall's.
+            mqtt = MqttBus(settings, sessions, ingress, clock if settings.clock == "wall" else None)
+            mqtt.start()
+            buses.append(mqtt)
+        app.state.bus, app.state.mqtt, app.state.ingress = bus, mqtt, ingress
         tasks.append(asyncio.create_task(jobs.run(), name="jobs"))
         app.state.tasks = tasks
+        if ingress is not None:
+            tasks.append(asyncio.create_task(ingress.consume(), name="bus"))
         if bus is not None:
-            tasks.append(asyncio.create_task(bus.run(), name="zenoh"))
+            connecting.append(asyncio.create_task(bus.run(), name="zenoh"))
         if settings.clock == "wall" or control.shared:  # the slots; the sweep of replicas
             tasks.append(asyncio.create_task(control.run(), name=f"{settings.clock}-clock"))
         if settings.clock == "sim":  # slots whose samples arrived while the service was down
             await control.catch_up()
         zenoh = "off" if bus is None else "open" if bus.is_open else "connecting"
-        log.info("heatmpc serving (clock %s, zenoh %s)", settings.clock, zenoh)
+        broker = "off" if mqtt is None else mqtt.where
+        log.info("heatmpc serving (clock %s, zenoh %s, mqtt %s)", settings.clock, zenoh, broker)
         try:
             yield
         finally:
-            for task in tasks:
+            for task in tasks + connecting:
                 task.cancel()
-            await asyncio.gather(*tasks, return_exceptions=True)
-            if bus is not None:
-                await bus.drain()
-                bus.close()
+            await asyncio.gather(*tasks, *connecting, return_exceptions=True)
+            if ingress is not None:
+                await ingress.drain()
+            for each in buses:
+                await asyncio.to_thread(each.close)
             jobs.close()
             engine.dispose()
 
@@ -165,6 +192,12 @@ def create_app(settings: Settings, *, start_services: bool = True) -> FastAPI:
         zenoh = None if bus is None else bus.is_open
         if zenoh is False:
             alarms.append("the Zenoh session is not open: connecting")
+        mqtt = getattr(request.app.state, "mqtt", None)
+        broker = None if mqtt is None else mqtt.is_open
+        if mqtt is not None and not broker:
+            refusal = f" ({mqtt.refusal})" if mqtt.refusal else ""
+            alarms.append(f"the MQTT broker {mqtt.where} is not connected{refusal}: connecting")
+        ingress = getattr(request.app.state, "ingress", None)
         healthy = database and not alarms and zenoh is not False
         status: Literal["ok", "degraded"] = "ok" if healthy else "degraded"
         if not may_read(settings, credentials):
@@ -173,11 +206,12 @@ def create_app(settings: Settings, *, start_services: bool = True) -> FastAPI:
             status=status,
             database=database,
             zenoh=zenoh,
+            mqtt=broker,
             clock=settings.clock,
             houses=count,
             jobs_queued=queued,
             alarms=alarms,
-            dropped=dict(bus.dropped) if bus is not None else {},
+            dropped=dict(ingress.dropped) if ingress is not None else {},
         )
 
     return app

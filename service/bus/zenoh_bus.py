@@ -23,84 +23,22 @@ import asyncio
 import json
 import logging
 import os
-import secrets
 import threading
 import time
-from collections import Counter
 from pathlib import Path
 from typing import Any
 
 import zenoh
-from pydantic import ValidationError
 from sqlalchemy.orm import Session, sessionmaker
 
-from service.bus.signing import house_key, sign
-from service.control.ingest import store_messages
-from service.control.service import ControlService
+from service.bus.ingress import MODELS, Ingress
 from service.control.status import house_status
 from service.control.steps import StepResult
 from service.io.timeseries import format_time
-from service.observability.metrics import record_drop, record_samples
-from service.schemas.bus import ForecastMessage, MeasurementMessage, PriceMessage
-from service.schemas.rest import batch_too_long, prices_refused
 from service.settings import Settings
 from service.store.models import House
 
 log = logging.getLogger(__name__)
-MAX_COALESCED = 200
-"""Messages stored in one transaction at most, when they pile up."""
-MAX_HOUSES_COUNTED = 10_000
-"""Houses whose dropped payloads are counted each apart (all are counted by reason)."""
-
-
-Message = MeasurementMessage | ForecastMessage | PriceMessage
-MODELS: dict[str, type[Message]] = {
-    "measurements": MeasurementMessage,
-    "forecast": ForecastMessage,
-    "prices": PriceMessage,
-}
-
-
-def _kind(message: Message) -> str:
-    if isinstance(message, MeasurementMessage):
-        return "measurements"
-    return "forecast" if isinstance(message, ForecastMessage) else "prices"
-
-
-ANOTHER_HOUSE = "the payload names another house than its key"
-
-
-TOO_LONG = "too many samples"
-
-
-def decode_payload(
-    kind: str, key: str, payload: bytes, max_batch: int
-) -> tuple[Message | None, str | None]:
-    """``(message, None)``, or ``(None, why)``: never an exception, whatever the bytes.
-
-    The rules are those of REST: the same models, the batch limit
-    ``max_batch``. A payload whose house is not its key's
-    (``heatmpc/{house}/...``) is refused: one house's keys cannot carry
-    another's data.
-    """
-    try:
-        message: Message = MODELS[kind].model_validate_json(payload)
-    except ValidationError as err:
-        first = err.errors()[0]
-        where = ".".join(str(p) for p in first["loc"])
-        return None, f"{where}: {first['msg']}" if where else first["msg"]
-    parts = key.split("/")
-    if len(parts) < 2 or message.house != parts[-2]:
-        return None, ANOTHER_HOUSE
-    if isinstance(message, MeasurementMessage):
-        too_long = batch_too_long(len(message.samples), max_batch)
-        if too_long is not None:
-            return None, f"{TOO_LONG}: {too_long}"
-    if isinstance(message, PriceMessage):
-        refused = prices_refused(message.prices)
-        if refused is not None:
-            return None, f"{'.'.join(str(p) for p in refused[0])}: {refused[1]}"
-    return message, None
 
 
 def zenoh_config(settings: Settings) -> zenoh.Config:
@@ -203,38 +141,27 @@ def open_retrying(config: zenoh.Config, what: str) -> zenoh.Session:
 
 
 class ZenohBus:
-    def __init__(
-        self,
-        settings: Settings,
-        sessions: sessionmaker[Session],
-        control: ControlService,
-        loop: asyncio.AbstractEventLoop,
-    ):
+    """The service's Zenoh session: its subscribers hand payloads to the shared
+    :class:`~service.bus.ingress.Ingress`; each step's command and plan are put on it."""
+
+    def __init__(self, settings: Settings, sessions: sessionmaker[Session], ingress: Ingress):
         self.settings = settings
         self.sessions = sessions
-        self.control = control
-        self.loop = loop
+        self.ingress = ingress
         self.prefix = settings.zenoh_prefix
-        self.queue: asyncio.Queue[tuple[str, str, Any]] = asyncio.Queue()
-        self.dropped: Counter[str] = Counter()  # by reason
-        self._dropped_by_house: dict[str, Counter[str]] = {}
-        self._keys: dict[str, bytes] = {}
-        if settings.command_secret is not None:
-            self.secret = settings.command_secret.get_secret_value().encode()
-        else:
-            self.secret = secrets.token_bytes(32)
-            log.warning(
-                "no command_secret (HEATMPC_COMMAND_SECRET) set: commands are signed with a key "
-                "of this run only, which no gateway holds, so no gateway applies them"
-            )
-        self.received = 0
         self.session: zenoh.Session | None = None
         self._declared: list[Any] = []
-        self._steps: set[asyncio.Task[None]] = set()
-        self._waiting: dict[str, int] = {}  # house → newest slot, for a step not yet started
         self._state = threading.Lock()  # the session, against a close during an open
         self._closing = False
         self.unpublished = 0  # steps taken while the session was not open
+
+    @property
+    def dropped(self) -> Any:
+        """The payloads dropped, by reason (every transport's: one count)."""
+        return self.ingress.dropped
+
+    def dropped_of(self, house_id: str) -> dict[str, int]:
+        return self.ingress.dropped_of(house_id)
 
     @property
     def is_open(self) -> bool:
@@ -282,7 +209,7 @@ class ZenohBus:
         return True
 
     async def run(self) -> None:
-        """Open the session if the first attempt failed (with back-off), then consume."""
+        """Open the session if the first attempt failed, with back-off; then return."""
         delay = RETRY_FIRST_S
         while not self.is_open:
             await asyncio.sleep(delay)
@@ -293,7 +220,6 @@ class ZenohBus:
                 # Said at each attempt once the back-off is at its longest.
                 level = logging.WARNING if delay >= RETRY_MAX_S else logging.DEBUG
                 log.log(level, "Zenoh still not reachable (%s); next attempt in %.1f s", err, delay)
-        await self.consume()
 
     def close(self) -> None:
         with self._state:
@@ -310,108 +236,11 @@ class ZenohBus:
 
     # Zenoh threads: hand on, nothing else.
     def _hand_on(self, kind: str, sample: zenoh.Sample) -> None:
-        item = (kind, str(sample.key_expr), sample.payload.to_bytes())
-        self.loop.call_soon_threadsafe(self.queue.put_nowait, item)
+        self.ingress.hand_on("zenoh", kind, str(sample.key_expr), sample.payload.to_bytes())
 
     def _hand_on_query(self, query: zenoh.Query) -> None:
-        self.loop.call_soon_threadsafe(
-            self.queue.put_nowait, ("status", str(query.key_expr), query)
-        )
-
-    def _drop(self, kind: str, key: str, why: str) -> None:
-        self.dropped[kind] += 1
-        record_drop(kind)
-        parts = key.split("/")
-        house = parts[-2] if len(parts) >= 2 else ""
-        # Keys are the sender's to choose: the houses counted apart are bounded.
-        if house in self._dropped_by_house or len(self._dropped_by_house) < MAX_HOUSES_COUNTED:
-            self._dropped_by_house.setdefault(house, Counter())[kind] += 1
-        if self.dropped[kind] == 1:
-            log.warning("dropped a %s payload on %s: %s (counted from now on)", kind, key, why)
-
-    def dropped_of(self, house_id: str) -> dict[str, int]:
-        """The payloads dropped on the keys of ``house_id``, by reason."""
-        return dict(self._dropped_by_house.get(house_id, {}))
-
-    async def consume(self) -> None:
-        """Take what the callbacks handed on; what has piled up is stored in one transaction."""
-        while True:
-            items = [await self.queue.get()]
-            while len(items) < MAX_COALESCED and not self.queue.empty():
-                items.append(self.queue.get_nowait())
-            messages: list[tuple[str, Message]] = []
-            for kind, key, payload in items:
-                try:
-                    if kind == "status":
-                        await asyncio.to_thread(self._answer_status, key, payload)
-                    else:
-                        message = self._decode(kind, key, payload)
-                        if message is not None:
-                            messages.append((key, message))
-                except Exception:
-                    log.exception("handling a %s message on %s failed", kind, key)
-            if not messages:
-                continue
-            try:
-                newest = await asyncio.to_thread(self._store, messages)
-            except Exception:
-                log.exception("storing %d Zenoh message(s) failed", len(messages))
-                continue
-            # Houses step side by side (each under its own lock) while the next batch is
-            # stored. One step waiting per house is enough: it takes the newest slot.
-            for house_id, slot_s in newest.items():
-                waiting = self._waiting.get(house_id)
-                self._waiting[house_id] = max(slot_s, waiting or slot_s)
-                if waiting is None:
-                    task = asyncio.create_task(self._step(house_id))
-                    self._steps.add(task)
-                    task.add_done_callback(self._steps.discard)
-
-    async def _step(self, house_id: str) -> None:
-        async with self.control.lock(house_id):  # once the house's running step is done
-            slot_s = self._waiting.pop(house_id)  # what comes from now on needs a new step
-        await self.control.samples_arrived(house_id, slot_s)
-
-    async def drain(self) -> None:
-        """Let the steps already started finish (and publish) before the bus closes."""
-        await asyncio.gather(*self._steps, return_exceptions=True)
-
-    def _decode(self, kind: str, key: str, payload: bytes) -> Message | None:
-        message, why = decode_payload(kind, key, payload, self.settings.max_batch)
-        if message is None:
-            if why == ANOTHER_HOUSE:
-                reason = f"{kind} of another house"
-            elif str(why).startswith(TOO_LONG):
-                reason = f"{kind} with {TOO_LONG}"
-            else:
-                reason = f"malformed {kind}"
-            self._drop(reason, key, str(why))
-        return message
-
-    def _store(self, messages: list[tuple[str, Message]]) -> dict[str, int]:
-        """Store decoded messages in one transaction; the newest measured slot per house.
-
-        Another replica's houses are held, not stored (:meth:`ControlService.hold`).
-        """
-        mine = []
-        for key, message in messages:
-            if self.control.owns(message.house):
-                mine.append((key, message))
-            else:
-                self.control.hold(message)
-        with self.sessions.begin() as db:
-            stored = store_messages(db, [m for _, m in mine])
-        for i in stored.unknown:
-            key, message = mine[i]
-            self._drop(f"{_kind(message)} of an unknown house", key, f"no house {message.house!r}")
-        for i, why in stored.unstorable:
-            key, message = mine[i]
-            self._drop(f"unstorable {_kind(message)}", key, why)
-        for i in stored.stored:
-            if isinstance(message := mine[i][1], MeasurementMessage):
-                record_samples("zenoh", len(message.samples))
-            self.received += 1
-        return stored.newest
+        key = str(query.key_expr)
+        self.ingress.hand_on_request(lambda: self._answer_status(key, query))
 
     def _answer_status(self, key: str, query: zenoh.Query) -> None:
         try:
@@ -429,12 +258,6 @@ class ZenohBus:
             status = house_status(db, house)
         query.reply(key, json.dumps({**status, "dropped": self.dropped_of(house_id)}))
 
-    def command_key(self, house_id: str) -> bytes:
-        key = self._keys.get(house_id)
-        if key is None:
-            key = self._keys[house_id] = house_key(self.secret, house_id)
-        return key
-
     def publish_step(self, result: StepResult) -> None:
         if self.session is None:
             self.unpublished += 1
@@ -450,7 +273,7 @@ class ZenohBus:
         base = f"{self.prefix}/{result.house_id}"
         # A command is never dropped for congestion: the publisher waits instead.
         if result.command is not None:
-            command = sign(result.command, self.command_key(result.house_id))
+            command = self.ingress.signed(result.command)
             self.session.put(
                 f"{base}/command",
                 command.model_dump_json(),

@@ -10,7 +10,10 @@ control step, so they clear by themselves when the cause does:
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from datetime import datetime
 from typing import Any
+from zoneinfo import ZoneInfo
 
 from sqlalchemy.orm import Session
 
@@ -20,7 +23,9 @@ from service.core.readings import MISSING, OK, SENSOR_LIMIT
 from service.core.series import SLOT_S
 from service.schemas.common import from_s
 from service.store import repo
-from service.store.models import ControlStep, House
+from service.store.models import ControlStep, House, Sample
+
+SLOT_H = SLOT_S / 3600
 
 LOOK_BACK_SLOTS = 96  # how far back "since" is looked for
 
@@ -69,3 +74,25 @@ def house_status(db: Session, house: House) -> dict[str, Any]:
         "job": job.status if job else None,
         "alarms": alarms(db, house, last),
     }
+
+
+def local_midnight_s(time_s: int, time_zone: str) -> int:
+    """The start of the local day of ``time_s`` in ``time_zone`` (UTC seconds)."""
+    local = datetime.fromtimestamp(time_s, ZoneInfo(time_zone))
+    return int(local.replace(hour=0, minute=0, second=0, microsecond=0).timestamp())
+
+
+def energy_kwh(samples: Sequence[Sample], steps: Sequence[ControlStep]) -> float:
+    """Heating energy over the slots of ``samples`` and ``steps`` (measured power first):
+    ``Σ q_heat_w · 0.25 h / 1000``."""
+    power_w = {s.slot_s: s.command_w for s in steps if s.command_w is not None}
+    power_w.update({s.time_s: s.q_heat_w for s in samples if s.q_heat_w is not None})
+    return sum(power_w.values()) * SLOT_H / 1000
+
+
+def energy_today_kwh(db: Session, house: House, now_s: int) -> float:
+    """The house's heating energy (kWh) over its local day up to the slot of ``now_s``."""
+    midnight_s = local_midnight_s(now_s, house.time_zone)
+    samples = repo.samples_between(db, house.id, midnight_s, now_s + SLOT_S)
+    steps = repo.steps_between(db, house.id, midnight_s, now_s + SLOT_S)
+    return energy_kwh(samples, steps)

@@ -88,7 +88,7 @@ BUS_CONNECTED = Gauge(
 )
 
 JobOutcome = Literal["accepted", "rejected", "no_candidate", "failed"]
-IngestPath = Literal["rest", "zenoh"]
+IngestPath = Literal["rest", "zenoh", "mqtt"]
 
 
 def record_step(

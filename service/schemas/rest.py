@@ -324,6 +324,7 @@ class HealthOut(BaseModel):
     status: Literal["ok", "degraded"]
     database: bool | None = None
     zenoh: bool | None = None
+    mqtt: bool | None = Field(None, description="whether the MQTT broker is connected (null: off)")
     clock: str | None = None
     houses: int | None = None
     jobs_queued: int | None = None

@@ -192,6 +192,7 @@ def test_health(client, house):
         "status": "ok",
         "database": True,
         "zenoh": None,
+        "mqtt": None,
         "clock": "sim",
         "houses": 1,
         "jobs_queued": 0,

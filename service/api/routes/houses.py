@@ -249,8 +249,9 @@ def get_status(house_id: str, store: StoreDep, request: Request) -> StatusOut:
     with store() as db:
         house = house_or_404(db, house_id)
         status = house_status(db, house)
-    bus = request.app.state.bus
-    return StatusOut(**status, dropped=bus.dropped_of(house_id) if bus is not None else {})
+    ingress = getattr(request.app.state, "ingress", None)
+    dropped = ingress.dropped_of(house_id) if ingress is not None else {}
+    return StatusOut(**status, dropped=dropped)
 
 
 @router.get("/{house_id}/steps", operation_id="list_steps", responses=ERRORS)

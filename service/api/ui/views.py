@@ -22,14 +22,13 @@ import numpy as np
 from sqlalchemy.orm import Session
 
 from service.control.data import comfort_schedule
-from service.control.status import alarms
+from service.control.status import alarms, energy_kwh, local_midnight_s
 from service.core.comfort import Override as CoreOverride
 from service.core.series import SLOT_S
 from service.store import repo
-from service.store.models import ControlStep, House, Job, ParameterSet, Sample
+from service.store.models import ControlStep, House, Job, ParameterSet
 
 DAY_S = 86_400
-SLOT_H = SLOT_S / 3600
 PLAN_SLOTS = 96
 
 
@@ -56,18 +55,6 @@ def _band(
 
 def _now_s(last: ControlStep | None) -> int:
     return last.slot_s if last is not None else repo.now_s() // SLOT_S * SLOT_S
-
-
-def _local_midnight_s(time_s: int, time_zone: str) -> int:
-    local = datetime.fromtimestamp(time_s, ZoneInfo(time_zone))
-    return int(local.replace(hour=0, minute=0, second=0, microsecond=0).timestamp())
-
-
-def energy_kwh(samples: Sequence[Sample], steps: Sequence[ControlStep]) -> float:
-    """Heating energy over the slots of ``samples`` and ``steps`` (measured power first)."""
-    power_w = {s.slot_s: s.command_w for s in steps if s.command_w is not None}
-    power_w.update({s.time_s: s.q_heat_w for s in samples if s.q_heat_w is not None})
-    return sum(power_w.values()) * SLOT_H / 1000
 
 
 @dataclass(frozen=True, slots=True)
@@ -104,7 +91,7 @@ def fleet(db: Session) -> list[FleetRow]:
     for house in repo.houses(db):
         last = repo.last_step(db, house.id)
         now_s = _now_s(last)
-        midnight_s = _local_midnight_s(now_s, house.time_zone)
+        midnight_s = local_midnight_s(now_s, house.time_zone)
         samples = repo.samples_between(db, house.id, midnight_s, now_s + SLOT_S)
         steps = repo.steps_between(db, house.id, midnight_s, now_s + SLOT_S)
         measured = [s.t_in_c for s in samples if s.t_in_c is not None]
