@@ -247,13 +247,17 @@ class MqttBus:
         self.client.on_connect = self._on_connect
         self.client.on_disconnect = self._on_disconnect
         self.client.on_message = self._on_message
-        self.connected = threading.Event()
-        self.connections = 0  # how many times the client got connected
+        self.client.on_subscribe = self._on_subscribe
+        self.client.on_connect_fail = self._on_connect_fail
+        self._subscribing: int | None = None
+        self.connected = threading.Event()  # connected, and the inputs subscribed
+        self.connections = 0  # how many times it got there
         self.refusal: str | None = None  # the broker's last refusal, until a connection
         self.unpublished = 0  # steps taken while the client was not connected
         self._announced: dict[str, str] = {}  # house → the command its discovery configs are of
         self._state = threading.Lock()
         self._down_logged = False
+        self._closing = False
 
     @property
     def is_open(self) -> bool:
@@ -272,6 +276,7 @@ class MqttBus:
 
     def close(self) -> None:
         """Say offline (retained), disconnect, and stop the client's thread."""
+        self._closing = True
         if self.connected.is_set():
             info = self.client.publish(self.topics.availability, OFFLINE, qos=QOS, retain=True)
             info.wait_for_publish(timeout=2.0)
@@ -294,21 +299,42 @@ class MqttBus:
                 log.error("MQTT broker %s refused the connection: %s", self.where, why)
             self.refusal = why
             return
-        for topic in self.topics.inputs():
-            client.subscribe(topic, qos=QOS)
+        self._subscribing = client.subscribe([(t, QOS) for t in self.topics.inputs()])[1]
+        self.refusal = None
+
+    def _on_subscribe(
+        self,
+        client: mqtt.Client,
+        userdata: Any,
+        mid: int,
+        reasons: list[ReasonCode],
+        properties: Properties | None,
+    ) -> None:
+        if mid != self._subscribing:
+            return
+        refused = [str(r) for r in reasons if r.is_failure]
+        if refused:  # the broker's access control: the service may not read the inputs
+            log.error("MQTT broker %s refused the subscriptions: %s", self.where, refused)
+            return
+        # Online once the inputs are subscribed: what a house publishes from now on is taken.
         client.publish(self.topics.availability, ONLINE, qos=QOS, retain=True)
         with self._state:
             self._announced.clear()  # a broker restarted without persistence forgot them
         self.connections += 1
-        self.refusal = None
         self.connected.set()
         if self._down_logged or self.connections > 1:
             log.info("MQTT: connected to %s again", self.where)
         else:
-            log.info("MQTT: connected to %s", self.where)
+            log.info("MQTT: connected to %s, inputs subscribed", self.where)
         self._down_logged = False
         if self.discovery is not None:
             self.ingress.hand_on_request(self.announce_all)
+
+    def _on_connect_fail(self, client: mqtt.Client, userdata: Any) -> None:
+        why = "not reachable"
+        if why != self.refusal:  # once, until it connects
+            log.warning("MQTT broker %s %s; retrying with back-off", self.where, why)
+        self.refusal = why
 
     def _on_disconnect(
         self,
@@ -320,7 +346,7 @@ class MqttBus:
     ) -> None:
         was = self.connected.is_set()
         self.connected.clear()
-        if was and not self._down_logged:
+        if was and not self._down_logged and not self._closing:
             self._down_logged = True
             log.warning(
                 "MQTT: lost the broker %s (%s); reconnecting, steps go on unpublished",

@@ -12,14 +12,20 @@ from __future__ import annotations
 
 import contextlib
 import datetime
+import getpass
 import ipaddress
 import os
+import queue
 import shutil
 import socket
 import subprocess
-from collections.abc import Iterator
+import threading
+import time
+import uuid
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -98,6 +104,9 @@ class Broker:
         (self.workdir / "mosquitto.conf").write_text(
             "\n".join(
                 [
+                    # Started as root, mosquitto would become the user "mosquitto", who may not
+                    # read the test's files: it stays whoever started it.
+                    f"user {getpass.getuser()}",
                     "per_listener_settings false",
                     "allow_anonymous false",
                     f"password_file {passwords}",
@@ -273,3 +282,96 @@ def _openssl_certificates(workdir: Path, host: str) -> None:
 def wait_for_log(broker: Broker, text: str, timeout_s: float = 10.0) -> str:
     """The broker's log once it holds ``text``."""
     return wait_for(lambda: broker.log() if text in broker.log() else "", timeout_s, what=text)
+
+
+class Peer:
+    """A client of the test on the broker (paho, as heatmpc builds its clients): what it
+    hears on its subscriptions is in ``messages``, ``(topic, payload, retained)``; it
+    subscribes again after every reconnection."""
+
+    def __init__(
+        self,
+        broker: Broker,
+        subscriptions: list[str],
+        *,
+        user: str = "house-h1",
+        password: str | None = None,
+        tls: bool = False,
+    ):
+        from service.bus.mqtt_bus import make_client
+
+        self.messages: queue.Queue[tuple[str, bytes, bool]] = queue.Queue()
+        self._aside: list[tuple[str, bytes, bool]] = []
+        self.subscriptions = subscriptions
+        self.subscribed = threading.Event()
+        self.client = make_client(
+            broker.tls_url if tls else broker.url,
+            client_id=f"test-{user}-{uuid.uuid4().hex[:8]}",
+            username=user,
+            password=broker.users[user] if password is None else password,
+            ca_file=broker.ca_file if tls else None,
+        )
+        self.client.on_connect = self._on_connect
+        self.client.on_subscribe = lambda *_: self.subscribed.set()
+        self.client.on_disconnect = lambda *_: self.subscribed.clear()
+        self.client.on_message = lambda _c, _u, m: self.messages.put(
+            (m.topic, bytes(m.payload), bool(m.retain))
+        )
+        self.client.connect_async(broker.host, broker.tls_port if tls else broker.port)
+        self.client.loop_start()
+
+    def _on_connect(self, client: Any, _u: Any, _f: Any, reason: Any, _p: Any) -> None:
+        if reason.is_failure:
+            return
+        if self.subscriptions:
+            client.subscribe([(topic, 1) for topic in self.subscriptions])
+        else:
+            self.subscribed.set()
+
+    def wait_subscribed(self, timeout_s: float = 10.0) -> Peer:
+        assert self.subscribed.wait(timeout_s), "the test's client never got its subscriptions"
+        return self
+
+    def publish(self, topic: str, payload: str | bytes) -> None:
+        """Publish with QoS 1 and wait for the broker's acknowledgement."""
+        info = self.client.publish(topic, payload, qos=1)
+        info.wait_for_publish(timeout=10.0)
+        assert info.is_published(), f"the broker did not acknowledge a publish on {topic}"
+
+    def next(self, topic: str, timeout_s: float = 15.0) -> tuple[bytes, bool]:
+        """The first message heard on ``topic`` and not taken yet (others stay for later)."""
+        for i, (got, payload, retained) in enumerate(self._aside):
+            if got == topic:
+                del self._aside[i]
+                return payload, retained
+        deadline = time.monotonic() + timeout_s
+        while True:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise AssertionError(f"heard nothing on {topic} in {timeout_s} s")
+            try:
+                got, payload, retained = self.messages.get(timeout=left)
+            except queue.Empty:
+                continue
+            if got == topic:
+                return payload, retained
+            self._aside.append((got, payload, retained))
+
+    def heard(self) -> list[tuple[str, bytes, bool]]:
+        """Everything heard and not yet taken."""
+        out, self._aside = self._aside, []
+        while True:
+            try:
+                out.append(self.messages.get_nowait())
+            except queue.Empty:
+                return out
+
+    def take(self, wanted: Callable[[str], bool]) -> list[tuple[str, bytes, bool]]:
+        """What was heard on the topics ``wanted`` says, taken; the rest stays for later."""
+        heard = self.heard()
+        self._aside = [m for m in heard if not wanted(m[0])]
+        return [m for m in heard if wanted(m[0])]
+
+    def close(self) -> None:
+        self.client.disconnect()
+        self.client.loop_stop()
