@@ -138,12 +138,15 @@ class Settings(BaseSettings):
             mqtt_endpoint(value)  # raises with the reason
         return value
 
+    @property
+    def mqtt_topic_prefix(self) -> str:
+        """The MQTT topics' prefix: ``mqtt_prefix``, else ``zenoh_prefix``."""
+        return self.mqtt_prefix if self.mqtt_prefix is not None else self.zenoh_prefix
+
     @model_validator(mode="after")
     def _mqtt(self) -> Settings:
         if self.mqtt_url is None:
             return self
-        if self.mqtt_prefix is None:
-            self.mqtt_prefix = self.zenoh_prefix
         if self.mqtt_password is not None and not self.mqtt_username:
             raise ValueError("mqtt_password needs an mqtt_username")
         if self.mqtt_ca_file is not None:

@@ -235,13 +235,12 @@ class MqttBus:
         clock: Clock | None = None,
     ):
         assert settings.mqtt_url is not None
-        assert settings.mqtt_prefix is not None
         self.settings = settings
         self.sessions = sessions
         self.ingress = ingress
         self.clock = clock  # the wall clock: commands expire at the broker at valid_until
         self.endpoint: MqttEndpoint = mqtt_endpoint(settings.mqtt_url)
-        self.topics = Topics(settings.mqtt_prefix)
+        self.topics = Topics(settings.mqtt_topic_prefix)
         self.discovery = settings.mqtt_discovery_prefix
         self.client = settings_client(settings, will=(self.topics.availability, OFFLINE))
         self.client.on_connect = self._on_connect

@@ -21,7 +21,7 @@ from service.cli.common import (
 def register(sub: Any) -> None:
     serve = sub.add_parser(
         "serve",
-        help="run the service: REST API, Zenoh, control loop, jobs",
+        help="run the service: REST API, Zenoh, MQTT, control loop, jobs",
         description="Options override HEATMPC_* environment variables, which override --config.",
         formatter_class=ShownDefaults,
     )
@@ -48,6 +48,11 @@ def register(sub: Any) -> None:
     serve.add_argument("--zenoh-listen", action="append", help="endpoint, e.g. tcp/127.0.0.1:7447")
     serve.add_argument("--zenoh-connect", action="append", help="endpoint to connect to")
     serve.add_argument("--zenoh-config", dest="zenoh_config_file", type=Path, help=ZENOH_CONFIG)
+    serve.add_argument(
+        "--mqtt-url",
+        help="MQTT broker, mqtt://host:port or mqtts://host:port (default: none, no MQTT); "
+        "the login from HEATMPC_MQTT_USERNAME and HEATMPC_MQTT_PASSWORD",
+    )
     serve.add_argument(
         "--sim-job-wait-s",
         type=float,
@@ -81,6 +86,7 @@ def _settings(args: argparse.Namespace) -> Any:
         "zenoh_listen",
         "zenoh_connect",
         "zenoh_config_file",
+        "mqtt_url",
         "sim_job_wait_s",
     )
     overrides = {k: getattr(args, k, None) for k in keys}
