@@ -6,12 +6,12 @@ Keys under the prefix (default ``heatmpc``), per house:
 queryable). Payloads are JSON of the models in :mod:`service.schemas.bus`.
 
 Zenoh calls the callbacks on its own threads, where blocking work is
-forbidden: they only hand the sample (or the query) to the service's queue.
-Payloads are held to the rules of REST (the same models and the same batch
-limit); one that breaks them, or whose house does not match its key, is
-counted by reason and house (``/health``, status), logged once per reason,
-and dropped. Each command is signed with its house's key
-(:mod:`service.bus.signing`) as it is published.
+forbidden: they only hand the sample (or the query) to the ingress the
+service's buses share (:mod:`service.bus.ingress`), which holds payloads to
+the rules of REST (the same models and the same batch limit), counts what
+it drops by reason and house (``/health``, status), logs it once per
+reason, stores the rest and starts the steps. Each command is signed with
+its house's key (:mod:`service.bus.signing`) as it is published.
 
 Safe by default: a session given no endpoint listens on loopback only (a
 client not at all), and the start-up log says where it listens.
