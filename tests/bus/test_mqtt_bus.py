@@ -155,6 +155,55 @@ def _configs(peer, configs, removed):
             removed.append(key)
 
 
+def test_shadow_plans_without_commanding_and_manual_commands_a_setpoint(broker, service):
+    client, _ = service
+    peer = house_peer(broker, "heatmpc/h1/command", "heatmpc/h1/plan")
+    try:
+        client.patch("/api/v1/houses/h1", json={"mode": "shadow"}).raise_for_status()
+        peer.publish("heatmpc/h1/measurements", measurement(0))
+        assert len(json.loads(peer.next("heatmpc/h1/plan")[0])["q_heat_w"]) == 96
+        # A step publishes its command before its plan, in order on the one link: none came.
+        assert [t for t, _, _ in peer.heard() if t.endswith("/command")] == []
+        client.patch("/api/v1/houses/h1", json={"mode": "manual", "manual_setpoint_c": 19.5})
+        peer.publish("heatmpc/h1/measurements", measurement(1))
+        command = check_command(peer.next("heatmpc/h1/command")[0], "h1", KEY, 3220.0)
+        assert command.mode == "manual" and command.setpoint_c == 19.5 and command.q_heat_w is None
+    finally:
+        peer.close()
+    steps = client.get("/api/v1/houses/h1/steps").json()
+    assert [s["mode"] for s in steps] == ["shadow", "manual"]
+
+
+def test_forecasts_and_prices_on_mqtt_are_stored_as_rest_stores_them(broker, service):
+    client, app = service
+    peer = house_peer(broker)
+    forecast = [{"time": from_s(START + 3600 * h).isoformat(), "t_out_c": -3.0} for h in (0, 24)]
+    prices = [
+        {"time": from_s(START + 3600 * h).isoformat(), "price_per_kwh": p}
+        for h, p in enumerate([1.0, 2.0, 3.0])
+    ]
+    try:
+        peer.publish(
+            "heatmpc/h1/forecast",
+            json.dumps({"schema_version": 1, "house": "h1", "forecast": forecast}),
+        )
+        peer.publish(
+            "heatmpc/h1/prices", json.dumps({"schema_version": 1, "house": "h1", "prices": prices})
+        )
+        prices[1]["price_per_kwh"] = 5000.0  # past the limits: dropped whole
+        peer.publish(
+            "heatmpc/h1/prices", json.dumps({"schema_version": 1, "house": "h1", "prices": prices})
+        )
+        ingress = app.state.ingress
+        wait_for(lambda: ingress.received == 2 and ingress.dropped, 10, what="two in, one out")
+    finally:
+        peer.close()
+    assert len(client.get("/api/v1/houses/h1/forecasts").json()) == 2
+    stored = client.get("/api/v1/houses/h1/prices").json()["prices"]
+    assert [r["price_per_kwh"] for r in stored] == [1.0] * 4 + [2.0] * 4 + [3.0] * 4
+    assert dict(app.state.ingress.dropped) == {"malformed prices": 1}
+
+
 def test_home_assistant_discovers_each_house_and_its_sensors_follow_the_steps(broker, service):
     client, _ = service
     peer = house_peer(broker, "homeassistant/sensor/heatmpc_h1/+/config", "heatmpc/h1/state")
