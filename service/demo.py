@@ -192,7 +192,13 @@ class Chain(Processes):
         if self.children[name].poll() is not None:
             raise RuntimeError(f"{name} stopped: see {self.log(name)}")
 
-    def start_service(self, *options: str, bus: bool = True, zenoh_on: bool = True) -> httpx.Client:
+    def start_service(
+        self,
+        *options: str,
+        bus: bool = True,
+        zenoh_on: bool = True,
+        env: dict[str, str] | None = None,
+    ) -> httpx.Client:
         """``heatmpc serve`` in sim clock, once it answers (with ``bus``, connected); a client.
 
         The client carries the write token. Without ``zenoh_on``, the service has no bus (its
@@ -217,7 +223,11 @@ class Chain(Processes):
                 *zenoh,
                 *options,
             ],
-            env={"HEATMPC_API_TOKEN": self.token, "HEATMPC_COMMAND_SECRET": self.secret},
+            env={
+                "HEATMPC_API_TOKEN": self.token,
+                "HEATMPC_COMMAND_SECRET": self.secret,
+                **(env or {}),
+            },
         )
         client = httpx.Client(
             base_url=f"http://127.0.0.1:{self.port}",
@@ -413,6 +423,97 @@ def run_ha_demo(
     kpis["wall_s"] = time.perf_counter() - started
     kpis["errors"] = _errors(workdir)
     return kpis
+
+
+def run_mqtt_demo(
+    days: int, workdir: Path, epw: Path, *, start: date = START, progress: bool = True
+) -> dict[str, Any]:
+    """The demo on an MQTT broker: the house as zigbee2mqtt devices, the bridge between.
+
+    Debian's Mosquitto with a login of its own; ``heatmpc serve`` (sim clock, its MQTT bus
+    on the broker), ``heatmpc mqtt`` and ``heatmpc emulate --mode mqtt`` as processes. The
+    house's radiators are a TRV that heats to the last setpoint it was sent on its
+    zigbee2mqtt topic; the service reaches it only through the broker and the bridge.
+    """
+    from service.emulator.broker import Mosquitto
+
+    workdir.mkdir(parents=True, exist_ok=True)
+    for old in [*workdir.glob("heatmpc.db*"), *workdir.glob("*.log")]:
+        old.unlink()
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
+    chain = Chain(workdir)
+    broker = Mosquitto(workdir / "mosquitto")
+    started = time.perf_counter()
+    try:
+        broker.start()
+        login = {"HEATMPC_MQTT_USERNAME": broker.username, "HEATMPC_MQTT_PASSWORD": broker.password}
+        client = chain.start_service("--mqtt-url", broker.url, zenoh_on=False, env=login)
+        if progress and sys.stderr.isatty():
+            print("the house: a week of history and a first model ...", file=sys.stderr)
+        prepare_house(client, HOUSE, epw, start)
+        client.patch(f"/api/v1/houses/{HOUSE}", json={"command": "setpoint"}).raise_for_status()
+        key_file = workdir / f"{HOUSE}.key"
+        key_file.write_text(house_key(chain.secret.encode(), HOUSE).hex(), encoding="utf-8")
+        config = workdir / "bridge.toml"
+        config.write_text(mqtt_bridge_toml(broker.url, broker.username, key_file), encoding="utf-8")
+        env = {"MQTT_PASSWORD": broker.password}
+        chain.start("bridge", ["mqtt", "--config", str(config), "--idle-exit-s", "120"], env)
+        stats_path = workdir / "house_stats.json"
+        chain.start(
+            "house",
+            [
+                *("emulate", "--mode", "mqtt", "--house", HOUSE, "--broker-url", broker.url),
+                *("--mqtt-username", broker.username),
+                *("--start", start.isoformat(), "--days", str(days), "--epw", str(epw)),
+                *("--stats", str(stats_path)),
+            ],
+            env,
+        )
+        first_s = run_start_s(epw, start)
+        with SlotProgress(client, HOUSE, first_s, days * 96, enabled=progress) as bar:
+            chain.wait_for(["house"], timeout_s=120 + days * 240, tick=bar.update)
+        chain.terminate("bridge")  # it sends the last slot's heat, and hands the device back
+        wait_stored(client, HOUSE, json.loads(stats_path.read_text()))
+        kpis = _kpis(client, workdir, days)
+        kpis["via"] = "mqtt"
+        kpis["device"] = "climate"
+        kpis["figure"] = str(write_figure(client, workdir, days))
+    finally:
+        chain.stop()
+        broker.stop()
+    kpis["wall_s"] = time.perf_counter() - started
+    kpis["errors"] = _errors(workdir)
+    return kpis
+
+
+def mqtt_bridge_toml(broker_url: str, username: str, key_file: Path) -> str:
+    """The MQTT bridge's file for the demo's house: a zigbee2mqtt sensor, meter and TRV."""
+    from service.emulator.mqtt_house import topics
+
+    names = topics(HOUSE)
+    return f"""[broker]
+url = {json.dumps(broker_url)}
+username = {json.dumps(username)}
+password_env = "MQTT_PASSWORD"
+
+[service]
+house = {json.dumps(HOUSE)}
+key_file = {json.dumps(str(key_file))}
+
+[sensors]
+indoor = [{{ topic = {json.dumps(names["sensor"])}, field = "temperature" }}]
+outdoor = {{ topic = {json.dumps(names["outdoor"])}, field = "temperature" }}
+power = {{ topic = {json.dumps(names["meter"])}, field = "power" }}
+
+[device]
+kind = "climate"
+template = "zigbee2mqtt"
+name = {json.dumps(f"{HOUSE}_trv")}
+q_max_w = {HouseSpec().q_max_w}
+
+[simulation]
+clock_topic = {json.dumps(names["clock"])}
+"""
 
 
 def bridge_toml(service_url: str, ha_url: str, key_file: Path, entities: Any, device: str) -> str:

@@ -35,12 +35,14 @@ import json
 import os
 import tomllib
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal, TypeVar
 
 from pydantic import BaseModel, ConfigDict, Field, SecretStr, ValidationError, model_validator
 
 from service.schemas.house import SETPOINT_MAX_C, SETPOINT_MIN_C, HouseCreate
+from service.settings import mqtt_endpoint
 
+M = TypeVar("M", bound=BaseModel)
 DeviceKind = Literal["climate", "number", "switch"]
 DEVICE_KINDS: tuple[DeviceKind, ...] = ("climate", "number", "switch")
 
@@ -174,11 +176,100 @@ class HaBridgeConfig(Strict):
         return token
 
 
-def load_config(path: Path) -> HaBridgeConfig:
-    """The bridge's file at ``path``, validated; :class:`ConfigError` naming the field.
+class Broker(Strict):
+    """The MQTT broker the devices and heatmpc's service meet on."""
 
-    TOML, or JSON for a ``.json`` file (a Home Assistant add-on's ``options.json``).
-    """
+    url: str = "mqtt://127.0.0.1:1883"
+    username: str | None = None
+    password: SecretStr | None = None
+    password_env: str | None = None
+    ca_file: Path | None = None
+    prefix: str = "heatmpc"
+    """heatmpc's topics (``{prefix}/{house}/…``), as the service's ``mqtt_prefix``."""
+    discovery_prefix: str | None = "homeassistant"
+
+    @model_validator(mode="after")
+    def _url(self) -> Broker:
+        mqtt_endpoint(self.url)  # refused here, with the service's own rule
+        return self
+
+    def secret(self) -> SecretStr | None:
+        return _secret(self.password, self.password_env, "broker")
+
+
+class HouseLink(Strict):
+    """The house as the service knows it: its id, and the key its commands are signed with."""
+
+    house: Annotated[str, Field(description="the house's id, as in the service")]
+    key_file: Path | None = None
+    wait_s: Annotated[float, Field(gt=0, le=600)] = 20.0
+
+    @model_validator(mode="after")
+    def _house_id(self) -> HouseLink:
+        HouseCreate(id=self.house)
+        return self
+
+
+class Reading(Strict):
+    """A sensor on the broker: its topic, the JSON field that holds the value (none: the whole
+    payload is the number, as a Shelly's or Tasmota's is), and its unit."""
+
+    topic: str
+    field: str | None = None
+    unit: Literal["°C", "°F", "K", "W", "kW"] | None = None
+
+
+class MqttSensors(Strict):
+    indoor: Annotated[list[Reading], Field(min_length=1)]
+    outdoor: Reading
+    power: Reading | None = None
+
+
+Template = Literal["zigbee2mqtt", "shelly", "tasmota", "topic"]
+
+
+class MqttDevice(DeviceRules):
+    """The device's topics: from a template and its name, or spelled out (``topic``)."""
+
+    template: Template
+    name: str | None = None
+    """zigbee2mqtt's friendly name, a Shelly's id (``shellyplug-s-ABC123``), Tasmota's topic."""
+    command_topic: str | None = None
+    state_topic: str | None = None
+    state_field: str | None = None
+    payload: str = "{value}"
+    """``topic`` template: the command's payload, ``{value}`` the setpoint or power."""
+    payload_on: str = "ON"
+    payload_off: str = "OFF"
+
+    @model_validator(mode="after")
+    def _topics(self) -> MqttDevice:
+        if self.template == "topic":
+            if not self.command_topic:
+                raise ValueError("the topic template needs command_topic")
+        elif not self.name:
+            raise ValueError(f"the {self.template} template needs the device's name")
+        if self.template in ("shelly", "tasmota") and self.kind != "switch":
+            raise ValueError(f"a {self.template} device is a relay: kind = switch")
+        return self
+
+
+class MqttSimulation(Strict):
+    """A simulated house only: its slots are a clock topic's (RFC 3339), not the wall's."""
+
+    clock_topic: str
+
+
+class MqttBridgeConfig(Strict):
+    broker: Broker = Broker()
+    service: HouseLink
+    sensors: MqttSensors
+    device: MqttDevice
+    simulation: MqttSimulation | None = None
+    state_file: Path | None = None
+
+
+def _document(path: Path) -> dict[str, Any]:
     try:
         text = path.read_text(encoding="utf-8")
     except OSError as err:
@@ -188,9 +279,28 @@ def load_config(path: Path) -> HaBridgeConfig:
     except (tomllib.TOMLDecodeError, ValueError) as err:
         kind = "JSON" if path.suffix == ".json" else "TOML"
         raise ConfigError(f"{path}: not {kind}: {err}") from err
+    if not isinstance(document, dict):
+        raise ConfigError(f"{path}: not a table of settings")
+    return document
+
+
+def _validated(model: type[M], path: Path) -> M:
     try:
-        return HaBridgeConfig.model_validate(document)
+        return model.model_validate(_document(path))
     except ValidationError as err:
         first = err.errors()[0]
         where = ".".join(str(part) for part in first["loc"]) or "(file)"
         raise ConfigError(f"{path}: {where}: {first['msg']}") from err
+
+
+def load_mqtt_config(path: Path) -> MqttBridgeConfig:
+    """The MQTT bridge's file at ``path``, validated (TOML, or JSON for ``.json``)."""
+    return _validated(MqttBridgeConfig, path)
+
+
+def load_config(path: Path) -> HaBridgeConfig:
+    """The bridge's file at ``path``, validated; :class:`ConfigError` naming the field.
+
+    TOML, or JSON for a ``.json`` file (a Home Assistant add-on's ``options.json``).
+    """
+    return _validated(HaBridgeConfig, path)

@@ -45,10 +45,10 @@ def register(sub: Any) -> None:
     )
     parser.add_argument(
         "--via",
-        choices=("zenoh", "ha"),
+        choices=("zenoh", "ha", "mqtt"),
         default="zenoh",
-        help="how the house is reached: the Zenoh gateway, or a real Home Assistant and the "
-        "heatmpc ha bridge",
+        help="how the house is reached: the Zenoh gateway, a real Home Assistant and the "
+        "heatmpc ha bridge, or a Mosquitto broker and the heatmpc mqtt bridge",
     )
     parser.add_argument(
         "--device",
@@ -73,7 +73,7 @@ def _day(text: str) -> date:
 
 
 def run(args: argparse.Namespace) -> int:
-    from service.demo import START, run_demo, run_ha_demo
+    from service.demo import START, run_demo, run_ha_demo, run_mqtt_demo
 
     if not 1 <= args.days <= 61:
         raise CommandError(f"--days: between 1 and 61, got {args.days}")
@@ -84,9 +84,16 @@ def run(args: argparse.Namespace) -> int:
         prices = read_prices_option(args.prices)
     workdir = args.workdir or Path(tempfile.mkdtemp(prefix="heatmpc-demo-"))
     start = args.start or START
-    if args.via == "ha":
-        if args.router or prices is not None:
-            raise CommandError("--via ha: no --router, no --prices (the bridge reaches REST)")
+    if args.via != "zenoh" and (args.router or prices is not None):
+        raise CommandError(f"--via {args.via}: no --router, no --prices")
+    if args.via == "mqtt":
+        try:
+            kpis = run_mqtt_demo(
+                args.days, workdir, weather(args.epw, workdir), start=start, progress=not args.json
+            )
+        except RuntimeError as err:
+            raise CommandError(str(err)) from err
+    elif args.via == "ha":
         try:
             kpis = run_ha_demo(
                 args.days,
@@ -118,6 +125,8 @@ def run(args: argparse.Namespace) -> int:
         *(
             [("through Home Assistant", f"{kpis['device']} entity, by heatmpc ha")]
             if kpis.get("via") == "ha"
+            else [("through MQTT", "a zigbee2mqtt TRV, by heatmpc mqtt")]
+            if kpis.get("via") == "mqtt"
             else [("gateway fail-safe slots", str(kpis["gateway_fallback_slots"]))]
         ),
         ("energy", f"{kpis['energy_kwh']:.1f} kWh"),

@@ -27,10 +27,10 @@ def register(sub: Any) -> None:
     )
     emulate.add_argument(
         "--mode",
-        choices=("thermostat", "prbs", "external", "ha"),
+        choices=("thermostat", "prbs", "external", "ha", "mqtt"),
         required=True,
         help="a local controller (thermostat, prbs), or a house of the service: over Zenoh "
-        "(external) or through Home Assistant's entities (ha)",
+        "(external), through Home Assistant's entities (ha), or as zigbee2mqtt devices (mqtt)",
     )
     emulate.add_argument(
         "--start", type=date.fromisoformat, required=True, help="first day, YYYY-MM-DD"
@@ -91,6 +91,10 @@ def register(sub: Any) -> None:
     emulate.add_argument(
         "--fahrenheit", action="store_true", help="ha mode: the sensors report in °F"
     )
+    emulate.add_argument(
+        "--broker-url", help="mqtt mode: the broker, mqtt://host:port (password: MQTT_PASSWORD)"
+    )
+    emulate.add_argument("--mqtt-username", help="mqtt mode: the house's login at the broker")
     emulate.add_argument("--seed", type=int, default=1, help="PRBS seed")
     emulate.add_argument("--quiet", action="store_true", help="no progress bar on stderr")
     emulate.set_defaults(run=run_emulate)
@@ -191,6 +195,8 @@ def run_emulate(args: argparse.Namespace) -> int:
         return _run_external(args)
     if args.mode == "ha":
         return _run_ha(args)
+    if args.mode == "mqtt":
+        return _run_mqtt(args)
     if args.end is None or args.out is None:
         raise CommandError("--end and --out: needed for the thermostat and prbs modes")
     if args.end < args.start:
@@ -245,6 +251,33 @@ def _run_ha(args: argparse.Namespace) -> int:
             stats_path=args.stats,
             spec=HOUSES[args.building],
         )
+    )
+    print(json.dumps(stats))
+    return EXIT_OK
+
+
+def _run_mqtt(args: argparse.Namespace) -> int:
+    import os
+
+    from service.emulator.house import HOUSES
+    from service.emulator.mqtt_house import run_mqtt_house
+
+    if args.building not in HOUSES:
+        raise CommandError(f"--building: one of {', '.join(HOUSES)}, got {args.building!r}")
+    if not args.house or not args.days or not args.broker_url:
+        raise CommandError("--house, --days and --broker-url: needed for the mqtt mode")
+    epw = weather(args.epw, args.stats.parent if args.stats else Path("."))
+    stats = run_mqtt_house(
+        args.house,
+        epw,
+        args.start,
+        args.days,
+        broker_url=args.broker_url,
+        username=args.mqtt_username,
+        password=os.environ.get("MQTT_PASSWORD"),
+        timeout_s=args.slot_timeout_s,
+        stats_path=args.stats,
+        spec=HOUSES[args.building],
     )
     print(json.dumps(stats))
     return EXIT_OK

@@ -1,4 +1,4 @@
-"""``heatmpc ha --config FILE``: the bridge beside Home Assistant."""
+"""``heatmpc ha --config FILE`` and ``heatmpc mqtt --config FILE``: the bridges."""
 
 from __future__ import annotations
 
@@ -10,6 +10,11 @@ from service.cli.common import CommandError, ShownDefaults, add_log_format
 
 
 def register(sub: Any) -> None:
+    register_ha(sub)
+    register_mqtt(sub)
+
+
+def register_ha(sub: Any) -> None:
     parser = sub.add_parser(
         "ha",
         help="run the bridge to Home Assistant: its sensors in, the plan to its device",
@@ -46,3 +51,44 @@ def run(args: argparse.Namespace) -> int:
     except (ConfigError, OSError, ValueError) as err:
         raise CommandError(str(err)) from err
     return asyncio.run(run_bridge(config, stop_after_idle_s=args.idle_exit_s))
+
+
+def register_mqtt(sub: Any) -> None:
+    parser = sub.add_parser(
+        "mqtt",
+        help="run the bridge for devices on an MQTT broker (zigbee2mqtt, Shelly, Tasmota)",
+        description="Readings of a house's MQTT sensors to the service on the same broker, the "
+        "service's signed commands to its device's topics under a gateway's rules; the bridge's "
+        "state with Home Assistant MQTT discovery.",
+        formatter_class=ShownDefaults,
+    )
+    parser.add_argument(
+        "--config", type=Path, required=True, help="the bridge's file (TOML): see the README"
+    )
+    parser.add_argument(
+        "--idle-exit-s",
+        type=float,
+        default=None,
+        help="stop after this long without a slot, s (a simulated house's end)",
+    )
+    add_log_format(parser)
+    parser.set_defaults(run=run_mqtt)
+
+
+def run_mqtt(args: argparse.Namespace) -> int:
+    import asyncio
+
+    from service.bridge.config import ConfigError, load_mqtt_config
+    from service.bridge.mqtt import run_mqtt_bridge
+    from service.bus.commands import load_key
+
+    try:
+        config = load_mqtt_config(args.config)
+        config.broker.secret()
+        load_key(config.service.key_file)  # refused before anything connects
+    except (ConfigError, OSError, ValueError) as err:
+        raise CommandError(str(err)) from err
+    code = asyncio.run(run_mqtt_bridge(config, stop_after_idle_s=args.idle_exit_s))
+    if code != 0:
+        raise CommandError("the broker refused the bridge's login: see the log")
+    return code
