@@ -56,6 +56,10 @@ QOS = 1
 PUBLISH_TIMEOUT_S = 10.0
 
 
+class BrokerRefusedError(RuntimeError):
+    """The broker refused the bridge's connection: its reason, and what to check."""
+
+
 @dataclass(frozen=True, slots=True)
 class DeviceTopics:
     """Where a device takes its commands and says its state, and in what words."""
@@ -202,8 +206,9 @@ class Connection:
         self, client: mqtt.Client, userdata: Any, flags: Any, reason: Any, props: Any
     ) -> None:
         if reason.is_failure:
-            self.refused = str(reason)
-            log.error("the broker refused the bridge: %s", reason)
+            self.refused = f"{reason}: check broker.username and the password (broker.password_env)"
+            log.error("the broker refused the bridge: %s", self.refused)
+            client.disconnect()  # a login refused does not get better by retrying
             return
         for topic in self.topics:
             client.subscribe(topic, QOS)
@@ -457,8 +462,10 @@ async def run_mqtt_bridge(
     )
     try:
         while not connection.connected.is_set():
-            if connection.refused is not None or stopping.is_set():
-                return 1 if connection.refused else 0
+            if connection.refused is not None:
+                raise BrokerRefusedError(connection.refused)
+            if stopping.is_set():
+                return 0
             await asyncio.sleep(0.05)
         discovery = discovery_config(config)
         if discovery is not None:

@@ -79,7 +79,7 @@ def run_mqtt(args: argparse.Namespace) -> int:
     import asyncio
 
     from service.bridge.config import ConfigError, load_mqtt_config
-    from service.bridge.mqtt import run_mqtt_bridge
+    from service.bridge.mqtt import BrokerRefusedError, run_mqtt_bridge
     from service.bus.commands import load_key
 
     try:
@@ -88,7 +88,7 @@ def run_mqtt(args: argparse.Namespace) -> int:
         load_key(config.service.key_file)  # refused before anything connects
     except (ConfigError, OSError, ValueError) as err:
         raise CommandError(str(err)) from err
-    code = asyncio.run(run_mqtt_bridge(config, stop_after_idle_s=args.idle_exit_s))
-    if code != 0:
-        raise CommandError("the broker refused the bridge's login: see the log")
-    return code
+    try:
+        return asyncio.run(run_mqtt_bridge(config, stop_after_idle_s=args.idle_exit_s))
+    except BrokerRefusedError as err:
+        raise CommandError(f"the broker refused the bridge: {err}") from err
