@@ -6,9 +6,13 @@ the newest Python that release accepts; ``HomeAssistantInstance`` writes a confi
 for some houses, starts the process with ``--skip-pip`` (nothing is installed at start-up),
 onboards an owner without a browser and hands back a long-lived access token.
 
-The configuration lists only the integrations used, not ``default_config`` (whose
-requirements are heavy): the HTTP server on 127.0.0.1, the REST and WebSocket APIs, auth and
-onboarding, and per house the entities a bridge drives or reads (``HouseEntities``).
+The configuration lists the integrations used, not ``default_config`` (whose requirements
+are heavy): the HTTP server on 127.0.0.1, the REST and WebSocket APIs, auth and onboarding,
+and per house the entities a bridge drives or reads (``HouseEntities``). Home Assistant
+2025.4 sets up its own ``DEFAULT_INTEGRATIONS`` whatever the configuration lists
+(``frontend``, ``backup``, ``analytics``, ``person``, ``automation``, the ``input_*``…), all
+of them on its own requirements; without the frontend package it falls into recovery mode,
+hence ``install`` puts it in.
 
 Installing needs the standard library alone (``.ci/run`` installs with the bare ``python3``
 while the project's venv is being built): the HTTP clients are imported where an instance
@@ -416,6 +420,13 @@ class HomeAssistantInstance:
         if self._output is not None:
             self._output.close()
             self._output = None
+
+    def kill(self) -> None:
+        """Kill the process (SIGKILL), as a crash or a power cut would: nothing is closed."""
+        if self._process is not None and self._process.poll() is None:
+            self._process.kill()
+            self._process.wait()
+        self.stop()
 
     def restart(self, timeout_s: float = 120.0) -> None:
         """Stop and start again, on the same configuration, storage and token."""

@@ -182,3 +182,20 @@ def test_a_restart_fails_what_is_pending_and_a_new_connection_works(homeassistan
             assert HOUSE.climate in await again.states()
 
     asyncio.run(test())
+
+
+def test_a_killed_home_assistant_fails_what_is_pending_at_once(homeassistant):
+    async def test() -> None:
+        ha = await HomeAssistant.connect(homeassistant.url, homeassistant.token)
+        changes = ha.watch([HOUSE.heater])
+        await asyncio.wait_for(anext(changes), 10)
+        pending = asyncio.ensure_future(anext(changes))
+        await asyncio.to_thread(homeassistant.kill)
+        with pytest.raises(HomeAssistantUnavailable):
+            await asyncio.wait_for(pending, 10)
+        with pytest.raises(HomeAssistantUnavailable):
+            await ha.call_service("input_boolean", "turn_on", target={"entity_id": HOUSE.heater})
+        await ha.close()
+        await asyncio.to_thread(homeassistant.start)
+
+    asyncio.run(test())
