@@ -65,7 +65,7 @@ class EntityState:
         )
 
 
-def _from_compressed(entity_id: str, compressed: Mapping[str, Any]) -> EntityState:
+def state_from_compressed(entity_id: str, compressed: Mapping[str, Any]) -> EntityState:
     """From ``subscribe_entities``' compressed state: ``s``, ``a``, ``lc`` and ``lu`` (epoch s).
 
     ``lu`` is left out where it equals ``lc``.
@@ -79,7 +79,7 @@ def _from_compressed(entity_id: str, compressed: Mapping[str, Any]) -> EntitySta
     )
 
 
-def _apply_diff(old: EntityState, diff: Mapping[str, Any]) -> EntityState:
+def apply_compressed_diff(old: EntityState, diff: Mapping[str, Any]) -> EntityState:
     """``old`` with a compressed diff applied: ``+`` the changed fields, ``-`` attributes gone."""
     added = diff.get("+", {})
     attributes = {**old.attributes, **added.get("a", {})}
@@ -325,11 +325,11 @@ class HomeAssistant:
                 if event is None:
                     raise self._lost or HomeAssistantUnavailable(f"{self.url}: subscription ended")
                 for entity_id, compressed in event.get("a", {}).items():
-                    known[entity_id] = _from_compressed(entity_id, compressed)
+                    known[entity_id] = state_from_compressed(entity_id, compressed)
                     yield known[entity_id]
                 for entity_id, diff in event.get("c", {}).items():
                     if entity_id in known:
-                        known[entity_id] = _apply_diff(known[entity_id], diff)
+                        known[entity_id] = apply_compressed_diff(known[entity_id], diff)
                         yield known[entity_id]
                 for entity_id in event.get("r", []):
                     known.pop(entity_id, None)

@@ -96,7 +96,7 @@ def venv_python(venv: Path) -> Path:
     return venv / "bin" / "python"
 
 
-def _pins(constraints: str) -> dict[str, str]:
+def constraint_pins(constraints: str) -> dict[str, str]:
     """``name: version`` of a constraints file's ``name==version`` lines (names lower-case)."""
     found = re.findall(r"^([A-Za-z0-9_.\-]+)==([^\s;#]+)", constraints, re.M)
     return {name.lower().replace("_", "-"): version for name, version in found}
@@ -148,7 +148,7 @@ def install(venv: Path, version: str = HA_VERSION, *, quiet: bool = True) -> Pat
         check=True,
     )
     constraints = Path(located.stdout.strip()) / "package_constraints.txt"
-    frontend = _pins(constraints.read_text()).get("home-assistant-frontend")
+    frontend = constraint_pins(constraints.read_text()).get("home-assistant-frontend")
     if frontend is None:
         raise InstallError(f"{constraints} pins no home-assistant-frontend")
     requirements = [f"homeassistant=={version}", f"home-assistant-frontend=={frontend}"]
