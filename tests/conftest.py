@@ -3,8 +3,10 @@ import io
 import itertools
 import logging
 import os
+import shutil
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -205,10 +207,16 @@ def serve(tmp_path, migrated_sqlite):
 
 
 @pytest.fixture(scope="module")
-def homeassistant(tmp_path_factory):
+def homeassistant():
     """A running, onboarded Home Assistant with the house ``HOUSE``, shared by a module.
 
     Skipped without Home Assistant installed (failed with ``CI=true``); a test may restart it.
+    Its folder is a temporary one of its own, as a test cluster's is: pytest's base folder
+    keeps only the last three runs' and removes older ones under a running process.
     """
-    with started_instance(tmp_path_factory.mktemp("homeassistant")) as instance:
-        yield instance
+    config_dir = Path(tempfile.mkdtemp(prefix="heatmpc-ha-"))
+    try:
+        with started_instance(config_dir) as instance:
+            yield instance
+    finally:
+        shutil.rmtree(config_dir, ignore_errors=True)

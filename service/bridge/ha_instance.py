@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import base64
 import contextlib
 import json
 import os
@@ -462,7 +463,23 @@ class HomeAssistantInstance:
         token = asyncio.run(_long_lived_token(self.url, access_token))
         (self.config_dir / TOKEN_FILE).write_text(token)
         self._wait_up(60.0)
+        self._wait_stored(token, 30.0)
         return token
+
+    def _wait_stored(self, token: str, timeout_s: float) -> None:
+        """Wait until Home Assistant has written the token's refresh token to its storage.
+
+        It saves its auth store a second after a change; a kill before that (a test's crash)
+        would lose the token. The token is a JWT whose issuer is that refresh token's id.
+        """
+        payload = token.split(".")[1]
+        issuer = json.loads(base64.urlsafe_b64decode(payload + "=" * (-len(payload) % 4)))["iss"]
+        stored = self.config_dir / ".storage" / "auth"
+        deadline = time.monotonic() + timeout_s
+        while not (stored.exists() and issuer in stored.read_text()):
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"Home Assistant did not store its token in {timeout_s} s")
+            time.sleep(0.1)
 
     def __enter__(self) -> HomeAssistantInstance:
         return self
