@@ -35,11 +35,11 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO, Any
+from typing import IO
 
 HA_VERSION = "2025.4.4"
-# What the integrations of ``config_yaml`` import beyond Home Assistant's own requirements,
-# at the versions that release pins: with --skip-pip nothing more is installed at start.
+# What the integrations of ``config_yaml`` import beyond Home Assistant's own requirements
+# (with --skip-pip nothing more is installed at start): for 2025.4.4, tried, nothing.
 EXTRA_REQUIREMENTS: dict[str, tuple[str, ...]] = {"2025.4.4": ()}
 # Home Assistant 2025.4 requires Python 3.13 or later.
 MIN_PYTHON = (3, 13)
@@ -351,11 +351,14 @@ class HomeAssistantInstance:
         path = self.config_dir / TOKEN_FILE
         return path.read_text().strip() if path.exists() else None
 
-    def write_config(self, houses: Sequence[HouseEntities], **options: Any) -> Path:
-        """Write ``configuration.yaml`` for these houses (``config_yaml``'s options)."""
+    def write_config(
+        self, houses: Sequence[HouseEntities], *, time_zone: str = "Europe/Oslo"
+    ) -> Path:
+        """Write ``configuration.yaml`` for these houses."""
         self.config_dir.mkdir(parents=True, exist_ok=True)
         path = self.config_dir / "configuration.yaml"
-        path.write_text(config_yaml(houses, self.port, **options), encoding="utf-8")
+        text = config_yaml(houses, self.port, time_zone=time_zone)
+        path.write_text(text, encoding="utf-8")
         return path
 
     def start(self, timeout_s: float = 120.0) -> None:
