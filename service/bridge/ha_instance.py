@@ -6,9 +6,13 @@ the newest Python that release accepts; ``HomeAssistantInstance`` writes a confi
 for some houses, starts the process with ``--skip-pip`` (nothing is installed at start-up),
 onboards an owner without a browser and hands back a long-lived access token.
 
-The configuration lists only the integrations used, not ``default_config`` (whose
-requirements are heavy): the HTTP server on 127.0.0.1, the REST and WebSocket APIs, auth and
-onboarding, and per house the entities a bridge drives or reads (``HouseEntities``).
+The configuration lists the integrations used, not ``default_config`` (whose requirements
+are heavy): the HTTP server on 127.0.0.1, the REST and WebSocket APIs, auth and onboarding,
+and per house the entities a bridge drives or reads (``HouseEntities``). Home Assistant
+2025.4 sets up its own ``DEFAULT_INTEGRATIONS`` whatever the configuration lists
+(``frontend``, ``backup``, ``analytics``, ``person``, ``automation``, the ``input_*``…), all
+of them on its own requirements; without the frontend package it falls into recovery mode,
+hence ``install`` puts it in.
 
 Installing needs the standard library alone (``.ci/run`` installs with the bare ``python3``
 while the project's venv is being built): the HTTP clients are imported where an instance
@@ -19,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import base64
 import contextlib
 import json
 import os
@@ -30,11 +35,11 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO, Any
+from typing import IO
 
 HA_VERSION = "2025.4.4"
-# What the integrations of ``config_yaml`` import beyond Home Assistant's own requirements,
-# at the versions that release pins: with --skip-pip nothing more is installed at start.
+# What the integrations of ``config_yaml`` import beyond Home Assistant's own requirements
+# (with --skip-pip nothing more is installed at start): for 2025.4.4, tried, nothing.
 EXTRA_REQUIREMENTS: dict[str, tuple[str, ...]] = {"2025.4.4": ()}
 # Home Assistant 2025.4 requires Python 3.13 or later.
 MIN_PYTHON = (3, 13)
@@ -92,7 +97,7 @@ def venv_python(venv: Path) -> Path:
     return venv / "bin" / "python"
 
 
-def _pins(constraints: str) -> dict[str, str]:
+def constraint_pins(constraints: str) -> dict[str, str]:
     """``name: version`` of a constraints file's ``name==version`` lines (names lower-case)."""
     found = re.findall(r"^([A-Za-z0-9_.\-]+)==([^\s;#]+)", constraints, re.M)
     return {name.lower().replace("_", "-"): version for name, version in found}
@@ -144,7 +149,7 @@ def install(venv: Path, version: str = HA_VERSION, *, quiet: bool = True) -> Pat
         check=True,
     )
     constraints = Path(located.stdout.strip()) / "package_constraints.txt"
-    frontend = _pins(constraints.read_text()).get("home-assistant-frontend")
+    frontend = constraint_pins(constraints.read_text()).get("home-assistant-frontend")
     if frontend is None:
         raise InstallError(f"{constraints} pins no home-assistant-frontend")
     requirements = [f"homeassistant=={version}", f"home-assistant-frontend=={frontend}"]
@@ -361,11 +366,14 @@ class HomeAssistantInstance:
         path = self.config_dir / TOKEN_FILE
         return path.read_text().strip() if path.exists() else None
 
-    def write_config(self, houses: Sequence[HouseEntities], **options: Any) -> Path:
-        """Write ``configuration.yaml`` for these houses (``config_yaml``'s options)."""
+    def write_config(
+        self, houses: Sequence[HouseEntities], *, time_zone: str = "Europe/Oslo"
+    ) -> Path:
+        """Write ``configuration.yaml`` for these houses."""
         self.config_dir.mkdir(parents=True, exist_ok=True)
         path = self.config_dir / "configuration.yaml"
-        path.write_text(config_yaml(houses, self.port, **options), encoding="utf-8")
+        text = config_yaml(houses, self.port, time_zone=time_zone)
+        path.write_text(text, encoding="utf-8")
         return path
 
     def start(self, timeout_s: float = 120.0) -> None:
@@ -432,6 +440,13 @@ class HomeAssistantInstance:
             self._output.close()
             self._output = None
 
+    def kill(self) -> None:
+        """Kill the process (SIGKILL), as a crash or a power cut would: nothing is closed."""
+        if self._process is not None and self._process.poll() is None:
+            self._process.kill()
+            self._process.wait()
+        self.stop()
+
     def restart(self, timeout_s: float = 120.0) -> None:
         """Stop and start again, on the same configuration, storage and token."""
         self.stop()
@@ -466,7 +481,23 @@ class HomeAssistantInstance:
         token = asyncio.run(_long_lived_token(self.url, access_token))
         (self.config_dir / TOKEN_FILE).write_text(token)
         self._wait_up(60.0)
+        self._wait_stored(token, 30.0)
         return token
+
+    def _wait_stored(self, token: str, timeout_s: float) -> None:
+        """Wait until Home Assistant has written the token's refresh token to its storage.
+
+        It saves its auth store a second after a change; a kill before that (a test's crash)
+        would lose the token. The token is a JWT whose issuer is that refresh token's id.
+        """
+        payload = token.split(".")[1]
+        issuer = json.loads(base64.urlsafe_b64decode(payload + "=" * (-len(payload) % 4)))["iss"]
+        stored = self.config_dir / ".storage" / "auth"
+        deadline = time.monotonic() + timeout_s
+        while not (stored.exists() and issuer in stored.read_text()):
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"Home Assistant did not store its token in {timeout_s} s")
+            time.sleep(0.1)
 
     def __enter__(self) -> HomeAssistantInstance:
         return self
