@@ -71,3 +71,24 @@ def test_two_days_through_home_assistant_every_slot_applied_through_its_entity(h
     stats = json.loads((tmp_path / "house_stats.json").read_text())
     assert stats["sources"] == {"setpoint" if device == "climate" else "command": 192}
     assert "handed the device back" in (tmp_path / "bridge.log").read_text()
+
+
+def test_two_days_on_an_mqtt_broker_every_slot_applied_through_the_valves_topic(heatmpc, tmp_path):
+    from tests.support.mosquitto import require_mosquitto
+
+    require_mosquitto()  # installed, or skipped (failed in CI)
+    done = heatmpc(
+        *("demo", "--via", "mqtt", "--days", "2", "--json", "--workdir", str(tmp_path)),
+        timeout=600,
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    (line,) = done.stdout.strip().splitlines()
+    kpis = json.loads(line)
+    assert kpis["via"] == "mqtt"
+    assert kpis["slots"] == kpis["control_steps"] == 192
+    assert kpis["commands_applied"] == 192  # every slot's setpoint reached the valve's topic
+    assert kpis["energy_kwh"] > 5
+    assert kpis["errors"] == 0
+    stats = json.loads((tmp_path / "house_stats.json").read_text())
+    assert stats["sources"] == {"setpoint": 192}
+    assert "handed the device back" in (tmp_path / "bridge.log").read_text()
