@@ -226,6 +226,21 @@ def test_the_power_input_of_the_readme_gets_each_slots_power(rig):
     rig.stop(process)
 
 
+def test_the_relay_of_the_readme_is_on_from_the_slots_start_for_its_duty(rig):
+    set_command(rig, "power")
+    *_, relay = readme_files()
+    process = rig.bridge(relay)
+    for t_in in (14.0, 14.2):  # far below the band: the plan heats
+        assert rig.slot(t_in)["state"] == "command"
+        power = rig.command()["q_heat_w"]
+        # On from the slot's start for the duty's seconds: the heat the bridge reports.
+        heat = float(rig.state("sensor.heatmpc_home_power")["state"])
+        assert heat == pytest.approx(power, abs=3000 * 60 / 900)  # within a rounding
+        assert rig.state(HOME.relay)["state"] == ("on" if heat > 0 else "off")
+    rig.stop(process)
+    assert rig.state(HOME.relay)["state"] == "off"  # handed back: off, as it was
+
+
 def test_a_command_signed_with_another_key_is_refused_and_the_user_keeps_the_device(rig):
     set_command(rig, "setpoint")
     process = rig.bridge(readme_files()[0], key=house_key(b"another service", "home"))
