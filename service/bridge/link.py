@@ -96,8 +96,22 @@ class ServiceLink:
             return
         batch = [self._outbox[slot] for slot in sorted(self._outbox)]
         response = await self._request("POST", "/samples", json={"samples": batch})
+        if response.status_code == 422 and len(batch) > 1:
+            # One refused row refuses its batch: each alone, so the others are stored.
+            for sample in batch:
+                alone = await self._request("POST", "/samples", json={"samples": [sample]})
+                if alone.status_code == 422:
+                    log.warning(
+                        "the service refused the sample of %s: %s; dropped",
+                        sample["time"],
+                        alone.text,
+                    )
+                else:
+                    _raise_for(alone)
+                del self._outbox[parse_time(sample["time"])]
+            return
         if response.status_code == 422:
-            log.warning("the service refused samples: %s; dropped", response.text)
+            log.warning("the service refused a sample: %s; dropped", response.text)
         else:
             _raise_for(response)
         self._outbox.clear()

@@ -31,7 +31,7 @@ from typing import Any, Protocol
 from zoneinfo import ZoneInfo
 
 from service.bridge.devices import Action, Device
-from service.bridge.link import Link, ServiceUnavailableError
+from service.bridge.link import Link, ServiceRefusedError, ServiceUnavailableError
 from service.bus.commands import RefusedCommandError, check_command
 from service.schemas.bus import CommandMessage
 from service.schemas.common import from_s, to_s
@@ -167,9 +167,12 @@ class Bridge:
             return None
         await self._report(slot_s, readings)
         command = await self._command(slot_s)
+        failed_safe = self.device.failed_safe
         action = self.device.action(command, readings.t_in_c)
-        if self.device.failed_safe and self.stats.sources["fail-safe"] == 0:
+        if self.device.failed_safe and not failed_safe:
             log.warning("slot %s: no valid command for two slots: fail-safe", from_s(slot_s))
+        elif failed_safe and not self.device.failed_safe:
+            log.info("slot %s: commands are back", from_s(slot_s))
         try:
             await self.side.apply(action, self.own)
         except HouseUnavailableError as err:
@@ -258,7 +261,7 @@ class Bridge:
     async def _entities(self, slot_s: int, action: Action) -> dict[str, tuple[Any, dict[str, Any]]]:
         try:
             status = await self.link.status()
-        except Exception:  # the service is away: heatmpc's own state is shown all the same
+        except (ServiceUnavailableError, ServiceRefusedError):  # shown all the same
             status = {}
         stats = self.stats
         bridge_attributes = {

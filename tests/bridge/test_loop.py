@@ -156,3 +156,23 @@ def test_a_bridge_with_another_key_applies_nothing(service):
     assert [a.source for a in actions] == ["fail-safe", "fail-safe", "fail-safe"]
     assert bridge.stats.refused == {"wrong signature": 3}
     assert side.power_w == 500.0
+
+
+@pytest.mark.slow
+def test_a_reading_the_service_refuses_loses_its_own_sample_only(service):
+    process, client = service
+    side = PlantSide()
+    bridge = bridge_of(side, process.url, house_key(COMMAND_SECRET.encode(), "h1"), wait_s=2.0)
+    real_read = side.read
+
+    async def faulty() -> Readings:  # a sensor that reads 75 °C once
+        readings = await real_read()
+        if side.plant.k == 2:
+            return Readings(75.0, readings.t_out_c)
+        return readings
+
+    side.read = faulty
+    actions = serve(bridge, side, 4)
+    assert [a.source for a in actions] == ["command", "command", "hold", "command"]
+    times = [s["time"] for s in client.get("/api/v1/houses/h1/samples").json()]
+    assert len(times) == 3  # slots 0, 1 and 3: the refused row alone is left out
