@@ -408,15 +408,8 @@ def run_ha_demo(
             ],
             env,
         )
-        first_s = run_start_s(epw, start)
-        with SlotProgress(client, HOUSE, first_s, days * 96, enabled=progress) as bar:
-            chain.wait_for(["house"], timeout_s=120 + days * 240, tick=bar.update)
-        chain.terminate("bridge")  # it sends the last slot's heat, and hands the device back
-        wait_stored(client, HOUSE, json.loads(stats_path.read_text()))
-        kpis = _kpis(client, workdir, days)
-        kpis["via"] = "ha"
-        kpis["device"] = device
-        kpis["figure"] = str(write_figure(client, workdir, days))
+        kpis = _bridged_run(chain, client, epw, start, days, progress)
+        kpis.update(via="ha", device=device)
     finally:
         chain.stop()
         ha.stop()
@@ -469,20 +462,28 @@ def run_mqtt_demo(
             ],
             env,
         )
-        first_s = run_start_s(epw, start)
-        with SlotProgress(client, HOUSE, first_s, days * 96, enabled=progress) as bar:
-            chain.wait_for(["house"], timeout_s=120 + days * 240, tick=bar.update)
-        chain.terminate("bridge")  # it sends the last slot's heat, and hands the device back
-        wait_stored(client, HOUSE, json.loads(stats_path.read_text()))
-        kpis = _kpis(client, workdir, days)
-        kpis["via"] = "mqtt"
-        kpis["device"] = "climate"
-        kpis["figure"] = str(write_figure(client, workdir, days))
+        kpis = _bridged_run(chain, client, epw, start, days, progress)
+        kpis.update(via="mqtt", device="climate")
     finally:
         chain.stop()
         broker.stop()
     kpis["wall_s"] = time.perf_counter() - started
     kpis["errors"] = _errors(workdir)
+    return kpis
+
+
+def _bridged_run(
+    chain: Chain, client: httpx.Client, epw: Path, start: date, days: int, progress: bool
+) -> dict[str, Any]:
+    """A bridged house's run to its end, its bridge stopped (it sends the last slot's heat
+    and hands the device back), then the run's KPIs and figure."""
+    first_s = run_start_s(epw, start)
+    with SlotProgress(client, HOUSE, first_s, days * 96, enabled=progress) as bar:
+        chain.wait_for(["house"], timeout_s=120 + days * 240, tick=bar.update)
+    chain.terminate("bridge")
+    wait_stored(client, HOUSE, json.loads((chain.workdir / "house_stats.json").read_text()))
+    kpis = _kpis(client, chain.workdir, days)
+    kpis["figure"] = str(write_figure(client, chain.workdir, days))
     return kpis
 
 

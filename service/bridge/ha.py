@@ -23,7 +23,6 @@ import contextlib
 import logging
 import math
 import signal
-import time
 from collections.abc import AsyncIterator
 from datetime import datetime
 from typing import Any
@@ -32,7 +31,14 @@ from service.bridge.config import HaBridgeConfig
 from service.bridge.devices import Action, Device
 from service.bridge.ha_client import EntityState, HomeAssistant, HomeAssistantError
 from service.bridge.link import ServiceLink
-from service.bridge.loop import SLOT_S, Bridge, HouseUnavailableError, Readings
+from service.bridge.loop import (
+    SLOT_S,
+    Bridge,
+    HouseUnavailableError,
+    Readings,
+    next_slot,
+    wall_slots,
+)
 from service.bus.commands import load_key
 from service.io.timeseries import parse_time
 from service.schemas.common import from_s
@@ -208,15 +214,6 @@ class HomeAssistantSide:
             raise self._unavailable(err) from err
 
 
-async def wall_slots() -> AsyncIterator[int]:
-    """The start of each quarter hour of the wall clock, as it comes."""
-    while True:
-        now = time.time()
-        slot_s = int(now) // SLOT_S * SLOT_S
-        yield slot_s
-        await asyncio.sleep(max(slot_s + SLOT_S - time.time(), 0.0) + 1.0)
-
-
 async def clock_slots(client: HomeAssistant, entity: str) -> AsyncIterator[int]:
     """A simulated house's slots: each new state of its clock entity (RFC 3339)."""
     last = None
@@ -289,15 +286,7 @@ async def run_bridge(config: HaBridgeConfig, *, stop_after_idle_s: float | None 
         if client is not None:
             await client.close()
         await link.close()
-    stats = bridge.stats
-    log.info(
-        "bridge of %s stops: %d slots, %d commands applied, sources %s, refused %s",
-        config.service.house,
-        stats.slots,
-        stats.applied,
-        dict(stats.sources),
-        dict(stats.refused),
-    )
+    bridge.log_stop()
     return 0
 
 
@@ -331,21 +320,13 @@ async def _serve(
     simulation = config.simulation
     slots = clock_slots(client, simulation.clock_entity) if simulation else wall_slots()
     served: int | None = None
-    iterator = slots.__aiter__()
     while not stopping.is_set():
-        next_slot = asyncio.ensure_future(iterator.__anext__())
-        stop = asyncio.ensure_future(stopping.wait())
-        done, _ = await asyncio.wait(
-            {next_slot, stop}, timeout=stop_after_idle_s, return_when=asyncio.FIRST_COMPLETED
-        )
-        stop.cancel()
-        if next_slot not in done:
-            next_slot.cancel()
-            return  # stopped, or idle for too long
         try:
-            slot_s = next_slot.result()
+            slot_s = await next_slot(slots, stopping, stop_after_idle_s)
         except StopAsyncIteration:
             raise HomeAssistantError("the clock entity's subscription ended") from None
+        if slot_s is None:
+            return  # stopped, or idle for too long
         if served is not None and slot_s <= served:
             continue
         served = slot_s

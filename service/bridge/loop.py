@@ -19,11 +19,14 @@ and not its own; it is restored on the fail-safe and when the bridge stops.
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import json
 import logging
 import math
+import time
 from collections import Counter
+from collections.abc import AsyncIterator
 from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
@@ -39,6 +42,33 @@ from service.schemas.common import from_s, to_s
 log = logging.getLogger(__name__)
 
 SLOT_S = 900
+
+
+async def wall_slots() -> AsyncIterator[int]:
+    """The start of each quarter hour of the wall clock, as it comes (the current one first)."""
+    while True:
+        slot_s = int(time.time()) // SLOT_S * SLOT_S
+        yield slot_s
+        await asyncio.sleep(max(slot_s + SLOT_S - time.time(), 0.0) + 1.0)
+
+
+async def next_slot(
+    slots: AsyncIterator[int], stopping: asyncio.Event, idle_s: float | None
+) -> int | None:
+    """The next of ``slots``, or ``None`` once ``stopping`` is set or none came for ``idle_s``.
+
+    The end of ``slots`` (``StopAsyncIteration``: a subscription gone) is the caller's.
+    """
+    coming = asyncio.ensure_future(anext(slots))
+    stop = asyncio.ensure_future(stopping.wait())
+    done, _ = await asyncio.wait(
+        {coming, stop}, timeout=idle_s, return_when=asyncio.FIRST_COMPLETED
+    )
+    stop.cancel()
+    if coming not in done:
+        coming.cancel()
+        return None
+    return coming.result()
 
 
 class HouseUnavailableError(RuntimeError):
@@ -110,6 +140,17 @@ class Bridge:
     @property
     def house(self) -> str:
         return self.link.house
+
+    def log_stop(self) -> None:
+        stats = self.stats
+        log.info(
+            "bridge of %s stops: %d slots, %d commands applied, sources %s, refused %s",
+            self.house,
+            stats.slots,
+            stats.applied,
+            dict(stats.sources),
+            dict(stats.refused),
+        )
 
     async def take_over(self) -> None:
         """Check the service's house against the device; capture the user's own setting."""

@@ -44,7 +44,14 @@ import paho.mqtt.client as mqtt
 from service.bridge.config import MqttBridgeConfig, MqttDevice, Reading
 from service.bridge.devices import Action, Device
 from service.bridge.link import ServiceUnavailableError
-from service.bridge.loop import SLOT_S, Bridge, HouseUnavailableError, Readings
+from service.bridge.loop import (
+    SLOT_S,
+    Bridge,
+    HouseUnavailableError,
+    Readings,
+    next_slot,
+    wall_slots,
+)
 from service.bus.commands import load_key
 from service.bus.mqtt_bus import make_client
 from service.io.timeseries import parse_time
@@ -425,13 +432,6 @@ async def clock_slots(queue: asyncio.Queue[bytes]) -> AsyncIterator[int]:
             yield slot_s
 
 
-async def wall_slots() -> AsyncIterator[int]:
-    while True:
-        slot_s = int(time.time()) // SLOT_S * SLOT_S
-        yield slot_s
-        await asyncio.sleep(max(slot_s + SLOT_S - time.time(), 0.0) + 1.0)
-
-
 async def run_mqtt_bridge(
     config: MqttBridgeConfig, *, stop_after_idle_s: float | None = None
 ) -> int:
@@ -472,29 +472,11 @@ async def run_mqtt_bridge(
             await connection.publish(discovery[0], discovery[1], retain=True)
         await bridge.take_over()
         slots = clock_slots(ticks) if ticks is not None else wall_slots()
-        iterator = slots.__aiter__()
-        while not stopping.is_set():
-            next_slot = asyncio.ensure_future(iterator.__anext__())
-            stop = asyncio.ensure_future(stopping.wait())
-            done, _ = await asyncio.wait(
-                {next_slot, stop}, timeout=stop_after_idle_s, return_when=asyncio.FIRST_COMPLETED
-            )
-            stop.cancel()
-            if next_slot not in done:
-                next_slot.cancel()
-                break
-            await bridge.serve_slot(next_slot.result())
+        while (slot_s := await next_slot(slots, stopping, stop_after_idle_s)) is not None:
+            await bridge.serve_slot(slot_s)
         with contextlib.suppress(HouseUnavailableError):
             await bridge.hand_back()
     finally:
         connection.stop()
-    stats = bridge.stats
-    log.info(
-        "bridge of %s stops: %d slots, %d commands applied, sources %s, refused %s",
-        config.service.house,
-        stats.slots,
-        stats.applied,
-        dict(stats.sources),
-        dict(stats.refused),
-    )
+    bridge.log_stop()
     return 0
