@@ -216,6 +216,27 @@ def settings_client(settings: Settings, will: tuple[str, str] | None = None) -> 
     )
 
 
+def forget_unsent(client: mqtt.Client) -> int:
+    """Drop what the client still holds of before its connection; how many messages.
+
+    paho keeps a QoS 1 message published while the link is down (or not
+    yet acknowledged when it broke) and sends it once connected again: a
+    command would then arrive after its slot. Called from ``on_connect``,
+    which paho runs before it re-sends. paho offers no public way to do this:
+    its queue is read through its private names, and a paho without them
+    keeps its own behaviour (a late command is refused by the gateway as
+    stale).
+    """
+    messages = getattr(client, "_out_messages", None)
+    lock = getattr(client, "_out_message_mutex", None)
+    if not isinstance(messages, dict) or lock is None:
+        return 0
+    with lock:
+        count = len(messages)
+        messages.clear()
+    return count
+
+
 def connect_failure(reason: ReasonCode) -> str:
     """A refused connection, for a person: the broker's reason and what to check."""
     text = str(reason)
@@ -298,6 +319,9 @@ class MqttBus:
                 log.error("MQTT broker %s refused the connection: %s", self.where, why)
             self.refusal = why
             return
+        forgotten = forget_unsent(client)
+        if forgotten:
+            log.info("MQTT: %d message(s) of before the connection not sent", forgotten)
         self._subscribing = client.subscribe([(t, QOS) for t in self.topics.inputs()])[1]
         self.refusal = None
 

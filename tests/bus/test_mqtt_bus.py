@@ -336,6 +336,9 @@ def test_the_bus_reconnects_after_a_broker_restart_and_sends_no_missed_command(b
         client.post("/api/v1/houses/h1/samples", json={"samples": body["samples"]})
         wait_for(lambda: len(client.get("/api/v1/houses/h1/steps").json()) == 2, 10, what="step")
         assert mqtt.unpublished == 1
+        # A publish that lost the race with the link going down is not sent later either.
+        with pytest.raises(ConnectionError):
+            mqtt._publish("heatmpc/h1/command", "published as the broker went away")
         assert client.get("/health").json()["mqtt"] is False
         broker.start()
         wait_for(lambda: mqtt.is_open and mqtt.connections == 2, 30, what="the bus reconnected")
