@@ -354,7 +354,10 @@ class MqttBus:
             self.ingress.hand_on_request(self.announce_all)
 
     def _on_connect_fail(self, client: mqtt.Client, userdata: Any) -> None:
-        why = "not reachable"
+        # paho does not pass the cause on: say what to check.
+        why = "not reachable (check mqtt_url)"
+        if self.endpoint.tls:
+            why = "not reachable, or its certificate not trusted (check mqtt_url, mqtt_ca_file)"
         if why != self.refusal:  # once, until it connects
             log.warning("MQTT broker %s %s; retrying with back-off", self.where, why)
         self.refusal = why

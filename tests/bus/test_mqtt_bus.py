@@ -318,7 +318,8 @@ def test_a_broker_that_does_not_know_the_ca_is_refused(broker, tmp_path):
 
     write_certificates(other, broker.host)  # a CA of someone else's
     with service_on(broker, tmp_path, tls=True, mqtt_ca_file=other / "ca.pem") as (_, app):
-        wait_for(lambda: app.state.mqtt.refusal, 15, what="the failed TLS handshake")
+        refusal = wait_for(lambda: app.state.mqtt.refusal, 15, what="the failed TLS handshake")
+        assert "certificate" in refusal and "mqtt_ca_file" in refusal
         assert not app.state.mqtt.is_open
 
 
