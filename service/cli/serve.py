@@ -95,7 +95,8 @@ def _settings(args: argparse.Namespace) -> Any:
     except ValidationError as err:
         first = err.errors()[0]
         field = ".".join(str(p) for p in first["loc"])
-        raise CommandError(f"setting {field}: {first['msg']}") from err
+        # A rule between settings (read_token and api_token, …) names them in its message.
+        raise CommandError(f"setting {field}: {first['msg']}" if field else first["msg"]) from err
     except (OSError, ValueError) as err:
         raise CommandError(str(err)) from err
 
