@@ -318,7 +318,8 @@ def test_a_broker_that_does_not_know_the_ca_is_refused(broker, tmp_path):
 
     write_certificates(other, broker.host)  # a CA of someone else's
     with service_on(broker, tmp_path, tls=True, mqtt_ca_file=other / "ca.pem") as (_, app):
-        wait_for(lambda: app.state.mqtt.refusal, 15, what="the failed TLS handshake")
+        refusal = wait_for(lambda: app.state.mqtt.refusal, 15, what="the failed TLS handshake")
+        assert "certificate" in refusal and "mqtt_ca_file" in refusal
         assert not app.state.mqtt.is_open
 
 
@@ -336,6 +337,9 @@ def test_the_bus_reconnects_after_a_broker_restart_and_sends_no_missed_command(b
         client.post("/api/v1/houses/h1/samples", json={"samples": body["samples"]})
         wait_for(lambda: len(client.get("/api/v1/houses/h1/steps").json()) == 2, 10, what="step")
         assert mqtt.unpublished == 1
+        # A publish that lost the race with the link going down is not sent later either.
+        with pytest.raises(ConnectionError):
+            mqtt._publish("heatmpc/h1/command", "published as the broker went away")
         assert client.get("/health").json()["mqtt"] is False
         broker.start()
         wait_for(lambda: mqtt.is_open and mqtt.connections == 2, 30, what="the bus reconnected")
