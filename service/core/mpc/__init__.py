@@ -56,7 +56,10 @@ the representative one, and a house far above its band), and a fast solve
 that still fails is solved by the reference in the same slot, flagged
 ``fast_path_failed``. A house's MPC keeps its DAQP workspace, so a step updates
 only the bounds and starts from the last step's working set (7 iterations
-a step in the median, against some 300 from cold). ``Γ``, ``Φ``, ``Ψ`` are
+a step in the median, against some 300 from cold). Its first step starts
+from cold (the check's solves leave nothing behind), and nothing of one
+house's solves is another's to start from: a house's plans are a function
+of its own problems, bit for bit, however many houses a process steps. ``Γ``, ``Φ``, ``Ψ`` are
 built once per model version; the Hessian ``δ I`` is one array for every
 house of a horizon. Measured, 400 houses' MPCs in one process: 339 kB of
 resident memory a house (Γ 74 kB, DAQP's workspace about 190 kB). With
@@ -129,8 +132,7 @@ warm), :mod:`.reference` (cvxpy and Clarabel), :mod:`.check` (the agreement
 check), :mod:`.shape` (what the houses of one shape share) and
 :mod:`.controller` (:class:`MPC`, which puts them together). A house's
 solver state is its MPC's; what every house of a shape may share (the
-Hessian, a first working set, the compiled reference) is its
-:class:`QPShape`'s.
+Hessian, the compiled reference, nothing warm) is its :class:`QPShape`'s.
 """
 
 from service.core.mpc.check import (

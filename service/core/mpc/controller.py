@@ -41,8 +41,12 @@ class MPC:
 
     The house's solver state is this object's: its condensed QP and its DAQP
     workspace (:class:`FastSolver`). Of its ``shape`` (by default the
-    process's, :data:`~service.core.mpc.shape.SHAPES`) it uses the Hessian,
-    the first working set and the compiled reference.
+    process's, :data:`~service.core.mpc.shape.SHAPES`) it uses the Hessian
+    and the compiled reference, nothing warm. The check's solves leave
+    nothing in the workspace either: the first step starts from cold whether
+    this build checked or read a verdict, so that a house's plans are the
+    same whichever houses, checks or restarts came before (in the service,
+    where many houses share a process, as in the in-process loop).
     """
 
     def __init__(
@@ -78,6 +82,11 @@ class MPC:
         if verdict is not None:  # checked before, under the same settings and revision
             self.check_failed, self.via_reference = verdict.check_failed, verdict.via_reference
             return
+        self._check()
+        self.fast.reset()  # the first step from cold, as after a stored verdict
+
+    def _check(self) -> None:
+        """Solve the check's cases both ways (:func:`~service.core.mpc.check.check_cases`)."""
         for case, (x0, inputs) in check_cases(self.settings).items():
             reference = self.solve(x0, inputs, via_reference=True)
             if reference.status not in (OPTIMAL, INACCURATE):  # nothing to judge by
@@ -94,7 +103,7 @@ class MPC:
         if self.check_failed is not None:
             log.warning(
                 "MPC %s: the check against the reference failed (%s)%s",
-                version,
+                self.version,
                 self.check_failed,
                 "; this version solves through the reference" if self.via_reference else "",
             )

@@ -52,11 +52,17 @@ def regularisation(qp: CondensedQP, delta: float) -> float:
 class FastSolver:
     """One house's DAQP workspace over its :class:`CondensedQP`, warm from step to step.
 
-    The first solve (and the first after a failure) sets the problem up from
-    cold; later ones update only the bounds, and DAQP starts from the working
-    set of the solve before. The workspace and the working set are this
-    object's alone; of its :class:`QPShape` it reads the Hessian and, once,
-    the working set to start from.
+    The first solve (and the first after a failure or a :meth:`reset`) sets
+    the problem up from cold, from an empty working set; later ones update
+    only the bounds, and DAQP starts from the working set of the solve
+    before. The workspace and the working set are this object's alone, so
+    that a house's plans depend on its own problems only: of its
+    :class:`QPShape` it reads the Hessian, which DAQP never writes. A working
+    set borrowed from another house (once the shape's) gave a house the same
+    working sets after the same number of iterations but a factorisation
+    reached by another path, and so plans that differed from its own in the
+    last bits (1e-12 kW on the passive house's first priced step); where the
+    optimum is flat (a plan with prices) those bits grew into another run.
 
     Not ``resident``: the workspace (some 190 kB at N = 96, most of a
     house's memory) is dropped after each solve and only the working set is
@@ -70,7 +76,6 @@ class FastSolver:
         self.qp = qp
         n = qp.gamma.shape[0]
         self._resident = settings.resident
-        self._shape = shape
         delta = float(shape.hessian[0, 0])
         self.regularisation = regularisation(qp, delta)
         """``δ`` of this QP (:func:`regularisation`): the shape's, or more for a fast model."""
@@ -79,11 +84,9 @@ class FastSolver:
             self._hessian = self.regularisation * np.eye(n)
         self._cost = np.full(n, qp.cost_per_kw)
         """The linear cost the workspace holds: ``s dt w`` (the package's docstring)."""
-        self._sense = np.r_[np.zeros(n), np.full(n, 8)].astype(np.intc)  # 8: soft
-        typical = shape.first_working_set()  # where the last house's first solve ended
-        if typical is not None:
-            self._sense = typical
-        self._first = True
+        self._cold = np.r_[np.zeros(n), np.full(n, 8)].astype(np.intc)  # 8: soft
+        """DAQP's ``sense`` of an empty working set: the comfort rows soft, none active."""
+        self._sense = self._cold.copy()
         self._rho = np.r_[np.zeros(n), np.full(n, qp.soft_rho)]
         self._time_limit_s = settings.time_limit_s
         self._scale, self._dt_h = settings.objective_scale, settings.dt_h
@@ -91,6 +94,12 @@ class FastSolver:
         self._upper = np.r_[np.full(n, qp.q_max_kw), np.zeros(n)]
         self._lower = np.zeros(2 * n)
         self._model: Any = None
+
+    def reset(self) -> None:
+        """Drop the workspace and the working set: the next solve starts from cold, as the
+        first one did."""
+        self._model = None
+        self._sense = self._cold.copy()
 
     def solve(self, x0: FloatArray, disturbances: FloatArray, inputs: HorizonInputs) -> Solution:
         import daqp
@@ -132,17 +141,12 @@ class FastSolver:
             self._sense[:] &= ~(_ACTIVE | _LOWER)
             if not (fresh and warm):
                 return None, status
-            # A working set borrowed (another house's, or the last step's) that does not
-            # suit this problem: once more from cold.
-        if self._first or not self._resident:
+            # The last step's working set (kept alone, not resident) does not suit this
+            # problem: once more from cold.
+        if not self._resident:  # keep the working set alone
             assert info is not None
-            working = _working_set(self._sense, np.asarray(info["lam"]))
-            if self._first:  # the next house's first solve starts from this one's
-                self._shape.remember_first_working_set(working)
-                self._first = False
-            if not self._resident:  # keep the working set alone
-                self._sense = working
-                self._model = None
+            self._sense = _working_set(self._sense, np.asarray(info["lam"]))
+            self._model = None
         return np.asarray(q_kw, dtype=float), status
 
     def _solve_with_peak(self, free: FloatArray, inputs: HorizonInputs, weight: float) -> Solution:

@@ -1,18 +1,19 @@
-"""What the MPCs of one shape share: the Hessian, a first working set, the compiled reference.
+"""What the MPCs of one shape share: the Hessian and the compiled reference, nothing warm.
 
 A shape is what the problem's matrices are sized and weighted by, the same
 for every house of a fleet: the horizon, the slot, the comfort weight and
 the fast path's regularisation. A house's own solver state (its DAQP
 workspace and working set, its condensed matrices) is its MPC's; a shape
-holds only what every house of the shape may use:
+holds only what every house of the shape may read without a trace of the
+others' solves:
 
 - the Hessian ``δ I`` (74 kB at N = 96), which DAQP only reads;
-- the working set of the last first solve (every MPC's first solve is its
-  check, on the same representative problem), from which a new house's
-  first solve starts: a few iterations instead of some 300 from cold;
 - the reference problems (the paper's, and with the peak term), compiled on
   first use, whose solves go one at a time each from cold, so that nothing
   of one house's solve is left for the next.
+
+No working set: a house's first solve starts from cold, whatever the
+others solved before (:class:`~service.core.mpc.fast.FastSolver`).
 """
 
 from __future__ import annotations
@@ -22,7 +23,6 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, Final
 
 import numpy as np
-from numpy.typing import NDArray
 
 from service.core.mpc.settings import MPCSettings
 
@@ -47,26 +47,14 @@ class ShapeKey:
 
 
 class QPShape:
-    """The shared, read-mostly part of the MPCs of one :class:`ShapeKey` (module docstring)."""
+    """What the MPCs of one :class:`ShapeKey` share, nothing warm (module docstring)."""
 
     def __init__(self, key: ShapeKey):
         self.key = key
         self.hessian = key.regularisation * np.eye(key.horizon)
         """``δ I`` (N, N): DAQP holds a reference to the Hessian it was set up with."""
         self._lock = threading.Lock()
-        self._first_working_set: NDArray[np.intc] | None = None
         self._references: dict[bool, ReferenceQP] = {}
-
-    def first_working_set(self) -> NDArray[np.intc] | None:
-        """A copy of the working set the last MPC's first solve ended with, or None."""
-        with self._lock:
-            found = self._first_working_set
-        return None if found is None else found.copy()
-
-    def remember_first_working_set(self, working: NDArray[np.intc]) -> None:
-        """Keep a first solve's working set, for the next MPC's first solve to start from."""
-        with self._lock:
-            self._first_working_set = working.copy()
 
     def reference(self, *, peak: bool = False) -> ReferenceQP:
         """The :class:`ReferenceQP` of this shape, compiled on first use.
