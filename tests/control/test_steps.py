@@ -3,12 +3,14 @@
 import asyncio
 import importlib.metadata
 
+import numpy as np
 from sqlalchemy import select
 
 from service.control.steps import HouseLocks, StepBatch, StepResult, batches
 from service.settings import Settings
 from service.store import repo
 from service.store.models import ControlStep, StepClaim
+from tests.support.databases import copy_sqlite
 
 SLOT = 1764547200
 HOUSES = ["h0", "h1", "h2"]
@@ -114,3 +116,19 @@ def test_a_versions_check_is_stored_with_it_and_a_restart_builds_its_mpc_without
         again = restarted.version_of(db, db.get(House, "h0"))
     assert not again.mpc.checked_now and again.mpc.verdict == version.mpc.verdict
     assert version.mpc.checked_now
+
+
+def test_each_house_stepped_with_others_plans_bit_for_bit_as_stepped_alone(
+    make_fleet, migrated_sqlite_url, migrated_sqlite, clock, tmp_path
+):
+    """Nothing of one house's solves is another's warm start (:mod:`service.core.mpc.shape`)."""
+    sessions = make_fleet(migrated_sqlite_url, dict.fromkeys(HOUSES, SLOT))
+    together = asyncio.run(step_batch(sessions, migrated_sqlite_url, clock).run(SLOT, HOUSES))
+    for house in reversed(HOUSES):  # the last first: alone, it has no house before it
+        url = copy_sqlite(migrated_sqlite, tmp_path / f"{house}.db")
+        alone_sessions = make_fleet(url, {house: SLOT})
+        alone = asyncio.run(step_batch(alone_sessions, url, clock).run(SLOT, [house]))
+        a, b = alone[house], together[house]
+        assert isinstance(a, StepResult) and isinstance(b, StepResult)
+        assert a.decision.plan is not None and b.decision.plan is not None
+        np.testing.assert_array_equal(a.decision.plan.q_heat_w, b.decision.plan.q_heat_w)

@@ -53,3 +53,14 @@ def test_a_house_plans_bit_for_bit_as_alone_whatever_other_houses_built_and_solv
     together = plans(MPC(EXAMPLE_HOUSE, shape=shared), steps, between=step_other)
     for a, b in zip(alone, together, strict=True):
         np.testing.assert_array_equal(a, b)
+
+
+def test_a_version_built_from_its_stored_verdict_plans_bit_for_bit_as_one_that_checked():
+    """A restart or a takeover (the verdict read, no check solved) steps as the first build."""
+    steps = priced_steps(6)
+    checked = MPC(EXAMPLE_HOUSE, shape=QPShape(ShapeKey.of(MPCSettings())))
+    assert checked.checked_now
+    again = MPC(EXAMPLE_HOUSE, shape=QPShape(ShapeKey.of(MPCSettings())), verdict=checked.verdict)
+    assert not again.checked_now
+    for a, b in zip(plans(checked, steps), plans(again, steps), strict=True):
+        np.testing.assert_array_equal(a, b)
