@@ -35,7 +35,7 @@ from pydantic import ValidationError
 from sqlalchemy.orm import Session, sessionmaker
 
 from service.bus.signing import house_key, sign
-from service.control.ingest import store_messages
+from service.control.ingest import Stored, store_messages
 from service.control.service import ControlService
 from service.control.status import house_status
 from service.control.steps import StepResult
@@ -174,6 +174,10 @@ def listening(config: zenoh.Config) -> str:
 _ZENOH_DEFAULT_LISTEN = zenoh.Config().get_json("listen/endpoints")
 
 
+STORE_ATTEMPTS = 5
+STORE_RETRY_S = 0.05
+"""A busy database's first pause before a batch's messages are stored again; doubled each time
+(0.75 s in all)."""
 RETRY_FIRST_S = 0.5  # the back-off of a session that could not open
 RETRY_MAX_S = 15.0
 
@@ -399,12 +403,11 @@ class ZenohBus:
                 mine.append((key, message))
             else:
                 self.control.hold(message)
-        with self.sessions.begin() as db:
-            stored = store_messages(db, [m for _, m in mine])
+        stored = self._store_retrying([m for _, m in mine])
         for i in stored.unknown:
             key, message = mine[i]
             self._drop(f"{_kind(message)} of an unknown house", key, f"no house {message.house!r}")
-        for i, why in stored.unstorable:
+        for i, why in [*stored.unstorable, *stored.busy]:
             key, message = mine[i]
             self._drop(f"unstorable {_kind(message)}", key, why)
         for i in stored.stored:
@@ -412,6 +415,33 @@ class ZenohBus:
                 record_samples("zenoh", len(message.samples))
             self.received += 1
         return stored.newest
+
+    def _store_retrying(self, messages: list[Message]) -> Stored:
+        """:func:`store_messages` in a transaction; the messages the database was too busy for
+        (SQLite's ``database is locked``) again, in a transaction of their own, after a pause.
+
+        Before the next batch is taken, so that a house's prices published before its readings
+        are stored before the step those readings start (a price message dropped under load
+        once left a house a day of prices short). Still busy after :data:`STORE_ATTEMPTS`:
+        dropped as unstorable.
+        """
+        out = Stored()
+        todo = list(range(len(messages)))
+        for attempt in range(STORE_ATTEMPTS):
+            if attempt:
+                time.sleep(STORE_RETRY_S * 2 ** (attempt - 1))
+            with self.sessions.begin() as db:
+                stored = store_messages(db, [messages[i] for i in todo])
+            for house, slot_s in stored.newest.items():
+                out.newest[house] = max(slot_s, out.newest.get(house, slot_s))
+            out.stored += [todo[i] for i in stored.stored]
+            out.unknown += [todo[i] for i in stored.unknown]
+            out.unstorable += [(todo[i], why) for i, why in stored.unstorable]
+            out.busy = [(todo[i], why) for i, why in stored.busy]
+            todo = [i for i, _ in out.busy]
+            if not todo:
+                break
+        return out
 
     def _answer_status(self, key: str, query: zenoh.Query) -> None:
         try:

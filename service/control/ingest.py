@@ -6,6 +6,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from sqlalchemy.exc import DBAPIError
 from sqlalchemy.orm import Session
 
 from service.core.prices import price_slots
@@ -13,6 +14,7 @@ from service.schemas.bus import BusMessage, MeasurementMessage, PriceMessage
 from service.schemas.common import to_s
 from service.schemas.rest import ForecastPointIn, PriceIn, SampleIn
 from service.store import prices, repo
+from service.store.db import unavailable_cause
 from service.store.models import ForecastPoint, Sample
 
 KEEP_IF_NULL = ("t_in_c", "q_heat_w", "q_int_w")
@@ -73,6 +75,14 @@ class Stored:
     stored: list[int] = field(default_factory=list)
     unknown: list[int] = field(default_factory=list)
     unstorable: list[tuple[int, str]] = field(default_factory=list)
+    busy: list[tuple[int, str]] = field(default_factory=list)
+    """Not stored because the database did not answer (SQLite's ``database is locked``):
+    no fault of the message's, to be stored again (:func:`~service.store.db.unavailable_cause`)."""
+
+    def failed(self, i: int, err: Exception) -> None:
+        """Message ``i`` was not stored: busy if the database did not answer, else unstorable."""
+        busy = isinstance(err, DBAPIError) and unavailable_cause(err) is not None
+        (self.busy if busy else self.unstorable).append((i, str(err)))
 
 
 def store_messages(db: Session, messages: Sequence[BusMessage]) -> Stored:
@@ -84,6 +94,8 @@ def store_messages(db: Session, messages: Sequence[BusMessage]) -> Stored:
     keeps the earlier one's). Should that statement fail, each message is
     stored on its own under a SAVEPOINT, so that one bad message does not
     take the others down. Forecasts and prices are stored one message at a time.
+    One that fails because the database did not answer is ``busy``, not
+    unstorable: the caller stores it again.
     """
     out = Stored()
     ids = {m.house for m in messages}
@@ -116,7 +128,7 @@ def store_messages(db: Session, messages: Sequence[BusMessage]) -> Stored:
                 with db.begin_nested():
                     store_samples(db, messages[i].house, messages[i].samples)  # type: ignore[union-attr]
             except Exception as err:
-                out.unstorable.append((i, str(err)))
+                out.failed(i, err)
             else:
                 _stored(out, i, messages[i])
     for i, message in enumerate(messages):
@@ -129,7 +141,7 @@ def store_messages(db: Session, messages: Sequence[BusMessage]) -> Stored:
                 else:
                     store_forecast(db, message.house, message.forecast)
         except Exception as err:
-            out.unstorable.append((i, str(err)))
+            out.failed(i, err)
         else:
             out.stored.append(i)
     return out

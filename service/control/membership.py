@@ -336,7 +336,7 @@ class Membership:
             stored = store_messages(db, messages)
         for i in stored.unknown:  # its house deleted meanwhile, say
             log.warning("a held message of %s not stored: no such house", messages[i].house)
-        for i, why in stored.unstorable:
+        for i, why in [*stored.unstorable, *stored.busy]:
             log.warning("a held message of %s not stored: %s", messages[i].house, why)
 
 

@@ -69,3 +69,27 @@ def test_prices_from_zenoh_reach_the_next_plan(service):
     client.post("/api/v1/houses/h1/samples", json={"samples": [sample]}).raise_for_status()
     plan = client.get("/api/v1/houses/h1/plan").json()
     assert plan["cost"] == pytest.approx(sum(plan["q_heat_w"]) * 0.25 / 1000, rel=1e-6)
+
+
+def test_prices_the_database_was_too_busy_for_are_stored_again_not_dropped(service, monkeypatch):
+    """SQLite's ``database is locked`` under load once dropped a day of a house's prices."""
+    import sqlite3
+
+    from sqlalchemy.exc import OperationalError
+
+    import service.control.ingest as ingest
+
+    client, session, app = service
+    store_prices, busy = ingest.store_prices, {"left": 2}
+
+    def locked_twice(db, house_id, rows):
+        if busy["left"]:
+            busy["left"] -= 1
+            raise OperationalError("DELETE …", {}, sqlite3.OperationalError("database is locked"))
+        return store_prices(db, house_id, rows)
+
+    monkeypatch.setattr(ingest, "store_prices", locked_twice)
+    session.put("heatmpc/h1/prices", message([1.0, 2.0]))
+    wait_for(lambda: len(stored(client)) == 8, 10, what="8 slots priced")
+    assert stored(client) == [1.0] * 4 + [2.0] * 4
+    assert busy["left"] == 0 and not app.state.bus.dropped
