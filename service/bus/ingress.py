@@ -14,6 +14,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import secrets
+import time
 from collections import Counter
 from collections.abc import Callable
 
@@ -21,7 +22,7 @@ from pydantic import ValidationError
 from sqlalchemy.orm import Session, sessionmaker
 
 from service.bus.signing import house_key, sign
-from service.control.ingest import store_messages
+from service.control.ingest import Stored, store_messages
 from service.control.service import ControlService
 from service.observability.metrics import IngestPath, record_drop, record_samples
 from service.schemas.bus import CommandMessage, ForecastMessage, MeasurementMessage, PriceMessage
@@ -29,6 +30,11 @@ from service.schemas.rest import batch_too_long, prices_refused
 from service.settings import Settings
 
 log = logging.getLogger(__name__)
+
+STORE_ATTEMPTS = 5
+STORE_RETRY_S = 0.05
+"""A busy database's first pause before a batch's messages are stored again; doubled each time
+(0.75 s in all)."""
 MAX_COALESCED = 200
 """Messages stored in one transaction at most, when they pile up."""
 MAX_HOUSES_COUNTED = 10_000
@@ -217,12 +223,11 @@ class Ingress:
                 mine.append((path, key, message))
             else:
                 self.control.hold(message)
-        with self.sessions.begin() as db:
-            stored = store_messages(db, [m for _, _, m in mine])
+        stored = self._store_retrying([m for _, _, m in mine])
         for i in stored.unknown:
             _, key, message = mine[i]
             self.drop(f"{_kind(message)} of an unknown house", key, f"no house {message.house!r}")
-        for i, why in stored.unstorable:
+        for i, why in [*stored.unstorable, *stored.busy]:
             _, key, message = mine[i]
             self.drop(f"unstorable {_kind(message)}", key, why)
         for i in stored.stored:
@@ -231,6 +236,33 @@ class Ingress:
                 record_samples(path, len(message.samples))
             self.received += 1
         return stored.newest
+
+    def _store_retrying(self, messages: list[Message]) -> Stored:
+        """:func:`store_messages` in a transaction; the messages the database was too busy for
+        (SQLite's ``database is locked``) again, in a transaction of their own, after a pause.
+
+        Before the next batch is taken, so that a house's prices published before its readings
+        are stored before the step those readings start (a price message dropped under load
+        once left a house a day of prices short). Still busy after :data:`STORE_ATTEMPTS`:
+        dropped as unstorable.
+        """
+        out = Stored()
+        todo = list(range(len(messages)))
+        for attempt in range(STORE_ATTEMPTS):
+            if attempt:
+                time.sleep(STORE_RETRY_S * 2 ** (attempt - 1))
+            with self.sessions.begin() as db:
+                stored = store_messages(db, [messages[i] for i in todo])
+            for house, slot_s in stored.newest.items():
+                out.newest[house] = max(slot_s, out.newest.get(house, slot_s))
+            out.stored += [todo[i] for i in stored.stored]
+            out.unknown += [todo[i] for i in stored.unknown]
+            out.unstorable += [(todo[i], why) for i, why in stored.unstorable]
+            out.busy = [(todo[i], why) for i, why in stored.busy]
+            todo = [i for i, _ in out.busy]
+            if not todo:
+                break
+        return out
 
     def command_key(self, house_id: str) -> bytes:
         key = self._keys.get(house_id)
