@@ -10,15 +10,17 @@ reading on Zenoh. Every replica hears every reading; the house's owner
 others hold it for a takeover, and the claims keep a step single. A slot's time is from the first
 reading put to the last of its N steps stored (polled in the database).
 The first slot is cold (each house's MPC built, each state estimated from
-the week) and is reported apart; ``slot_s`` is the median of the others.
+the week) and is reported apart; ``slot_s`` is the median of the warm slots
+with every replica alive.
 
 ``--kill-one`` SIGKILLs one replica during a slot, as soon as it holds
 claims whose steps are not stored (or once half the slot's steps are):
 its houses pass to the survivors once its replica's lease ends: each
 stores the readings it held of them and steps them (their MPCs built
 cold), and the sweep steps any claim it left. ``killed_slot_s`` is that
-slot's time; the slots after it run on the survivors. ``houses_held``:
-the houses each live replica owns at the end.
+slot's time; the slots after it run on the survivors, their median
+``survivor_slot_s`` (and each in ``survivor_slot_times_s``), apart from
+``slot_s``. ``houses_held``: the houses each live replica owns at the end.
 
 Counted, not timed: ``steps_missing`` (house-slots without a stored step
 at the end), ``steps_duplicated`` (commands received on Zenoh for a house
@@ -292,7 +294,8 @@ def run_fleet(options: FleetOptions, runs: int) -> Record:
             session.declare_subscriber("heatmpc/*/command", heard)
             time.sleep(2.0)  # the peers' subscriptions reach each other
             block = zenoh.CongestionControl.BLOCK
-            slot_times: list[float] = []
+            slot_times: list[float] = []  # warm, every replica alive
+            survivor_times: list[float] = []  # after the kill
             killed_slot_s = None
             killed_holding = 0
             cold_slot_s = None
@@ -329,7 +332,9 @@ def run_fleet(options: FleetOptions, runs: int) -> Record:
                     cold_slot_s = elapsed
                 elif k == kill_slot:
                     killed_slot_s = elapsed
-                elif k > 0:
+                elif 0 <= kill_slot < k:
+                    survivor_times.append(elapsed)
+                else:
                     slot_times.append(elapsed)
                     cpu_warm += sum(r.cpu_s() for r in replicas if r.alive) - cpu_before
                 if stored < options.houses:
@@ -377,6 +382,8 @@ def run_fleet(options: FleetOptions, runs: int) -> Record:
     if options.kill_one:
         result["killed_slot_s"] = killed_slot_s
         result["killed_holding_claims"] = killed_holding
+        result["survivor_slot_s"] = statistics.median(survivor_times) if survivor_times else None
+        result["survivor_slot_times_s"] = [round(t, 3) for t in survivor_times]
     return result
 
 

@@ -232,7 +232,8 @@ class Connection:
 
     def _on_message(self, client: mqtt.Client, userdata: Any, message: mqtt.MQTTMessage) -> None:
         payload = bytes(message.payload)
-        self.loop.call_soon_threadsafe(self._deliver, message.topic, payload)
+        with contextlib.suppress(RuntimeError):  # the loop closed: the bridge is stopping
+            self.loop.call_soon_threadsafe(self._deliver, message.topic, payload)
 
     # The event loop.
     def _deliver(self, topic: str, payload: bytes) -> None:

@@ -24,7 +24,11 @@ def test_two_replicas_on_postgresql_step_every_house_once_though_one_is_killed(h
     assert record["killed_holding_claims"] > 0  # killed with houses claimed, not yet stepped
     assert record["steps_missing"] == 0
     assert record["steps_duplicated"] == 0
-    assert record["slots"] == 4 and len(record["slot_times_s"]) == 2
+    # A warm slot with both replicas, the one of the kill, one on the survivor: apart.
+    assert record["slots"] == 4 and len(record["slot_times_s"]) == 1
+    assert len(record["survivor_slot_times_s"]) == 1
+    assert record["survivor_slot_s"] == pytest.approx(record["survivor_slot_times_s"][0], abs=1e-3)
+    assert record["survivor_slot_s"] > 0
     assert record["killed_slot_s"] > 0 and record["per_step_ms"] > 0
     assert sorted(record["rss_mb"], key=lambda r: r is None)[0] > 0
     assert record["rss_mb"].count(None) == 1  # the killed one
@@ -35,7 +39,8 @@ def test_one_replica_on_sqlite_steps_every_house_of_every_slot(heatmpc):
     assert (record["db"], record["replicas"], record["slots"]) == ("sqlite", 1, 3)
     assert record["steps_missing"] == 0 and record["steps_duplicated"] == 0
     assert record["commands"] == 3 * 30
-    assert "killed_slot_s" not in record
+    assert "killed_slot_s" not in record and "survivor_slot_s" not in record
+    assert len(record["slot_times_s"]) == 2
     assert all(math.isfinite(r) and r > 0 for r in record["rss_mb"])
 
 
