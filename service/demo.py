@@ -313,11 +313,7 @@ def run_demo(
     by itself when stderr is not a terminal). The run's figure is written
     to ``{workdir}/demo.png`` (and ``.svg``).
     """
-    workdir.mkdir(parents=True, exist_ok=True)
-    for old in [*workdir.glob("heatmpc.db*"), *workdir.glob("*.log")]:  # each demo afresh
-        old.unlink()
-    # A SIGTERM (a cancelled job, docker stop) unwinds like Ctrl-C: children are stopped.
-    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
+    _afresh(workdir)
     chain = Chain(workdir, router=router)
     started = time.perf_counter()
     try:
@@ -371,10 +367,7 @@ def run_ha_demo(
             f"Home Assistant is not installed in {venv}: "
             f"python -m service.bridge.ha_instance install --venv {venv} (about 4 min)"
         )
-    workdir.mkdir(parents=True, exist_ok=True)
-    for old in [*workdir.glob("heatmpc.db*"), *workdir.glob("*.log"), workdir / "own.json"]:
-        old.unlink(missing_ok=True)
-    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
+    _afresh(workdir)
     chain = Chain(workdir)
     entities = HouseEntities(HOUSE, q_max_w=HouseSpec().q_max_w)
     ha = HomeAssistantInstance(venv_python(venv), workdir / "homeassistant", free_port())
@@ -384,13 +377,8 @@ def run_ha_demo(
         ha.start()
         ha_token = ha.onboard()
         client = chain.start_service(zenoh_on=False)
-        if progress and sys.stderr.isatty():
-            print("the house: a week of history and a first model ...", file=sys.stderr)
-        prepare_house(client, HOUSE, epw, start)
         command = "setpoint" if device == "climate" else "power"
-        client.patch(f"/api/v1/houses/{HOUSE}", json={"command": command}).raise_for_status()
-        key_file = workdir / f"{HOUSE}.key"
-        key_file.write_text(house_key(chain.secret.encode(), HOUSE).hex(), encoding="utf-8")
+        key_file = _bridged_house(chain, client, epw, start, command, progress)
         config = workdir / "bridge.toml"
         config.write_text(
             bridge_toml(f"http://127.0.0.1:{chain.port}", ha.url, key_file, entities, device),
@@ -430,10 +418,7 @@ def run_mqtt_demo(
     """
     from service.emulator.broker import Mosquitto
 
-    workdir.mkdir(parents=True, exist_ok=True)
-    for old in [*workdir.glob("heatmpc.db*"), *workdir.glob("*.log")]:
-        old.unlink()
-    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
+    _afresh(workdir)
     chain = Chain(workdir)
     broker = Mosquitto(workdir / "mosquitto")
     started = time.perf_counter()
@@ -441,12 +426,7 @@ def run_mqtt_demo(
         broker.start()
         login = {"HEATMPC_MQTT_USERNAME": broker.username, "HEATMPC_MQTT_PASSWORD": broker.password}
         client = chain.start_service("--mqtt-url", broker.url, zenoh_on=False, env=login)
-        if progress and sys.stderr.isatty():
-            print("the house: a week of history and a first model ...", file=sys.stderr)
-        prepare_house(client, HOUSE, epw, start)
-        client.patch(f"/api/v1/houses/{HOUSE}", json={"command": "setpoint"}).raise_for_status()
-        key_file = workdir / f"{HOUSE}.key"
-        key_file.write_text(house_key(chain.secret.encode(), HOUSE).hex(), encoding="utf-8")
+        key_file = _bridged_house(chain, client, epw, start, "setpoint", progress)
         config = workdir / "bridge.toml"
         config.write_text(mqtt_bridge_toml(broker.url, broker.username, key_file), encoding="utf-8")
         env = {"MQTT_PASSWORD": broker.password}
@@ -470,6 +450,29 @@ def run_mqtt_demo(
     kpis["wall_s"] = time.perf_counter() - started
     kpis["errors"] = _errors(workdir)
     return kpis
+
+
+def _afresh(workdir: Path) -> None:
+    """The work folder of a new demo run: its database and logs of a run before gone; a
+    SIGTERM (a cancelled job, docker stop) unwinds like Ctrl-C, so children are stopped."""
+    workdir.mkdir(parents=True, exist_ok=True)
+    for old in [*workdir.glob("heatmpc.db*"), *workdir.glob("*.log")]:
+        old.unlink()
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
+
+
+def _bridged_house(
+    chain: Chain, client: httpx.Client, epw: Path, start: date, command: str, progress: bool
+) -> Path:
+    """The demo's house in the service (history, first model, its ``command`` setting) for a
+    bridge; the file of its command key, as ``heatmpc gateway-key`` prints it."""
+    if progress and sys.stderr.isatty():
+        print("the house: a week of history and a first model ...", file=sys.stderr)
+    prepare_house(client, HOUSE, epw, start)
+    client.patch(f"/api/v1/houses/{HOUSE}", json={"command": command}).raise_for_status()
+    key_file = chain.workdir / f"{HOUSE}.key"
+    key_file.write_text(house_key(chain.secret.encode(), HOUSE).hex(), encoding="utf-8")
+    return key_file
 
 
 def _bridged_run(

@@ -21,7 +21,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
-import math
 import signal
 from collections.abc import AsyncIterator
 from datetime import datetime
@@ -37,6 +36,7 @@ from service.bridge.loop import (
     HouseUnavailableError,
     Readings,
     next_slot,
+    reading,
     wall_slots,
 )
 from service.bus.commands import load_key
@@ -45,41 +45,15 @@ from service.schemas.common import from_s
 
 log = logging.getLogger(__name__)
 
+
+def _reading(entity: EntityState | None) -> float | None:
+    """An entity's value now, converted by its ``unit_of_measurement``, if it has one."""
+    if entity is None:
+        return None
+    return reading(entity.state, entity.attributes.get("unit_of_measurement"))
+
+
 MISSING = ("unavailable", "unknown", "none", "")
-
-
-def celsius(value: float, unit: str | None) -> float:
-    """A temperature in °C from one in ``unit`` (°C, °F or K; none: °C)."""
-    if unit in ("°F", "F", "℉"):
-        return (value - 32.0) * 5.0 / 9.0
-    if unit == "K":
-        return value - 273.15
-    return value
-
-
-def temperature_of(entity: EntityState | None) -> float | None:
-    """An entity's temperature, °C, or ``None`` when it has none now."""
-    if entity is None or entity.state.lower() in MISSING:
-        return None
-    try:
-        value = float(entity.state)
-    except ValueError:
-        return None
-    if not math.isfinite(value):
-        return None
-    return celsius(value, entity.attributes.get("unit_of_measurement"))
-
-
-def watts_of(entity: EntityState | None) -> float | None:
-    if entity is None or entity.state.lower() in MISSING:
-        return None
-    try:
-        value = float(entity.state)
-    except ValueError:
-        return None
-    unit = entity.attributes.get("unit_of_measurement")
-    value *= 1000.0 if unit == "kW" else 1.0
-    return value if math.isfinite(value) and value >= 0 else None
 
 
 class HomeAssistantSide:
@@ -110,20 +84,19 @@ class HomeAssistantSide:
             states = await self.client.states()
         except HomeAssistantError as err:
             raise self._unavailable(err) from err
-        indoor = [temperature_of(states.get(entity)) for entity in sensors.indoor]
+        indoor = [_reading(states.get(entity)) for entity in sensors.indoor]
         present = [t for t in indoor if t is not None]
         t_in = sum(present) / len(present) if present else None
         t_out = None
         if sensors.outdoor is not None:
-            t_out = temperature_of(states.get(sensors.outdoor))
+            t_out = _reading(states.get(sensors.outdoor))
         if t_out is None and sensors.weather is not None:
             weather = states.get(sensors.weather)
             if weather is not None and weather.state.lower() not in MISSING:
-                value = weather.attributes.get("temperature")
-                if isinstance(value, int | float):
-                    t_out = celsius(float(value), weather.attributes.get("temperature_unit"))
-        power = watts_of(states.get(sensors.power)) if sensors.power else None
-        return Readings(t_in, t_out, power)
+                unit = weather.attributes.get("temperature_unit")
+                t_out = reading(weather.attributes.get("temperature"), unit)
+        power = _reading(states.get(sensors.power)) if sensors.power else None
+        return Readings(t_in, t_out, power if power is not None and power >= 0 else None)
 
     async def forecast(self) -> list[dict[str, Any]] | None:
         weather = self.config.sensors.weather
@@ -138,15 +111,15 @@ class HomeAssistantSide:
         unit = state.attributes.get("temperature_unit") if state is not None else None
         points = []
         for row in rows:
-            value = row.get("temperature")
+            value = reading(row.get("temperature"), unit)
             when = row.get("datetime")
-            if not isinstance(value, int | float) or not isinstance(when, str):
+            if value is None or not isinstance(when, str):
                 continue
             try:
                 moment = datetime.fromisoformat(when)
             except ValueError:
                 continue
-            points.append({"time": moment.isoformat(), "t_out_c": celsius(float(value), unit)})
+            points.append({"time": moment.isoformat(), "t_out_c": value})
         return points or None
 
     async def capture(self) -> dict[str, Any]:

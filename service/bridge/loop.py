@@ -84,6 +84,30 @@ class Readings:
     power_w: float | None = None
 
 
+FAHRENHEIT = ("°F", "F", "℉")
+
+
+def reading(value: Any, unit: str | None) -> float | None:
+    """A sensor's value as a number in °C or W (°F, K and kW converted by ``unit``), or
+    ``None`` when it is not one: text that is no number (``unavailable``), non-finite, a bool.
+    """
+    if isinstance(value, bool) or not isinstance(value, int | float | str):
+        return None
+    try:
+        number = float(value)
+    except ValueError:
+        return None
+    if not math.isfinite(number):
+        return None
+    if unit in FAHRENHEIT:
+        return (number - 32.0) * 5.0 / 9.0
+    if unit == "K":
+        return number - 273.15
+    if unit == "kW":
+        return number * 1000.0
+    return number
+
+
 class HouseSide(Protocol):
     async def read(self) -> Readings: ...
 

@@ -30,7 +30,6 @@ import asyncio
 import contextlib
 import json
 import logging
-import math
 import secrets
 import signal
 import threading
@@ -50,6 +49,7 @@ from service.bridge.loop import (
     HouseUnavailableError,
     Readings,
     next_slot,
+    reading,
     wall_slots,
 )
 from service.bus.commands import load_key
@@ -131,25 +131,6 @@ def value_of(payload: bytes, field: str | None) -> Any:
     except ValueError:
         return None
     return document.get(field) if isinstance(document, dict) else None
-
-
-def number_of(value: Any, unit: str | None) -> float | None:
-    """A sensor's value as a number in °C or W, or ``None`` when it is not one."""
-    if isinstance(value, bool) or not isinstance(value, int | float | str):
-        return None
-    try:
-        number = float(value)
-    except ValueError:
-        return None
-    if not math.isfinite(number):
-        return None
-    if unit == "°F":
-        return (number - 32.0) * 5.0 / 9.0
-    if unit == "K":
-        return number - 273.15
-    if unit == "kW":
-        return number * 1000.0
-    return number
 
 
 def switched_on(value: Any) -> bool | None:
@@ -276,11 +257,11 @@ class MqttSide:
             topics.append(self.topics.state)
         return list(dict.fromkeys(topics))
 
-    def _reading(self, reading: Reading) -> float | None:
-        payload = self.mqtt.latest.get(reading.topic)
+    def _reading(self, sensor: Reading) -> float | None:
+        payload = self.mqtt.latest.get(sensor.topic)
         if payload is None:
             return None
-        return number_of(value_of(payload, reading.field), reading.unit)
+        return reading(value_of(payload, sensor.field), sensor.unit)
 
     async def read(self) -> Readings:
         if not self.mqtt.connected.is_set():
@@ -312,7 +293,7 @@ class MqttSide:
         value = value_of(payload, self.topics.state_field)
         if self.config.device.kind == "switch":
             return {"value": switched_on(value)}
-        return {"value": number_of(value, None)}
+        return {"value": reading(value, None)}
 
     async def apply(self, action: Action, own: dict[str, Any]) -> None:
         device = self.config.device

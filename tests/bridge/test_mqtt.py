@@ -20,7 +20,8 @@ from fastapi.testclient import TestClient
 from service.api.app import create_app
 from service.bridge.config import MqttDevice
 from service.bridge.devices import Action
-from service.bridge.mqtt import device_topics, number_of, value_of
+from service.bridge.loop import reading
+from service.bridge.mqtt import device_topics, value_of
 from service.bus.signing import house_key
 from service.cli.common import EXIT_BAD_INPUT
 from service.schemas.common import from_s
@@ -66,11 +67,11 @@ def test_sensor_payloads_by_field_plain_or_in_fahrenheit():
     assert value_of(b'{"temperature": 21.3, "humidity": 40}', "temperature") == 21.3
     assert value_of(b"1532.5", None) == 1532.5
     assert value_of(b"not json", "temperature") is None
-    assert number_of(68.0, "\u00b0F") == pytest.approx(20.0)
-    assert number_of(1.5, "kW") == 1500.0
-    assert number_of("unavailable", None) is None
-    assert number_of(float("nan"), None) is None
-    assert number_of(True, None) is None
+    assert reading(68.0, "\u00b0F") == pytest.approx(20.0)
+    assert reading(1.5, "kW") == 1500.0
+    assert reading("unavailable", None) is None
+    assert reading(float("nan"), None) is None
+    assert reading(True, None) is None
 
 
 @pytest.fixture
