@@ -19,6 +19,27 @@ from tests.support.services import in_process
 
 COPIES = itertools.count(1)
 
+# The long runs of the suite, started first: with `-n auto` an idle worker takes tests from a
+# busy one, so the suite ends on short tests instead of a worker alone with a long one.
+LONG_FIRST = (
+    "tests/e2e/",
+    "tests/experiment/",
+    "tests/bench/",
+    "tests/cli/test_emulate.py",
+    "tests/ui/",
+)
+
+
+def pytest_collection_modifyitems(config, items):
+    """The long runs first, then the rest of the slow tier, then the fast tests (stable)."""
+
+    def rank(item) -> int:
+        if not item.get_closest_marker("slow"):
+            return 2
+        return 0 if item.nodeid.startswith(LONG_FIRST) else 1
+
+    items.sort(key=rank)
+
 
 @pytest.fixture
 def heatmpc():
