@@ -1,11 +1,12 @@
 """The bus over TLS with client certificates (docker/zenoh/router-tls.json5 and its clients).
 
-The router, the service and house demo's gateway run as processes with the shipped files,
-only the paths of the certificates and of the credentials moved into the test's folder. The
-certificates are made here: the deployment's CA, the router's and one per login, and a
-stranger's CA that signed a certificate for house demo too. This test is house demo's
-sensors: its reading reaches the database through the router, the service's command reaches
-the gateway, and a client without a certificate, or with the stranger's, gets no session.
+The router and house demo's gateway run as processes, the service in this one with its real
+bus and the settings ``heatmpc serve`` takes, each with its shipped file: only the paths of the
+certificates and of the credentials are moved into the test's folder. The certificates are
+made here: the deployment's CA, the router's and one per login, and a stranger's CA that
+signed a certificate for house demo too. This test is house demo's sensors: its reading
+reaches the database through the router, the service's command reaches the gateway, and a
+client without a certificate, or with the stranger's, gets no session.
 """
 
 import contextlib
@@ -63,6 +64,8 @@ def test_the_tls_router_lets_in_whom_the_plain_one_does_and_listens_on_tls_alone
     for client in CLIENT_FILES.values():
         # A client sends its certificate only with enable_mtls set on its side too.
         assert json5_as_json(ZENOH / client)["transport"]["link"]["tls"]["enable_mtls"] is True
+    for name in ("router-tls.json5", *CLIENT_FILES.values()):
+        assert "password" not in json.dumps(json5_as_json(ZENOH / name)), name
 
 
 class Authority:
