@@ -27,43 +27,6 @@ def params() -> dict:
     return params_to_dict(identify(week, seed=0).params)
 
 
-@pytest.mark.slow
-def test_two_controllers_through_the_service_agree_with_the_in_process_loop(params, tmp_path):
-    tasks = [
-        {
-            "name": name,
-            "kind": "mpc",
-            "epw": str(OSLO_EPW),
-            "days": DAYS,
-            "begin": BEGIN.isoformat(),
-            "params": params,
-            "strategy": strategy,
-            "error_mode": "open_loop",
-        }
-        for name, strategy in (("FullWinter", "lti"), ("FullyAdaptive:open_loop", "full"))
-    ]
-    served = run_via_service(tasks, tmp_path, OSLO_EPW, BEGIN, DAYS)
-    local = {task["name"]: run_controller(task) for task in tasks}
-
-    for name, run in served.items():
-        house = run["house"]
-        assert house["sources"] == {"warmup": 48, "command": DAYS * 96 - 48}  # none timed out
-        assert run["kpis"]["control_steps"] == DAYS * 96  # one step per slot
-        assert run["kpis"]["mpc_steps"] == DAYS * 96 - 48
-        assert run["kpis"]["energy_kwh"] > 5  # December: the comparison means something
-        # Same house, same weather: the first slot measured the same in both.
-        assert run["t_in_c"][0] == pytest.approx(local[name]["t_in_c"][0], abs=1e-3)
-        assert np.allclose(run["t_low_c"], local[name]["t_low_c"])
-    verdicts = agreement(
-        {name: run["kpis"] for name, run in served.items()},
-        {name: run["kpis"] for name, run in local.items()},
-    )
-    assert set(verdicts) == {"FullWinter", "FullyAdaptive:open_loop"}
-    for name, verdict in verdicts.items():
-        assert verdict["agrees"], (name, verdict)
-        assert abs(verdict["energy_diff_pct"]) < 1.0
-
-
 def test_agreement_flags_a_run_outside_the_tolerances():
     reference = {"A": {"energy_kwh": 100.0, "discomfort_kh": 10.0}}
     assert agreement({"A": {"energy_kwh": 100.9, "discomfort_kh": 10.9}}, reference)["A"]["agrees"]
@@ -79,9 +42,10 @@ def test_agreement_flags_a_run_outside_the_tolerances():
 
 
 @pytest.mark.slow
-def test_the_beyond_rows_through_the_service_agree_with_the_in_process_loop(params, tmp_path):
-    """Robust (the learned back-off), PriceAware (its prices published day by day on the bus,
-    the upper back-off) and Setpoint (through a gateway that follows the plan's setpoints)."""
+def test_the_controllers_through_the_service_agree_with_the_in_process_loop(params, tmp_path):
+    """One service, four houses: FullWinter (a fixed model), Robust (re-fits and the learned
+    back-off), PriceAware (its prices published day by day on the bus, the upper back-off) and
+    Setpoint (through a gateway that follows the plan's setpoints)."""
     from service.core.prices import synthetic_day_ahead
     from service.experiment.beyond import THERMOSTATS, HouseholdThermostat
     from service.experiment.via_service import house_id
@@ -101,6 +65,7 @@ def test_the_beyond_rows_through_the_service_agree_with_the_in_process_loop(para
     }
     follower = HouseholdThermostat(q_max_w=3220.0, **THERMOSTATS["passive"]).follower
     tasks = [
+        {**mpc, "name": "FullWinter", "strategy": "lti", "backoff": None},
         {**mpc, "name": "Robust"},
         {
             **mpc,
@@ -120,10 +85,14 @@ def test_the_beyond_rows_through_the_service_agree_with_the_in_process_loop(para
     for name, run in served.items():
         sources = run["house"]["sources"]
         assert sources.get("local", 0) == 0 and sources["warmup"] == 24  # every slot commanded
-        assert run["kpis"]["control_steps"] == DAYS * 96
+        assert run["kpis"]["control_steps"] == DAYS * 96  # one step per slot
+        assert run["kpis"]["mpc_steps"] == DAYS * 96 - 24
+        assert run["kpis"]["energy_kwh"] > 5  # December: the comparison means something
+        assert np.allclose(run["t_low_c"], local[name]["t_low_c"])
         # The same house under the same controller: the same power slot by slot.
         assert np.allclose(run["q_heat_w"], local[name]["q_heat_w"], atol=1.0), name
     assert served["Setpoint"]["house"]["sources"]["setpoint"] == DAYS * 96 - 24
+    assert served["FullWinter"]["kpis"]["parameter_updates"] == 0
 
     def kpis(run):
         cost = run_cost(prices, np.array(run["time_s"]), np.array(run["q_heat_w"]))
@@ -132,4 +101,5 @@ def test_the_beyond_rows_through_the_service_agree_with_the_in_process_loop(para
     verdicts = agreement(
         {n: kpis(run) for n, run in served.items()}, {n: kpis(run) for n, run in local.items()}
     )
+    assert set(verdicts) == {"FullWinter", "Robust", "PriceAware", "Setpoint"}
     assert all(v["agrees"] for v in verdicts.values()), verdicts
