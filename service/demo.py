@@ -177,7 +177,7 @@ class Chain(Processes):
     def start_router(self, *options: str) -> None:
         """``heatmpc router`` on the chain's endpoint, once it accepts connections."""
         self.start("router", ["router", "--listen", self.endpoint, *options])
-        host, port = self.endpoint.removeprefix("tcp/").rsplit(":", 1)
+        host, port = self.endpoint.split("/", 1)[1].rsplit(":", 1)  # tcp/ or tls/
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline:
             self._alive("router")

@@ -164,8 +164,7 @@ def test_a_house_reaches_the_service_and_its_gateway_over_tls_and_a_stranger_is_
     chain.zenoh = ["--zenoh-mode", "client", "--connect", chain.endpoint]
     stack = contextlib.ExitStack()  # the service in process, the house's session
     try:
-        router = ["router", "--listen", chain.endpoint]
-        chain.start("router", [*router, "--zenoh-config", str(rendered("router-tls.json5", tls))])
+        chain.start_router("--zenoh-config", str(rendered("router-tls.json5", tls)))
         house_file = rendered("house-demo-tls.json5", tls)
         # The gateway's login comes from its environment; it waits for the router meanwhile.
         gateway_login = {USER_ENV: "house-demo", PASSWORD_ENV: PASSWORDS["house-demo"]}
