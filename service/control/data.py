@@ -49,6 +49,8 @@ class StepLike(Protocol):
     @property
     def expected_w(self) -> float | None: ...
     @property
+    def setpoint_c(self) -> float | None: ...
+    @property
     def reading(self) -> str | None: ...
     @property
     def ti_filt_c(self) -> float: ...
@@ -172,11 +174,14 @@ def recent_slots(
     """The last ``n`` slots of ``record`` (which ends at slot k−1) as the step remembers them.
 
     The reading is the one received (a spike's too, which ``record`` leaves
-    out); the inputs are the record's; verdict and state are the step's.
+    out); the inputs are the record's; verdict and state are the step's; the
+    setpoint the step's, where the slot's sample reported the power the device
+    drew (what the device's response learns from).
     """
     n = min(n, len(record))
     first = int(record.time_s[len(record) - n]) if n else 0
     raw = {s.time_s: s.t_in_c for s in samples if s.time_s >= first}
+    metered = {s.time_s for s in samples if s.time_s >= first and s.q_heat_w is not None}
     ran = {s.slot_s: s for s in steps if s.slot_s >= first}
     u = record.u
     out = []
@@ -191,6 +196,9 @@ def recent_slots(
                 u=(float(u[k, 0]), float(u[k, 1]), float(u[k, 2]), float(u[k, 3])),
                 verdict=None if step is None else (step.reading or OK),
                 x_filt=None if step is None else (step.ti_filt_c, step.te_filt_c),
+                setpoint_c=float("nan")
+                if step is None or step.setpoint_c is None or slot not in metered
+                else float(step.setpoint_c),
             )
         )
     return tuple(out)

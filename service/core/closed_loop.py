@@ -32,9 +32,12 @@ knows the whole series). With ``peak_weight_per_kw`` the MPC weighs the
 horizon's peak hour too (:mod:`service.core.mpc`).
 
 With ``command = "setpoint"`` the house's device takes setpoints: each MPC
-step's decision is an indoor target (:func:`service.core.step.plan_setpoint_c`),
-and the device's own thermostat (``setpoint_follower``, a PI on the reading
-at the slot's start, as the gateway's) turns it into the power of the slot.
+step's decision is the setpoint whose power on the learned device response is
+the plan's first slot (:func:`service.core.step.device_setpoint`), and the
+device's own thermostat (``setpoint_follower``, a PI on the reading at the
+slot's start, as the gateway's) turns it into the power of the slot; the
+step learns the response from what the device then drew (not from the
+warm-up's slots, whose power was the local thermostat's).
 
 Key performance indicators, over the whole run and from the measured
 indoor temperature, as a household would see them: energy (kWh), discomfort
@@ -143,6 +146,10 @@ class LoopResult:
     prices: PriceSeries | None = None
     setpoint_c: FloatArray | None = None
     """Each step's setpoint (°C), in setpoint mode; the warm-up's were not applied."""
+    device_w: FloatArray | None = None
+    """The power each setpoint was expected to draw (W), on the response learned by then."""
+    device_gains: FloatArray | None = None
+    """Each step's device response ``[Kp W/K, Ki W/(K·h), pairs fitted]`` (pairs 0: the prior)."""
 
     @property
     def versions(self) -> list[Params3R2C]:
@@ -163,6 +170,22 @@ class LoopResult:
             if self.prices is None
             else run_cost(self.prices, self.time_s, self.q_heat_w),
             "wall_time_s": self.wall_time_s,
+            **self._device_kpis(),
+        }
+
+    def _device_kpis(self) -> dict[str, Any]:
+        """In setpoint mode: the device response learned by the end, and how far the power
+        drawn was from what each setpoint was expected to draw (W, the MPC's steps)."""
+        if self.device_w is None or self.device_gains is None:
+            return {}
+        kp, ki, pairs = self.device_gains[-1]
+        mpc = np.isfinite(self.solve_time_s) & np.isfinite(self.device_w)
+        miss = np.abs(self.q_heat_w[mpc] - self.device_w[mpc])
+        return {
+            "device_kp_w_per_k": float(kp),
+            "device_ki_w_per_kh": float(ki),
+            "device_pairs": int(pairs) if np.isfinite(pairs) else 0,
+            "device_power_miss_w_mean": float(miss.mean()) if miss.size else None,
         }
 
 
@@ -200,6 +223,8 @@ def run_closed_loop(plant: Plant, params: Params3R2C, settings: LoopSettings) ->
     config = house_config(settings)
     follower = settings.setpoint_follower or setpoint_follower(settings.mpc.q_max_w)
     setpoint_at = np.full(n, np.nan)
+    device_at = np.full(n, np.nan)
+    gains_at = np.full((n, 3), np.nan)
 
     rec = {
         name: np.full(n, np.nan)
@@ -251,6 +276,10 @@ def run_closed_loop(plant: Plant, params: Params3R2C, settings: LoopSettings) ->
         following = None
         if decision.setpoint_c is not None:  # the device's thermostat follows it
             setpoint_at[k] = decision.setpoint_c
+            device_at[k] = np.nan if decision.device_w is None else decision.device_w
+            if decision.device is not None:
+                r = decision.device
+                gains_at[k] = (r.kp_w_per_k, r.ki_w_per_kh, r.pairs)
             following, following_kh = follower.step(
                 following_kh, m.t_in_c, decision.setpoint_c - follower.offset_k, SLOT_S / 3600
             )
@@ -269,7 +298,7 @@ def run_closed_loop(plant: Plant, params: Params3R2C, settings: LoopSettings) ->
         q_heat = plant.apply(command)
         rec["q_heat_w"][k] = q_heat
         u = np.array([m.t_out_c, q_heat / 1000.0, m.q_int_w / 1000.0, m.ghi_wm2])
-        state = replace(state, step=applied(state.step, u, version.model))
+        state = replace(state, step=applied(state.step, u, version.model, followed=k >= warmup))
         rec["error_s"][k] = np.nan if decision.error_s is None else decision.error_s
         version_at[k] = version.version
         if decision.reidentify:
@@ -315,6 +344,8 @@ def run_closed_loop(plant: Plant, params: Params3R2C, settings: LoopSettings) ->
         backoff_k=backoff_at if settings.backoff is not None else None,
         prices=settings.prices,
         setpoint_c=setpoint_at if settings.command == "setpoint" else None,
+        device_w=device_at if settings.command == "setpoint" else None,
+        device_gains=gains_at if settings.command == "setpoint" else None,
     )
 
 

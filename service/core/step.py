@@ -32,15 +32,17 @@ its errors were made by a model no longer in force, or they are the data
 that just failed to give a better one.
 
 Devices that take setpoints (``command = "setpoint"``): in ``mpc`` mode the
-decision carries the plan's indoor target for the slot, ``setpoint_c``, and
-no power; the device's own thermostat (the gateway's, for an emulated one)
-heats to it. The target is the plan's indoor temperature at the end of the
-slot :data:`SETPOINT_LEAD_SLOTS` ahead, within the slot's band
-(:func:`plan_setpoint_c`); the state assumes the plan's power until the
-power applied is known (:func:`applied`). Without a plan to follow (one
-that failed, or a target that is not finite) and silent too long, it is
-:func:`safe_setpoint_c`, flagged :data:`~service.core.mpc.SAFE_COMMAND` as
-the power path's fallback is.
+decision carries the slot's setpoint, ``setpoint_c``, and no power; the
+device's own thermostat (the gateway's, for an emulated one) heats to it.
+The setpoint is the one whose power, on the house's learned device response
+(:mod:`service.core.device_response`), is the plan's first slot
+(:func:`device_setpoint`); the step learns that response from the slot
+before (the setpoint sent, the reading, the power the device then drew) and
+carries it in :attr:`HouseState.device`. The state assumes the power the
+response expects (:attr:`Decision.expected_w`) until the power applied is
+known (:func:`applied`). Without a plan to follow (one that failed, or a
+power that is not finite) and silent too long, it is :func:`safe_setpoint_c`,
+flagged :data:`~service.core.mpc.SAFE_COMMAND` as the power path's fallback is.
 """
 
 from __future__ import annotations
@@ -52,6 +54,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from service.core.adaptation import AdaptationSettings, Monitor, StepRecord, wants_update
+from service.core.device_response import DeviceResponse, DeviceTrack, broken, fitted, observe
 from service.core.horizon import HorizonInputs
 from service.core.identify import IdentificationError, estimate_te0
 from service.core.kalman import SeriesFilter, correct, predict
@@ -73,16 +76,6 @@ Mode = Literal["mpc", "shadow", "manual"]
 MODES: Final = ("mpc", "shadow", "manual")
 COMMANDS: Final = ("power", "setpoint")
 """What a house's device takes: a power (W) or an indoor setpoint (°C) for the slot."""
-SETPOINT_LEAD_SLOTS: Final = 4
-"""The setpoint is the plan's indoor temperature at the end of slot k + this: an hour ahead.
-
-A thermostat that follows the plan lags it, most in the morning warm-up; a
-target ahead makes it start earlier. Measured over Nov 1-14 on the emulated
-houses (Robust in setpoint mode, the household PI as the device's
-thermostat; power mode: 50.6 kWh and 1.33 Kh on the passive house, 889 kWh
-and 0.95 Kh on the brick one), discomfort and energy at a lead of 0, 2, 4
-and 8 slots: passive 5.1, 3.4, 2.7, 3.0 Kh for +14, +20, +30, +48 %;
-brick 45, 38, 27, 16 Kh for +1.0, +1.1, +2.4, +3.9 %."""
 NO_MEASUREMENT = "no_measurement"
 """Plan flag: the slot had no indoor reading; the plan starts from the open-loop state."""
 MANUAL = "manual"
@@ -123,7 +116,9 @@ class SlotRecord:
 
     ``y`` is NaN where no indoor reading came; ``u`` is ``[Ta, Qh kW, Qint kW,
     Isol]``; ``verdict`` and ``x_filt`` (``x[j|j]``) are ``None`` where no
-    step ran for the slot.
+    step ran for the slot. ``setpoint_c`` is the setpoint a device followed over
+    the slot, ``u``'s power measured (NaN: none, not followed, or its power not
+    reported): what the device's response learns from.
     """
 
     slot_s: int
@@ -131,6 +126,7 @@ class SlotRecord:
     u: tuple[float, float, float, float]
     verdict: str | None = None
     x_filt: tuple[float, float] | None = None
+    setpoint_c: float = float("nan")
 
     @property
     def believed(self) -> float:
@@ -146,7 +142,9 @@ class HouseState:
     house with no estimate yet (the step starts from its reading). ``recent``
     holds the consecutive slots just before k, oldest first. ``history_slots``
     counts the slots of operation before k; ``job_open`` says a
-    re-identification is queued or running.
+    re-identification is queued or running. ``device`` is what the house has
+    learned of its setpoint device (:mod:`service.core.device_response`; empty:
+    the prior).
     """
 
     x_pred: tuple[float, float] | None = None
@@ -154,6 +152,7 @@ class HouseState:
     window_start_s: int = 0
     history_slots: int = 0
     job_open: bool = False
+    device: DeviceTrack = field(default_factory=DeviceTrack)
 
 
 @dataclass(frozen=True, slots=True)
@@ -190,9 +189,10 @@ class Decision:
     power for the radiators (``None`` in ``shadow`` and ``manual``); ``status``
     the plan's status or ``manual``; ``flags`` the plan's fallbacks and the
     verdict's; ``reidentify`` whether the adaptation rule asks for a re-fit.
-    ``setpoint_c`` is the indoor target of a device that takes setpoints (°C;
+    ``setpoint_c`` is the setpoint of a device that takes setpoints (°C;
     ``None`` unless ``command`` is ``setpoint`` in ``mpc`` mode, where
-    ``command_w`` is then ``None``).
+    ``command_w`` is then ``None``); ``device_w`` the power the device's response
+    expects from it (W) and ``device`` that response.
     """
 
     slot_s: int
@@ -209,33 +209,35 @@ class Decision:
     flags: tuple[str, ...]
     reidentify: bool
     setpoint_c: float | None = None
+    device_w: float | None = None
+    device: DeviceResponse | None = None
 
     @property
     def expected_w(self) -> float | None:
         """The power the step expects its command to draw over the slot (W): the power
-        commanded, or for a setpoint what the plan's first slot needs (until the power
-        applied is known, :func:`applied`); None when it commands nothing."""
-        if self.setpoint_c is not None and self.plan is not None:
-            return self.plan.command_w
+        commanded, or for a setpoint what the device's response expects of it (until the
+        power applied is known, :func:`applied`); None when it commands nothing."""
+        if self.setpoint_c is not None:
+            return self.device_w
         return self.command_w
 
 
-def plan_setpoint_c(plan: Plan, lead_slots: int = SETPOINT_LEAD_SLOTS) -> float | None:
-    """The plan's indoor target for its first slot, for a thermostat that follows it.
-
-    The planned indoor temperature at the end of slot ``lead_slots`` (0: the
-    first), held within the first slot's band: a plan that cannot reach the
-    band yet asks for its lower limit (the thermostat heats flat out all the
-    same), and a thermostat never aims outside the band. ``None`` when there
-    is no plan to follow: its status is neither optimal nor inaccurate, or
-    the target is not finite (the caller sends :func:`safe_setpoint_c`).
+def device_setpoint(
+    plan: Plan, t_in_c: float, response: DeviceResponse, track: DeviceTrack
+) -> tuple[float, float] | None:
+    """``(setpoint °C, the power it is expected to draw W)`` for a device that takes setpoints:
+    the setpoint whose power on ``response`` (its integral's share ``track.offset_w``, the
+    reading ``t_in_c`` it acts on) is the plan's first slot
+    (:meth:`~service.core.device_response.DeviceResponse.setpoint_c`). ``None`` when there
+    is no plan to follow: its status is neither optimal nor inaccurate, or its power or the
+    reading is not finite (the caller sends :func:`safe_setpoint_c`).
     """
-    target = float(plan.t_in_c[min(lead_slots, plan.t_in_c.shape[0] - 1)])
-    if plan.status not in (OPTIMAL, INACCURATE) or not np.isfinite(target):
+    q_w = float(plan.q_heat_w[0])
+    if plan.status not in (OPTIMAL, INACCURATE) or not np.isfinite(q_w + t_in_c):
         return None
-    low = float(plan.t_low_c[0] if plan.t_low_effective_c is None else plan.t_low_effective_c[0])
-    high = float(plan.t_up_c[0])
-    return min(max(target, min(low, high)), high)
+    offset_w = track.offset_w(response)
+    setpoint = response.setpoint_c(q_w, t_in_c, offset_w, SLOT_S / 3600)
+    return setpoint, response.power_w(setpoint, t_in_c, offset_w, SLOT_S / 3600)
 
 
 def safe_setpoint_c(inputs: HorizonInputs) -> float:
@@ -274,8 +276,14 @@ def control_step(
     plan: Plan | None = None
     command_w: float | None = None
     setpoint_c: float | None = None
+    device_w: float | None = None
+    response: DeviceResponse | None = None
+    track = state.device
     status = MANUAL
     flags: tuple[str, ...] = ()
+    if rules.mode == "mpc" and rules.command == "setpoint":
+        track = _device_learned(track, recent, slot_s, rules.q_max_w)
+        response = fitted(track, rules.q_max_w, SLOT_S / 3600)
     if rules.mode != "manual":
         plan = version.mpc.solve(x_filt, inputs)
         fallbacks = list(plan.fallbacks)
@@ -289,13 +297,18 @@ def control_step(
             q_heat_w = plan.q_heat_w.copy()
             q_heat_w[0] = fallback_power_w(version.params, float("nan"), inputs, rules.q_max_w)
             fallbacks += [SENSOR_LIMIT, SAFE_COMMAND]
-        if rules.mode == "mpc" and rules.command == "setpoint":
+        if response is not None:
             # Its thermostat heats; silent too long or without a plan to follow, it holds
-            # the lower limit + 0.5 K.
-            setpoint_c = None if too_long_silent else plan_setpoint_c(plan)
-            if setpoint_c is None:
+            # the lower limit + 0.5 K. It acts on its own reading (else the estimate).
+            t_in_c = reading_c if np.isfinite(reading_c) else float(x_filt[0])
+            chosen = None if too_long_silent else device_setpoint(plan, t_in_c, response, track)
+            if chosen is None:
                 setpoint_c = safe_setpoint_c(inputs)
+                offset_w = track.offset_w(response)
+                device_w = response.power_w(setpoint_c, t_in_c, offset_w, SLOT_S / 3600)
                 fallbacks.append(SAFE_COMMAND)
+            else:
+                setpoint_c, device_w = chosen
         flags = tuple(dict.fromkeys(fallbacks))
         plan = replace(plan, q_heat_w=q_heat_w, fallbacks=flags)
         status = plan.status
@@ -319,31 +332,50 @@ def control_step(
         flags=flags,
         reidentify=reidentify,
         setpoint_c=setpoint_c,
+        device_w=device_w,
+        device=response,
     )
     d = inputs.disturbances()[0]
     assumed = (float(d[0]), (decision.expected_w or 0.0) / 1000.0, float(d[1]), float(d[2]))
-    record = SlotRecord(slot_s, float(reading_c), assumed, verdict, _pair(x_filt))
+    followed = float("nan") if setpoint_c is None else setpoint_c
+    record = SlotRecord(slot_s, float(reading_c), assumed, verdict, _pair(x_filt), followed)
     after = HouseState(
         x_pred=None if guessed else _pair(predict(x_filt, np.array(assumed), model)),
         recent=(*recent, record)[-rules.memory_slots :],
         window_start_s=state.window_start_s,
         history_slots=history_slots,
         job_open=state.job_open or reidentify,
+        device=track,
     )
     return after, decision
 
 
-def applied(state: HouseState, u: FloatArray, model: DiscreteModel) -> HouseState:
-    """The state after the last step with ``u`` (``[Ta, Qh kW, Qint kW, Isol]``) as applied."""
+def applied(
+    state: HouseState, u: FloatArray, model: DiscreteModel, *, followed: bool = True
+) -> HouseState:
+    """The state after the last step with ``u`` (``[Ta, Qh kW, Qint kW, Isol]``) as applied;
+    ``followed`` False: the device did not follow the step's setpoint (another heated)."""
     last = state.recent[-1]
     assert last.x_filt is not None, "applied() follows a control step"
     u4 = (float(u[0]), float(u[1]), float(u[2]), float(u[3]))
     x_pred = predict(np.array(last.x_filt), np.asarray(u, dtype=float), model)
+    setpoint_c = last.setpoint_c if followed else float("nan")
     return replace(
         state,
         x_pred=None if state.x_pred is None else _pair(x_pred),
-        recent=(*state.recent[:-1], replace(last, u=u4)),
+        recent=(*state.recent[:-1], replace(last, u=u4, setpoint_c=setpoint_c)),
     )
+
+
+def _device_learned(
+    track: DeviceTrack, recent: tuple[SlotRecord, ...], slot_s: int, q_max_w: float
+) -> DeviceTrack:
+    """``track`` with slot k−1 taken in: the setpoint the device followed, the reading it
+    acted on, the power measured; a slot it did not follow (or none) ends the run."""
+    last = recent[-1] if recent and recent[-1].slot_s == slot_s - SLOT_S else None
+    if last is None or not np.isfinite(last.setpoint_c):
+        return broken(track)
+    return observe(track, last.setpoint_c, last.y, last.u[1] * 1000.0, q_max_w, SLOT_S / 3600)
 
 
 def restart_window(state: HouseState, after_s: int) -> HouseState:

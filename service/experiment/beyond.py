@@ -26,18 +26,22 @@ in-process loop (:mod:`service.core.closed_loop`):
     plan that stores heat in the cheap hours runs the radiators flat out
     against the upper limit, where the model's warm errors show.
 ``Setpoint``
-    Robust for a device that takes setpoints (``command = "setpoint"``): each
-    step sends the plan's indoor target, and the device's own thermostat, a
-    PI with the household thermostat's gains and no deadband or offset, heats
-    to it (:mod:`service.core.step`); what that costs against commanding
-    the power is the difference to Robust.
+    Robust for a device that takes setpoints (``command = "setpoint"``): the
+    device's own thermostat, a PI with the household thermostat's gains and
+    no deadband or offset, heats to the setpoint each step sends; the step
+    chooses the setpoint whose power, on the device response it learns from
+    the run (:mod:`service.core.device_response`, from the documented prior),
+    is the plan's first slot (:mod:`service.core.step`). What that costs
+    against commanding the power is the difference to Robust.
 ``PeakAware``
     Robust with the MPC's peak term (``--peak-weight``, kWh per kW of the
     horizon's peak hour, :mod:`service.core.mpc`), for grid tariffs that
     charge the month's highest hourly peaks.
 
-``results.json`` holds ``controllers.NAME.{energy_kwh, discomfort_kh, cost,
-peak_kw, parameter_updates}`` and more, the targets and whether they hold;
+``--rows NAME,NAME`` runs only those controllers; the report and the targets
+then cover only the rows run. ``results.json`` holds
+``controllers.NAME.{energy_kwh, discomfort_kh, cost, peak_kw, parameter_updates}``
+and more, the targets and whether they hold;
 ``report.md`` and ``fig_beyond.png`` beside it. ``peak_kw`` is the highest
 clock-hour mean power after the first 6 h (the MPCs' warm-up under the
 same PI, where every run starts at full power), ``peak_kw_with_warmup``
@@ -63,12 +67,12 @@ import numpy as np
 
 from service.core.backoff import BackoffSettings
 from service.core.comfort import ComfortSchedule
+from service.core.device_response import PRIOR_FULL_POWER_K, PRIOR_INTEGRAL_H
 from service.core.identify import identify
 from service.core.local_control import PIController
 from service.core.plant import Measurement
 from service.core.prices import PriceSeries, peak_hour_kw, run_cost, synthetic_day_ahead
 from service.core.series import SLOT_S
-from service.core.step import SETPOINT_LEAD_SLOTS
 from service.emulator.house import HOUSES
 from service.emulator.plant import emulate
 from service.experiment.paper import (
@@ -103,6 +107,10 @@ MORNING_HOURS: Final = (7, 10)
 """Local hours of the morning warm-up after the setback, where discomfort gathers."""
 PEAK_WEIGHT_PER_KW: Final = 2.0
 """PeakAware's peak weight: 2 kWh of energy for 1 kW less peak over a horizon."""
+SETPOINT_DISCOMFORT_KH: Final = {"passive": 0.5, "brick1970": 1.0}
+"""Target: Setpoint's discomfort at most this above Robust's over the run (Kh)."""
+SETPOINT_ENERGY: Final = 0.03
+"""Target: Setpoint uses at most 3 % more energy than Robust."""
 WARMUP_H: Final = 6.0
 """The MPCs' first hours under the paper's PI thermostat: 6 h, not the paper's 12 h.
 
@@ -211,6 +219,8 @@ class BeyondSettings:
     via: str = "process"
     """``process``: the in-process loop; ``service``: the MPC rows as houses of a
     ``heatmpc serve`` (:mod:`service.experiment.via_service`)."""
+    rows: tuple[str, ...] | None = None
+    """The controllers to run (names of :data:`CONTROLLERS`); None: all."""
 
 
 def run_task(task: dict[str, Any]) -> dict[str, Any]:
@@ -236,6 +246,13 @@ def run_beyond_experiment(out: Path, settings: BeyondSettings) -> dict[str, Any]
     """Train, run the seven controllers, and write results.json, report.md and the figure."""
     if settings.house not in HOUSES:
         raise ValueError(f"house: expected one of {', '.join(HOUSES)}, got {settings.house!r}")
+    unknown = [name for name in settings.rows or () if name not in CONTROLLERS]
+    if unknown or settings.rows == ():
+        raise ValueError(
+            f"rows: unknown {', '.join(unknown) or 'none given'}; "
+            f"expected some of {', '.join(CONTROLLERS)}"
+        )
+    names = [n for n in CONTROLLERS if settings.rows is None or n in settings.rows]
     started = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
     spec = HOUSES[settings.house]
@@ -302,6 +319,7 @@ def run_beyond_experiment(out: Path, settings: BeyondSettings) -> dict[str, Any]
             "peak_weight_per_kw": settings.peak_weight_per_kw,
         },
     ]
+    tasks = [t for t in tasks if t["name"] in names]
     for task in tasks:  # the house's name: its phase of the day, the same on both paths
         task["house_id"] = house_id(str(task["name"]))
     runs: dict[str, dict[str, Any]] = {}
@@ -332,11 +350,11 @@ def run_beyond_experiment(out: Path, settings: BeyondSettings) -> dict[str, Any]
                 settings,
             )
 
-    controllers = {name: controller_kpis(runs[name], prices) for name in CONTROLLERS}
+    controllers = {name: controller_kpis(runs[name], prices) for name in names}
     results = {
         "house": settings.house,
         "controllers": controllers,
-        "targets": targets(controllers),
+        "targets": targets(controllers, settings.house),
         "comparisons": comparisons(controllers),
         "model": {"params": params, "fit": fit.fit.as_dict()},
         "settings": {
@@ -355,7 +373,8 @@ def run_beyond_experiment(out: Path, settings: BeyondSettings) -> dict[str, Any]
             "backoff": {"quantile": settings.quantile, "prior": "0.05 K sqrt(lead), at most 0.5 K"},
             "mpc_warmup_h": WARMUP_H,
             "peak_weight_per_kw": settings.peak_weight_per_kw,
-            "setpoint_lead_slots": SETPOINT_LEAD_SLOTS,
+            "setpoint_device": f"learned from the run; prior: full power "
+            f"{PRIOR_FULL_POWER_K:g} K below the setpoint, integral time {PRIOR_INTEGRAL_H:g} h",
             "prices": source,
             "command": reproduce_command(out, settings),
             "price_mean_per_kwh": float(prices.price_per_kwh.mean()),
@@ -365,7 +384,7 @@ def run_beyond_experiment(out: Path, settings: BeyondSettings) -> dict[str, Any]
         "wall_time_s": {
             "total": time.perf_counter() - started,
             "training_and_identification": training_s,
-            **{name: runs[name]["wall_s"] for name in CONTROLLERS},
+            **{name: runs[name]["wall_s"] for name in names},
         },
     }
     (out / "results.json").write_text(json.dumps(results, indent=2) + "\n", encoding="utf-8")
@@ -390,6 +409,8 @@ def reproduce_command(out: Path, settings: BeyondSettings) -> str:
         words += ["--prices", str(settings.prices_file)]
     if settings.epw_option is not None:
         words += ["--epw", settings.epw_option]
+    if settings.rows is not None:
+        words += ["--rows", ",".join(settings.rows)]
     return " ".join(words)
 
 
@@ -457,55 +478,73 @@ def discomfort_by_day(local: list[datetime], kh: np.ndarray) -> dict[str, Any]:
     }
 
 
-def targets(controllers: dict[str, dict[str, Any]]) -> dict[str, Any]:
+def targets(controllers: dict[str, dict[str, Any]], house: str = "passive") -> dict[str, Any]:
     """The issue's targets, each with its figures, whether it holds, and (``why``) what the
-    run shows of a miss; None where it holds."""
-    thermostat, robust, price = (controllers[n] for n in ("Thermostat", "Robust", "PriceAware"))
-    heat = thermostat["energy_kwh"]
-    energy_saving = 1.0 - robust["energy_kwh"] / heat if heat > 0 else 0.0
-    cost_saving = 1.0 - price["cost"] / robust["cost"] if robust["cost"] > 0 else 0.0
-    same = max(SAME_DISCOMFORT_KH, 0.1 * robust["discomfort_kh"])
+    run shows of a miss; None where it holds. Only the targets whose rows ran."""
+    c = controllers
     not_optimal = {name: kpis.get("not_optimal_steps", 0) for name, kpis in controllers.items()}
-    found = {
-        "robust_energy_saving": {
+    found: dict[str, dict[str, Any]] = {}
+    why: dict[str, Callable[[], str]] = {}
+    if "Robust" in c and "Thermostat" in c:
+        robust, thermostat = c["Robust"], c["Thermostat"]
+        heat = thermostat["energy_kwh"]
+        energy_saving = 1.0 - robust["energy_kwh"] / heat if heat > 0 else 0.0
+        found["robust_energy_saving"] = {
             "value": energy_saving,
             "target": ROBUST_ENERGY_SAVING,
             "holds": energy_saving >= ROBUST_ENERGY_SAVING,
-        },
-        "robust_discomfort_vs_thermostat_kh": {
+        }
+        found["robust_discomfort_vs_thermostat_kh"] = {
             "value": robust["discomfort_kh"] - thermostat["discomfort_kh"],
             "target": 0.0,
             "holds": robust["discomfort_kh"] <= thermostat["discomfort_kh"],
-        },
-        "price_aware_cost_saving": {
+        }
+        why["robust_energy_saving"] = lambda: _why_energy(robust, thermostat)
+        why["robust_discomfort_vs_thermostat_kh"] = lambda: _why_discomfort(
+            "Robust", robust, "Thermostat", thermostat
+        )
+    if "Robust" in c and "PriceAware" in c:
+        robust, price = c["Robust"], c["PriceAware"]
+        cost_saving = 1.0 - price["cost"] / robust["cost"] if robust["cost"] > 0 else 0.0
+        same = max(SAME_DISCOMFORT_KH, 0.1 * robust["discomfort_kh"])
+        found["price_aware_cost_saving"] = {
             "value": cost_saving,
             "target": PRICE_SAVING,
             "holds": cost_saving >= PRICE_SAVING,
-        },
-        "price_aware_discomfort_vs_robust_kh": {
+        }
+        found["price_aware_discomfort_vs_robust_kh"] = {
             "value": price["discomfort_kh"] - robust["discomfort_kh"],
             "target": same,
             "holds": price["discomfort_kh"] <= robust["discomfort_kh"] + same,
-        },
-        "every_step_optimal": {
-            "value": not_optimal,
-            "target": 0,
-            "holds": all(v == 0 for v in not_optimal.values()),
-        },
-    }
-    why = {
-        "robust_energy_saving": lambda: _why_energy(robust, thermostat),
-        "robust_discomfort_vs_thermostat_kh": lambda: _why_discomfort(
-            "Robust", robust, "Thermostat", thermostat
-        ),
-        "price_aware_cost_saving": lambda: _why_cost(price, robust),
-        "price_aware_discomfort_vs_robust_kh": lambda: _why_discomfort(
+        }
+        why["price_aware_cost_saving"] = lambda: _why_cost(price, robust)
+        why["price_aware_discomfort_vs_robust_kh"] = lambda: _why_discomfort(
             "PriceAware", price, "Robust", robust
-        ),
-        "every_step_optimal": lambda: (
-            "not optimal: " + ", ".join(f"{name} {n} steps" for name, n in not_optimal.items() if n)
-        ),
+        )
+    if "Robust" in c and "Setpoint" in c:
+        robust, setpoint = c["Robust"], c["Setpoint"]
+        found["setpoint_discomfort_vs_robust_kh"] = {
+            "value": setpoint["discomfort_kh"] - robust["discomfort_kh"],
+            "target": SETPOINT_DISCOMFORT_KH.get(house, SAME_DISCOMFORT_KH),
+            "holds": setpoint["discomfort_kh"] - robust["discomfort_kh"]
+            <= SETPOINT_DISCOMFORT_KH.get(house, SAME_DISCOMFORT_KH),
+        }
+        energy_rel = setpoint["energy_kwh"] / robust["energy_kwh"] - 1.0
+        found["setpoint_energy_vs_robust"] = {
+            "value": energy_rel,
+            "target": SETPOINT_ENERGY,
+            "holds": energy_rel <= SETPOINT_ENERGY,
+        }
+        why["setpoint_discomfort_vs_robust_kh"] = lambda: _why_setpoint(setpoint, robust)
+        why["setpoint_energy_vs_robust"] = lambda: _why_setpoint(setpoint, robust)
+    found["every_step_optimal"] = {
+        "value": not_optimal,
+        "target": 0,
+        "holds": all(v == 0 for v in not_optimal.values()),
     }
+    why["every_step_optimal"] = lambda: (
+        "not optimal: " + ", ".join(f"{name} {n} steps" for name, n in not_optimal.items() if n)
+    )
     for key, target in found.items():
         target["why"] = None if target["holds"] else why[key]()
     return found
@@ -560,6 +599,24 @@ def _why_discomfort(name: str, kpis: dict[str, Any], other: str, other_kpis: dic
     return text
 
 
+def _why_setpoint(setpoint: dict[str, Any], robust: dict[str, Any]) -> str:
+    """Where Setpoint's discomfort and energy lie against Robust's, and how well its device's
+    power followed what each setpoint was expected to draw."""
+    text = _why_discomfort("Setpoint", setpoint, "Robust", robust)
+    text += (
+        f"; energy {setpoint['energy_kwh'] / robust['energy_kwh'] - 1.0:+.1%}; "
+        f"{_temperatures('Setpoint', setpoint)}, {_temperatures('Robust', robust)}"
+    )
+    if setpoint.get("device_power_miss_w_mean") is not None:
+        text += (
+            f"; the device drew {setpoint['device_power_miss_w_mean']:.0f} W from what its "
+            f"setpoints were expected to draw, in the mean (learned Kp "
+            f"{setpoint['device_kp_w_per_k']:.0f} W/K, Ki {setpoint['device_ki_w_per_kh']:.0f} "
+            f"W/(K·h) from {setpoint['device_pairs']} pairs)"
+        )
+    return text
+
+
 def _why_cost(price: dict[str, Any], robust: dict[str, Any]) -> str:
     """The cost saving as the price paid per kWh times the energy: ``(1 + Δp)(1 + ΔE) − 1``."""
     paid_p, paid_r = price.get("price_paid_per_kwh"), robust.get("price_paid_per_kwh")
@@ -585,8 +642,10 @@ def _why_cost(price: dict[str, Any], robust: dict[str, Any]) -> str:
 
 def comparisons(controllers: dict[str, dict[str, Any]]) -> dict[str, Any]:
     """What setpoint mode costs against power mode, and what the peak term buys (no targets)."""
-    robust = controllers["Robust"]
     out: dict[str, Any] = {}
+    if "Robust" not in controllers:
+        return out
+    robust = controllers["Robust"]
     for name in ("Setpoint", "PeakAware"):
         if name not in controllers:
             continue
@@ -619,45 +678,33 @@ def write_beyond_report(
         "peak kW | updates | not optimal |",
         "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
     ]
-    for name in CONTROLLERS:
-        k = c[name]
+    for name, k in c.items():
         lines.append(
             f"| {name} | {k['energy_kwh']:.1f} | {k['discomfort_kh']:.2f} | "
             f"{k['discomfort_below_kh']:.2f} / {k['discomfort_above_kh']:.2f} | "
             f"{k['discomfort_morning_kh']:.2f} | {k['cost']:.1f} | {k['peak_kw']:.2f} | "
             f"{k['parameter_updates']} | {k.get('not_optimal_steps', '-')} |"
         )
-    e, d = t["robust_energy_saving"], t["robust_discomfort_vs_thermostat_kh"]
-    p, pd = t["price_aware_cost_saving"], t["price_aware_discomfort_vs_robust_kh"]
-    verdict = {True: "holds", False: "missed"}
+    lines += ["", "## Targets", "", *_target_lines(t), ""]
+    lines += _comparison_lines(results.get("comparisons", {}))
+    if "Robust" in c:
+        lines += [
+            "Robust's back-off at the first slot: "
+            f"{c['Robust'].get('backoff_first_slot_k_median') or 0.0:.3f} K "
+            "in the median over the run.",
+            "",
+        ]
+    if "device_kp_w_per_k" in c.get("Setpoint", {}):
+        k = c["Setpoint"]
+        lines += [
+            f"Setpoint's device response learned by the end: Kp {k['device_kp_w_per_k']:.0f} "
+            f"W/K, Ki {k['device_ki_w_per_kh']:.0f} W/(K·h) from {k['device_pairs']} slot "
+            f"pairs ({s.get('setpoint_device', '')}); the power drawn "
+            f"{k['device_power_miss_w_mean']:.0f} W from what each setpoint was expected to "
+            "draw, in the mean.",
+            "",
+        ]
     lines += [
-        "",
-        "## Targets",
-        "",
-        f"- Robust uses {e['value']:.2%} less energy than Thermostat (target "
-        f"{e['target']:.0%}): {verdict[e['holds']]}"
-        + ("" if e["holds"] else f", by {(e['target'] - e['value']) * 100:.2f} points")
-        + _why(e),
-        f"- Robust's discomfort is {d['value']:+.2f} Kh against Thermostat's "
-        f"(target ≤ 0): {verdict[d['holds']]}"
-        + ("" if d["holds"] else f", by {d['value']:.2f} Kh")
-        + _why(d),
-        f"- PriceAware costs {p['value']:.2%} less than Robust (target {p['target']:.0%}): "
-        f"{verdict[p['holds']]}"
-        + ("" if p["holds"] else f", by {(p['target'] - p['value']) * 100:.2f} points")
-        + _why(p),
-        f"- PriceAware's discomfort is {pd['value']:+.2f} Kh against Robust's (the same "
-        f"within {pd['target']:.1f} Kh): {verdict[pd['holds']]}"
-        + ("" if pd["holds"] else f", by {pd['value'] - pd['target']:.2f} Kh")
-        + _why(pd),
-        f"- Every MPC step optimal: {verdict[t['every_step_optimal']['holds']]} "
-        f"({t['every_step_optimal']['value']}).",
-        "",
-        *_comparison_lines(results.get("comparisons", {})),
-        "Robust's back-off at the first slot: "
-        f"{c['Robust'].get('backoff_first_slot_k_median') or 0.0:.3f} K "
-        "in the median over the run.",
-        "",
         f"![indoor temperature, prices and back-off]({figure})",
         "",
         "Wall time (s): "
@@ -668,6 +715,51 @@ def write_beyond_report(
         "",
     ]
     (out / "report.md").write_text("\n".join(lines), encoding="utf-8")
+
+
+def _target_lines(t: dict[str, Any]) -> list[str]:
+    """One line per target that ran: its figure, the target, whether it holds, and why not."""
+    verdict = {True: "holds", False: "missed"}
+    lines = []
+    if "robust_energy_saving" in t:
+        e, d = t["robust_energy_saving"], t["robust_discomfort_vs_thermostat_kh"]
+        lines += [
+            f"- Robust uses {e['value']:.2%} less energy than Thermostat (target "
+            f"{e['target']:.0%}): {verdict[e['holds']]}"
+            + ("" if e["holds"] else f", by {(e['target'] - e['value']) * 100:.2f} points")
+            + _why(e),
+            f"- Robust's discomfort is {d['value']:+.2f} Kh against Thermostat's "
+            f"(target ≤ 0): {verdict[d['holds']]}"
+            + ("" if d["holds"] else f", by {d['value']:.2f} Kh")
+            + _why(d),
+        ]
+    if "price_aware_cost_saving" in t:
+        p, pd = t["price_aware_cost_saving"], t["price_aware_discomfort_vs_robust_kh"]
+        lines += [
+            f"- PriceAware costs {p['value']:.2%} less than Robust (target {p['target']:.0%}): "
+            f"{verdict[p['holds']]}"
+            + ("" if p["holds"] else f", by {(p['target'] - p['value']) * 100:.2f} points")
+            + _why(p),
+            f"- PriceAware's discomfort is {pd['value']:+.2f} Kh against Robust's (the same "
+            f"within {pd['target']:.1f} Kh): {verdict[pd['holds']]}"
+            + ("" if pd["holds"] else f", by {pd['value'] - pd['target']:.2f} Kh")
+            + _why(pd),
+        ]
+    if "setpoint_discomfort_vs_robust_kh" in t:
+        sd, se = t["setpoint_discomfort_vs_robust_kh"], t["setpoint_energy_vs_robust"]
+        lines += [
+            f"- Setpoint's discomfort is {sd['value']:+.2f} Kh against Robust's (target "
+            f"≤ +{sd['target']:.1f} Kh): {verdict[sd['holds']]}"
+            + ("" if sd["holds"] else f", by {sd['value'] - sd['target']:.2f} Kh")
+            + _why(sd),
+            f"- Setpoint uses {se['value']:+.2%} energy against Robust (target ≤ "
+            f"+{se['target']:.0%}): {verdict[se['holds']]}"
+            + ("" if se["holds"] else f", by {(se['value'] - se['target']) * 100:.2f} points")
+            + _why(se),
+        ]
+    o = t["every_step_optimal"]
+    lines.append(f"- Every MPC step optimal: {verdict[o['holds']]} ({o['value']}).")
+    return lines
 
 
 def _why(target: dict[str, Any]) -> str:
@@ -702,7 +794,7 @@ def write_beyond_figure(out: Path, runs: dict[str, Any], prices: PriceSeries) ->
 
     from service.experiment.report import _dates, _save
 
-    base = runs["Thermostat"]
+    base = runs["Thermostat"] if "Thermostat" in runs else next(iter(runs.values()))
     n = len(base["time_s"])
     week = slice(max(0, n - 10 * 96), max(0, n - 3 * 96)) if n > 10 * 96 else slice(0, n)
     fig, (ax_t, ax_p, ax_b) = plt.subplots(3, 1, figsize=(11, 8), sharex=True)
@@ -718,20 +810,20 @@ def write_beyond_figure(out: Path, runs: dict[str, Any], prices: PriceSeries) ->
     times = _dates(base["time_s"][week])
     ax_t.plot(times, base["t_low_c"][week], "k--", lw=0.8, label="band")
     ax_t.plot(times, base["t_up_c"][week], "k--", lw=0.8)
-    for name in CONTROLLERS:
-        ax_t.plot(times, runs[name]["t_in_c"][week], lw=0.9, color=colours[name], label=name)
+    for row in [n for n in CONTROLLERS if n in runs]:
+        ax_t.plot(times, runs[row]["t_in_c"][week], lw=0.9, color=colours[row], label=row)
     ax_t.set_ylabel("indoor °C")
     ax_t.legend(ncol=3, fontsize=8)
-    for name in ("Robust", "PriceAware", "PeakAware"):
-        q_kw = np.array(runs[name]["q_heat_w"][week]) / 1000
-        ax_p.step(times, q_kw, where="post", lw=0.8, color=colours[name], label=f"{name} kW")
+    for row in [n for n in ("Robust", "PriceAware", "PeakAware", "Setpoint") if n in runs]:
+        q_kw = np.array(runs[row]["q_heat_w"][week]) / 1000
+        ax_p.step(times, q_kw, where="post", lw=0.8, color=colours[row], label=f"{row} kW")
     ax_p.set_ylabel("heating kW")
     ax_p.legend(fontsize=8, loc="upper left")
     ax_price = ax_p.twinx()
     price = prices.at(np.array(base["time_s"][week], dtype=np.int64))
     ax_price.step(times, price, where="post", color="tab:orange", lw=0.8)
     ax_price.set_ylabel("price per kWh (orange)")
-    backoff = runs["Robust"].get("backoff_k")
+    backoff = runs["Robust"].get("backoff_k") if "Robust" in runs else None
     if backoff is not None:
         ax_b.plot(times, np.array(backoff, dtype=float)[week], color="tab:green")
     ax_b.ticklabel_format(axis="y", useOffset=False)

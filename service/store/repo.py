@@ -476,6 +476,7 @@ class StepRow(NamedTuple):
     slot_s: int
     command_w: float | None
     expected_w: float | None
+    setpoint_c: float | None
     reading: str | None
     ti_filt_c: float
     te_filt_c: float

@@ -65,7 +65,7 @@ def test_a_setpoint_steps_expected_power_stands_until_the_device_reports_its_own
 
     house = House(id="sp", time_zone="Europe/Oslo", floor_area_m2=160.0)
     steps = [
-        StepRow("sp", HOUR + 900 * k, None, expected, "ok", 20.0, 15.0)
+        StepRow("sp", HOUR + 900 * k, None, expected, 21.0, "ok", 20.0, 15.0)
         for k, expected in enumerate([1500.0, 2500.0, None])
     ]
     reported = SampleRow("sp", HOUR + 900, 20.4, -5.0, 0.0, 900.0, None)  # the device's own

@@ -35,15 +35,14 @@ def test_every_step_of_every_mode_solves_to_optimal(loops):
         assert result.kpis()["mpc_steps"] == DAYS * 96 - WARMUP
 
 
-def test_in_setpoint_mode_the_thermostat_follows_the_plans_targets(loops):
+def test_in_setpoint_mode_the_thermostat_follows_the_setpoints_chosen_for_the_plan(loops):
     result = loops["setpoint"]
     assert loops["power"].setpoint_c is None
     setpoint = result.setpoint_c
+    assert setpoint is not None and result.device_w is not None
+    assert result.device_gains is not None
     assert np.isfinite(setpoint).all()  # the warm-up's too: the device heard them
-    # Within the band at the slot's end (the band the loop records is at slot starts).
-    mpc = slice(WARMUP, -1)
-    assert np.all(setpoint[mpc] >= result.t_low_c[WARMUP + 1 :] - 1e-9)
-    assert np.all(setpoint[mpc] <= result.t_up_c[WARMUP + 1 :] + 1e-9)
+    assert np.all((setpoint >= 5.0) & (setpoint <= 28.0))  # the device's range
     # The power applied is the device's PI on each slot's reading, following the plan's
     # setpoints from the first (as the gateway's does, while the warm-up's PI heats).
     warmup, pi, integral, following = PIController(), setpoint_follower(3220.0), 0.0, 0.0
@@ -54,16 +53,23 @@ def test_in_setpoint_mode_the_thermostat_follows_the_plans_targets(loops):
         else:
             power = followed
         assert result.q_heat_w[k] == pytest.approx(power)
-    colder = result.t_in_c[WARMUP:] < setpoint[WARMUP:] - 0.5
-    assert np.all(result.q_heat_w[WARMUP:][colder] > 0.0)  # below its target, it heats
+    # Learned from the slots it followed: the PI's own gains, the prior's only at first.
+    assert result.device_gains[WARMUP, 2] == 0  # no pair yet: the prior
+    kp, ki, pairs = result.device_gains[-1]
+    assert kp == pytest.approx(1500.0, rel=0.01) and ki == pytest.approx(300.0, rel=0.05)
+    assert pairs > 100
+    # Once learned, each slot draws what its setpoint was expected to (the plan's power).
+    late = slice(WARMUP + 96, None)
+    np.testing.assert_allclose(result.q_heat_w[late], result.device_w[late], atol=0.01 * 3220)
 
 
-def test_setpoint_mode_costs_some_energy_and_keeps_comfort(loops):
+def test_the_learned_setpoint_device_keeps_power_modes_comfort_and_energy(loops):
     power, setpoint = loops["power"].kpis(), loops["setpoint"].kpis()
-    # Measured: +11.6 % energy, -2.9 Kh on this house (a PI thermostat overshoots the
-    # least-energy plan's trajectory; it also recovers faster from the model's cold errors).
-    assert power["energy_kwh"] < setpoint["energy_kwh"] < 1.25 * power["energy_kwh"]
-    assert setpoint["discomfort_kh"] <= power["discomfort_kh"] + 1.0
+    # Measured: 72.60 kWh and 10.73 Kh against power mode's 72.60 kWh and 10.75 Kh (the
+    # plan's morning warm-up lagged by the earlier rule cost +11.6 % energy here).
+    assert setpoint["energy_kwh"] == pytest.approx(power["energy_kwh"], rel=0.01)
+    assert setpoint["discomfort_kh"] <= power["discomfort_kh"] + 0.2
+    assert setpoint["device_power_miss_w_mean"] < 0.01 * 3220
 
 
 def test_the_peak_term_lowers_the_runs_peak_for_a_little_energy(loops):
