@@ -196,7 +196,7 @@ def recent_slots(
                 u=(float(u[k, 0]), float(u[k, 1]), float(u[k, 2]), float(u[k, 3])),
                 verdict=None if step is None else (step.reading or OK),
                 x_filt=None if step is None else (step.ti_filt_c, step.te_filt_c),
-                setpoint_c=float("nan")
+                setpoint_c=None
                 if step is None or step.setpoint_c is None or slot not in metered
                 else float(step.setpoint_c),
             )

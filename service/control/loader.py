@@ -30,6 +30,7 @@ from service.control.data import house_config, recent_slots, series_from_rows
 from service.core.comfort import Override as CoreOverride
 from service.core.controller import ControllerState, HouseConfig, horizon_inputs, hour_used_kwh
 from service.core.controller import prior as prior_margins
+from service.core.device_response import DeviceTrack, broken
 from service.core.horizon import Forecast, HorizonInputs, slot_starts
 from service.core.readings import SensorRules
 from service.core.series import SLOT_S, Series
@@ -66,6 +67,10 @@ class SlotData:
     backoffs: dict[str, dict[int, BackoffRow]]
     kept: dict[str, Kept]
     """The resident states that resume from the last stored step (:class:`Resident`)."""
+    devices: dict[str, DeviceTrack]
+    """What each house's resident state learned of its setpoint device, resuming or not (a
+    new version's state is rebuilt, its device is the same); its run of setpoints carried
+    only from the slot just before."""
 
     def resumes(self, house: House, kept: Kept) -> bool:
         """``kept`` is the state the house's last stored step left, and that step was the slot
@@ -181,12 +186,16 @@ def load_slot(
         prices=prices.of_houses(db, ids, slot_s, horizon_end),
         backoffs=backoffs.of_houses(db, ids),
         kept={},
+        devices={},
     )
     if resident is not None:
         for h in ids:
             kept = resident.get(h)
             if kept is not None and data.resumes(houses[h], kept):
                 data.kept[h] = kept
+            if kept is not None:
+                device = kept.state.step.device
+                data.devices[h] = device if kept.slot_s == slot_s - SLOT_S else broken(device)
     by_start: dict[int, list[str]] = {}
     for h in ids:
         start = slot_s - configs[h].rules.memory_slots * SLOT_S
@@ -269,6 +278,7 @@ def house_state(
         window_start_s=house.window_start_s,
         history_slots=0 if first_sample_s is None else (slot_s - first_sample_s) // SLOT_S,
         job_open=house.id in data.open_jobs,
+        device=data.devices.get(house.id, DeviceTrack()),
     )
     stored = data.backoffs.get(house.id, {})
     margins = margins_of(stored.get(version.version), config)

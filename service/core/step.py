@@ -117,7 +117,7 @@ class SlotRecord:
     ``y`` is NaN where no indoor reading came; ``u`` is ``[Ta, Qh kW, Qint kW,
     Isol]``; ``verdict`` and ``x_filt`` (``x[j|j]``) are ``None`` where no
     step ran for the slot. ``setpoint_c`` is the setpoint a device followed over
-    the slot, ``u``'s power measured (NaN: none, not followed, or its power not
+    the slot, ``u``'s power measured (None: none, not followed, or its power not
     reported): what the device's response learns from.
     """
 
@@ -126,7 +126,7 @@ class SlotRecord:
     u: tuple[float, float, float, float]
     verdict: str | None = None
     x_filt: tuple[float, float] | None = None
-    setpoint_c: float = float("nan")
+    setpoint_c: float | None = None
 
     @property
     def believed(self) -> float:
@@ -337,8 +337,7 @@ def control_step(
     )
     d = inputs.disturbances()[0]
     assumed = (float(d[0]), (decision.expected_w or 0.0) / 1000.0, float(d[1]), float(d[2]))
-    followed = float("nan") if setpoint_c is None else setpoint_c
-    record = SlotRecord(slot_s, float(reading_c), assumed, verdict, _pair(x_filt), followed)
+    record = SlotRecord(slot_s, float(reading_c), assumed, verdict, _pair(x_filt), setpoint_c)
     after = HouseState(
         x_pred=None if guessed else _pair(predict(x_filt, np.array(assumed), model)),
         recent=(*recent, record)[-rules.memory_slots :],
@@ -359,7 +358,7 @@ def applied(
     assert last.x_filt is not None, "applied() follows a control step"
     u4 = (float(u[0]), float(u[1]), float(u[2]), float(u[3]))
     x_pred = predict(np.array(last.x_filt), np.asarray(u, dtype=float), model)
-    setpoint_c = last.setpoint_c if followed else float("nan")
+    setpoint_c = last.setpoint_c if followed else None
     return replace(
         state,
         x_pred=None if state.x_pred is None else _pair(x_pred),
@@ -373,7 +372,7 @@ def _device_learned(
     """``track`` with slot k−1 taken in: the setpoint the device followed, the reading it
     acted on, the power measured; a slot it did not follow (or none) ends the run."""
     last = recent[-1] if recent and recent[-1].slot_s == slot_s - SLOT_S else None
-    if last is None or not np.isfinite(last.setpoint_c):
+    if last is None or last.setpoint_c is None:
         return broken(track)
     return observe(track, last.setpoint_c, last.y, last.u[1] * 1000.0, q_max_w, SLOT_S / 3600)
 

@@ -78,7 +78,7 @@ def test_a_slot_the_device_did_not_follow_teaches_nothing(version):
     rules = StepRules(command="setpoint")
     state, _ = run(version, rules, [20.4])
     unheard = applied(state, np.array([0.0, 2.5, 0.3, 0.0]), version.model, followed=False)
-    assert np.isnan(unheard.recent[-1].setpoint_c)
+    assert unheard.recent[-1].setpoint_c is None
     after, _ = control_step(unheard, 20.3, inputs_at(START + SLOT_S), version, rules)
     assert after.device == DeviceTrack()
 
