@@ -64,6 +64,7 @@ def test_in_its_deadband_the_thermostat_holds_its_output():
         (["--quantile", "1.5"], "--quantile"),
         (["--days", "90"], "--days"),
         (["--peak-weight", "-1"], "--peak-weight"),
+        (["--rows", "Robust,Bogus"], "--rows"),
     ],
 )
 def test_bad_options_exit_2_naming_the_option_and_write_nothing(heatmpc, tmp_path, options, named):
@@ -177,6 +178,26 @@ def test_a_missed_target_says_why_from_the_runs_figures():
     assert "warmer house loses more" in cost["why"]  # PriceAware's nights are warmer
     assert found["price_aware_discomfort_vs_robust_kh"]["why"] is None  # it holds
     assert found["every_step_optimal"]["why"] is None
+
+
+def test_the_setpoint_targets_are_the_houses_and_cover_only_the_rows_run():
+    from service.experiment.beyond import targets
+
+    robust = kpis(1000.0, 1200.0, 0.2, {"2025-11-02": 0.2})
+    setpoint = kpis(1020.0, 1220.0, 0.9, {"2025-11-02": 0.9}, device_power_miss_w_mean=3.0)
+    setpoint.update(device_kp_w_per_k=1200.0, device_ki_w_per_kh=600.0, device_pairs=40)
+    found = targets({"Robust": robust, "Setpoint": setpoint}, "brick1970")
+    assert set(found) == {
+        "setpoint_discomfort_vs_robust_kh",
+        "setpoint_energy_vs_robust",
+        "every_step_optimal",
+    }
+    assert found["setpoint_discomfort_vs_robust_kh"]["holds"]  # +0.7 Kh, within 1 Kh
+    assert found["setpoint_energy_vs_robust"]["holds"]  # +2 %
+    passive = targets({"Robust": robust, "Setpoint": setpoint}, "passive")
+    missed = passive["setpoint_discomfort_vs_robust_kh"]
+    assert not missed["holds"] and missed["target"] == 0.5
+    assert "3 W from what its setpoints were expected to draw" in missed["why"]
 
 
 def test_discomfort_by_day_and_time_of_day_in_local_time():
