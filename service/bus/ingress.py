@@ -6,7 +6,11 @@ one path, whatever the transport, decodes the payload by the rules of REST
 (:func:`decode_payload`), counts and logs what it drops, stores what it
 keeps (what has piled up in one transaction) and starts the houses' steps.
 The commands each step publishes are signed here too, with one secret for
-every transport (:meth:`Ingress.signed`).
+every transport (:meth:`Ingress.signed`). While the database does not answer
+(down, restarting, its connections gone), what could not be stored is kept in
+memory, up to :data:`KEPT_MAX` messages, and stored before anything newer
+once it answers again; past that bound the oldest are dropped, counted with
+their reason: a bus message is stored or counted, never lost in silence.
 """
 
 from __future__ import annotations
@@ -15,7 +19,7 @@ import asyncio
 import logging
 import secrets
 import time
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Callable
 
 from pydantic import ValidationError
@@ -28,6 +32,7 @@ from service.observability.metrics import IngestPath, record_drop, record_sample
 from service.schemas.bus import CommandMessage, ForecastMessage, MeasurementMessage, PriceMessage
 from service.schemas.rest import batch_too_long, prices_refused
 from service.settings import Settings
+from service.store.db import unavailable_cause
 
 log = logging.getLogger(__name__)
 
@@ -39,6 +44,10 @@ MAX_COALESCED = 200
 """Messages stored in one transaction at most, when they pile up."""
 MAX_HOUSES_COUNTED = 10_000
 """Houses whose dropped payloads are counted each apart (all are counted by reason)."""
+KEPT_MAX = 10_000
+"""Bus messages kept while the database does not answer; past it the oldest are dropped."""
+KEPT_RETRY_S = (0.25, 5.0)
+"""The first pause before kept messages are stored again, and the longest (doubling)."""
 
 Message = MeasurementMessage | ForecastMessage | PriceMessage
 MODELS: dict[str, type[Message]] = {
@@ -50,6 +59,7 @@ MODELS: dict[str, type[Message]] = {
 
 ANOTHER_HOUSE = "the payload names another house than its key"
 TOO_LONG = "too many samples"
+DATABASE_AWAY = "the database was unavailable too long"
 
 Item = tuple[IngestPath, str, str, bytes]
 """A payload handed on: its transport, kind, key (or topic) and bytes."""
@@ -126,6 +136,9 @@ class Ingress:
         self.received = 0
         self._steps: set[asyncio.Task[None]] = set()
         self._waiting: dict[str, int] = {}  # house → newest slot, for a step not yet started
+        # What the database did not answer for, oldest first, and the pause before a retry.
+        self._kept: deque[tuple[IngestPath, str, Message]] = deque()
+        self._retry_s: float | None = None
 
     # A transport's threads: hand on, nothing else.
     def hand_on(self, path: IngestPath, kind: str, key: str, payload: bytes) -> None:
@@ -155,9 +168,7 @@ class Ingress:
     async def consume(self) -> None:
         """Take what the callbacks handed on; what has piled up is stored in one transaction."""
         while True:
-            items = [await self.queue.get()]
-            while len(items) < MAX_COALESCED and not self.queue.empty():
-                items.append(self.queue.get_nowait())
+            items = await self._take()
             messages: list[tuple[IngestPath, str, Message]] = []
             for item in items:
                 if callable(item):
@@ -174,13 +185,23 @@ class Ingress:
                     continue
                 if message is not None:
                     messages.append((path, key, message))
+            if self._kept:  # stored before what came after them
+                messages = [*self._kept, *messages]
+                self._kept.clear()
             if not messages:
                 continue
             try:
                 newest = await asyncio.to_thread(self._store, messages)
-            except Exception:
-                log.exception("storing %d bus message(s) failed", len(messages))
+            except Exception as err:
+                cause = unavailable_cause(err)
+                if cause is None:
+                    log.exception("storing %d bus message(s) failed", len(messages))
+                else:
+                    self._keep(messages, cause)
                 continue
+            if self._retry_s is not None:
+                log.info("the database answers again: the bus messages kept meanwhile are stored")
+                self._retry_s = None
             # Houses step side by side (each under its own lock) while the next batch is
             # stored. One step waiting per house is enough: it takes the newest slot.
             for house_id, slot_s in newest.items():
@@ -190,6 +211,41 @@ class Ingress:
                     task = asyncio.create_task(self._step(house_id))
                     self._steps.add(task)
                     task.add_done_callback(self._steps.discard)
+
+    async def _take(self) -> list[Item | Request]:
+        """What has piled up, at least one item; with messages kept, nothing after a pause."""
+        if self._retry_s is None:
+            items = [await self.queue.get()]
+        else:
+            try:
+                items = [await asyncio.wait_for(self.queue.get(), self._retry_s)]
+            except TimeoutError:
+                items = []
+            self._retry_s = min(2 * self._retry_s, KEPT_RETRY_S[1])
+        while len(items) < MAX_COALESCED and not self.queue.empty():
+            items.append(self.queue.get_nowait())
+        return items
+
+    def _keep(self, messages: list[tuple[IngestPath, str, Message]], cause: str) -> None:
+        """Keep ``messages`` for when the database answers; past :data:`KEPT_MAX`, drop the
+        oldest, counted by reason."""
+        if self._retry_s is None:
+            log.warning(
+                "the database is unavailable (%s): bus messages are kept, %d at most, and "
+                "stored once it answers",
+                cause,
+                KEPT_MAX,
+            )
+            self._retry_s = KEPT_RETRY_S[0]
+        self._kept.extend(messages)
+        while len(self._kept) > KEPT_MAX:
+            _, key, message = self._kept.popleft()
+            self.drop(f"{_kind(message)} unstored, database unavailable", key, DATABASE_AWAY)
+
+    @property
+    def kept(self) -> int:
+        """Bus messages kept until the database answers."""
+        return len(self._kept)
 
     async def _step(self, house_id: str) -> None:
         async with self.control.lock(house_id):  # once the house's running step is done
@@ -215,15 +271,16 @@ class Ingress:
     def _store(self, messages: list[tuple[IngestPath, str, Message]]) -> dict[str, int]:
         """Store decoded messages in one transaction; the newest measured slot per house.
 
-        Another replica's houses are held, not stored (:meth:`ControlService.hold`).
+        Another replica's houses are held, not stored (:meth:`ControlService.hold`), once
+        the database has taken the others: messages kept while it was away come back here,
+        and ownership may have changed meanwhile.
         """
-        mine = []
-        for path, key, message in messages:
-            if self.control.owns(message.house):
-                mine.append((path, key, message))
-            else:
-                self.control.hold(message)
+        owned = [self.control.owns(message.house) for _, _, message in messages]
+        mine = [m for m, own in zip(messages, owned, strict=True) if own]
         stored = self._store_retrying([m for _, _, m in mine])
+        for (_, _, message), own in zip(messages, owned, strict=True):
+            if not own:
+                self.control.hold(message)
         for i in stored.unknown:
             _, key, message = mine[i]
             self.drop(f"{_kind(message)} of an unknown house", key, f"no house {message.house!r}")
