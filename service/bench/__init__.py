@@ -46,7 +46,7 @@ def record(
 
 
 def registry() -> dict[str, Bench]:
-    from service.bench import control, emulator, fleet, identification, mpc, service, store
+    from service.bench import chaos, control, emulator, fleet, identification, mpc, service, store
 
     return {
         **identification.BENCHES,
@@ -54,6 +54,7 @@ def registry() -> dict[str, Bench]:
         **control.BENCHES,
         **service.BENCHES,
         **fleet.BENCHES,
+        **chaos.BENCHES,
         **store.BENCHES,
         **emulator.BENCHES,
     }

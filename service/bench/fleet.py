@@ -31,42 +31,33 @@ cost of a step on one core, ingestion of its reading included.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
 import signal
 import statistics
-import subprocess
-import sys
 import tempfile
 import threading
 import time
 from collections import Counter
 from collections.abc import Iterator
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import httpx
-import numpy as np
-from sqlalchemy import Engine, func, insert, select
+from sqlalchemy import Engine, func, select
 from sqlalchemy.orm import Session
 
 from service.bench import Record
+from service.bench.replicas import START_S, Replica, database, history, register
 from service.control.membership import owned
 from service.demo import wait_healthy
-from service.ports import free_port
 from service.schemas.common import from_s
 from service.store import repo
 from service.store.db import dialect_of, make_engine
-from service.store.models import ControlStep, ForecastPoint, Sample, StepClaim
+from service.store.models import ControlStep, StepClaim
 
-START_S = 1764547200  # 2025-12-01T00:00Z: a winter's day
-HISTORY_DAYS = 7
 STEP_LEASE_S = 20
 """The replicas' lease in the bench: a killed replica's houses pass on within it."""
-INSERT_ROWS = 20000
 
 
 @dataclass(frozen=True)
@@ -102,125 +93,6 @@ class FleetOptions:
             return ""
 
 
-class _Replica:
-    def __init__(self, folder: Path, index: int, db_url: str):
-        self.port, self.zenoh_port = free_port(), free_port()
-        args = [
-            str(Path(sys.executable).parent / "heatmpc"),
-            "serve",
-            "--clock",
-            "sim",
-            "--db",
-            db_url,
-            "--port",
-            str(self.port),
-            "--zenoh-listen",
-            f"tcp/127.0.0.1:{self.zenoh_port}",
-        ]
-        env = {**os.environ, "HEATMPC_STEP_LEASE_S": str(STEP_LEASE_S)}
-        self.log = open(folder / f"serve-{index}.log", "wb")  # noqa: SIM115 - closed in stop()
-        self.process = subprocess.Popen(args, stdout=self.log, stderr=self.log, env=env)
-        self.client = httpx.Client(base_url=f"http://127.0.0.1:{self.port}", timeout=60)
-
-    @property
-    def alive(self) -> bool:
-        return self.process.poll() is None
-
-    def cpu_s(self) -> float:
-        """User and system time of the process so far (0 once it is gone)."""
-        try:
-            fields = Path(f"/proc/{self.process.pid}/stat").read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            return 0.0
-        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-
-    def rss_mb(self) -> float | None:
-        """Resident memory, ``None`` once the process is gone."""
-        if self.alive:
-            with contextlib.suppress(OSError):
-                for line in Path(f"/proc/{self.process.pid}/status").read_text().splitlines():
-                    if line.startswith("VmRSS:"):
-                        return round(int(line.split()[1]) / 1024, 1)
-        return None
-
-    def stop(self) -> None:
-        if self.alive:
-            self.process.terminate()
-            try:
-                self.process.wait(30)
-            except subprocess.TimeoutExpired:
-                self.process.kill()
-                self.process.wait(10)
-        self.client.close()
-        self.log.close()
-
-
-@contextlib.contextmanager
-def _database(options: FleetOptions, folder: Path) -> Iterator[str]:
-    """The URL to run on: the one given, or a throw-away SQLite file or PostgreSQL cluster."""
-    if options.db == "sqlite":
-        yield f"sqlite:///{folder / 'fleet.db'}"
-    elif options.db == "postgresql":
-        from service.store.cluster import INSTALL, Cluster, find_bindir
-
-        bindir = find_bindir()
-        if bindir is None:
-            raise RuntimeError(f"--db postgresql: PostgreSQL is not installed ({INSTALL})")
-        cluster = Cluster(bindir, durable=True)
-        try:
-            yield cluster.create_database()
-        finally:
-            cluster.stop()
-    else:
-        yield options.db
-
-
-def _insert(engine: Engine, model: Any, rows: list[dict[str, Any]]) -> None:
-    with engine.begin() as connection:
-        for i in range(0, len(rows), INSERT_ROWS):
-            connection.execute(insert(model), rows[i : i + INSERT_ROWS])
-
-
-def _history(engine: Engine, ids: list[str], slots: int) -> None:
-    """A week of samples and a forecast from the week's end over the run and its horizon."""
-    rng = np.random.default_rng(13)
-    first = START_S - HISTORY_DAYS * 86400
-    times = np.arange(first, START_S, 900)
-    t_out = -3.0 + 4.0 * np.sin(2 * np.pi * (times % 86400) / 86400)
-    ahead = np.arange(START_S - 900, START_S + (slots + 97) * 900, 900)
-    t_out_ahead = -3.0 + 4.0 * np.sin(2 * np.pi * (ahead % 86400) / 86400)
-    for chunk in range(0, len(ids), 200):
-        samples, forecast = [], []
-        for house in ids[chunk : chunk + 200]:
-            t_in = 20.5 + 0.3 * rng.standard_normal(len(times))
-            samples += [
-                {
-                    "house_id": house,
-                    "time_s": int(t),
-                    "t_in_c": round(float(y), 2),
-                    "t_out_c": round(float(a), 2),
-                    "ghi_wm2": 0.0,
-                    "q_heat_w": 1500.0,
-                    "q_int_w": None,
-                    "received_s": START_S,
-                }
-                for t, y, a in zip(times, t_in, t_out, strict=True)
-            ]
-            forecast += [
-                {
-                    "house_id": house,
-                    "time_s": int(t),
-                    "t_out_c": round(float(a), 2),
-                    "ghi_wm2": 0.0,
-                    "q_int_w": None,
-                    "issued_s": START_S,
-                }
-                for t, a in zip(ahead, t_out_ahead, strict=True)
-            ]
-        _insert(engine, Sample, samples)
-        _insert(engine, ForecastPoint, forecast)
-
-
 def _stored(engine: Engine, slot_s: int) -> int:
     with engine.connect() as connection:
         count = connection.scalar(
@@ -240,7 +112,7 @@ def _claims_of(engine: Engine, slot_s: int, pid: int) -> int:
     return int(count or 0)
 
 
-def _houses_held(engine: Engine, replicas: list[_Replica], ids: list[str]) -> list[int | None]:
+def _houses_held(engine: Engine, replicas: list[Replica], ids: list[str]) -> list[int | None]:
     """The houses each live replica owns by the end (rendezvous over the live leases)."""
     with Session(engine) as db:
         live = repo.live_replicas(db, repo.now_s())
@@ -263,24 +135,20 @@ def run_fleet(options: FleetOptions, runs: int) -> Record:
     slots = 1 + runs + (1 if options.kill_one else 0)
     kill_slot = 1 + runs // 2 if options.kill_one else -1
     load_before = os.getloadavg()
-    with tempfile.TemporaryDirectory() as tmp, _database(options, Path(tmp)) as db_url:
+    with tempfile.TemporaryDirectory() as tmp, database(options.db, Path(tmp)) as (db_url, _):
         folder = Path(tmp)
-        replicas = [_Replica(folder, 0, db_url)]
+        replicas = [Replica(folder, 0, db_url, lease_s=STEP_LEASE_S)]
         wait_healthy(replicas[0].client)  # the first migrates the database
-        replicas += [_Replica(folder, i, db_url) for i in range(1, options.replicas)]
+        replicas += [
+            Replica(folder, i, db_url, lease_s=STEP_LEASE_S) for i in range(1, options.replicas)
+        ]
         engine = make_engine(db_url)
         try:
             for replica in replicas:
                 wait_healthy(replica.client)
             ids = [f"house-{i:05d}" for i in range(options.houses)]
-
-            def register(i: int) -> None:
-                client = replicas[i % len(replicas)].client
-                client.post("/api/v1/houses", json={"id": ids[i], "mode": "mpc"}).raise_for_status()
-
-            with ThreadPoolExecutor(4) as pool:
-                list(pool.map(register, range(len(ids))))
-            _history(engine, ids, slots)
+            register(replicas, ids)
+            history(engine, ids, slots)
             endpoints = [f"tcp/127.0.0.1:{r.zenoh_port}" for r in replicas]
             session: Any = zenoh.open(make_config("peer", connect=endpoints))
             commands: Counter[tuple[str, str]] = Counter()

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 from typing import Any
 
 from service.bench import registry
@@ -16,15 +17,28 @@ def register(sub: Any) -> None:
     parser.add_argument("names", nargs="*", help="benchmark groups to run (default: all)")
     parser.add_argument("--runs", type=int, default=5, help="timed runs of each benchmark")
     parser.add_argument("--list", action="store_true", help="list the groups and exit")
-    fleet = parser.add_argument_group("fleet", "the options of the fleet bench")
+    fleet = parser.add_argument_group("fleet", "the options of the fleet and chaos benches")
     fleet.add_argument(
         "--db",
-        default="sqlite",
-        help="sqlite or postgresql (a throw-away database), or a URL of either (default sqlite)",
+        help="sqlite or postgresql (a throw-away database), or a URL of either "
+        "(default: fleet sqlite, chaos postgresql)",
     )
-    fleet.add_argument("--houses", type=int, default=1000, help="houses (default 1000)")
-    fleet.add_argument("--replicas", type=int, default=1, help="replicas of heatmpc serve")
+    fleet.add_argument("--houses", type=int, help="houses (default: fleet 1000, chaos 20)")
+    fleet.add_argument(
+        "--replicas", type=int, help="replicas of heatmpc serve (default: fleet 1, chaos 2)"
+    )
     fleet.add_argument("--kill-one", action="store_true", help="SIGKILL one replica during a slot")
+    chaos = parser.add_argument_group("chaos", "the options of the chaos bench")
+    chaos.add_argument("--minutes", type=float, default=2.0, help="length of the run (default 2)")
+    chaos.add_argument("--seed", type=int, default=0, help="seed of the fault schedule")
+    chaos.add_argument(
+        "--slot-s", type=float, default=6.0, help="wall seconds a slot lasts (default 6)"
+    )
+    chaos.add_argument(
+        "--pg-data",
+        type=Path,
+        help="with a --db URL: its server's data folder, for pg_ctl to stop and start",
+    )
     parser.set_defaults(run=run)
 
 
@@ -34,8 +48,9 @@ def run(args: argparse.Namespace) -> int:
         for name, fn in benches.items():
             print(f"{name}: {(fn.__doc__ or '').strip().splitlines()[0]}")
         return EXIT_OK
-    # The fleet bench imports the store and the service's schemas: every other command
-    # (the gateway's, the router's) would pay for them at start-up.
+    # The fleet and chaos benches import the store and the service's schemas: every other
+    # command (the gateway's, the router's) would pay for them at start-up.
+    from service.bench.chaos import ChaosOptions, bench_chaos
     from service.bench.fleet import FleetOptions, bench_fleet
 
     unknown = [n for n in args.names if n not in benches]
@@ -45,13 +60,33 @@ def run(args: argparse.Namespace) -> int:
         )
     if args.runs < 1:
         raise CommandError(f"--runs: must be at least 1, got {args.runs}")
-    fleet = FleetOptions(args.db, args.houses, args.replicas, args.kill_one)
+    names = args.names or list(benches)
+    fleet = FleetOptions(
+        args.db or "sqlite", args.houses or 1000, args.replicas or 1, args.kill_one
+    )
+    chaos = ChaosOptions(
+        db=args.db or "postgresql",
+        houses=20 if args.houses is None else args.houses,
+        replicas=2 if args.replicas is None else args.replicas,
+        minutes=args.minutes,
+        seed=args.seed,
+        pg_data=args.pg_data,
+        slot_s=args.slot_s,
+    )
     try:
-        fleet.check()
+        if "fleet" in names:
+            fleet.check()
+        if "chaos" in names:
+            chaos.check()
     except ValueError as err:
         raise CommandError(str(err)) from err
-    for name in args.names or list(benches):
-        records = bench_fleet(args.runs, fleet) if name == "fleet" else benches[name](args.runs)
+    for name in names:
+        if name == "fleet":
+            records = bench_fleet(args.runs, fleet)
+        elif name == "chaos":
+            records = bench_chaos(args.runs, chaos)
+        else:
+            records = benches[name](args.runs)
         for rec in records:
             print(json.dumps(rec), flush=True)
     sys.stdout.flush()
