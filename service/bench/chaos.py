@@ -79,8 +79,12 @@ ATTRIBUTION_SLOTS = 3
 """A slot without a step is the last fault's if that fault began at most this many slots
 before it; else nobody's (``none``)."""
 REST_TIMEOUT_S = 10.0
+RESTART_TIMEOUT_S = 180.0
+"""The longest a restarted replica may take to answer (a loaded machine's start-up)."""
 WARM_UP_S = 120.0
 """The longest the cold slot 0 may take to be ingested and stepped, before the run."""
+FORECAST_SPARE_SLOTS = 60
+"""Slots of forecast written past twice the run's, for a run that its faults lengthen."""
 
 
 @dataclass(frozen=True)
@@ -119,6 +123,18 @@ class ChaosOptions:
                 raise ValueError("--pg-data: only with a --db URL (the bench's own cluster is its)")
             if not (self.pg_data / "PG_VERSION").is_file():
                 raise ValueError(f"--pg-data: no PostgreSQL data folder at {self.pg_data}")
+
+
+SKIPPED_DATABASE = "the bench did not start this PostgreSQL; give --pg-data DIR to stop it"
+
+
+def fault_kinds(database_controlled: bool) -> tuple[tuple[str, ...], dict[str, str]]:
+    """The kinds of the run, and those left out with the reason: PostgreSQL is stopped only
+    when the bench started it or was given its data folder."""
+    if database_controlled:
+        return KINDS, {}
+    kinds = tuple(k for k in KINDS if k != "database_restart")
+    return kinds, {"database_restart": SKIPPED_DATABASE}
 
 
 @dataclass(frozen=True)
@@ -295,14 +311,22 @@ def _dropped(client: httpx.Client) -> Counter[str]:
     return out
 
 
-@dataclass(frozen=True)
+@dataclass
 class Pace:
-    """When slot ``k``'s readings are due (monotonic seconds): the slots from ``first`` on,
-    one every ``slot_s`` from ``t0``; each house's reading at its own moment of the slot."""
+    """When slot ``k``'s readings are due (monotonic seconds): the slots from ``first`` to
+    ``last``, one every ``slot_s`` from ``t0``; each house's reading at its own moment of the
+    slot. ``last`` is ``None`` until the run's end is known (a fault may outlast the minutes)."""
 
     t0: float
     slot_s: float
-    first: int = 0
+    first: int
+    last: int | None
+
+    def slots(self) -> Iterator[int]:
+        k = self.first
+        while self.last is None or k <= self.last:
+            yield k
+            k += 1
 
     def due(self, k: int, i: int = 0, of: int = 1) -> float:
         return self.t0 + (k - self.first + SPREAD * i / of) * self.slot_s
@@ -319,9 +343,7 @@ def _reading(house: str, k: int) -> tuple[int, dict[str, Any]]:
     return time_s, row
 
 
-def _rest_ingest(
-    replicas: list[Replica], houses: list[str], slots: range, pace: Pace, tally: Tally
-) -> None:
+def _rest_ingest(replicas: list[Replica], houses: list[str], pace: Pace, tally: Tally) -> None:
     """Each slot, each house's reading posted at its moment, retried on another replica
     until acknowledged or the next slot is due."""
     clients = [
@@ -357,19 +379,19 @@ def _rest_ingest(
 
     try:
         with ThreadPoolExecutor(4) as pool:
-            for k in slots:
+            for k in pace.slots():
                 list(pool.map(lambda i, k=k: post(k, i), range(len(houses))))
     finally:
         for client in clients:
             client.close()
 
 
-def _zenoh_ingest(session: Any, houses: list[str], slots: range, pace: Pace, tally: Tally) -> None:
+def _zenoh_ingest(session: Any, houses: list[str], pace: Pace, tally: Tally) -> None:
     """Each slot, each house's reading put on the bus at its moment (never acknowledged)."""
     import zenoh
 
     block = zenoh.CongestionControl.BLOCK
-    for k in slots:
+    for k in pace.slots():
         for i, house in enumerate(houses):
             _sleep_until(pace.due(k, i, len(houses)))
             time_s, row = _reading(house, k)
@@ -383,18 +405,13 @@ def _ingest(
     replicas: list[Replica],
     session: Any,
     houses: tuple[list[str], list[str]],
-    slots: range,
     pace: Pace,
     tally: Tally,
 ) -> list[threading.Thread]:
     """The REST and the Zenoh ingester, started."""
     threads = [
-        threading.Thread(
-            target=_rest_ingest, args=(replicas, houses[0], slots, pace, tally), daemon=True
-        ),
-        threading.Thread(
-            target=_zenoh_ingest, args=(session, houses[1], slots, pace, tally), daemon=True
-        ),
+        threading.Thread(target=_rest_ingest, args=(replicas, houses[0], pace, tally), daemon=True),
+        threading.Thread(target=_zenoh_ingest, args=(session, houses[1], pace, tally), daemon=True),
     ]
     for thread in threads:
         thread.start()
@@ -424,7 +441,7 @@ def run_chaos(options: ChaosOptions) -> Record:
             control: Cluster | _DataFolder | None = cluster
             if control is None and options.pg_data is not None:
                 control = _DataFolder(options.pg_data)
-            kinds = KINDS if control is not None else tuple(k for k in KINDS if k != KINDS[1])
+            kinds, _ = fault_kinds(control is not None)
             router = _Router(folder)
             replicas = [Replica(folder, 0, db_url, lease_s=STEP_LEASE_S, connect=router.endpoint)]
             engine = make_engine(db_url)
@@ -438,7 +455,7 @@ def run_chaos(options: ChaosOptions) -> Record:
                 for replica in replicas:
                     wait_healthy(replica.client)
                 register(replicas, ids)
-                history(engine, ids, slots + 1)
+                history(engine, ids, 2 * slots + FORECAST_SPARE_SLOTS)
                 session = zenoh.open(make_config("client", connect=[router.endpoint]))
                 t0 = time.monotonic()
 
@@ -452,24 +469,27 @@ def run_chaos(options: ChaosOptions) -> Record:
                 time.sleep(1.0)  # the subscriptions reach the replicas through the router
                 # Slot 0 is cold (each house's MPC built, its state estimated from the week):
                 # a warm-up, ingested and stepped before the run's clock starts.
-                warm = Pace(time.monotonic(), WARM_UP_S)
-                for thread in _ingest(replicas, session, halves, range(1), warm, tally):
+                warm = Pace(time.monotonic(), WARM_UP_S, first=0, last=0)
+                for thread in _ingest(replicas, session, halves, warm, tally):
                     thread.join()
                 _settle(engine, ids, 1)
                 t0 = time.monotonic()
-                pace = Pace(t0, options.slot_s, first=1)
-                ingesters = _ingest(replicas, session, halves, range(1, slots + 1), pace, tally)
+                pace = Pace(t0, options.slot_s, first=1, last=None)
+                ingesters = _ingest(replicas, session, halves, pace, tally)
                 end = pace.due(slots + 1)
                 _sleep_until(pace.due(2))
-                most = int((end - time.monotonic()) / GAP_S[0]) + 1
+                most = max(len(kinds), int((end - time.monotonic()) / GAP_S[0]) + 1)
                 faults = iter(schedule(rng, kinds, len(replicas), most))
-                while time.monotonic() < end - options.slot_s:
+                # Every kind at least once, however short the run: the slots go on meanwhile.
+                while time.monotonic() < end - options.slot_s or len(injected) < len(kinds):
                     fault = next(faults)
                     record = Injected(fault.kind, time.monotonic() - t0)
                     injected.append(record)
                     _inject(fault, replicas, router, control, tally)
                     record.mended_s = time.monotonic() - t0
                     _sleep_until(min(end, time.monotonic() + fault.gap_s))
+                slots = max(slots, 2 + int((time.monotonic() - t0) / options.slot_s))
+                pace.last = slots
                 for thread in ingesters:
                     thread.join()
                 _settle(engine, ids, slots + 1)
@@ -502,7 +522,7 @@ def _inject(
         victim.kill()
         time.sleep(fault.down_s)
         victim.restart()
-        wait_healthy(victim.client, bus=False)
+        _wait_up(victim)
     elif fault.kind == "database_restart":
         assert control is not None
         control.halt()
@@ -512,6 +532,19 @@ def _inject(
         router.kill()
         time.sleep(fault.down_s)
         router.restart()
+
+
+def _wait_up(replica: Replica) -> None:
+    """Until the restarted replica answers ``/health``; if it cannot, why, from its log."""
+    deadline = time.monotonic() + RESTART_TIMEOUT_S
+    while time.monotonic() < deadline and replica.alive:
+        with contextlib.suppress(httpx.TransportError):
+            if replica.client.get("/health", timeout=5).status_code == 200:
+                return
+        time.sleep(0.2)
+    tail = replica.log_path.read_text(errors="replace").splitlines()[-20:]
+    state = "running" if replica.alive else f"exited with {replica.process.returncode}"
+    raise RuntimeError(f"a restarted replica did not answer ({state}):\n" + "\n".join(tail))
 
 
 def _settle(engine: Any, ids: list[str], slots: int) -> None:
@@ -612,9 +645,7 @@ def _record(
         "step_lease_s": STEP_LEASE_S,
         "faults": {kind: faults[kind] for kind in kinds},
         "faults_total": sum(faults.values()),
-        "faults_skipped": {}
-        if "database_restart" in kinds
-        else {"database_restart": "the bench did not start this PostgreSQL; give --pg-data DIR"},
+        "faults_skipped": fault_kinds("database_restart" in kinds)[1],
         "acknowledged": len(acknowledged),
         "stored": len(acknowledged & stored),
         "acknowledged_lost": len(acknowledged - stored),

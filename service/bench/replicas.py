@@ -56,7 +56,8 @@ class Replica:
             *zenoh,
         ]
         self.env = {**os.environ, "HEATMPC_STEP_LEASE_S": str(lease_s)}
-        self.log = open(folder / f"serve-{index}.log", "ab")  # noqa: SIM115 - closed in stop()
+        self.log_path = folder / f"serve-{index}.log"
+        self.log = open(self.log_path, "ab")  # noqa: SIM115 - closed in stop()
         self.process = self._start()
         self.client = httpx.Client(base_url=f"http://127.0.0.1:{self.port}", timeout=60)
 

@@ -23,6 +23,7 @@ from collections import Counter, deque
 from collections.abc import Callable
 
 from pydantic import ValidationError
+from sqlalchemy.exc import PendingRollbackError
 from sqlalchemy.orm import Session, sessionmaker
 
 from service.bus.signing import house_key, sign
@@ -101,6 +102,20 @@ def decode_payload(
         if refused is not None:
             return None, f"{'.'.join(str(p) for p in refused[0])}: {refused[1]}"
     return message, None
+
+
+def database_away(err: BaseException) -> str | None:
+    """Why the database did not take a batch, if it was away rather than the batch at fault.
+
+    Besides what :func:`~service.store.db.unavailable_cause` says, a transaction whose
+    connection the server ended mid-way (``pg_ctl stop``, a restart) fails at its commit with
+    SQLAlchemy's ``PendingRollbackError``: the statement that met the end was caught by the
+    batch's SAVEPOINT, which left the transaction unusable. A statement's own fault never
+    comes out as that: :func:`store_messages` reports it for its message.
+    """
+    if isinstance(err, PendingRollbackError):
+        return "the connection was lost within the transaction"
+    return unavailable_cause(err)
 
 
 def command_secret(settings: Settings) -> bytes:
@@ -193,9 +208,11 @@ class Ingress:
             try:
                 newest = await asyncio.to_thread(self._store, messages)
             except Exception as err:
-                cause = unavailable_cause(err)
-                if cause is None:
+                cause = database_away(err)
+                if cause is None:  # not the database's absence: a retry would fail again
                     log.exception("storing %d bus message(s) failed", len(messages))
+                    for _, key, message in messages:
+                        self.drop(f"unstorable {_kind(message)}", key, repr(err))
                 else:
                     self._keep(messages, cause)
                 continue

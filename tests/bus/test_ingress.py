@@ -5,6 +5,7 @@ import json
 import pytest
 from fastapi.testclient import TestClient
 from prometheus_client.parser import text_string_to_metric_families
+from sqlalchemy.exc import OperationalError, PendingRollbackError
 
 from service.api.app import create_app
 from service.bus import ingress
@@ -15,8 +16,6 @@ from tests.support.rest import create_house
 from tests.support.services import COMMAND_SECRET
 from tests.support.waiting import wait_for
 from tests.support.zenoh_sessions import peer, wait_for_subscribers
-
-pytestmark = pytest.mark.slow
 
 START = 1763856000
 UNSTORED = "measurements unstored, database unavailable"
@@ -34,6 +33,16 @@ def dropped_in_metrics(client, reason: str) -> float:
     return 0.0
 
 
+def test_a_transaction_whose_connection_ended_is_the_database_s_absence_not_the_batch_s():
+    # What a batch meets when pg_ctl stop ends its connection between the upsert and the
+    # commit: kept for when the database is back, not dropped as unstorable.
+    assert ingress.database_away(PendingRollbackError("Can't reconnect until rolled back"))
+    refused = OperationalError("SELECT 1", {}, Exception("connection refused"))
+    assert "connection refused" in (ingress.database_away(refused) or "")
+    assert ingress.database_away(ValueError("a bug")) is None
+
+
+@pytest.mark.slow
 def test_measurements_while_postgresql_is_down_are_stored_when_it_returns_or_counted(
     own_pg_cluster, monkeypatch
 ):
