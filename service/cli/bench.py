@@ -62,7 +62,10 @@ def run(args: argparse.Namespace) -> int:
         raise CommandError(f"--runs: must be at least 1, got {args.runs}")
     names = args.names or list(benches)
     fleet = FleetOptions(
-        args.db or "sqlite", args.houses or 1000, args.replicas or 1, args.kill_one
+        db=args.db or "sqlite",
+        houses=1000 if args.houses is None else args.houses,
+        replicas=1 if args.replicas is None else args.replicas,
+        kill_one=args.kill_one,
     )
     chaos = ChaosOptions(
         db=args.db or "postgresql",
