@@ -222,18 +222,25 @@ class _Router:
     def __init__(self, folder: Path):
         self.port = free_port()
         self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.address = ("127.0.0.1", self.port)
         self.log = open(folder / "router.log", "ab")  # noqa: SIM115 - closed in stop()
         self.process = self._start()
 
     def _start(self) -> subprocess.Popen[bytes]:
+        """Started, and listening; started again if it exits first (its port not yet free)."""
         args = [str(Path(sys.executable).parent / "heatmpc"), "router", "--listen", self.endpoint]
-        process = subprocess.Popen(args, stdout=self.log, stderr=self.log)
-        deadline = time.monotonic() + 30
-        while time.monotonic() < deadline and process.poll() is None:
-            with contextlib.suppress(OSError), socket.create_connection(("127.0.0.1", self.port)):
-                return process
-            time.sleep(0.05)
-        raise RuntimeError(f"the router did not listen on {self.endpoint}")
+        deadline = time.monotonic() + RESTART_TIMEOUT_S
+        while time.monotonic() < deadline:
+            process = subprocess.Popen(args, stdout=self.log, stderr=self.log)
+            while time.monotonic() < deadline and process.poll() is None:
+                with contextlib.suppress(OSError), socket.create_connection(self.address):
+                    return process
+                time.sleep(0.05)
+            if process.poll() is None:
+                process.kill()
+                process.wait(10)
+            time.sleep(0.5)
+        raise RuntimeError(f"the router did not listen on {self.endpoint} (router.log)")
 
     def kill(self) -> None:
         self.process.send_signal(signal.SIGKILL)
@@ -466,6 +473,7 @@ def run_chaos(options: ChaosOptions) -> Record:
                         tally.heard_s[doc["house"]].append(time.monotonic() - t0)
 
                 session.declare_subscriber("heatmpc/*/command", heard)
+                probe = session.declare_publisher(f"heatmpc/{ids[1]}/measurements")
                 time.sleep(1.0)  # the subscriptions reach the replicas through the router
                 # Slot 0 is cold (each house's MPC built, its state estimated from the week):
                 # a warm-up, ingested and stepped before the run's clock starts.
@@ -485,7 +493,7 @@ def run_chaos(options: ChaosOptions) -> Record:
                     fault = next(faults)
                     record = Injected(fault.kind, time.monotonic() - t0)
                     injected.append(record)
-                    _inject(fault, replicas, router, control, tally)
+                    _inject(fault, replicas, router, control, tally, probe)
                     record.mended_s = time.monotonic() - t0
                     _sleep_until(min(end, time.monotonic() + fault.gap_s))
                 slots = max(slots, 2 + int((time.monotonic() - t0) / options.slot_s))
@@ -514,8 +522,10 @@ def _inject(
     router: _Router,
     control: Cluster | _DataFolder | None,
     tally: Tally,
+    probe: Any,
 ) -> None:
-    """Do the fault, wait its down time, mend it, and wait until the part answers again."""
+    """Do the fault, wait its down time, mend it, and wait until the part answers again
+    (``probe``: a publisher on a house's readings, matched while a replica hears them)."""
     if fault.kind == "replica_kill":
         victim = replicas[fault.target]
         tally.dropped.update(_dropped(victim.client))  # its counters die with it
@@ -532,6 +542,11 @@ def _inject(
         router.kill()
         time.sleep(fault.down_s)
         router.restart()
+        # Mended once the ingester's readings reach a replica again, not when the router
+        # listens: the sessions reconnect with back-offs of their own.
+        deadline = time.monotonic() + RESTART_TIMEOUT_S
+        while not probe.matching_status.matching and time.monotonic() < deadline:
+            time.sleep(0.1)
 
 
 def _wait_up(replica: Replica) -> None:

@@ -230,14 +230,13 @@ class Ingress:
                     task.add_done_callback(self._steps.discard)
 
     async def _take(self) -> list[Item | Request]:
-        """What has piled up, at least one item; with messages kept, nothing after a pause."""
+        """What has piled up: at least one item, or with messages kept, whatever came during
+        the pause (perhaps nothing), so that the database is tried once a pause while away."""
         if self._retry_s is None:
             items = [await self.queue.get()]
         else:
-            try:
-                items = [await asyncio.wait_for(self.queue.get(), self._retry_s)]
-            except TimeoutError:
-                items = []
+            await asyncio.sleep(self._retry_s)
+            items = []
             self._retry_s = min(2 * self._retry_s, KEPT_RETRY_S[1])
         while len(items) < MAX_COALESCED and not self.queue.empty():
             items.append(self.queue.get_nowait())

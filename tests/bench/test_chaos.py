@@ -80,6 +80,7 @@ def test_faults_of_each_kind_lose_nothing_acknowledged_and_step_no_slot_twice(
 ):
     args = ["--db", own_pg_cluster.create_database(), "--pg-data", str(own_pg_cluster.data)]
     args += ["--houses", "10", "--replicas", "2", "--minutes", "0.5", "--seed", "3"]
+    args += ["--slot-s", "10"]  # longer than a loaded machine's takeover of 5 houses, cold
     done = heatmpc("bench", "chaos", *args, timeout=600)
     assert done.returncode == 0, done.stderr
     (record,) = [json.loads(line) for line in done.stdout.splitlines()]
