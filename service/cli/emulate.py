@@ -177,6 +177,11 @@ def register(sub: Any) -> None:
         help="the results.json of another run: print whether the two agree (energy and cost "
         "within 1 %%, discomfort within 5 %% or 1 Kh); exit 1 if not",
     )
+    beyond.add_argument(
+        "--rows",
+        metavar="NAME,NAME",
+        help="run only these controllers (comma-separated; default: all)",
+    )
     beyond.add_argument("--quiet", action="store_true", help="no progress on stderr")
     beyond.set_defaults(run=run_beyond)
 
@@ -381,6 +386,14 @@ def run_beyond(args: argparse.Namespace) -> int:
         raise CommandError(f"--quantile: in [0.5, 1), got {args.quantile}")
     if not 0.0 <= args.peak_weight <= 1000.0:
         raise CommandError(f"--peak-weight: in [0, 1000] kWh per kW, got {args.peak_weight}")
+    rows = None
+    if args.rows is not None:
+        rows = tuple(r.strip() for r in args.rows.split(",") if r.strip())
+        unknown = [r for r in rows if r not in CONTROLLERS]
+        if unknown or not rows:
+            raise CommandError(
+                f"--rows: {', '.join(unknown) or 'none'} not among {', '.join(CONTROLLERS)}"
+            )
     reference = reference_of(args)
     prices, source = None, ""
     if args.prices is not None:
@@ -403,14 +416,17 @@ def run_beyond(args: argparse.Namespace) -> int:
         prices_file=args.prices,
         epw_option=args.epw,
         via=args.via,
+        rows=rows,
     )
     results = run_beyond_experiment(args.out, settings)
-    print(f"{'controller':<16}{'energy kWh':>12}{'discomfort Kh':>15}{'cost':>10}{'peak kW':>9}")
-    for name in CONTROLLERS:
-        k = results["controllers"][name]
+    print(
+        f"{'controller':<20}{'heat kWh':>10}{'elec. kWh':>11}{'discomfort Kh':>15}"
+        f"{'cost':>10}{'peak kW':>9}"
+    )
+    for name, k in results["controllers"].items():
         print(
-            f"{name:<16}{k['energy_kwh']:>12.1f}{k['discomfort_kh']:>15.2f}"
-            f"{k['cost']:>10.1f}{k['peak_kw']:>9.2f}"
+            f"{name:<20}{k['energy_kwh']:>10.1f}{k['electricity_kwh']:>11.1f}"
+            f"{k['discomfort_kh']:>15.2f}{k['cost']:>10.1f}{k['peak_kw']:>9.2f}"
         )
     print(
         f"wrote {args.out / 'results.json'} and {args.out / 'report.md'} "

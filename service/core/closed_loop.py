@@ -29,7 +29,11 @@ until there is history. When, and from what, is the controller's rule
 the day-ahead market would have published it by then
 (:func:`service.core.prices.known_until_s`; ``price_publish_hour=None``
 knows the whole series). With ``peak_weight_per_kw`` the MPC weighs the
-horizon's peak hour too (:mod:`service.core.mpc`).
+horizon's peak hour too (:mod:`service.core.mpc`). With a ``heat_source``
+that is a heat pump the MPC plans on its COP and limit per slot, the plant
+gets at most the pump's limit at the slot's measured outdoor temperature
+(the warm-up's thermostat's command too), and the electricity of each slot
+is its heat over the COP there; prices and the peak are the electricity's.
 
 With ``command = "setpoint"`` the house's device takes setpoints: each MPC
 step's decision is an indoor target (:func:`service.core.step.plan_setpoint_c`),
@@ -37,7 +41,8 @@ and the device's own thermostat (``setpoint_follower``, a PI on the reading
 at the slot's start, as the gateway's) turns it into the power of the slot.
 
 Key performance indicators, over the whole run and from the measured
-indoor temperature, as a household would see them: energy (kWh), discomfort
+indoor temperature, as a household would see them: energy (kWh, the heat),
+electricity (kWh, the heat for resistance), discomfort
 (Kh outside the band at each slot start, each slot standing for 15 min),
 parameter updates (accepted versions), re-identifications asked for, and the
 median MPC solve time.
@@ -68,6 +73,7 @@ from service.core.controller import (
     relearn_due,
     step,
 )
+from service.core.heat_source import RESISTANCE, HeatSource
 from service.core.horizon import slot_starts
 from service.core.local_control import PIController, setpoint_follower
 from service.core.model import Params3R2C
@@ -110,6 +116,9 @@ class LoopSettings:
     """The device's thermostat in setpoint mode; None: :func:`setpoint_follower` of Qmax."""
     house_id: str = ""
     """The house's name: its phase of the day for the daily learning (as in the service)."""
+    heat_source: HeatSource = RESISTANCE
+    """What heats the house: a heat pump's COP and limit at each slot's outdoor temperature
+    (:mod:`service.core.heat_source`); the plant gets at most the limit, whoever commands."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -143,6 +152,14 @@ class LoopResult:
     prices: PriceSeries | None = None
     setpoint_c: FloatArray | None = None
     """Each step's setpoint (°C), in setpoint mode; the warm-up's were not applied."""
+    p_elec_w: FloatArray | None = None
+    """The electric power of each slot (W, the heat over the slot's COP at the measured
+    outdoor temperature); None for resistance, whose electricity is its heat."""
+
+    @property
+    def electric_w(self) -> FloatArray:
+        """The electric power of each slot (W): :attr:`p_elec_w`, or the heat."""
+        return self.q_heat_w if self.p_elec_w is None else self.p_elec_w
 
     @property
     def versions(self) -> list[Params3R2C]:
@@ -152,16 +169,17 @@ class LoopResult:
         solved = self.solve_time_s[np.isfinite(self.solve_time_s)]
         return {
             "energy_kwh": float(self.q_heat_w.sum() * SLOT_S / 3600 / 1000),
+            "electricity_kwh": float(self.electric_w.sum() * SLOT_S / 3600 / 1000),
             "discomfort_kh": discomfort_kh(self.t_in_c, self.t_low_c, self.t_up_c, SLOT_S / 3600),
             "parameter_updates": sum(u.accepted for u in self.updates),
             "reidentifications": len(self.updates),
             "mpc_solve_ms_median": float(np.median(solved) * 1000) if solved.size else None,
             "mpc_steps": int(solved.size),
             "not_optimal_steps": sum(s not in ("optimal", "warmup") for s in self.plan_status),
-            "peak_kw": peak_hour_kw(self.time_s, self.q_heat_w),
+            "peak_kw": peak_hour_kw(self.time_s, self.electric_w),
             "cost": None
             if self.prices is None
-            else run_cost(self.prices, self.time_s, self.q_heat_w),
+            else run_cost(self.prices, self.time_s, self.electric_w),
             "wall_time_s": self.wall_time_s,
         }
 
@@ -182,6 +200,7 @@ def house_config(settings: LoopSettings) -> HouseConfig:
         peak_weight_per_kw=settings.peak_weight_per_kw,
         price_publish_hour=settings.price_publish_hour,
         phase_s=phase_of(settings.house_id),
+        heat_source=settings.heat_source,
     )
 
 
@@ -203,7 +222,16 @@ def run_closed_loop(plant: Plant, params: Params3R2C, settings: LoopSettings) ->
 
     rec = {
         name: np.full(n, np.nan)
-        for name in ("t_in_c", "t_out_c", "ghi_wm2", "q_int_w", "q_heat_w", "error_s", "innov")
+        for name in (
+            "t_in_c",
+            "t_out_c",
+            "ghi_wm2",
+            "q_int_w",
+            "q_heat_w",
+            "p_elec_w",
+            "error_s",
+            "innov",
+        )
     }
     rec_low, rec_high = np.full(n, np.nan), np.full(n, np.nan)
     solve_time = np.full(n, np.nan)
@@ -240,7 +268,7 @@ def run_closed_loop(plant: Plant, params: Params3R2C, settings: LoopSettings) ->
             now_s,
             forecast=plant.forecast(now_s, config.horizon_slots),
             price_per_kwh=prices,
-            hour_used_kwh=hour_used_kwh(now_s, times[:k], rec["q_heat_w"][:k]),
+            hour_used_kwh=hour_used_kwh(now_s, times[:k], rec["p_elec_w"][:k]),
         )
         if inputs.backoff_k is not None:
             backoff_at[k] = inputs.backoff_k[0]
@@ -266,8 +294,12 @@ def run_closed_loop(plant: Plant, params: Params3R2C, settings: LoopSettings) ->
             command = applied_w
             solve_time[k] = decision.plan.solve_time_s
             statuses.append(decision.status)
+        source = settings.heat_source
+        if source.is_heat_pump:  # the pump gives no more than its limit, whoever commands
+            command = min(command, float(source.limit_w(m.t_out_c, settings.mpc.q_max_w)))
         q_heat = plant.apply(command)
         rec["q_heat_w"][k] = q_heat
+        rec["p_elec_w"][k] = float(source.electric_w(q_heat, m.t_out_c))
         u = np.array([m.t_out_c, q_heat / 1000.0, m.q_int_w / 1000.0, m.ghi_wm2])
         state = replace(state, step=applied(state.step, u, version.model))
         rec["error_s"][k] = np.nan if decision.error_s is None else decision.error_s
@@ -315,6 +347,7 @@ def run_closed_loop(plant: Plant, params: Params3R2C, settings: LoopSettings) ->
         backoff_k=backoff_at if settings.backoff is not None else None,
         prices=settings.prices,
         setpoint_c=setpoint_at if settings.command == "setpoint" else None,
+        p_elec_w=rec["p_elec_w"] if settings.heat_source.is_heat_pump else None,
     )
 
 

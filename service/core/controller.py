@@ -4,7 +4,8 @@ For slot k of a house, from its settings (:class:`HouseConfig`) and what its
 controller carries (:class:`ControllerState`)::
 
     relearn_due(k) → relearn (the back-off of both limits, from the house's record)
-    horizon_inputs(k): weather, band, prices known by then, both back-offs, the peak so far
+    horizon_inputs(k): weather, band, prices known by then, both back-offs, the peak so far,
+                      the heat source's COP and limit per slot
     step(k):          service.core.step.control_step → (state, decision)
     adopt(version):   a re-identification's accepted set becomes the active version
 
@@ -50,6 +51,7 @@ from service.core.backoff import (
 from service.core.backoff import relearn_due as period_passed
 from service.core.comfort import ComfortSchedule, Override
 from service.core.gains import GainsProfile
+from service.core.heat_source import RESISTANCE, HeatSource
 from service.core.horizon import Forecast, HorizonInputs, build_inputs, slot_starts
 from service.core.prices import known_until_s
 from service.core.series import SLOT_S, Series
@@ -90,6 +92,9 @@ class HouseConfig:
     price_publish_hour: int | None = None
     phase_s: int = 0
     """The slot of the day (UTC seconds after midnight) of the daily learning."""
+    heat_source: HeatSource = RESISTANCE
+    """What heats the house (:mod:`service.core.heat_source`): a heat pump's COP and limit
+    at each slot's forecast outdoor temperature go into the horizon."""
 
     def __post_init__(self) -> None:
         if self.horizon_slots < 1:
@@ -212,7 +217,8 @@ def horizon_inputs(
 ) -> HorizonInputs:
     """The horizon of slot ``slot_s``: the forecast (else persistence from ``history``), the
     band with its overrides, the gains, the prices known by then, the margins in force (the
-    prior when none are learned), and the peak term with the heat of the hour so far.
+    prior when none are learned), the peak term with the heat of the hour so far, and a
+    heat pump's COP and thermal limit at each slot's outdoor temperature.
 
     ``price_per_kwh``: the prices the adapter holds for the horizon's slots (shape
     (N,), NaN where none), or None. ``hour_used_kwh``: :func:`hour_used_kwh`.
@@ -244,8 +250,13 @@ def horizon_inputs(
         backoff_k = margins.lower.for_horizon(slot_s)
         if margins.upper is not None and config.backoff is not None and config.backoff.upper:
             backoff_up_k = margins.upper.for_horizon(slot_s)
+    source = config.heat_source
     return replace(
         inputs,
+        cop=source.cop_at(inputs.t_out_c) if source.is_heat_pump else None,
+        q_heat_max_w=source.limit_w(inputs.t_out_c, config.rules.q_max_w)
+        if source.is_heat_pump
+        else None,
         price_per_kwh=price,
         backoff_k=backoff_k,
         backoff_up_k=backoff_up_k,

@@ -18,7 +18,11 @@ the upper limit, never below the lower one (``t_up_effective_c``). ``price_per_k
 NaN where unknown) turns the energy term into a cost where prices are known
 (:mod:`service.core.prices`). ``peak_weight_per_kw`` adds the horizon's peak
 hour to the objective (:mod:`service.core.mpc`), for grid tariffs that charge
-the month's highest hourly peaks. Without any of them, the inputs are the paper's.
+the month's highest hourly peaks. ``cop`` and ``q_heat_max_w`` (one per slot)
+are a heat pump's, from the forecast's outdoor temperature
+(:mod:`service.core.heat_source`): the objective weighs each slot's heat by
+``1 / COP`` and bounds it by the pump's limit. Without any of them, the inputs
+are the paper's.
 """
 
 from __future__ import annotations
@@ -82,10 +86,16 @@ class HorizonInputs:
     """The weight of the horizon's peak hour (kWh of the energy term per kW), or None."""
     peak_hour_used_kwh: float = 0.0
     """The heating energy already used in the first slot's clock hour before it (kWh)."""
+    cop: FloatArray | None = None
+    """The heat source's COP in each slot (≥ 1, shape (N,)), or None for resistance (1):
+    the MPC's objective is then electricity (:mod:`service.core.heat_source`)."""
+    q_heat_max_w: FloatArray | None = None
+    """The most heat the source gives in each slot (W, > 0, shape (N,)), or None for the
+    settings' ``q_max_w`` in every slot."""
 
     def __post_init__(self) -> None:
         n = self.slots
-        for name in ("backoff_k", "price_per_kwh", "backoff_up_k"):
+        for name in ("backoff_k", "price_per_kwh", "backoff_up_k", "cop", "q_heat_max_w"):
             value = getattr(self, name)
             if value is not None and value.shape != (n,):
                 raise ValueError(f"{name}: expected shape ({n},), got {value.shape}")
@@ -95,6 +105,11 @@ class HorizonInputs:
                 raise ValueError(f"{name}: values must be finite and non-negative")
         if self.price_per_kwh is not None and np.isinf(self.price_per_kwh).any():
             raise ValueError("price_per_kwh: values must be finite or NaN (unknown)")
+        if self.cop is not None and not (np.isfinite(self.cop).all() and (self.cop >= 1).all()):
+            raise ValueError("cop: values must be finite and at least 1")
+        limit = self.q_heat_max_w
+        if limit is not None and not (np.isfinite(limit).all() and (limit > 0).all()):
+            raise ValueError("q_heat_max_w: values must be finite and positive")
         weight = self.peak_weight_per_kw
         if weight is not None and not (np.isfinite(weight) and weight >= 0):
             raise ValueError("peak_weight_per_kw: must be finite and non-negative")

@@ -209,6 +209,14 @@ class Decision:
     flags: tuple[str, ...]
     reidentify: bool
     setpoint_c: float | None = None
+    cop: float | None = None
+    """The heat source's COP over the slot (a heat pump's); None for resistance (1)."""
+
+    @property
+    def expected_elec_w(self) -> float | None:
+        """The electric power :attr:`expected_w` draws (W): the heat over the slot's COP."""
+        heat_w = self.expected_w
+        return None if heat_w is None else heat_w / (self.cop or 1.0)
 
     @property
     def expected_w(self) -> float | None:
@@ -287,7 +295,10 @@ def control_step(
         if too_long_silent:
             # Open loop for too long to plan on: the model's steady-state power instead.
             q_heat_w = plan.q_heat_w.copy()
-            q_heat_w[0] = fallback_power_w(version.params, float("nan"), inputs, rules.q_max_w)
+            limit_w = rules.q_max_w
+            if inputs.q_heat_max_w is not None:  # a heat pump's, at the slot's outdoor Ta
+                limit_w = min(limit_w, float(inputs.q_heat_max_w[0]))
+            q_heat_w[0] = fallback_power_w(version.params, float("nan"), inputs, limit_w)
             fallbacks += [SENSOR_LIMIT, SAFE_COMMAND]
         if rules.mode == "mpc" and rules.command == "setpoint":
             # Its thermostat heats; silent too long or without a plan to follow, it holds
@@ -319,6 +330,7 @@ def control_step(
         flags=flags,
         reidentify=reidentify,
         setpoint_c=setpoint_c,
+        cop=None if inputs.cop is None else float(inputs.cop[0]),
     )
     d = inputs.disturbances()[0]
     assumed = (float(d[0]), (decision.expected_w or 0.0) / 1000.0, float(d[1]), float(d[2]))

@@ -35,8 +35,20 @@ in-process loop (:mod:`service.core.closed_loop`):
     Robust with the MPC's peak term (``--peak-weight``, kWh per kW of the
     horizon's peak hour, :mod:`service.core.mpc`), for grid tariffs that
     charge the month's highest hourly peaks.
+``HeatPump``, ``HeatPumpThermostat``, ``HeatPumpPrice``
+    the house heated by an air-to-water heat pump (:func:`heat_pump`, the
+    documented prior of :mod:`service.core.heat_source` sized to the
+    radiators at A7): Robust planning on the pump's COP and limit of each
+    slot, the household thermostat driving the same pump (its heat capped at
+    the pump's limit at the slot's outdoor temperature), and PriceAware on
+    the pump. Their ``electricity_kwh`` is each slot's heat over the COP at
+    its measured outdoor temperature; the pump's rows' cost and peak are the
+    electricity's.
 
-``results.json`` holds ``controllers.NAME.{energy_kwh, discomfort_kh, cost,
+``--rows`` (:attr:`BeyondSettings.rows`) runs only some of them; the report
+and the targets cover the rows run.
+
+``results.json`` holds ``controllers.NAME.{energy_kwh, electricity_kwh, discomfort_kh, cost,
 peak_kw, parameter_updates}`` and more, the targets and whether they hold;
 ``report.md`` and ``fig_beyond.png`` beside it. ``peak_kw`` is the highest
 clock-hour mean power after the first 6 h (the MPCs' warm-up under the
@@ -63,6 +75,7 @@ import numpy as np
 
 from service.core.backoff import BackoffSettings
 from service.core.comfort import ComfortSchedule
+from service.core.heat_source import RESISTANCE, HeatSource, heat_pump_prior
 from service.core.identify import identify
 from service.core.local_control import PIController
 from service.core.plant import Measurement
@@ -90,7 +103,18 @@ CONTROLLERS: Final = (
     "PriceAware",
     "Setpoint",
     "PeakAware",
+    "HeatPump",
+    "HeatPumpThermostat",
+    "HeatPumpPrice",
 )
+HEAT_PUMP_ROWS: Final = ("HeatPump", "HeatPumpThermostat", "HeatPumpPrice")
+"""The rows whose house is heated by a heat pump (:func:`heat_pump`), judged on electricity."""
+HEAT_PUMP_SAVING: Final = 0.10
+"""Target: HeatPump uses at least 10 % less electricity than HeatPumpThermostat, no more
+discomfort."""
+HEAT_PUMP_SUPPLY_C: Final = {"passive": 35.0, "brick1970": 45.0}
+"""Each house's supply temperature (°C): the passive house's low-temperature radiators at
+W35, the datasheet's, and the 1970s house's radiators, sized for a boiler, at W45."""
 ROBUST_ENERGY_SAVING: Final = 0.07
 """Target: Robust uses at least 7 % less energy than Thermostat, no more discomfort."""
 PRICE_SAVING: Final = 0.10
@@ -191,6 +215,24 @@ def household_controller(thermostat: HouseholdThermostat) -> Callable[[Measureme
     return control
 
 
+def heat_source_of(task: dict[str, Any]) -> HeatSource:
+    """A task's heat source (resistance without one)."""
+    doc = task.get("heat_source")
+    return HeatSource.from_dict(doc if isinstance(doc, dict) else None)
+
+
+def capped(
+    control: Callable[[Measurement], float], source: HeatSource, q_max_w: float
+) -> Callable[[Measurement], float]:
+    """``control`` driving ``source``: its heat at most the source's limit at the slot's
+    outdoor temperature (a heat pump gives no more, whatever the thermostat asks)."""
+
+    def limited(m: Measurement) -> float:
+        return min(control(m), float(source.limit_w(m.t_out_c, q_max_w)))
+
+    return limited
+
+
 @dataclass(frozen=True, slots=True)
 class BeyondSettings:
     epw: Path
@@ -211,6 +253,29 @@ class BeyondSettings:
     via: str = "process"
     """``process``: the in-process loop; ``service``: the MPC rows as houses of a
     ``heatmpc serve`` (:mod:`service.experiment.via_service`)."""
+    rows: tuple[str, ...] | None = None
+    """The controllers to run, of :data:`CONTROLLERS`; None: all."""
+
+    def __post_init__(self) -> None:
+        if self.rows is not None:
+            unknown = [r for r in self.rows if r not in CONTROLLERS]
+            if unknown or not self.rows:
+                raise ValueError(
+                    f"rows: {', '.join(unknown) or 'none'} not among the controllers "
+                    f"({', '.join(CONTROLLERS)})"
+                )
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """The controllers run, in the order of :data:`CONTROLLERS`."""
+        return tuple(n for n in CONTROLLERS if self.rows is None or n in self.rows)
+
+
+def heat_pump(house: str) -> HeatSource:
+    """The heat pump of the experiment's rows: the documented prior, its nominal heat at A7
+    the house's radiators (its limit falls to 80 % of them at −7 °C), at the house's
+    supply temperature (:data:`HEAT_PUMP_SUPPLY_C`)."""
+    return heat_pump_prior(HOUSES[house].q_max_w / 1000.0, supply_c=HEAT_PUMP_SUPPLY_C[house])
 
 
 def run_task(task: dict[str, Any]) -> dict[str, Any]:
@@ -220,8 +285,12 @@ def run_task(task: dict[str, Any]) -> dict[str, Any]:
     started = time.perf_counter()
     plant = task_plant(task)
     try:
-        thermostat = HouseholdThermostat(q_max_w=plant.spec.q_max_w, **THERMOSTATS[task["house"]])
-        series = emulate(plant, household_controller(thermostat))
+        q_max_w = plant.spec.q_max_w
+        thermostat = HouseholdThermostat(q_max_w=q_max_w, **THERMOSTATS[task["house"]])
+        control = household_controller(thermostat)
+        if task.get("heat_source"):
+            control = capped(control, HeatSource.from_dict(task["heat_source"]), q_max_w)
+        series = emulate(plant, control)
     finally:
         plant.close()
     return local_run(task["name"], series, started)
@@ -302,6 +371,15 @@ def run_beyond_experiment(out: Path, settings: BeyondSettings) -> dict[str, Any]
             "peak_weight_per_kw": settings.peak_weight_per_kw,
         },
     ]
+    pump = heat_pump(settings.house).as_dict()
+    by_name = {str(t["name"]): t for t in tasks}
+    tasks += [
+        {**by_name["Robust"], "name": "HeatPump", "heat_source": pump},
+        {**by_name["Thermostat"], "name": "HeatPumpThermostat", "heat_source": pump},
+        {**by_name["PriceAware"], "name": "HeatPumpPrice", "heat_source": pump},
+    ]
+    names = settings.names
+    tasks = [t for t in tasks if t["name"] in names]
     for task in tasks:  # the house's name: its phase of the day, the same on both paths
         task["house_id"] = house_id(str(task["name"]))
     runs: dict[str, dict[str, Any]] = {}
@@ -332,7 +410,8 @@ def run_beyond_experiment(out: Path, settings: BeyondSettings) -> dict[str, Any]
                 settings,
             )
 
-    controllers = {name: controller_kpis(runs[name], prices) for name in CONTROLLERS}
+    sources = {str(t["name"]): heat_source_of(t) for t in tasks}
+    controllers = {name: controller_kpis(runs[name], prices, sources[name]) for name in names}
     results = {
         "house": settings.house,
         "controllers": controllers,
@@ -361,11 +440,12 @@ def run_beyond_experiment(out: Path, settings: BeyondSettings) -> dict[str, Any]
             "price_mean_per_kwh": float(prices.price_per_kwh.mean()),
             "forecasts": "perfect, from the same weather file",
             "via": settings.via,
+            "heat_pump": pump,
         },
         "wall_time_s": {
             "total": time.perf_counter() - started,
             "training_and_identification": training_s,
-            **{name: runs[name]["wall_s"] for name in CONTROLLERS},
+            **{name: runs[name]["wall_s"] for name in names},
         },
     }
     (out / "results.json").write_text(json.dumps(results, indent=2) + "\n", encoding="utf-8")
@@ -390,13 +470,23 @@ def reproduce_command(out: Path, settings: BeyondSettings) -> str:
         words += ["--prices", str(settings.prices_file)]
     if settings.epw_option is not None:
         words += ["--epw", settings.epw_option]
+    if settings.rows is not None:
+        words += ["--rows", ",".join(settings.names)]
     return " ".join(words)
 
 
-def controller_kpis(run: dict[str, Any], prices: PriceSeries) -> dict[str, Any]:
-    """A run's KPIs, with its cost, peak, and where its discomfort lies."""
+def controller_kpis(
+    run: dict[str, Any], prices: PriceSeries, source: HeatSource = RESISTANCE
+) -> dict[str, Any]:
+    """A run's KPIs, with its electricity, cost, peak, and where its discomfort lies.
+
+    The electricity of a slot is its heat over ``source``'s COP at the slot's measured
+    outdoor temperature (the heat for resistance); cost and peak are the electricity's."""
     time_s = np.array(run["time_s"], dtype=np.int64)
-    q = np.array(run["q_heat_w"], dtype=float)
+    heat = np.array(run["q_heat_w"], dtype=float)
+    q = heat  # the electric power: cost and peak are paid on it
+    if source.is_heat_pump:
+        q = source.electric_w(heat, np.array(run["t_out_c"], dtype=float))
     t_in = np.array(run["t_in_c"], dtype=float)
     low, high = np.array(run["t_low_c"]), np.array(run["t_up_c"])
     below = np.maximum(low - t_in, 0.0) * SLOT_S / 3600
@@ -406,12 +496,15 @@ def controller_kpis(run: dict[str, Any], prices: PriceSeries) -> dict[str, Any]:
     hour = np.array([t.hour for t in local])
     morning = (hour >= MORNING_HOURS[0]) & (hour < MORNING_HOURS[1])
     day = low >= low.max()  # the band's day, not its night setback
-    energy_kwh = float(q.sum() * SLOT_S / 3600 / 1000)
+    electricity_kwh = float(q.sum() * SLOT_S / 3600 / 1000)
     cost = run_cost(prices, time_s, q)
     kpis = dict(run["kpis"])
     kpis.update(
+        energy_kwh=float(heat.sum() * SLOT_S / 3600 / 1000),
+        electricity_kwh=electricity_kwh,
+        cop_mean=float(heat.sum() / q.sum()) if q.sum() > 0 else None,
         cost=cost,
-        price_paid_per_kwh=cost / energy_kwh if energy_kwh > 0 else None,
+        price_paid_per_kwh=cost / electricity_kwh if electricity_kwh > 0 else None,
         peak_kw=peak_hour_kw(time_s[WARMUP_SLOTS:], q[WARMUP_SLOTS:]),
         peak_kw_with_warmup=peak_hour_kw(time_s, q),
         discomfort_below_kh=float(below.sum()),
@@ -458,57 +551,76 @@ def discomfort_by_day(local: list[datetime], kh: np.ndarray) -> dict[str, Any]:
 
 
 def targets(controllers: dict[str, dict[str, Any]]) -> dict[str, Any]:
-    """The issue's targets, each with its figures, whether it holds, and (``why``) what the
-    run shows of a miss; None where it holds."""
-    thermostat, robust, price = (controllers[n] for n in ("Thermostat", "Robust", "PriceAware"))
-    heat = thermostat["energy_kwh"]
-    energy_saving = 1.0 - robust["energy_kwh"] / heat if heat > 0 else 0.0
-    cost_saving = 1.0 - price["cost"] / robust["cost"] if robust["cost"] > 0 else 0.0
-    same = max(SAME_DISCOMFORT_KH, 0.1 * robust["discomfort_kh"])
-    not_optimal = {name: kpis.get("not_optimal_steps", 0) for name, kpis in controllers.items()}
-    found = {
-        "robust_energy_saving": {
-            "value": energy_saving,
-            "target": ROBUST_ENERGY_SAVING,
-            "holds": energy_saving >= ROBUST_ENERGY_SAVING,
-        },
-        "robust_discomfort_vs_thermostat_kh": {
-            "value": robust["discomfort_kh"] - thermostat["discomfort_kh"],
-            "target": 0.0,
-            "holds": robust["discomfort_kh"] <= thermostat["discomfort_kh"],
-        },
-        "price_aware_cost_saving": {
-            "value": cost_saving,
-            "target": PRICE_SAVING,
-            "holds": cost_saving >= PRICE_SAVING,
-        },
-        "price_aware_discomfort_vs_robust_kh": {
-            "value": price["discomfort_kh"] - robust["discomfort_kh"],
-            "target": same,
-            "holds": price["discomfort_kh"] <= robust["discomfort_kh"] + same,
-        },
-        "every_step_optimal": {
-            "value": not_optimal,
-            "target": 0,
-            "holds": all(v == 0 for v in not_optimal.values()),
-        },
-    }
-    why = {
-        "robust_energy_saving": lambda: _why_energy(robust, thermostat),
-        "robust_discomfort_vs_thermostat_kh": lambda: _why_discomfort(
+    """The issue's targets among the rows run, each with its figures, whether it holds, and
+    (``why``) what the run shows of a miss; None where it holds."""
+    c = controllers
+    same = max(SAME_DISCOMFORT_KH, 0.1 * c["Robust"]["discomfort_kh"]) if "Robust" in c else 1.0
+    not_optimal = {name: kpis.get("not_optimal_steps", 0) for name, kpis in c.items()}
+    found: dict[str, dict[str, Any]] = {}
+    why: dict[str, Callable[[], str]] = {}
+    if {"Thermostat", "Robust"} <= set(c):
+        thermostat, robust = c["Thermostat"], c["Robust"]
+        found["robust_energy_saving"] = _saving(
+            robust["energy_kwh"], thermostat["energy_kwh"], ROBUST_ENERGY_SAVING
+        )
+        why["robust_energy_saving"] = lambda: _why_energy(robust, thermostat)
+        found["robust_discomfort_vs_thermostat_kh"] = _no_more(robust, thermostat, 0.0)
+        why["robust_discomfort_vs_thermostat_kh"] = lambda: _why_discomfort(
             "Robust", robust, "Thermostat", thermostat
-        ),
-        "price_aware_cost_saving": lambda: _why_cost(price, robust),
-        "price_aware_discomfort_vs_robust_kh": lambda: _why_discomfort(
+        )
+    if {"Robust", "PriceAware"} <= set(c):
+        robust, price = c["Robust"], c["PriceAware"]
+        found["price_aware_cost_saving"] = _saving(price["cost"], robust["cost"], PRICE_SAVING)
+        why["price_aware_cost_saving"] = lambda: _why_cost(price, robust)
+        found["price_aware_discomfort_vs_robust_kh"] = _no_more(price, robust, same)
+        why["price_aware_discomfort_vs_robust_kh"] = lambda: _why_discomfort(
             "PriceAware", price, "Robust", robust
-        ),
-        "every_step_optimal": lambda: (
-            "not optimal: " + ", ".join(f"{name} {n} steps" for name, n in not_optimal.items() if n)
-        ),
+        )
+    if {"HeatPump", "HeatPumpThermostat"} <= set(c):
+        pump, household = c["HeatPump"], c["HeatPumpThermostat"]
+        found["heat_pump_electricity_saving"] = _saving(
+            pump["electricity_kwh"], household["electricity_kwh"], HEAT_PUMP_SAVING
+        )
+        why["heat_pump_electricity_saving"] = lambda: _why_electricity(pump, household)
+        found["heat_pump_discomfort_vs_thermostat_kh"] = _no_more(pump, household, 0.0)
+        why["heat_pump_discomfort_vs_thermostat_kh"] = lambda: _why_discomfort(
+            "HeatPump", pump, "HeatPumpThermostat", household
+        )
+    found["every_step_optimal"] = {
+        "value": not_optimal,
+        "target": 0,
+        "holds": all(v == 0 for v in not_optimal.values()),
     }
+    why["every_step_optimal"] = lambda: (
+        "not optimal: " + ", ".join(f"{name} {n} steps" for name, n in not_optimal.items() if n)
+    )
     for key, target in found.items():
         target["why"] = None if target["holds"] else why[key]()
     return found
+
+
+def _saving(used: float, against: float, target: float) -> dict[str, Any]:
+    """``1 − used / against`` against ``target``."""
+    value = 1.0 - used / against if against > 0 else 0.0
+    return {"value": value, "target": target, "holds": value >= target}
+
+
+def _no_more(kpis: dict[str, Any], other: dict[str, Any], within_kh: float) -> dict[str, Any]:
+    """The discomfort of ``kpis`` less ``other``'s, at most ``within_kh``."""
+    value = kpis["discomfort_kh"] - other["discomfort_kh"]
+    return {"value": value, "target": within_kh, "holds": value <= within_kh}
+
+
+def _why_electricity(pump: dict[str, Any], household: dict[str, Any]) -> str:
+    """What the run shows of HeatPump's electricity against the target's: heat and COP."""
+    short = pump["electricity_kwh"] - (1.0 - HEAT_PUMP_SAVING) * household["electricity_kwh"]
+    return (
+        f"HeatPump used {short:.1f} kWh of electricity more than the target allows: "
+        f"{pump['energy_kwh']:.1f} kWh of heat at a mean COP of {pump['cop_mean'] or 0:.2f} "
+        f"against HeatPumpThermostat's {household['energy_kwh']:.1f} kWh at "
+        f"{household['cop_mean'] or 0:.2f}; {_temperatures('HeatPump', pump)}, "
+        f"{_temperatures('HeatPumpThermostat', household)}"
+    )
 
 
 def _temperatures(name: str, k: dict[str, Any]) -> str:
@@ -585,8 +697,17 @@ def _why_cost(price: dict[str, Any], robust: dict[str, Any]) -> str:
 
 def comparisons(controllers: dict[str, dict[str, Any]]) -> dict[str, Any]:
     """What setpoint mode costs against power mode, and what the peak term buys (no targets)."""
-    robust = controllers["Robust"]
     out: dict[str, Any] = {}
+    if {"HeatPump", "HeatPumpPrice"} <= set(controllers):
+        pump, price = controllers["HeatPump"], controllers["HeatPumpPrice"]
+        out["HeatPumpPrice_vs_HeatPump"] = {
+            "electricity_rel": price["electricity_kwh"] / pump["electricity_kwh"] - 1.0,
+            "discomfort_kh": price["discomfort_kh"] - pump["discomfort_kh"],
+            "cost_rel": price["cost"] / pump["cost"] - 1.0 if pump["cost"] else None,
+        }
+    if "Robust" not in controllers:
+        return out
+    robust = controllers["Robust"]
     for name in ("Setpoint", "PeakAware"):
         if name not in controllers:
             continue
@@ -615,49 +736,39 @@ def write_beyond_report(
         f"The MPC rows' first {s.get('mpc_warmup_h', 12):g} h under the paper's PI thermostat "
         "(the paper's 12 h would leave the first morning to the PI).",
         "",
-        "| controller | energy kWh | discomfort Kh | below / above | 07-10 h | cost | "
-        "peak kW | updates | not optimal |",
-        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+        "| controller | heat kWh | electricity kWh | discomfort Kh | below / above | "
+        "07-10 h | cost | peak kW | updates | not optimal |",
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
     ]
-    for name in CONTROLLERS:
+    for name in (n for n in CONTROLLERS if n in c):
         k = c[name]
         lines.append(
-            f"| {name} | {k['energy_kwh']:.1f} | {k['discomfort_kh']:.2f} | "
+            f"| {name} | {k['energy_kwh']:.1f} | {k['electricity_kwh']:.1f} | "
+            f"{k['discomfort_kh']:.2f} | "
             f"{k['discomfort_below_kh']:.2f} / {k['discomfort_above_kh']:.2f} | "
             f"{k['discomfort_morning_kh']:.2f} | {k['cost']:.1f} | {k['peak_kw']:.2f} | "
             f"{k['parameter_updates']} | {k.get('not_optimal_steps', '-')} |"
         )
-    e, d = t["robust_energy_saving"], t["robust_discomfort_vs_thermostat_kh"]
-    p, pd = t["price_aware_cost_saving"], t["price_aware_discomfort_vs_robust_kh"]
-    verdict = {True: "holds", False: "missed"}
     lines += [
+        "",
+        "Electricity is the heat for resistance; for the heat pump's rows "
+        f"({', '.join(HEAT_PUMP_ROWS)}: {_pump_text(s.get('heat_pump'))}) each slot's heat over "
+        "the COP at its outdoor temperature, and their cost and peak are the electricity's.",
         "",
         "## Targets",
         "",
-        f"- Robust uses {e['value']:.2%} less energy than Thermostat (target "
-        f"{e['target']:.0%}): {verdict[e['holds']]}"
-        + ("" if e["holds"] else f", by {(e['target'] - e['value']) * 100:.2f} points")
-        + _why(e),
-        f"- Robust's discomfort is {d['value']:+.2f} Kh against Thermostat's "
-        f"(target ≤ 0): {verdict[d['holds']]}"
-        + ("" if d["holds"] else f", by {d['value']:.2f} Kh")
-        + _why(d),
-        f"- PriceAware costs {p['value']:.2%} less than Robust (target {p['target']:.0%}): "
-        f"{verdict[p['holds']]}"
-        + ("" if p["holds"] else f", by {(p['target'] - p['value']) * 100:.2f} points")
-        + _why(p),
-        f"- PriceAware's discomfort is {pd['value']:+.2f} Kh against Robust's (the same "
-        f"within {pd['target']:.1f} Kh): {verdict[pd['holds']]}"
-        + ("" if pd["holds"] else f", by {pd['value'] - pd['target']:.2f} Kh")
-        + _why(pd),
-        f"- Every MPC step optimal: {verdict[t['every_step_optimal']['holds']]} "
-        f"({t['every_step_optimal']['value']}).",
+        *_target_lines(t),
         "",
         *_comparison_lines(results.get("comparisons", {})),
-        "Robust's back-off at the first slot: "
-        f"{c['Robust'].get('backoff_first_slot_k_median') or 0.0:.3f} K "
-        "in the median over the run.",
-        "",
+    ]
+    if "Robust" in c:
+        lines += [
+            "Robust's back-off at the first slot: "
+            f"{c['Robust'].get('backoff_first_slot_k_median') or 0.0:.3f} K "
+            "in the median over the run.",
+            "",
+        ]
+    lines += [
         f"![indoor temperature, prices and back-off]({figure})",
         "",
         "Wall time (s): "
@@ -668,6 +779,73 @@ def write_beyond_report(
         "",
     ]
     (out / "report.md").write_text("\n".join(lines), encoding="utf-8")
+
+
+def _pump_text(pump: dict[str, Any] | None) -> str:
+    """The heat pump of the run in a few words: its COP and limit at its points."""
+    if not pump or pump.get("kind") != "heat_pump":
+        return "none"
+    points = ", ".join(
+        f"A{t:g} COP {c:.1f} {q:.1f} kW"
+        for t, c, q in zip(pump["t_out_c"], pump["cop"], pump["q_max_kw"], strict=True)
+    )
+    return f"{points} at W{pump['datasheet_supply_c']:g}, run at W{pump['supply_c']:g}"
+
+
+def _target_lines(t: dict[str, Any]) -> list[str]:
+    """One line per target of the rows run."""
+    verdict = {True: "holds", False: "missed"}
+    lines = []
+
+    def saving(key: str, text: str) -> None:
+        if key in t:
+            e = t[key]
+            lines.append(
+                text.format(value=e["value"], target=e["target"])
+                + f": {verdict[e['holds']]}"
+                + ("" if e["holds"] else f", by {(e['target'] - e['value']) * 100:.2f} points")
+                + _why(e)
+            )
+
+    def discomfort(key: str, text: str) -> None:
+        if key in t:
+            d = t[key]
+            lines.append(
+                text.format(value=d["value"], target=d["target"])
+                + f": {verdict[d['holds']]}"
+                + ("" if d["holds"] else f", by {d['value'] - d['target']:.2f} Kh")
+                + _why(d)
+            )
+
+    saving(
+        "robust_energy_saving",
+        "- Robust uses {value:.2%} less energy than Thermostat (target {target:.0%})",
+    )
+    discomfort(
+        "robust_discomfort_vs_thermostat_kh",
+        "- Robust's discomfort is {value:+.2f} Kh against Thermostat's (target ≤ 0)",
+    )
+    saving(
+        "price_aware_cost_saving",
+        "- PriceAware costs {value:.2%} less than Robust (target {target:.0%})",
+    )
+    discomfort(
+        "price_aware_discomfort_vs_robust_kh",
+        "- PriceAware's discomfort is {value:+.2f} Kh against Robust's (the same within "
+        "{target:.1f} Kh)",
+    )
+    saving(
+        "heat_pump_electricity_saving",
+        "- HeatPump uses {value:.2%} less electricity than HeatPumpThermostat "
+        "(target {target:.0%})",
+    )
+    discomfort(
+        "heat_pump_discomfort_vs_thermostat_kh",
+        "- HeatPump's discomfort is {value:+.2f} Kh against HeatPumpThermostat's (target ≤ 0)",
+    )
+    o = t["every_step_optimal"]
+    lines.append(f"- Every MPC step optimal: {verdict[o['holds']]} ({o['value']}).")
+    return lines
 
 
 def _why(target: dict[str, Any]) -> str:
@@ -683,6 +861,13 @@ def _comparison_lines(found: dict[str, Any]) -> list[str]:
             f"- Setpoint mode against power mode (Setpoint against Robust): energy "
             f"{c['energy_rel']:+.1%}, discomfort {c['discomfort_kh']:+.2f} Kh, "
             f"peak {c['peak_kw']:+.2f} kW."
+        )
+    if "HeatPumpPrice_vs_HeatPump" in found:
+        c = found["HeatPumpPrice_vs_HeatPump"]
+        cost = "" if c["cost_rel"] is None else f"cost {c['cost_rel']:+.1%}, "
+        lines.append(
+            f"- Prices with the heat pump (HeatPumpPrice against HeatPump): {cost}electricity "
+            f"{c['electricity_rel']:+.1%}, discomfort {c['discomfort_kh']:+.2f} Kh."
         )
     if "PeakAware_vs_Robust" in found:
         c = found["PeakAware_vs_Robust"]
@@ -702,7 +887,7 @@ def write_beyond_figure(out: Path, runs: dict[str, Any], prices: PriceSeries) ->
 
     from service.experiment.report import _dates, _save
 
-    base = runs["Thermostat"]
+    base = runs.get("Thermostat") or next(iter(runs.values()))
     n = len(base["time_s"])
     week = slice(max(0, n - 10 * 96), max(0, n - 3 * 96)) if n > 10 * 96 else slice(0, n)
     fig, (ax_t, ax_p, ax_b) = plt.subplots(3, 1, figsize=(11, 8), sharex=True)
@@ -714,15 +899,18 @@ def write_beyond_figure(out: Path, runs: dict[str, Any], prices: PriceSeries) ->
         "PriceAware": "tab:purple",
         "Setpoint": "tab:olive",
         "PeakAware": "tab:cyan",
+        "HeatPump": "tab:brown",
+        "HeatPumpThermostat": "tab:pink",
+        "HeatPumpPrice": "black",
     }
     times = _dates(base["time_s"][week])
     ax_t.plot(times, base["t_low_c"][week], "k--", lw=0.8, label="band")
     ax_t.plot(times, base["t_up_c"][week], "k--", lw=0.8)
-    for name in CONTROLLERS:
+    for name in (n for n in CONTROLLERS if n in runs):
         ax_t.plot(times, runs[name]["t_in_c"][week], lw=0.9, color=colours[name], label=name)
     ax_t.set_ylabel("indoor °C")
     ax_t.legend(ncol=3, fontsize=8)
-    for name in ("Robust", "PriceAware", "PeakAware"):
+    for name in (n for n in ("Robust", "PriceAware", "PeakAware", "HeatPump") if n in runs):
         q_kw = np.array(runs[name]["q_heat_w"][week]) / 1000
         ax_p.step(times, q_kw, where="post", lw=0.8, color=colours[name], label=f"{name} kW")
     ax_p.set_ylabel("heating kW")
@@ -731,13 +919,13 @@ def write_beyond_figure(out: Path, runs: dict[str, Any], prices: PriceSeries) ->
     price = prices.at(np.array(base["time_s"][week], dtype=np.int64))
     ax_price.step(times, price, where="post", color="tab:orange", lw=0.8)
     ax_price.set_ylabel("price per kWh (orange)")
-    backoff = runs["Robust"].get("backoff_k")
+    backoff = runs["Robust"].get("backoff_k") if "Robust" in runs else None
     if backoff is not None:
         ax_b.plot(times, np.array(backoff, dtype=float)[week], color="tab:green")
     ax_b.ticklabel_format(axis="y", useOffset=False)
     ax_b.set_ylabel("Robust back-off K\n(first slot)")
     ax_b.set_xlabel(f"local time ({TIME_ZONE})")
     fig.tight_layout()
-    name = _save(fig, out, "fig_beyond")
+    saved = _save(fig, out, "fig_beyond")
     plt.close(fig)
-    return name
+    return saved

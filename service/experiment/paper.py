@@ -31,6 +31,7 @@ from service.core.adaptation import AdaptationSettings
 from service.core.backoff import BackoffSettings
 from service.core.closed_loop import LoopSettings, run_closed_loop
 from service.core.comfort import ComfortSchedule
+from service.core.heat_source import HeatSource
 from service.core.identify import identify
 from service.core.local_control import PIController
 from service.core.mpc import MPCSettings, discomfort_kh
@@ -109,7 +110,8 @@ def run_controller(task: dict[str, Any]) -> dict[str, Any]:
     learned ``backoff`` (its quantile), plan with ``prices`` (``{"time_s": [...],
     "price_per_kwh": [...]}``) and a ``peak_weight_per_kw``, and command a device
     that takes setpoints (``command``, its thermostat's ``follower`` PI settings),
-    and shorten the hours under the PI before the MPC (``warmup_h``; the paper's 12 h).
+    and shorten the hours under the PI before the MPC (``warmup_h``; the paper's 12 h), and
+    heat with a ``heat_source`` (:meth:`~service.core.heat_source.HeatSource.as_dict`).
     """
     started = time.perf_counter()
     plant = task_plant(task)
@@ -145,6 +147,7 @@ def run_controller(task: dict[str, Any]) -> dict[str, Any]:
             setpoint_follower=PIController(**task["follower"]) if "follower" in task else None,
             price_publish_hour=task.get("price_publish_hour", PUBLISH_HOUR),
             house_id=task.get("house_id", ""),
+            heat_source=HeatSource.from_dict(task.get("heat_source")),
         )
         result = run_closed_loop(plant, params, settings)
     finally:
@@ -156,6 +159,7 @@ def run_controller(task: dict[str, Any]) -> dict[str, Any]:
         "name": task["name"],
         "time_s": result.time_s.tolist(),
         "t_in_c": result.t_in_c.tolist(),
+        "t_out_c": result.t_out_c.tolist(),
         "q_heat_w": result.q_heat_w.tolist(),
         "t_low_c": result.t_low_c.tolist(),
         "t_up_c": result.t_up_c.tolist(),

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from service.core.horizon import HorizonInputs
 from service.core.model import DiscreteModel
 from service.core.mpc.settings import MPCSettings
 
@@ -71,3 +72,12 @@ class CondensedQP:
         for j in range(self.impulse_dist.shape[1]):
             response += np.convolve(self.impulse_dist[:, j], disturbances[:, j])[:n]
         return response
+
+
+def heat_limit_kw(inputs: HorizonInputs, settings: MPCSettings) -> FloatArray:
+    """``Qmax`` of each slot (kW, shape (N,)): the heat source's limit where the inputs carry
+    one (a heat pump's, at each slot's outdoor temperature), never above ``q_max_w``."""
+    q_max_kw = settings.q_max_w / 1000.0
+    if inputs.q_heat_max_w is None:
+        return np.full(settings.horizon, q_max_kw)
+    return np.minimum(inputs.q_heat_max_w / 1000.0, q_max_kw)

@@ -12,7 +12,7 @@ from service.core.horizon import HorizonInputs
 from service.core.lsim import lsim2
 from service.core.model import Params3R2C
 from service.core.mpc.check import CheckVerdict, check_cases, disagreement
-from service.core.mpc.condensed import CondensedQP
+from service.core.mpc.condensed import CondensedQP, heat_limit_kw
 from service.core.mpc.fallback import fallback_power_w
 from service.core.mpc.fast import FastSolver
 from service.core.mpc.plan import Plan, discomfort_kh, peak_kw
@@ -167,14 +167,17 @@ class MPC:
                 status = FAILED
                 detail += f"; reference: {type(err).__name__}: {err}"
         solve_time = time.perf_counter() - started
+        limit_w = heat_limit_kw(inputs, s) * 1000.0
         if status in (OPTIMAL, INACCURATE) and q_kw is not None and np.isfinite(q_kw).all():
-            q_w = np.clip(q_kw * 1000.0, 0.0, s.q_max_w)
+            q_w = np.clip(q_kw * 1000.0, 0.0, limit_w)
         else:
             if status in (OPTIMAL, INACCURATE):
                 status = FAILED
             fallbacks.append(SAFE_COMMAND)
-            q_w = np.full(s.horizon, fallback_power_w(self.params, float(x0[0]), inputs, s.q_max_w))
+            safe_w = fallback_power_w(self.params, float(x0[0]), inputs, float(limit_w[0]))
+            q_w = np.minimum(np.full(s.horizon, safe_w), limit_w)
         t_in = self.predict(x0, q_w, inputs)
+        p_elec_w = None if inputs.cop is None else q_w / inputs.cop
         return Plan(
             start_s=inputs.start_s,
             x0=(float(x0[0]), float(x0[1])),
@@ -191,8 +194,12 @@ class MPC:
             detail=detail,
             t_low_effective_c=None if inputs.backoff_k is None else inputs.t_low_effective_c,
             t_up_effective_c=None if inputs.backoff_up_k is None else inputs.t_up_effective_c,
-            cost=slot_cost(inputs.price_per_kwh, q_w, s.dt_h),
-            peak_kw=None if inputs.peak_weight_per_kw is None else peak_kw(inputs, q_w, s.dt_h),
+            cost=slot_cost(inputs.price_per_kwh, q_w if p_elec_w is None else p_elec_w, s.dt_h),
+            peak_kw=None
+            if inputs.peak_weight_per_kw is None
+            else peak_kw(inputs, q_w if p_elec_w is None else p_elec_w, s.dt_h),
+            p_elec_w=p_elec_w,
+            electricity_kwh=None if p_elec_w is None else float(p_elec_w.sum() * s.dt_h / 1000.0),
         )
 
     def predict(self, x0: FloatArray, q_heat_w: FloatArray, inputs: HorizonInputs) -> FloatArray:

@@ -7,11 +7,12 @@ from typing import Any, Final
 import numpy as np
 from numpy.typing import NDArray
 
+from service.core.heat_source import cost_weights
 from service.core.horizon import HorizonInputs
 from service.core.mpc.condensed import CondensedQP, Solution
 from service.core.mpc.settings import FAILED, OPTIMAL, TIME_LIMIT, MPCSettings
 from service.core.mpc.shape import QPShape
-from service.core.prices import energy_weights, hour_offsets, hour_rows
+from service.core.prices import hour_offsets, hour_rows
 
 FloatArray = NDArray[np.float64]
 
@@ -112,9 +113,13 @@ class FastSolver:
         if inputs.peak_weight_per_kw is not None:
             return self._solve_with_peak(free, inputs, inputs.peak_weight_per_kw)
         upper, lower = self._upper, self._lower
+        if inputs.q_heat_max_w is None:
+            upper[:n] = qp.q_max_kw
+        else:  # a heat pump's limit, at each slot's outdoor temperature
+            np.minimum(inputs.q_heat_max_w / 1000.0, qp.q_max_kw, out=upper[:n])
         np.subtract(inputs.t_up_effective_c, free, out=upper[n:])
         np.subtract(inputs.t_low_effective_c, free, out=lower[n:])
-        cost = qp.cost_per_kw * energy_weights(inputs.price_per_kwh, n)
+        cost = qp.cost_per_kw * cost_weights(inputs.price_per_kwh, inputs.cop, n)
         fresh = self._model is None
         while True:
             if self._model is None:
@@ -163,13 +168,17 @@ class FastSolver:
         held = hour_offsets(m, inputs.peak_hour_used_kwh)
         a = np.zeros((n + m, n + 1))
         a[:n, :n] = qp.gamma
-        a[n:, :n] = hours
+        a[n:, :n] = hours if inputs.cop is None else hours / inputs.cop  # electric kW
         a[n:, n] = -1.0
         # P unbounded above (DAQP reads ±1e30 as no bound), as in the reference: the first
         # hour's earlier energy can put its mean power above q_max whatever the plan does.
-        upper = np.r_[np.full(n, qp.q_max_kw), _NO_BOUND, inputs.t_up_effective_c - free, -held]
+        q_max_kw = np.full(n, qp.q_max_kw)
+        if inputs.q_heat_max_w is not None:
+            q_max_kw = np.minimum(inputs.q_heat_max_w / 1000.0, qp.q_max_kw)
+        upper = np.r_[q_max_kw, _NO_BOUND, inputs.t_up_effective_c - free, -held]
         lower = np.r_[np.zeros(n + 1), inputs.t_low_effective_c - free, np.full(m, -_NO_BOUND)]
-        cost = np.r_[qp.cost_per_kw * energy_weights(inputs.price_per_kwh, n), self._scale * weight]
+        weights = cost_weights(inputs.price_per_kwh, inputs.cop, n)
+        cost = np.r_[qp.cost_per_kw * weights, self._scale * weight]
         sense = np.r_[np.zeros(n + 1), np.full(n, 8), np.zeros(m)].astype(np.intc)
         rho = np.r_[np.zeros(n + 1), np.full(n, qp.soft_rho), np.zeros(m)]
         model = daqp.Model()

@@ -40,7 +40,14 @@ class Plan:
     cost: float | None = None
     """``Σ p[j] dt Qh[j]`` over the slots with a known price; None without prices."""
     peak_kw: float | None = None
-    """The plan's highest hourly mean power (kW, ``max M Qh``); None without the peak term."""
+    """The plan's highest hourly mean power (kW, ``max M Qh``, electric for a heat pump);
+    None without the peak term."""
+    p_elec_w: FloatArray | None = None
+    """The electric power of each slot (W, ``Qh / COP``) for a heat pump; None for
+    resistance, whose electricity is its heat."""
+    electricity_kwh: float | None = None
+    """The plan's electricity over the horizon (kWh) for a heat pump; None for resistance
+    (``energy_kwh``, the heat, is its electricity)."""
 
     @property
     def command_w(self) -> float:
@@ -74,6 +81,9 @@ class Plan:
             out["cost"] = self.cost
         if self.peak_kw is not None:
             out["peak_kw"] = self.peak_kw
+        if self.p_elec_w is not None:
+            out["p_elec_w"] = [round(float(v), 3) for v in self.p_elec_w]
+            out["electricity_kwh"] = self.electricity_kwh
         return out
 
 

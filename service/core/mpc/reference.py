@@ -7,9 +7,10 @@ import warnings
 
 import numpy as np
 
+from service.core.heat_source import cost_weights
 from service.core.horizon import HorizonInputs
 from service.core.model import DiscreteModel
-from service.core.mpc.condensed import FloatArray, Solution
+from service.core.mpc.condensed import FloatArray, Solution, heat_limit_kw
 from service.core.mpc.settings import (
     FAILED,
     INACCURATE,
@@ -18,15 +19,17 @@ from service.core.mpc.settings import (
     TIME_LIMIT,
     MPCSettings,
 )
-from service.core.prices import energy_weights, hour_offsets, hour_rows
+from service.core.prices import hour_offsets, hour_rows
 
 
 class ReferenceQP:
     """Eq. 2–8 in cvxpy, the readable reference: one problem for every house of a shape.
 
     Everything that differs between houses or steps is a Parameter: the
-    model (``F``, ``G_h``), ``Qmax``, the objective's scale, the cost of a
-    kW in each slot (``s dt w``, prices included), the state, the
+    model (``F``, ``G_h``), ``Qmax`` of each slot (a heat pump's falls with
+    the outdoor temperature), the objective's scale, the cost of a kW of heat
+    in each slot (``s dt w / COP``, prices and the heat source's COP
+    included), the state, the
     disturbance term ``G_d d`` and the band (its lower limit with the
     back-off). Solves go one at a time, under :attr:`lock`, each from cold
     (no warm start: the solver would otherwise start from whichever house
@@ -39,7 +42,7 @@ class ReferenceQP:
         n = horizon
         self.F = cp.Parameter((2, 2), name="F")
         self.G_heat = cp.Parameter(2, name="G_heat")
-        self.q_max_kw = cp.Parameter(nonneg=True, name="q_max_kw")
+        self.q_max_kw = cp.Parameter(n, nonneg=True, name="q_max_kw")
         self.scale = cp.Parameter(nonneg=True, name="scale")
         self.cost_per_kw = cp.Parameter(n, name="cost_per_kw")
         self.x0 = cp.Parameter(2, name="x0")
@@ -61,7 +64,7 @@ class ReferenceQP:
         discomfort = weight * SLACK_UNIT_K**2 * cp.sum_squares(slack)
         objective = self.cost_per_kw @ self.q + self.scale * discomfort
         self.peak = peak
-        if peak:  # the peak term: P ≥ every hour's mean power, at s · w_P per kW
+        if peak:  # the peak term: P ≥ every hour's mean electric power, at s · w_P per kW
             rows = int(np.ceil(n * dt_h)) + 1
             self.hours = cp.Parameter((rows, n), name="hours")
             self.held = cp.Parameter(rows, name="hours_held_kw")
@@ -93,19 +96,20 @@ class ReferenceQP:
         with self.lock:
             self.F.value = model.F
             self.G_heat.value = model.G[:, 1]
-            self.q_max_kw.value = settings.q_max_w / 1000.0
+            self.q_max_kw.value = heat_limit_kw(inputs, settings)
             self.scale.value = settings.objective_scale
             self.cost_per_kw.value = (
                 settings.objective_scale
                 * settings.dt_h
-                * energy_weights(inputs.price_per_kwh, settings.horizon)
+                * cost_weights(inputs.price_per_kwh, inputs.cop, settings.horizon)
             )
             self.x0.value = x0
             self.disturbance.value = disturbances @ model.G[:, [0, 2, 3]].T
             self.low.value = inputs.t_low_effective_c
             self.high.value = inputs.t_up_effective_c
             if self.peak:
-                self.hours.value = hour_rows(inputs.start_s, settings.horizon, settings.dt_h)
+                hours = hour_rows(inputs.start_s, settings.horizon, settings.dt_h)
+                self.hours.value = hours if inputs.cop is None else hours / inputs.cop
                 self.held.value = hour_offsets(self.hours.shape[0], inputs.peak_hour_used_kwh)
                 weight = inputs.peak_weight_per_kw or 0.0
                 self.peak_cost.value = settings.objective_scale * weight
