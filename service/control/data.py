@@ -18,6 +18,7 @@ from service.core.series import SLOT_S, Series
 from service.core.step import Decision, SlotRecord, StepRules
 from service.schemas.bus import CommandMessage
 from service.schemas.common import from_s
+from service.schemas.house import heat_source_of
 from service.store import repo
 from service.store.models import House
 
@@ -163,6 +164,7 @@ def house_config(house: House, sensor: SensorRules) -> HouseConfig:
         peak_weight_per_kw=house.peak_weight_per_kw,
         price_publish_hour=None,
         phase_s=phase_of(house.id),
+        heat_source=heat_source_of(house.heat_source),
     )
 
 

@@ -336,7 +336,9 @@ def house_inputs(data: SlotData, house: House, state: ControllerState) -> Horizo
     used_kwh = 0.0
     if config.peak_weight_per_kw is not None:
         record = _hour_so_far(data, house)
-        used_kwh = hour_used_kwh(slot_s, record.time_s, record.q_heat_w)
+        # The peak is the electricity's: a heat pump's heat over its COP in each slot.
+        power_w = config.heat_source.electric_w(record.q_heat_w, record.t_out_c)
+        used_kwh = hour_used_kwh(slot_s, record.time_s, power_w)
     return horizon_inputs(
         config,
         state,

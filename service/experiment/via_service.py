@@ -57,6 +57,7 @@ def house_settings(task: dict[str, Any], q_max_w: float) -> dict[str, Any]:
         "backoff_upper": bool(task.get("backoff_upper", False)),
         "peak_weight_per_kw": task.get("peak_weight_per_kw"),
         "command": task.get("command", "power"),
+        "heat_source": task.get("heat_source") or {"kind": "resistance"},
     }
 
 
@@ -190,6 +191,7 @@ def _run_from_service(
         "name": name,
         "time_s": time_s.tolist(),
         "t_in_c": t_in.tolist(),
+        "t_out_c": [float(s["t_out_c"]) for s in samples],
         "q_heat_w": q_heat.tolist(),
         "t_low_c": low.tolist(),
         "t_up_c": high.tolist(),

@@ -16,9 +16,10 @@ import types
 from typing import TYPE_CHECKING, Annotated, Any, Final, Literal, Union, get_args, get_origin
 from zoneinfo import available_timezones
 
-from pydantic import AfterValidator, ConfigDict, Field, create_model
+from pydantic import AfterValidator, ConfigDict, Field, create_model, model_validator
 from pydantic.fields import FieldInfo
 
+from service.core.heat_source import HeatSource, HeatSourceError, heat_pump_prior
 from service.schemas.common import HouseId, Strict
 
 SETPOINT_MIN_C, SETPOINT_MAX_C = 5.0, 28.0
@@ -43,6 +44,65 @@ def _time_zone(value: str) -> str:
 
 
 TimeZone = Annotated[str, Field(max_length=64), AfterValidator(_time_zone)]
+
+
+Cop = Annotated[float, Field(ge=1.0, le=10.0)]
+Celsius = Annotated[float, Field(ge=-40.0, le=40.0)]
+PumpKw = Annotated[float, Field(gt=0.0, le=100.0)]
+
+
+class HeatSourceIn(Strict):
+    """What heats the house (docs/design.md, "Heat sources"): electric resistance, or a heat
+    pump from its datasheet's points, or the documented prior sized by ``nominal_kw``."""
+
+    kind: Literal["resistance", "heat_pump"] = "resistance"
+    t_out_c: list[Celsius] = Field(
+        default_factory=list,
+        max_length=12,
+        description="the datasheet's outdoor temperatures (°C, increasing); empty with "
+        "nominal_kw: the prior's",
+    )
+    cop: list[Cop] = Field(
+        default_factory=list, max_length=12, description="the COP at each of t_out_c"
+    )
+    q_max_kw: list[PumpKw] = Field(
+        default_factory=list, max_length=12, description="the most heat (kW) at each of t_out_c"
+    )
+    nominal_kw: Annotated[float | None, Field(gt=0.0, le=100.0)] = Field(
+        None, description="the prior's pump of this heat at A7/W35, where no points are given"
+    )
+    supply_c: Annotated[float, Field(ge=20.0, le=75.0)] = Field(
+        35.0, description="the supply temperature the pump runs at (°C)"
+    )
+    datasheet_supply_c: Annotated[float, Field(ge=20.0, le=75.0)] = Field(
+        35.0, description="the supply temperature of the datasheet's points (°C)"
+    )
+    cop_scale: Annotated[float, Field(ge=0.6, le=1.4)] = Field(
+        1.0, description="the factor on the datasheet's COP, as learned from the meter"
+    )
+
+    @model_validator(mode="after")
+    def _a_source(self) -> HeatSourceIn:
+        try:
+            heat_source_of(self.model_dump())
+        except HeatSourceError as err:
+            raise ValueError(str(err)) from err
+        return self
+
+
+def heat_source_of(doc: dict[str, Any] | None) -> HeatSource:
+    """The core's source of a stored or posted setting (None: resistance); a pump without
+    points and with ``nominal_kw`` is the prior (:func:`heat_pump_prior`)."""
+    if not doc:
+        return HeatSource()
+    doc = dict(doc)
+    nominal = doc.pop("nominal_kw", None)
+    if doc.get("kind") == "heat_pump" and not doc.get("t_out_c"):
+        if nominal is None:
+            raise HeatSourceError("t_out_c: a heat pump needs its datasheet's points or nominal_kw")
+        prior = heat_pump_prior(float(nominal), float(doc.get("supply_c", 35.0)))
+        doc |= {"t_out_c": prior.t_out_c, "cop": prior.cop, "q_max_kw": prior.q_max_kw}
+    return HeatSource.from_dict(doc)
 
 
 class HouseSettings(Strict):
@@ -98,6 +158,12 @@ class HouseSettings(Strict):
         "power",
         description="what a command carries: the plan's power (power), or its indoor target "
         "for the radiators' own thermostat (setpoint)",
+    )
+    heat_source: HeatSourceIn = Field(
+        default_factory=HeatSourceIn,
+        description="what heats the house: resistance (COP 1, q_max_w) or a heat pump, whose "
+        "COP and limit at each slot's outdoor temperature the MPC plans on (its objective: "
+        "electricity)",
     )
 
 

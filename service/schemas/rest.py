@@ -297,7 +297,17 @@ class PlanOut(BaseModel):
         None, description="the plan's cost over the slots with a known price; null: no prices"
     )
     peak_kw: float | None = Field(
-        None, description="the plan's highest mean power over a clock hour, kW"
+        None,
+        description="the plan's highest mean power over a clock hour, kW (electric, for a heat "
+        "pump)",
+    )
+    p_elec_w: list[float] | None = Field(
+        None, description="a heat pump's electric power in each slot (W): the heat over its COP"
+    )
+    electricity_kwh: float | None = Field(
+        None,
+        description="a heat pump's electricity over the horizon (kWh); null: resistance, "
+        "whose electricity is energy_kwh",
     )
 
 

@@ -35,6 +35,8 @@ OPEN_JOB = "status IN ('queued', 'running')"
 # holds them together); the ORM's defaults are theirs, the migrations' server defaults
 # what a row stored before the setting existed gets.
 _DEFAULTS: dict[str, Any] = HouseSettings().model_dump()
+RESISTANCE_JSON = text("""'{"kind": "resistance"}'""")
+"""What a house stored before its heat source was a setting gets: resistance, COP 1."""
 
 
 class Base(DeclarativeBase):
@@ -77,6 +79,10 @@ class House(Base):
     # 0008: learn the upper limit's back-off too (from the warm errors).
     backoff_upper: Mapped[bool] = mapped_column(
         Boolean, default=_DEFAULTS["backoff_upper"], server_default=false()
+    )
+    # 0010: what heats the house (HeatSourceIn's fields; resistance by default).
+    heat_source: Mapped[dict[str, Any]] = mapped_column(
+        JSON, default=lambda: dict(_DEFAULTS["heat_source"]), server_default=RESISTANCE_JSON
     )
 
 

@@ -88,3 +88,29 @@ def test_the_reference_stays_dpp():
     reference = MPC(EXAMPLE_HOUSE, version=1).shape.reference()
     assert reference.problem.is_dcp(dpp=True)
     assert reference.q_max_kw.shape == (96,)
+
+
+def test_the_closed_loop_with_a_pump_uses_less_electricity_than_its_heat_within_the_limit():
+    from service.core.adaptation import AdaptationSettings
+    from service.core.closed_loop import LoopSettings, run_closed_loop
+    from service.sim.rc_plant import drifting_example_plant
+
+    start, days = 1764547200, 2  # 2025-12-01T00:00Z
+    results = {}
+    for name, source in (("resistance", None), ("pump", PUMP)):
+        plant = drifting_example_plant(start, days, drift_after_days=days + 1)
+        options = {} if source is None else {"heat_source": source}
+        settings = LoopSettings(
+            days=days, adaptation=AdaptationSettings(strategy="lti"), warmup_h=6.0, **options
+        )
+        results[name] = run_closed_loop(plant, EXAMPLE_HOUSE, settings)
+    resistance, pump = results["resistance"], results["pump"]
+    kpis = pump.kpis()
+    assert kpis["not_optimal_steps"] == 0
+    assert resistance.p_elec_w is None
+    assert resistance.kpis()["electricity_kwh"] == resistance.kpis()["energy_kwh"]
+    limit = PUMP.limit_w(pump.t_out_c, 3220.0)
+    assert np.all(pump.q_heat_w <= limit + 1e-6)  # the warm-up's thermostat too
+    np.testing.assert_allclose(pump.p_elec_w, pump.q_heat_w / PUMP.cop_at(pump.t_out_c))
+    assert kpis["electricity_kwh"] < kpis["energy_kwh"] / 2.0
+    assert kpis["electricity_kwh"] < 0.6 * resistance.kpis()["electricity_kwh"]

@@ -38,7 +38,7 @@ def test_upgrade_is_idempotent_and_versioned(db_url):
     with engine.connect() as connection:
         version = connection.execute(text("select version_num from alembic_version")).all()
     engine.dispose()
-    assert [tuple(v) for v in version] == [("0009",)]
+    assert [tuple(v) for v in version] == [("0010",)]
 
 
 def test_seconds_are_64_bit_on_postgresql(pg_url):

@@ -21,7 +21,14 @@ from service.core.prices import peak_hour_kw
 from service.core.series import FOREVER_S, SLOT_S
 from service.schemas.bus import CommandMessage
 from service.schemas.common import from_s, to_s
-from service.schemas.house import NULLABLE_SETTINGS, HouseCreate, HouseOut, HouseUpdate, settings_of
+from service.schemas.house import (
+    NULLABLE_SETTINGS,
+    HeatSourceIn,
+    HouseCreate,
+    HouseOut,
+    HouseUpdate,
+    settings_of,
+)
 from service.schemas.rest import ComfortIn, OverrideIn, OverrideOut, PlanOut, StatusOut, StepOut
 from service.store import repo
 from service.store.models import House, Override
@@ -37,9 +44,11 @@ def house_or_404(db: Session, house_id: str) -> House:
 def house_out(house: House) -> HouseOut:
     # The stored row as it is, unvalidated: a house stored under an earlier
     # release's bounds must still be readable (and patchable to today's).
+    settings = settings_of(house)
+    settings["heat_source"] = HeatSourceIn.model_construct(**(settings["heat_source"] or {}))
     return HouseOut.model_construct(
         id=house.id,
-        **settings_of(house),
+        **settings,
         active_version=house.active_version,
         shadow_until_identified=house.shadow_until_identified,
     )
