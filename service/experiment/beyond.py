@@ -411,7 +411,9 @@ def run_beyond_experiment(out: Path, settings: BeyondSettings) -> dict[str, Any]
             )
 
     sources = {str(t["name"]): heat_source_of(t) for t in tasks}
-    controllers = {name: controller_kpis(runs[name], prices, sources[name]) for name in names}
+    controllers = {
+        name: controller_kpis(runs[name], prices, sources[name], spec.q_max_w) for name in names
+    }
     results = {
         "house": settings.house,
         "controllers": controllers,
@@ -476,12 +478,19 @@ def reproduce_command(out: Path, settings: BeyondSettings) -> str:
 
 
 def controller_kpis(
-    run: dict[str, Any], prices: PriceSeries, source: HeatSource = RESISTANCE
+    run: dict[str, Any],
+    prices: PriceSeries,
+    source: HeatSource = RESISTANCE,
+    q_max_w: float = float("inf"),
 ) -> dict[str, Any]:
     """A run's KPIs, with its electricity, cost, peak, and where its discomfort lies.
 
     The electricity of a slot is its heat over ``source``'s COP at the slot's measured
-    outdoor temperature (the heat for resistance); cost and peak are the electricity's."""
+    outdoor temperature (the heat for resistance); cost and peak are the electricity's.
+    A heat pump's run also says what timing could buy at most, ``cop_timing_bound``: the
+    electricity saved had each local day's heat been made at that day's highest COP, and
+    ``heat_at_limit_share``: the share of its heat given at the pump's limit (``q_max_w``
+    the radiators')."""
     time_s = np.array(run["time_s"], dtype=np.int64)
     heat = np.array(run["q_heat_w"], dtype=float)
     q = heat  # the electric power: cost and peak are paid on it
@@ -514,6 +523,14 @@ def controller_kpis(
         t_in_night_mean_c=float(t_in[~day].mean()) if (~day).any() else None,
         **discomfort_by_day(local, below + above),
     )
+    if source.is_heat_pump and q.sum() > 0:
+        t_out = np.array(run["t_out_c"], dtype=float)
+        cop = source.cop_at(t_out)
+        days = np.array([t.toordinal() for t in local])
+        best = sum(heat[days == d].sum() / cop[days == d].max() for d in np.unique(days))
+        at_limit = heat >= source.limit_w(t_out, q_max_w) - 1.0
+        kpis["cop_timing_bound"] = float(1.0 - best / q.sum())
+        kpis["heat_at_limit_share"] = float(heat[at_limit & (heat > 0)].sum() / heat.sum())
     if "backoff_k" in run:
         backoff = np.array(run["backoff_k"], dtype=float)
         backoff = backoff[np.isfinite(backoff)]
@@ -612,13 +629,28 @@ def _no_more(kpis: dict[str, Any], other: dict[str, Any], within_kh: float) -> d
 
 
 def _why_electricity(pump: dict[str, Any], household: dict[str, Any]) -> str:
-    """What the run shows of HeatPump's electricity against the target's: heat and COP."""
+    """What the run shows of HeatPump's electricity against the target's: its heat, its COP,
+    what timing could buy at most, the heat given at the pump's limit."""
     short = pump["electricity_kwh"] - (1.0 - HEAT_PUMP_SAVING) * household["electricity_kwh"]
-    return (
+    heat = pump["energy_kwh"] / household["energy_kwh"] - 1.0 if household["energy_kwh"] else 0
+    text = (
         f"HeatPump used {short:.1f} kWh of electricity more than the target allows: "
         f"{pump['energy_kwh']:.1f} kWh of heat at a mean COP of {pump['cop_mean'] or 0:.2f} "
         f"against HeatPumpThermostat's {household['energy_kwh']:.1f} kWh at "
-        f"{household['cop_mean'] or 0:.2f}; {_temperatures('HeatPump', pump)}, "
+        f"{household['cop_mean'] or 0:.2f}, {heat:+.1%} heat"
+    )
+    bound, share = pump.get("cop_timing_bound"), pump.get("heat_at_limit_share")
+    if bound is not None:
+        text += (
+            f"; made at each day's highest COP, HeatPump's heat would have taken {bound:.1%} "
+            "less electricity: all that timing within a day could buy, against the heat "
+            "lost keeping the house warmer ahead"
+        )
+    if share is not None:
+        other = household.get("heat_at_limit_share") or 0.0
+        text += f"; {share:.1%} of its heat at the pump's limit (HeatPumpThermostat's {other:.1%})"
+    return (
+        text + f"; {_temperatures('HeatPump', pump)}, "
         f"{_temperatures('HeatPumpThermostat', household)}"
     )
 
