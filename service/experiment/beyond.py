@@ -506,10 +506,11 @@ def controller_kpis(
     morning = (hour >= MORNING_HOURS[0]) & (hour < MORNING_HOURS[1])
     day = low >= low.max()  # the band's day, not its night setback
     electricity_kwh = float(q.sum() * SLOT_S / 3600 / 1000)
+    if not source.is_heat_pump:  # the heat, to the bit
+        electricity_kwh = float(run["kpis"]["energy_kwh"])
     cost = run_cost(prices, time_s, q)
     kpis = dict(run["kpis"])
     kpis.update(
-        energy_kwh=float(heat.sum() * SLOT_S / 3600 / 1000),
         electricity_kwh=electricity_kwh,
         cop_mean=float(heat.sum() / q.sum()) if q.sum() > 0 else None,
         cost=cost,
