@@ -88,7 +88,7 @@ by up to 4e-4 there. PIQP agreed too, at 3.4 times Clarabel's time; OSQP
 stopped at its iteration limit on most instances and proxsuite missed the
 energy by up to 9 %. Building a version's MPC, its check included: 9.6 ms.
 
-Beyond the paper, two optional inputs of :class:`HorizonInputs`, the same in
+Beyond the paper, optional inputs of :class:`HorizonInputs`, the same in
 both formulations (each test checks one against the other):
 
 - a back-off ``b[j] ≥ 0`` (K) raises the lower limit to
@@ -120,6 +120,16 @@ both formulations (each test checks one against the other):
   paper's problem. ``w_P`` is in the energy term's units, so with prices it
   is kWh at the horizon's typical price: ``w_P = 2`` trades 2 kWh of energy
   for 1 kW less peak.
+- a heat pump's ``COP[j]`` and thermal limit ``Qmax[j]`` (``cop``,
+  ``q_heat_max_w``, from the forecast's outdoor temperature,
+  :mod:`service.core.heat_source`): the energy term becomes electricity,
+  ``s dt (w / COP)ᵀ Qh``, each slot's heat bounded by ``min(Qmax[j], q_max)``,
+  and the peak term's rows are on electric power (``M diag(1/COP)``). Both
+  are per-slot numbers of the same QP: the reference's ``cost_per_kw`` and
+  ``q_max_kw`` Parameters (DPP), the fast path's linear cost and heating
+  bounds in its workspace, the Hessian unchanged. The plan reports
+  ``p_elec_w`` and ``electricity_kwh`` beside the heat. Without them (None),
+  resistance: the paper's problem.
 
 Solver outcomes are values: a failed or timed-out solve (either path, each
 with ``time_limit_s``) returns a plan whose status says so and whose command
