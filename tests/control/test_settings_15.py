@@ -100,7 +100,7 @@ def test_the_migration_adds_the_settings_with_defaults_and_the_tables(db_url):
         version = connection.execute(text("select version_num from alembic_version")).scalar()
     # A house stored before: the new defaults (0007), and no upper margin (0008).
     assert tuple(row) == (0.95, None, "power", False)
-    assert version == "0009"
+    assert version == "0010"
     tables = set(inspect(engine).get_table_names())
     assert {"prices", "backoffs"} <= tables
     command.downgrade(config, "0005")
