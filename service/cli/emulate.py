@@ -420,11 +420,14 @@ def run_beyond(args: argparse.Namespace) -> int:
         rows=rows,
     )
     results = run_beyond_experiment(args.out, settings)
-    print(f"{'controller':<16}{'energy kWh':>12}{'discomfort Kh':>15}{'cost':>10}{'peak kW':>9}")
+    print(
+        f"{'controller':<20}{'heat kWh':>10}{'elec. kWh':>11}{'discomfort Kh':>15}"
+        f"{'cost':>10}{'peak kW':>9}"
+    )
     for name, k in results["controllers"].items():
         print(
-            f"{name:<16}{k['energy_kwh']:>12.1f}{k['discomfort_kh']:>15.2f}"
-            f"{k['cost']:>10.1f}{k['peak_kw']:>9.2f}"
+            f"{name:<20}{k['energy_kwh']:>10.1f}{k['electricity_kwh']:>11.1f}"
+            f"{k['discomfort_kh']:>15.2f}{k['cost']:>10.1f}{k['peak_kw']:>9.2f}"
         )
     print(
         f"wrote {args.out / 'results.json'} and {args.out / 'report.md'} "
