@@ -208,6 +208,22 @@ def reidentify(
     return Reidentification(candidate, verdict, *window)
 
 
+def heat_response_k(params: Params3R2C, slots: int = 12) -> float:
+    """The model's response to heat: ``Ti``'s rise after ``slots`` slots of 1 kW from rest (K).
+
+    ``Σ_{j<slots} (F^j G)[Ti, Qh]`` of the discretised model: what the MPC
+    expects an hour's heating to do, the heater's gain as the plan sees it
+    (12 slots: the ErrorS window, 3 h).
+    """
+    model = params.discretise()
+    column = model.G[:, 1].copy()
+    total = 0.0
+    for _ in range(slots):
+        total += float(column[0])
+        column = model.F @ column
+    return total
+
+
 MAX_TIME_CONSTANT_H: Final = 30 * 24.0
 UA_RANGE_KW_PER_K: Final = (0.005, 2.0)
 

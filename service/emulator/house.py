@@ -111,6 +111,15 @@ class HouseSpec:
     utc_offset_h: float = 1.0
     radiator_share: dict[str, float] = field(default_factory=lambda: {zone: 0.25 for zone in ZONES})
     envelope: Envelope = field(default_factory=Envelope)
+    south_window_width_m: float = 4.0
+    """Each south zone's window, 1.3 m high, centred on the 10 m facade (at most 9.6 m)."""
+
+    def __post_init__(self) -> None:
+        if not 0 < self.south_window_width_m <= X - 0.4:
+            raise ValueError(
+                f"south_window_width_m: expected 0 < width <= {X - 0.4:g} m, "
+                f"got {self.south_window_width_m!r}"
+            )
 
 
 BRICK_1970 = HouseSpec(
@@ -381,7 +390,19 @@ def house_idf(spec: HouseSpec, begin: date, end: date, timesteps_per_hour: int =
                     rect("-y", 0, X, z0, z1, 0.0),
                 )
             )
-            o.append(window(f"{z}_WinS", f"{z}_WallS", "-y", 3.0, 7.0, z0 + 0.9, z0 + 2.2, 0.0))
+            half = spec.south_window_width_m / 2
+            o.append(
+                window(
+                    f"{z}_WinS",
+                    f"{z}_WallS",
+                    "-y",
+                    X / 2 - half,
+                    X / 2 + half,
+                    z0 + 0.9,
+                    z0 + 2.2,
+                    0.0,
+                )
+            )
             o.append(
                 surf(
                     f"{z}_PartN",
