@@ -77,7 +77,7 @@ def sunny_epw(target: Path, source: Path | None = None) -> Path:
     """
     with open(source or bundled_epw(), newline="", encoding="latin-1") as handle:
         rows = list(csv.reader(handle))
-    rows[0][1] = "Oslo TMYx at 40N, sunnier (heatmpc)"
+    rows[0][1] = "Oslo TMYx at 40N sunnier (heatmpc)"
     rows[0][6] = f"{LATITUDE_DEG:.2f}"
     for row in rows[8:]:
         for column, scale, most in (
