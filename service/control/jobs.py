@@ -40,10 +40,11 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from service.control import houses
 from service.control.clock import Clock, WallClock
-from service.control.data import series_from_rows
+from service.control.data import comfort_schedule, series_from_rows
 from service.control.membership import namespace_key
-from service.core.adaptation import AdaptationSettings, Strategy, reidentify
+from service.core.adaptation import AdaptationSettings, MPCCheck, Strategy, reidentify
 from service.core.controller import refit_seed
+from service.core.mpc import MPCSettings
 from service.core.series import Series
 from service.io.params_json import params_from_dict, params_to_dict
 from service.observability.logs import log_job
@@ -105,7 +106,13 @@ def run_reidentification(payload: dict[str, Any]) -> dict[str, Any]:
     series = Series(**{k: np.asarray(v) for k, v in payload["series"].items()})
     strategy: Strategy = "partial" if payload["strategy"] == "partial" else "full"
     settings = AdaptationSettings(strategy=strategy, window=payload["window"])
-    outcome = reidentify(settings, params, series, seed=payload["seed"])
+    house = payload["check"]  # the MPC of the house's steps, its clock and band
+    check = MPCCheck(
+        settings=MPCSettings(horizon=house["horizon_slots"], q_max_w=house["q_max_w"]),
+        time_zone=house["time_zone"],
+        schedule=comfort_schedule(house["comfort"]),
+    )
+    outcome = reidentify(settings, params, series, seed=payload["seed"], check=check)
     candidate = outcome.candidate
     return {
         "accepted": outcome.verdict.accepted,
@@ -288,6 +295,12 @@ class JobRunner:
                 "parent": house.active_version,
                 "strategy": job.strategy,
                 "window": house.error_window,  # what a candidate is judged on
+                "check": {
+                    "horizon_slots": house.horizon_slots,
+                    "q_max_w": house.q_max_w,
+                    "time_zone": house.time_zone,
+                    "comfort": house.comfort,
+                },
                 "seed": refit_seed(repo.jobs_before(db, house.id, job.id, trigger=job.trigger)),
                 "series": {
                     "time_s": series.time_s.tolist(),

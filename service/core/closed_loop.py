@@ -52,7 +52,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from service.core.adaptation import AdaptationSettings, reidentify
+from service.core.adaptation import AdaptationSettings, MPCCheck, reidentify
 from service.core.backoff import BackoffSettings
 from service.core.comfort import ComfortSchedule
 from service.core.controller import (
@@ -275,7 +275,8 @@ def run_closed_loop(plant: Plant, params: Params3R2C, settings: LoopSettings) ->
         if decision.reidentify:
             training = _records_as_series(times, rec, k + 1, adapt.training_days)
             seed = refit_seed(len(updates), settings.seed)
-            job = reidentify(adapt, version.params, training, seed=seed)
+            check = MPCCheck(settings.mpc, settings.time_zone, settings.schedule)
+            job = reidentify(adapt, version.params, training, seed=seed, check=check)
             state = replace(state, step=restart_window(state.step, now_s))
             accepted = job.verdict.accepted and job.candidate is not None
             if accepted and job.candidate is not None:

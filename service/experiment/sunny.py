@@ -15,8 +15,8 @@ beyond`` run for ``--days`` from Nov 1 on the in-process loop, and
 
 ``DIR/sunny.json`` holds each row's energy, discomfort below the band,
 re-fits asked and accepted, the accepted ones with an estimate at a bound,
-their held-out errors, the slots under a model whose response to heat is
-more than 3 times the first model's, and the MPC steps that were not optimal.
+their held-out errors, the slots under a model whose response to an hour's
+heat is more than 3 times the first model's, and the MPC steps that were not optimal.
 """
 
 from __future__ import annotations
@@ -64,7 +64,7 @@ MAX_DNI_WM2: Final = 900.0
 """A clear sky's beam at most: the scaled beam is clipped to it (and the diffuse part to 300)."""
 MAX_DHI_WM2: Final = 300.0
 STRONG_HEAT_FACTOR: Final = 3.0
-"""A model 'too strong on heat': its 3-h response to 1 kW above this many times the first's."""
+"""A model 'too strong on heat': its response to an hour of 1 kW this many times the first's."""
 
 
 def sunny_epw(target: Path, source: Path | None = None) -> Path:

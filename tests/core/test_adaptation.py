@@ -7,6 +7,8 @@ from service.core.adaptation import (
     AdaptationSettings,
     Monitor,
     StepRecord,
+    heat_problem,
+    heat_response_k,
     judge,
     reidentify,
     wants_update,
@@ -187,17 +189,78 @@ def test_a_candidate_with_an_estimate_at_a_bound_gets_no_tolerance_and_is_named(
     # The same candidate, its estimate inside the search, would have been accepted.
     inside = replace(candidate, fit=replace(candidate.fit, at_bounds=()))
     assert judge(dim, inside, data, split, 12).accepted
-    # Better on the held-out day as well, it is accepted, the bound named.
+
+
+def test_an_estimate_at_a_bound_is_refused_unless_the_data_prove_it():
+    # A house without sun (Ai = 0). From Ai = 1 the re-fit's Ai = 0 beats its
+    # parent on the held-out day by 5 %: no proof (10 %), and with Ai held at the
+    # parent's the fit is the parent itself, so it is refused.
     shaded = EXAMPLE_HOUSE.with_values(Ai=0.0)
-    job = reidentify(
-        AdaptationSettings(strategy="partial"),
-        EXAMPLE_HOUSE.with_values(Ai=1.0),
-        example_series(7.0, seed=20, params=shaded),
-        seed=0,
+    data = example_series(7.0, seed=20, params=shaded)
+    near = reidentify(
+        AdaptationSettings(strategy="partial"), EXAMPLE_HOUSE.with_values(Ai=1.0), data, seed=0
     )
-    assert job.candidate.fit.at_bounds == ("Ai",)
+    assert near.candidate.fit.at_bounds == ("Ai",)
+    assert not near.verdict.accepted
+    assert near.verdict.reason.startswith(
+        "rejected: an estimate at a bound of the search (Ai = "
+    ) and "not proved by the data (held-out 3-h RMSE 0.156 K for the parent, 0.148 K" in (
+        near.verdict.reason
+    )
+    # From Ai = 4 the held-out day proves it: accepted, the proof in the reason.
+    far = reidentify(
+        AdaptationSettings(strategy="partial"), EXAMPLE_HOUSE.with_values(Ai=4.0), data, seed=0
+    )
+    assert far.verdict.accepted, far.verdict.reason
+    assert "; proved by the data: an estimate at a bound (Ai = " in far.verdict.reason
+    a_held, c_held = far.verdict.active_scores_c[1], far.verdict.candidate_scores_c[1]
+    assert c_held <= 0.9 * a_held
+
+
+def test_a_full_refit_at_a_bound_not_proved_keeps_the_parents_value_there():
+    # The example house's full re-fits put Ae at zero; the data do not prove it,
+    # so the candidate is the same fit with Ae held at the parent's.
+    job = reidentify(
+        AdaptationSettings(strategy="full"), EXAMPLE_HOUSE, example_series(7.0, seed=24), seed=1
+    )
     assert job.verdict.accepted, job.verdict.reason
-    assert "no worse there with an estimate at a bound of the search (Ai = " in job.verdict.reason
+    assert "; Ae held at the parent's (an estimate at a bound of the search (Ae = " in (
+        job.verdict.reason
+    )
+    assert job.candidate.params.Ae == EXAMPLE_HOUSE.Ae and job.candidate.fit.at_bounds == ()
+
+
+def test_a_candidate_above_the_floor_is_refused_even_when_no_worse_than_its_parent():
+    data = example_series(7.0, seed=22)
+    split = 6 * 96
+    honest = identify(data.slice(0, split), only=["Ai"], init=EXAMPLE_HOUSE)
+    wrong = honest.params.with_values(Ai=20.0)
+    assert judge(wrong, honest, data, split, 12, floor_k=1.0).accepted
+    floored = judge(wrong, honest, data, split, 12, floor_k=0.1)
+    c_held = floored.candidate_scores_c[1]
+    assert c_held < floored.active_scores_c[1] and c_held > 0.1
+    assert not floored.accepted
+    assert floored.reason == (
+        f"rejected: above the floor on the held-out day ({c_held:.3f} K > 0.1 K)"
+    )
+    assert AdaptationSettings().holdout_floor_k == 1.0
+
+
+def test_a_response_to_heat_the_fitted_days_cannot_see_is_held_to_the_parents():
+    data = example_series(7.0, seed=22)
+    honest = identify(data.slice(0, 6 * 96), only=["Ai"], init=EXAMPLE_HOUSE)
+    strong = replace(honest, params=honest.params.with_values(Ci=EXAMPLE_HOUSE.Ci / 10))
+    settings = AdaptationSettings(strategy="full")
+    assert heat_response_k(strong.params) > 3 * heat_response_k(EXAMPLE_HOUSE)
+    # Under the PRBS the heater is seen: the fit is its own judge.
+    assert heat_problem(settings, EXAMPLE_HOUSE, strong, data) is None
+    unheated = replace(data, q_heat_w=np.full(len(data), 1600.0))  # on, never moving
+    problem = heat_problem(settings, EXAMPLE_HOUSE, strong, unheated)
+    assert problem is not None and problem.startswith("a response to heat ")
+    assert problem.endswith(
+        "on fitted days whose heating varied by 0 W, below the 150 W that shows the heater"
+    )
+    assert heat_problem(settings, EXAMPLE_HOUSE, honest, unheated) is None  # within a factor 2
 
 
 def test_a_house_without_a_reading_starts_from_its_first_reading_not_a_default():
