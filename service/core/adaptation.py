@@ -33,22 +33,41 @@ Acceptance. A candidate is accepted only if it is physical (a
 see :func:`physical_problems`) and predicts better than the
 active set on the days it was fitted to, and no worse on the last day of the
 training window, which the fit does not see (held out), than
-``holdout_tolerance`` (10 %) above the active set; a candidate with a
-physical estimate at a bound of its search
-(:func:`~service.core.identify.bound_problems`: an aperture of 1e-35 m² is
-the search pressed against zero, not an estimate) gets no tolerance, it
-must be no worse on the held-out day. Refusing such a candidate outright
-kept the true model out: a full re-fit of the drifting example house puts
-``Ae`` at zero, and so does a partial re-fit of a house without sun
-(``Ai`` = 0), both better than the active set on the held-out day.
-"Predicts" is the RMSE of
-the open-loop predictions over the ErrorS window from every slot, the state
-carried through the whole window by each set's own predictor. The tolerance
-is the noise of a one-day score: on the example house, the true parameters
-scored up to 17 % worse than a wrong set on a cloudy held-out day, while
-two equally good sets differed by up to 6 %; a strict "better on the day"
-rejected true improvements as often as it kept out bad fits. Otherwise the
-candidate is kept as a rejected version with the reason.
+``holdout_tolerance`` (10 %) above the active set, and no worse there than
+``holdout_floor_k`` (1.0 K) whatever the active set did. "Predicts" is the
+RMSE of the open-loop predictions over the ErrorS window from every slot,
+the state carried through the whole window by each set's own predictor. The
+tolerance is the noise of a one-day score: on the example house, the true
+parameters scored up to 17 % worse than a wrong set on a cloudy held-out
+day, while two equally good sets differed by up to 6 %; a strict "better on
+the day" rejected true improvements as often as it kept out bad fits.
+
+Three rules come before the scores and one after (:func:`reidentify`), for
+what a sunny house showed (docs/design.md gives the figures):
+
+- What the data cannot see: with the heating's standard deviation over the
+  fitted days below ``min_heating_std_w`` (150 W), the heater's effect is
+  not in them, and a full re-fit's ``Ci`` (what sets the response to heat)
+  is the swarm's chance; the candidate's response to an hour of 1 kW
+  (:func:`heat_response_k`) must then stay within ``heat_response_factor``
+  (2) of its parent's, or the fit is made again with ``Ci`` held at the
+  parent's (:func:`heat_problem`), refused if even that moves it.
+- An estimate at a bound of its search
+  (:func:`~service.core.identify.bound_problems`: an aperture of 1e-35 m² is
+  the search pressed against zero, not an estimate) must be proved by the
+  data (:func:`bound_proof`): the candidate beats its parent on the held-out
+  day by ``bound_margin`` (10 %), and the same fit with those parameters held
+  at the parent's values is 10 % worse than it there. Unproved, that held fit
+  is the candidate. Refusing such candidates outright kept the true model
+  out (a house without sun is ``Ai`` = 0; the drifting example house's full
+  re-fits put ``Ae`` at zero), and accepting them when no worse let in sets
+  with both capacities at their bounds.
+- After the scores, the MPC on the candidate (:func:`mpc_problems`): built,
+  with its check against the reference, and solved at a few slots of the
+  held-out day from the candidate's own states; a failed solve refuses it.
+
+Otherwise the candidate is kept as a rejected version with the reason; the
+reason of an accepted one names what the rules held or proved.
 
 After a job ends, accepted or rejected, the ErrorS window restarts empty:
 the errors it held were made by a model that is no longer the one in force

@@ -54,8 +54,9 @@ An estimate within :data:`BOUND_TOLERANCE` of its search range from a bound
 is named in the fit's ``at_bounds``; a physical one also in
 :func:`bound_problems`, with its value and the bound: the optimum was at
 or beyond the edge, so that value is not an estimate, and a
-re-identification gives such a candidate no benefit of the doubt
-(:func:`service.core.adaptation.judge`).
+re-identification accepts such a candidate only if the data prove the bound,
+else holds those parameters at the parent's
+(:func:`service.core.adaptation.bound_proof`).
 """
 
 from __future__ import annotations
