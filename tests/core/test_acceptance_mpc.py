@@ -10,6 +10,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from service.core.adaptation import AdaptationSettings, MPCCheck, mpc_problems, reidentify
 from service.core.gains import GainsProfile
@@ -93,6 +94,7 @@ def unheated_series(params, days, seed):
     )
 
 
+@pytest.mark.slow  # three full fits
 def test_a_refit_on_days_without_heating_keeps_the_parents_ci():
     # The parent knew a heater four times weaker than the truth; the week has no
     # heating, so the data cannot say which: the re-fit keeps the parent's Ci.
