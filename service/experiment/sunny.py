@@ -88,10 +88,12 @@ def sunny_epw(
     rows[0][6] = f"{LATITUDE_DEG:.2f}"
     for row in rows[8:]:
         for column, scale, most in (
-            (14, BEAM_SCALE, MAX_DNI_WM2),
+            (14, beam_scale, MAX_DNI_WM2),
             (15, DIFFUSE_SCALE, MAX_DHI_WM2),
         ):
             row[column] = f"{min(float(row[column]) * scale, most):.0f}"
+        for column in (6, 7):  # dry bulb, dew point
+            row[column] = f"{float(row[column]) + warmer_k:.1f}"
     target.parent.mkdir(parents=True, exist_ok=True)
     with open(target, "w", newline="", encoding="latin-1") as handle:
         csv.writer(handle, lineterminator="\n").writerows(rows)
@@ -182,7 +184,7 @@ def summary(row: dict[str, Any], first: Params3R2C) -> dict[str, Any]:
         "accepted": len(accepted),
         "accepted_at_bounds": sum(
             "no worse there with an estimate at a bound" in u["reason"]
-            or "proved by the data" in u["reason"]
+            or "; proved by the data" in u["reason"]
             for u in accepted
         ),
         "accepted_held_at_parents": sum("held at the parent's" in u["reason"] for u in accepted),
