@@ -5,6 +5,7 @@ import pytest
 
 from service.bus.signing import house_key, verify
 from service.bus.zenoh_bus import LOOPBACK, make_config, zenoh_config
+from service.core.device_response import prior_response
 from service.schemas.common import MAX_BATCH, from_s
 from service.settings import Settings
 from tests.support.services import COMMAND_SECRET
@@ -150,7 +151,7 @@ def test_the_zenoh_login_is_one_setting_away(tmp_path, monkeypatch):
     assert json.loads(config.get_json("transport/auth/usrpwd/password")) == "its-own"
 
 
-def test_a_house_of_setpoints_is_sent_the_plans_target_and_no_power(service):
+def test_a_house_of_setpoints_is_sent_the_setpoint_that_draws_the_plans_power(service):
     client, session, app = service
     commands = queue.Queue()
     session.declare_subscriber("heatmpc/h1/command", lambda s: commands.put(s.payload.to_bytes()))
@@ -161,9 +162,11 @@ def test_a_house_of_setpoints_is_sent_the_plans_target_and_no_power(service):
     verify(command, house_key(SECRET.encode(), "h1"))
     assert command["mode"] == "mpc" and command["q_heat_w"] is None
     plan = client.get("/api/v1/houses/h1/plan").json()
-    # The plan's indoor temperature an hour ahead, held inside the slot's band.
-    low, high = plan["t_low_effective_c"][0], plan["t_up_c"][0]
-    assert command["setpoint_c"] == pytest.approx(min(max(plan["t_in_c"][4], low), high), abs=1e-3)
-    assert low <= command["setpoint_c"] <= high
+    house = client.get("/api/v1/houses/h1").json()
+    # The setpoint whose power on a new device's response (the prior, no integral yet) is
+    # the plan's first slot, the device acting on the reading (20.4 °C).
+    prior = prior_response(house["q_max_w"])
+    expected = prior.setpoint_c(plan["q_heat_w"][0], 20.4, 0.0, 0.25)
+    assert command["setpoint_c"] == pytest.approx(expected, abs=1e-3)
     (step,) = client.get("/api/v1/houses/h1/steps").json()
     assert step["command_w"] is None and step["setpoint_c"] == command["setpoint_c"]

@@ -40,7 +40,7 @@ def test_rows_are_known_controllers(heatmpc_here, tmp_path):
         BeyondSettings(epw=Path("w.epw"), rows=("Nope",))
     out = tmp_path / "beyond"
     done = heatmpc_here("experiment", "beyond", "--out", str(out), "--rows", "HeatPump,Nope")
-    assert done.returncode == 2 and "--rows: Nope" in done.stderr
+    assert done.returncode == 2 and "--rows: unknown Nope" in done.stderr
     assert not out.exists()
 
 
