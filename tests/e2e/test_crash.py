@@ -73,7 +73,10 @@ class Writer(threading.Thread):
                 time.sleep(0.05)  # the service is down: the sample was not acknowledged
 
 
-def test_repeated_sigkills_lose_nothing_acknowledged_and_command_no_slot_twice(tmp_path, db_url):
+def test_repeated_sigkills_lose_nothing_acknowledged_and_command_no_slot_twice(tmp_path):
+    # On SQLite: PostgreSQL's replicas are killed while they ingest over REST and Zenoh by
+    # tests/bench/test_chaos.py, its interrupted jobs by tests/api/test_restart.py.
+    db_url = f"sqlite:///{tmp_path / 'heatmpc.db'}"
     rng = random.Random(7)
     chain = Chain(tmp_path, router=True, db_url=db_url)
     commands: list[str] = []
@@ -153,9 +156,8 @@ def test_repeated_sigkills_lose_nothing_acknowledged_and_command_no_slot_twice(t
         watcher.close()
     finally:
         chain.stop()
-    if db_url.startswith("sqlite"):
-        database = sqlite3.connect(tmp_path / "heatmpc.db")
-        assert database.execute("PRAGMA integrity_check").fetchall() == [("ok",)]
+    database = sqlite3.connect(tmp_path / "heatmpc.db")
+    assert database.execute("PRAGMA integrity_check").fetchall() == [("ok",)]
     restarts = chain.log("service").read_text().count("heatmpc serving")
     assert restarts == KILLS + 1
     summary = {
@@ -165,6 +167,5 @@ def test_repeated_sigkills_lose_nothing_acknowledged_and_command_no_slot_twice(t
         "commands": len(commands),
         "slots_without_command": missed,
         "steps_not_published": len(unpublished),
-        "db": db_url.split(":", 1)[0],
     }
     print(json.dumps(summary))  # pytest -s shows it: the figures of docs/reliability.md
