@@ -6,7 +6,7 @@ import argparse
 import json
 from datetime import date
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from service.cli.common import (
     EXIT_FAILED,
@@ -17,6 +17,9 @@ from service.cli.common import (
     weather,
     write_atomically,
 )
+
+if TYPE_CHECKING:
+    from service.emulator.house import HouseSpec
 
 
 def register(sub: Any) -> None:
@@ -227,15 +230,22 @@ def run_emulate(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _building(args: argparse.Namespace) -> HouseSpec:
+    """The house ``--building`` names."""
+    from service.emulator.house import HOUSES
+
+    if args.building not in HOUSES:
+        raise CommandError(f"--building: one of {', '.join(HOUSES)}, got {args.building!r}")
+    return HOUSES[args.building]
+
+
 def _run_ha(args: argparse.Namespace) -> int:
     import asyncio
     import os
 
     from service.emulator.ha_house import run_ha_house
-    from service.emulator.house import HOUSES
 
-    if args.building not in HOUSES:
-        raise CommandError(f"--building: one of {', '.join(HOUSES)}, got {args.building!r}")
+    spec = _building(args)
     if not args.house or not args.days or not args.ha_url:
         raise CommandError("--house, --days and --ha-url: needed for the ha mode")
     token = os.environ.get("HA_TOKEN")
@@ -254,7 +264,7 @@ def _run_ha(args: argparse.Namespace) -> int:
             timeout_s=args.slot_timeout_s,
             fahrenheit=args.fahrenheit,
             stats_path=args.stats,
-            spec=HOUSES[args.building],
+            spec=spec,
         )
     )
     print(json.dumps(stats))
@@ -264,11 +274,9 @@ def _run_ha(args: argparse.Namespace) -> int:
 def _run_mqtt(args: argparse.Namespace) -> int:
     import os
 
-    from service.emulator.house import HOUSES
     from service.emulator.mqtt_house import run_mqtt_house
 
-    if args.building not in HOUSES:
-        raise CommandError(f"--building: one of {', '.join(HOUSES)}, got {args.building!r}")
+    spec = _building(args)
     if not args.house or not args.days or not args.broker_url:
         raise CommandError("--house, --days and --broker-url: needed for the mqtt mode")
     epw = weather(args.epw, args.stats.parent if args.stats else Path("."))
@@ -282,7 +290,7 @@ def _run_mqtt(args: argparse.Namespace) -> int:
         password=os.environ.get("MQTT_PASSWORD"),
         timeout_s=args.slot_timeout_s,
         stats_path=args.stats,
-        spec=HOUSES[args.building],
+        spec=spec,
     )
     print(json.dumps(stats))
     return EXIT_OK
@@ -291,10 +299,8 @@ def _run_mqtt(args: argparse.Namespace) -> int:
 def _run_external(args: argparse.Namespace) -> int:
     from service.cli.plan import read_prices_option
     from service.emulator.client import run_external_house
-    from service.emulator.house import HOUSES
 
-    if args.building not in HOUSES:
-        raise CommandError(f"--building: one of {', '.join(HOUSES)}, got {args.building!r}")
+    spec = _building(args)
     if not 0 <= args.price_publish_hour <= 23:
         raise CommandError(f"--price-publish-hour: 0 to 23, got {args.price_publish_hour}")
 
@@ -328,7 +334,7 @@ def _run_external(args: argparse.Namespace) -> int:
         progress=not args.quiet,
         prices=None if args.prices is None else read_prices_option(args.prices),
         price_publish_hour=args.price_publish_hour,
-        spec=HOUSES[args.building],
+        spec=spec,
     )
     print(json.dumps(stats))
     return EXIT_OK
